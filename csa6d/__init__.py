@@ -1,0 +1,1 @@
+"""csa6d package."""

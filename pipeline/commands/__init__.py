@@ -1,0 +1,1 @@
+"""Subcommands of the csa6d program, one module each (see pipeline.cli)."""

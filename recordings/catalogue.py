@@ -1,0 +1,217 @@
+"""The object catalogue: names, diameters, symmetries, models and evaluation points.
+
+A recording carries its catalogue as the MCAP metadata record ``csa6d.objects`` (JSON in
+the ``objects`` field) and, per object, two PLY attachments: ``models/<name>.ply`` (mesh,
+metres, model frame) and ``points/<name>.ply`` (evaluation points, metres, model frame).
+"""
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass, field
+from typing import Iterable, Optional
+
+import numpy as np
+
+from .errors import CatalogueError
+
+__all__ = ["Symmetry", "ObjectInfo", "Catalogue", "METADATA_NAME", "points_to_ply", "ply_to_points",
+           "mesh_to_ply", "ply_to_mesh", "symmetry_transforms"]
+
+METADATA_NAME = "csa6d.objects"
+CATALOGUE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Symmetry:
+    """Object symmetry in the model frame.
+
+    kind: "none", "discrete" (``transforms``: list of 4x4 T_obj_obj' in metres, identity
+    excluded) or "continuous" (rotation about ``axis`` through ``offset``, metres).
+    """
+    kind: str = "none"
+    transforms: tuple = ()
+    axis: tuple = (0.0, 0.0, 1.0)
+    offset: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if self.kind not in ("none", "discrete", "continuous"):
+            raise CatalogueError(f"symmetry kind {self.kind!r}: expected none, discrete or continuous")
+
+    @property
+    def symmetric(self) -> bool:
+        return self.kind != "none"
+
+    def to_json(self) -> dict:
+        d: dict = {"kind": self.kind}
+        if self.kind == "discrete":
+            d["transforms"] = [np.asarray(T, float).reshape(4, 4).tolist() for T in self.transforms]
+        if self.kind == "continuous":
+            d["axis"] = list(map(float, self.axis))
+            d["offset"] = list(map(float, self.offset))
+        return d
+
+    @staticmethod
+    def from_json(d: dict) -> "Symmetry":
+        kind = d.get("kind", "none")
+        if kind == "discrete":
+            return Symmetry("discrete", tuple(tuple(map(tuple, np.asarray(T, float).reshape(4, 4)))
+                                              for T in d.get("transforms", [])))
+        if kind == "continuous":
+            return Symmetry("continuous", axis=tuple(d.get("axis", (0, 0, 1))), offset=tuple(d.get("offset", (0, 0, 0))))
+        return Symmetry(kind)
+
+
+def symmetry_transforms(sym: Symmetry, n_continuous: int = 36) -> np.ndarray:
+    """All symmetry-equivalent transforms (K, 4, 4) including the identity first.
+
+    A continuous symmetry is discretised into ``n_continuous`` rotations about its axis.
+    """
+    out = [np.eye(4)]
+    if sym.kind == "discrete":
+        out += [np.asarray(T, float).reshape(4, 4) for T in sym.transforms]
+    elif sym.kind == "continuous":
+        a = np.asarray(sym.axis, float)
+        a = a / np.linalg.norm(a)
+        o = np.asarray(sym.offset, float)
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        for k in range(1, n_continuous):
+            th = 2 * np.pi * k / n_continuous
+            R = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+            T = np.eye(4)
+            T[:3, :3] = R
+            T[:3, 3] = o - R @ o
+            out.append(T)
+    return np.stack(out)
+
+
+@dataclass
+class ObjectInfo:
+    """One object class. ``index`` is 1-based and is the value of its pixels in label images."""
+    index: int
+    name: str
+    diameter: float  # metres
+    symmetry: Symmetry = field(default_factory=Symmetry)
+    points: Optional[np.ndarray] = None          # (N, 3) evaluation points, metres, model frame
+    mesh_vertices: Optional[np.ndarray] = None   # (V, 3) metres
+    mesh_faces: Optional[np.ndarray] = None      # (F, 3) int
+    mesh_colors: Optional[np.ndarray] = None     # (V, 3) uint8, optional
+
+    def to_json(self) -> dict:
+        return {"index": self.index, "name": self.name, "diameter": float(self.diameter),
+                "symmetry": self.symmetry.to_json()}
+
+
+class Catalogue:
+    """Ordered collection of :class:`ObjectInfo`, addressable by name or 1-based index."""
+
+    def __init__(self, objects: Iterable[ObjectInfo]):
+        self.objects = sorted(objects, key=lambda o: o.index)
+        self._by_name = {o.name: o for o in self.objects}
+        self._by_index = {o.index: o for o in self.objects}
+        if len(self._by_name) != len(self.objects) or len(self._by_index) != len(self.objects):
+            raise CatalogueError("catalogue has duplicate object names or indices")
+
+    def __len__(self):
+        return len(self.objects)
+
+    def __iter__(self):
+        return iter(self.objects)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._by_name
+
+    @property
+    def names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+    def by_name(self, name: str) -> ObjectInfo:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise CatalogueError(f"object {name!r} is not in the catalogue (known: {', '.join(self.names)})") from None
+
+    def by_index(self, index: int) -> ObjectInfo:
+        try:
+            return self._by_index[int(index)]
+        except KeyError:
+            raise CatalogueError(f"object index {index} is not in the catalogue") from None
+
+    def subset(self, names: Iterable[str]) -> "Catalogue":
+        return Catalogue([self.by_name(n) for n in names])
+
+    # --- MCAP metadata form -------------------------------------------------------------
+    def metadata(self) -> dict[str, str]:
+        return {"version": str(CATALOGUE_VERSION),
+                "objects": json.dumps([o.to_json() for o in self.objects])}
+
+    @staticmethod
+    def from_metadata(md: dict[str, str], attachments: Optional[dict[str, bytes]] = None) -> "Catalogue":
+        try:
+            entries = json.loads(md["objects"])
+        except (KeyError, json.JSONDecodeError) as e:
+            raise CatalogueError(f"metadata record {METADATA_NAME!r} has no valid 'objects' JSON: {e}") from None
+        attachments = attachments or {}
+        objs = []
+        for e in entries:
+            o = ObjectInfo(int(e["index"]), e["name"], float(e["diameter"]), Symmetry.from_json(e.get("symmetry", {})))
+            if f"points/{o.name}.ply" in attachments:
+                o.points = ply_to_points(attachments[f"points/{o.name}.ply"])
+            if f"models/{o.name}.ply" in attachments:
+                o.mesh_vertices, o.mesh_faces, o.mesh_colors = ply_to_mesh(attachments[f"models/{o.name}.ply"])
+            objs.append(o)
+        return Catalogue(objs)
+
+    def attachments(self) -> dict[str, bytes]:
+        out = {}
+        for o in self.objects:
+            if o.points is not None:
+                out[f"points/{o.name}.ply"] = points_to_ply(o.points)
+            if o.mesh_vertices is not None and o.mesh_faces is not None:
+                out[f"models/{o.name}.ply"] = mesh_to_ply(o.mesh_vertices, o.mesh_faces, o.mesh_colors)
+        return out
+
+
+# --- PLY (binary little endian) -------------------------------------------------------------
+
+def points_to_ply(points: np.ndarray) -> bytes:
+    """(N, 3) float points -> binary PLY bytes (float64 to keep values exact)."""
+    p = np.ascontiguousarray(points, dtype="<f8")
+    head = ("ply\nformat binary_little_endian 1.0\n"
+            f"element vertex {len(p)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
+    return head.encode() + p.tobytes()
+
+
+def ply_to_points(data: bytes) -> np.ndarray:
+    """Read the vertices of a PLY file (any format trimesh reads) as (N, 3) float64."""
+    v, _, _ = _read_ply(data)
+    return v
+
+
+def mesh_to_ply(vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.ndarray] = None) -> bytes:
+    import trimesh
+    m = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False,
+                        vertex_colors=None if colors is None else np.asarray(colors, np.uint8))
+    return trimesh.exchange.ply.export_ply(m, encoding="binary")
+
+
+def ply_to_mesh(data: bytes):
+    return _read_ply(data)
+
+
+def _read_ply(data: bytes):
+    if data.startswith(b"ply\nformat binary_little_endian 1.0\nelement vertex ") and b"element face" not in data[:400]:
+        end = data.index(b"end_header\n") + len(b"end_header\n")
+        head = data[:end].decode()
+        if "property double x" in head:
+            n = int(head.split("element vertex ")[1].split("\n")[0])
+            return np.frombuffer(data[end:end + n * 24], dtype="<f8").reshape(n, 3).copy(), None, None
+    import trimesh
+    m = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
+    v = np.asarray(m.vertices, float)
+    f = np.asarray(m.faces, np.int64) if hasattr(m, "faces") and len(getattr(m, "faces", [])) else None
+    c = None
+    vc = getattr(getattr(m, "visual", None), "vertex_colors", None)
+    if f is not None and vc is not None and len(vc) == len(v):
+        c = np.asarray(vc)[:, :3].astype(np.uint8)
+    return v, f, c
