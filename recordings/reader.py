@@ -1,0 +1,211 @@
+"""Reading synchronised RGB-D frames from any supported MCAP recording, streaming.
+
+    with open_recording("scene.mcap") as rec:
+        for frame in rec.frames():
+            ...
+
+Memory stays bounded whatever the file length: messages are decoded as they stream and
+at most ``StreamConfig.max_pending`` images wait for a partner.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from collections import deque
+from dataclasses import dataclass
+from typing import Iterator, Optional
+
+import numpy as np
+
+from . import decode as D
+from .catalogue import METADATA_NAME, Catalogue
+from .errors import MissingCameraInfoError, RecordingError
+from .frame import Frame, GroundTruth, ObjectPose
+from .mcap_io import Decoders, FileScan, ReadStats, iter_raw, scan_file
+from .ros2_msgs import pose_to_T, stamp_to_ns
+from .streams import StreamConfig, Streams, detect_streams
+
+__all__ = ["Recording", "open_recording", "PairingStats", "message_stamp_ns"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PairingStats:
+    frames: int = 0
+    unpaired_color: int = 0
+    unpaired_depth: int = 0
+    messages: int = 0
+    truncated: bool = False
+    error: str = ""
+
+
+def message_stamp_ns(msg, log_time: int) -> int:
+    """Capture stamp of a decoded message: ROS header.stamp, Foxglove timestamp, else log time."""
+    h = D.field(msg, "header")
+    if h is not None:
+        st = D.field(h, "stamp")
+        if st is not None:
+            return stamp_to_ns(st)
+    ts = D.field(msg, "timestamp")
+    if ts is not None:
+        if isinstance(ts, dict):
+            return int(ts.get("sec", 0)) * 1_000_000_000 + int(ts.get("nsec", ts.get("nanosec", 0)))
+        return int(getattr(ts, "seconds", 0)) * 1_000_000_000 + int(getattr(ts, "nanos", 0))
+    return int(log_time)
+
+
+def _frame_id(msg) -> str:
+    h = D.field(msg, "header")
+    fid = D.field(h, "frame_id") if h is not None else D.field(msg, "frame_id")
+    return str(fid or "camera")
+
+
+class Recording:
+    """An RGB-D recording on disk: its streams, catalogue, and a frame iterator."""
+
+    def __init__(self, path: str | os.PathLike, config: StreamConfig = StreamConfig(),
+                 scan: Optional[FileScan] = None):
+        self.path = os.fspath(path)
+        self.config = config
+        self.scan = scan if scan is not None else scan_file(self.path)
+        self.streams: Streams = detect_streams(self.scan, config)
+        self.catalogue: Optional[Catalogue] = None
+        if METADATA_NAME in self.scan.metadata:
+            self.catalogue = Catalogue.from_metadata(self.scan.metadata[METADATA_NAME], self.scan.attachments)
+        self.stats = PairingStats()
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    @property
+    def has_ground_truth(self) -> bool:
+        return self.streams.gt_objects is not None
+
+    # --- decoding -------------------------------------------------------------------------
+    def _decode_color(self, msg) -> np.ndarray:
+        where = f"{self.path}: topic {self.streams.color.topic}"
+        return D.decode_compressed_color(msg, where) if self.streams.color_compressed else D.decode_color(msg, where)
+
+    def _decode_depth(self, msg) -> np.ndarray:
+        where = f"{self.path}: topic {self.streams.depth.topic}"
+        return D.decode_compressed_depth(msg, where) if self.streams.depth_compressed else D.decode_depth(msg, where)
+
+    # --- iteration --------------------------------------------------------------------------
+    def frames(self, start: int = 0, stop: Optional[int] = None) -> Iterator[Frame]:
+        """Synchronised frames with index in [start, stop)."""
+        st = self.streams
+        tol = int(self.config.sync_tolerance_ms * 1e6)
+        cap = self.config.max_pending
+        stats = self.stats = PairingStats()
+        raw_stats = ReadStats()
+        dec = Decoders()
+        colors: deque = deque()   # (stamp, msg)
+        depths: deque = deque()
+        K: Optional[tuple] = None
+        gt_objs: dict[int, list] = {}
+        gt_label: dict[int, np.ndarray] = {}
+        gt_cam: dict[int, np.ndarray] = {}
+        last_depth_stamp = -1
+        index = 0
+
+        def lookup(d: dict, stamp: int):
+            if stamp in d:
+                return d[stamp]
+            if not d:
+                return None
+            k = min(d, key=lambda s: abs(s - stamp))
+            return d[k] if abs(k - stamp) <= tol else None
+
+        def emit(final: bool):
+            nonlocal index
+            while colors:
+                tc, cmsg = colors[0]
+                ready = final or last_depth_stamp > tc + tol or len(colors) > cap
+                if not ready or (K is None and not final):
+                    return
+                if K is None:
+                    raise MissingCameraInfoError(f"{self.path}: no message on camera info topic "
+                                                 f"{st.camera_info.topic} decoded before the end of the file")
+                colors.popleft()
+                best = None
+                if depths:
+                    j = int(np.argmin([abs(s - tc) for s, _ in depths]))
+                    if abs(depths[j][0] - tc) <= tol:
+                        best = j
+                if best is None:
+                    stats.unpaired_color += 1
+                    while depths and depths[0][0] < tc - tol:
+                        depths.popleft()
+                        stats.unpaired_depth += 1
+                    continue
+                for _ in range(best):
+                    depths.popleft()
+                    stats.unpaired_depth += 1
+                _, dmsg = depths.popleft()
+                if index >= start and (stop is None or index < stop):
+                    yield self._make_frame(index, tc, cmsg, dmsg, K, lookup(gt_objs, tc), lookup(gt_label, tc),
+                                           lookup(gt_cam, tc))
+                index += 1
+                stats.frames = index
+                for d in (gt_objs, gt_label, gt_cam):
+                    for s in [s for s in d if s < tc - tol]:
+                        del d[s]
+
+        topics = st.topics
+        for schema, channel, message in iter_raw(self.path, topics, self.scan.indexed, raw_stats):
+            if stop is not None and index >= stop:
+                break
+            topic = channel.topic
+            msg = dec.decode(schema, channel, message)
+            stamp = message_stamp_ns(msg, message.log_time)
+            if topic == st.color.topic:
+                colors.append((stamp, msg))
+            elif topic == st.depth.topic:
+                depths.append((stamp, msg))
+                last_depth_stamp = max(last_depth_stamp, stamp)
+                if len(depths) > cap and not colors:
+                    depths.popleft()
+                    stats.unpaired_depth += 1
+            elif topic == st.camera_info.topic:
+                K = D.camera_matrix(msg, f"{self.path}: topic {topic}")
+            elif st.gt_objects is not None and topic == st.gt_objects.topic:
+                gt_objs[stamp] = [ObjectPose(d.results[0].hypothesis.class_id, pose_to_T(d.results[0].pose.pose),
+                                             d.id) for d in msg.detections if d.results]
+            elif st.gt_label is not None and topic == st.gt_label.topic:
+                gt_label[stamp] = D.decode_label(msg, f"{self.path}: topic {topic}")
+            elif st.gt_camera_pose is not None and topic == st.gt_camera_pose.topic:
+                gt_cam[stamp] = pose_to_T(msg.pose)
+            yield from emit(False)
+        if stop is None or index < stop:
+            yield from emit(True)
+        stats.unpaired_color += len(colors)
+        stats.unpaired_depth += len(depths)
+        stats.messages, stats.truncated, stats.error = raw_stats.messages, raw_stats.truncated or self.scan.truncated, raw_stats.error
+        if stats.truncated:
+            log.warning("%s: file is truncated or damaged (%s); read %d frames from %d messages before the cut",
+                        self.path, stats.error or self.scan.error, stats.frames, stats.messages)
+        if stats.unpaired_color or stats.unpaired_depth:
+            log.warning("%s: %d colour and %d depth images had no partner within %.1f ms", self.path,
+                        stats.unpaired_color, stats.unpaired_depth, self.config.sync_tolerance_ms)
+
+    def _make_frame(self, index, stamp, cmsg, dmsg, K, objs, label, T_world_cam) -> Frame:
+        K3, _, _ = K
+        rgb = self._decode_color(cmsg)
+        depth = self._decode_depth(dmsg)
+        if depth.shape != rgb.shape[:2]:
+            raise RecordingError(f"{self.path}: depth {self.streams.depth.topic} is {depth.shape[1]}x{depth.shape[0]} "
+                                 f"but colour {self.streams.color.topic} is {rgb.shape[1]}x{rgb.shape[0]}; "
+                                 "depth must be registered to the colour camera")
+        gt = None
+        if objs is not None or label is not None or T_world_cam is not None:
+            gt = GroundTruth(objects=list(objs or []), label=label, T_world_cam=T_world_cam)
+        return Frame(index=index, stamp_ns=stamp, rgb=rgb, depth=depth, K=K3, frame_id=_frame_id(cmsg), gt=gt)
+
+
+def open_recording(path: str | os.PathLike, config: Optional[StreamConfig] = None) -> Recording:
+    """Open an RGB-D MCAP. Raises a RecordingError subclass naming what was found if it has none."""
+    return Recording(path, config or StreamConfig())

@@ -1,0 +1,13 @@
+"""Topic names of the project's recording schema (see docs/recording-schema.md)."""
+
+COLOR = "/camera/color/image_raw"
+COLOR_COMPRESSED = "/camera/color/image_raw/compressed"
+DEPTH = "/camera/depth/image_raw"
+CAMERA_INFO = "/camera/color/camera_info"
+GT_OBJECTS = "/ground_truth/objects"
+GT_LABEL = "/ground_truth/label"
+GT_CAMERA_POSE = "/ground_truth/camera_pose"
+ESTIMATES = "/csa6d/estimates"
+TRACKS = "/csa6d/tracks"
+TF = "/tf"
+WORLD_FRAME = "world"

@@ -1,0 +1,151 @@
+import numpy as np
+import pytest
+
+from recordings.catalogue import Catalogue, Symmetry, symmetry_transforms
+from recordings.foxglove import FoxgloveWriter
+from recordings.reader import open_recording
+from recordings.writer import RecordingWriter
+from tests.helpers import make_frames, tiny_catalogue
+
+
+def write(path, frames, cat=None, **kw):
+    with RecordingWriter(path, cat, **kw) as w:
+        for f in frames:
+            w.write_frame(f)
+    return path
+
+
+def assert_same_frames(a, b, depth_atol=0.0, pose_atol=1e-12):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.stamp_ns == y.stamp_ns and x.index == y.index
+        np.testing.assert_array_equal(x.rgb, y.rgb)
+        np.testing.assert_allclose(x.depth, y.depth, atol=depth_atol, rtol=0)
+        np.testing.assert_allclose(x.K, y.K)
+        if x.gt is not None and y.gt is not None:
+            np.testing.assert_array_equal(x.gt.label, y.gt.label)
+            for p, q in zip(x.gt.objects, y.gt.objects):
+                assert p.name == q.name
+                np.testing.assert_allclose(p.T_cam_obj, q.T_cam_obj, atol=pose_atol)
+            np.testing.assert_allclose(x.gt.T_world_cam, y.gt.T_world_cam, atol=pose_atol)
+
+
+def test_round_trip_exact(tmp_path):
+    frames = make_frames(5)
+    cat = tiny_catalogue()
+    rec = open_recording(write(tmp_path / "a.mcap", frames, cat))
+    out = list(rec.frames())
+    assert_same_frames(frames, out)
+    assert rec.stats.unpaired_color == rec.stats.unpaired_depth == 0
+    assert rec.catalogue.names == ["alpha", "beta"]
+    np.testing.assert_array_equal(rec.catalogue.by_name("alpha").points, cat.by_name("alpha").points)
+    assert rec.catalogue.by_name("beta").symmetry.kind == "continuous"
+    assert rec.has_ground_truth
+
+
+def test_depth_16uc1_is_millimetres(tmp_path):
+    frames = make_frames(2)
+    out = list(open_recording(write(tmp_path / "a.mcap", frames, depth_encoding="16UC1")).frames())
+    assert_same_frames(frames, out, depth_atol=0.0005 + 1e-6)
+
+
+def test_png_and_jpeg_colour(tmp_path):
+    frames = make_frames(2)
+    out = list(open_recording(write(tmp_path / "p.mcap", frames, color_format="png")).frames())
+    assert_same_frames(frames, out)
+    smooth = make_frames(1)
+    smooth[0].rgb[:] = 120
+    out = list(open_recording(write(tmp_path / "j.mcap", smooth, color_format="jpeg")).frames())
+    assert np.abs(out[0].rgb.astype(int) - 120).max() <= 3
+
+
+def test_frame_range_and_stream_is_lazy(tmp_path):
+    frames = make_frames(6)
+    rec = open_recording(write(tmp_path / "a.mcap", frames))
+    out = list(rec.frames(start=2, stop=4))
+    assert [f.index for f in out] == [2, 3]
+    np.testing.assert_array_equal(out[0].rgb, frames[2].rgb)
+
+
+def test_pairing_tolerance_counts_unpaired(tmp_path):
+    """Depth 4 ms after colour pairs; 30 ms after does not and is counted."""
+    from recordings import ros2_msgs as M, topics
+    frames = make_frames(4)
+    offsets = [4_000_000, 0, 30_000_000, 0]
+    with RecordingWriter(tmp_path / "s.mcap") as w:
+        for f, off in zip(frames, offsets):
+            w.write(topics.COLOR, M.IMAGE, M.image_msg(f.rgb, "rgb8", f.stamp_ns, "cam"), f.stamp_ns)
+            w.write(topics.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(f.K, f.width, f.height, f.stamp_ns, "cam"), f.stamp_ns)
+            w.write(topics.DEPTH, M.IMAGE, M.image_msg(f.depth, "32FC1", f.stamp_ns + off, "cam"), f.stamp_ns + off)
+    rec = open_recording(tmp_path / "s.mcap")
+    out = list(rec.frames())
+    assert [f.stamp_ns for f in out] == [frames[0].stamp_ns, frames[1].stamp_ns, frames[3].stamp_ns]
+    assert rec.stats.unpaired_color == 1 and rec.stats.unpaired_depth == 1
+
+
+def test_truncated_file_yields_readable_prefix(tmp_path, caplog):
+    frames = make_frames(8, h=48, w=64)
+    p = write(tmp_path / "a.mcap", frames, chunk_size=4096)
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    rec = open_recording(cut)
+    out = list(rec.frames())
+    assert 2 <= len(out) < 8
+    assert_same_frames(frames[: len(out)], out)
+    assert rec.stats.truncated
+    assert "truncated" in caplog.text
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_foxglove_schema_reads_same_frames(tmp_path, encoding):
+    frames = make_frames(3)
+    ros = list(open_recording(write(tmp_path / "r.mcap", frames)).frames())
+    with FoxgloveWriter(tmp_path / "f.mcap", encoding) as w:
+        for f in frames:
+            w.write_frame(f)
+    fox = list(open_recording(tmp_path / "f.mcap").frames())
+    for f in ros:
+        f.gt = None
+    assert_same_frames(ros, fox)
+
+
+def test_unindexed_file_reads_by_linear_scan(tmp_path):
+    from mcap.writer import IndexType, Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+    from recordings import ros2_msgs as M, topics
+    frames = make_frames(3)
+    with open(tmp_path / "u.mcap", "wb") as fh:
+        w = Writer(fh, use_chunking=False, index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
+                   use_statistics=False, use_summary_offsets=False)
+        w.start(profile="ros2")
+        chans = {}
+        for topic, t in ((topics.COLOR, M.IMAGE), (topics.DEPTH, M.IMAGE), (topics.CAMERA_INFO, M.CAMERA_INFO)):
+            sid = w.register_schema(t, "ros2msg", M.MSGDEFS[t].encode())
+            chans[topic] = (w.register_channel(topic, "cdr", sid), serialize_dynamic(t, M.MSGDEFS[t])[t])
+        for f in frames:
+            for topic, msg in ((topics.COLOR, M.image_msg(f.rgb, "rgb8", f.stamp_ns, "cam")),
+                               (topics.DEPTH, M.image_msg(f.depth, "32FC1", f.stamp_ns, "cam")),
+                               (topics.CAMERA_INFO, M.camera_info_msg(f.K, f.width, f.height, f.stamp_ns, "cam"))):
+                cid, enc = chans[topic]
+                w.add_message(cid, log_time=f.stamp_ns, publish_time=f.stamp_ns, data=enc(msg))
+        w.finish()
+    rec = open_recording(tmp_path / "u.mcap")
+    assert not rec.scan.indexed
+    out = list(rec.frames())
+    for f in frames:
+        f.gt = None
+    assert_same_frames(frames, out)
+
+
+def test_catalogue_metadata_round_trip():
+    cat = Catalogue([*tiny_catalogue()])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([-1, -1, 1])
+    from recordings.catalogue import ObjectInfo
+    cat = Catalogue([*cat, ObjectInfo(3, "gamma", 0.1, Symmetry("discrete", (tuple(map(tuple, T)),)))])
+    back = Catalogue.from_metadata(cat.metadata(), cat.attachments())
+    assert [o.to_json() for o in back] == [o.to_json() for o in cat]
+    Ts = symmetry_transforms(back.by_name("gamma").symmetry)
+    assert Ts.shape == (2, 4, 4) and np.allclose(Ts[1], T)
+    assert symmetry_transforms(back.by_name("beta").symmetry, 12).shape == (12, 4, 4)
