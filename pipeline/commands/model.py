@@ -1,0 +1,59 @@
+"""``csa6d model summary``: per-part parameter counts of a CSA6D configuration.
+
+Torch is imported only inside the command so that building the CLI stays light.
+"""
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register", "summary"]
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("model", help="inspect the CSA6D network",
+                                   description="Inspect the CSA6D pose network.")
+    actions = parser.add_subparsers(dest="model_command", metavar="ACTION")
+    s = actions.add_parser("summary", help="print per-part parameter counts",
+                           description="Build a CSA6D network (random weights) and print the parameter count of "
+                                       "each part and the total.")
+    s.add_argument("--preset", choices=("paper", "small"), default="paper", help="base configuration (default paper)")
+    s.add_argument("--config", metavar="TOML", help="read the [model] table of a TOML file instead of a preset")
+    s.add_argument("--objects", type=int, metavar="N", help="number of objects (paper preset: 21)")
+    s.add_argument("--refiner", action=argparse.BooleanOptionalAction, default=None,
+                   help="include the refiner (default: as the preset, i.e. no)")
+    s.add_argument("--no-attention", action="store_true", help="switch off both attention blocks")
+    s.add_argument("--no-channel", action="store_true", help="switch off the channel attention block")
+    s.add_argument("--no-spatial", action="store_true", help="switch off the spatial attention block")
+    s.add_argument("--points", type=int, metavar="N", help="observed points per object")
+    s.set_defaults(func=summary)
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
+
+
+def _config(args):
+    from csa6d.config import ModelConfig
+    base = ModelConfig.from_toml(args.config) if args.config else ModelConfig.preset(args.preset)
+    overrides = {}
+    if args.objects is not None:
+        overrides["n_objects"] = args.objects
+    if args.points is not None:
+        overrides["n_points"] = args.points
+    if args.refiner is not None:
+        overrides["refiner"] = args.refiner
+    if args.no_attention or args.no_channel:
+        overrides["channel_attention"] = False
+    if args.no_attention or args.no_spatial:
+        overrides["spatial_attention"] = False
+    return ModelConfig.from_dict(overrides, _base=base)
+
+
+def summary(args) -> int:
+    cfg = _config(args)
+    from csa6d.network import build_model
+    from csa6d.summary import format_parameter_table, parameter_table
+    model = build_model(cfg)
+    attention = "+".join(n for n, on in (("channel", cfg.channel_attention), ("spatial", cfg.spatial_attention)) if on)
+    print(f"CSA6D {args.config or args.preset}: {cfg.n_objects} objects, {cfg.n_points} points, "
+          f"attention {attention or 'off'}, refiner {'on' if cfg.refiner else 'off'}, "
+          f"backbone width {cfg.backbone_width} norm {cfg.backbone_norm}, fusion {cfg.fusion_dim}")
+    print(format_parameter_table(parameter_table(model)))
+    return 0

@@ -1,0 +1,59 @@
+"""csa6d run INPUT.mcap -o OUTPUT.mcap ..."""
+from __future__ import annotations
+
+import os
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run the pipeline (source, segment, estimate, track, sink) over a recording")
+    p.add_argument("input", help="input RGB-D .mcap")
+    p.add_argument("-o", "--output", required=True, help="output .mcap")
+    p.add_argument("--config", default=None, help="pipeline TOML (default: the project's config.toml)")
+    p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
+    p.add_argument("--segmenter", choices=("label", "network"), default=None)
+    p.add_argument("--realtime", nargs="?", const=1.0, type=float, default=None, metavar="RATE",
+                   help="live mode: replay at the recorded rate (or RATE x)")
+    p.add_argument("--copy-input", action="store_true", help="copy the input camera topics into the output")
+    p.add_argument("--in-process", action="store_true",
+                   help="call the stages in one loop in this process (no Zenoh); for comparison and debugging")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def overrides_from_args(args) -> list[str]:
+    sets = list(args.set)
+    if args.estimator:
+        sets.append(f"estimate.estimator={args.estimator}")
+    if getattr(args, "segmenter", None):
+        sets.append(f"segment.segmenter={args.segmenter}")
+    if getattr(args, "copy_input", False):
+        sets.append("sink.copy_input=true")
+    return sets
+
+
+def run(args) -> int:
+    from pipeline.config import load_config
+    from pipeline.errors import PipelineError
+    from pipeline.report import format_summary
+    cfg = load_config(args.config, overrides_from_args(args))
+    if not os.path.isfile(args.input):
+        raise PipelineError(f"{args.input}: no such file")
+    realtime = args.realtime is not None or cfg.source.realtime
+    rate = args.realtime if args.realtime is not None else cfg.source.rate
+    if args.in_process:
+        if realtime:
+            raise PipelineError("--in-process runs offline only")
+        from pipeline.inprocess import run_inprocess
+        summary = run_inprocess(args.input, args.output, cfg)
+        print(format_summary(summary, args.output))
+        return 0
+    from pipeline.orchestrator import run_pipeline
+    res = run_pipeline(args.input, args.output, cfg, realtime=realtime, rate=rate, progress=not args.no_progress)
+    if res.summary:
+        print(format_summary(res.summary, args.output))
+    if res.exit_code:
+        import sys
+        print(f"csa6d run: {res.error or 'failed'}; output {args.output} was finalised with "
+              f"{res.summary.get('frames', 0)} frames", file=sys.stderr)
+    return res.exit_code

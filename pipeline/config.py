@@ -1,0 +1,188 @@
+"""The pipeline configuration: one frozen dataclass per section of config.toml.
+
+    cfg = load_config("config.toml", overrides=["estimate.estimator=oracle"])
+
+Sections: [source], [segment], [estimate] (with [estimate.oracle] and [estimate.csa6d]),
+[track] (its [track.filter], [track.tracker], [track.odometry] tables are validated by the
+tracking package's own configs), [sink], [zenoh], [run].
+Relative checkpoint paths are resolved against the folder of the config file.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+from .config_loader import apply_override, from_dict, to_dict
+from .errors import ConfigError
+
+__all__ = ["SourceConfig", "SegmentConfig", "OracleConfig", "Csa6dEstimatorConfig", "EstimateConfig",
+           "TrackConfig", "SinkConfig", "ZenohConfig", "RunConfig", "PipelineConfig", "load_config",
+           "default_config_path", "config_to_dict"]
+
+PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def default_config_path() -> str:
+    return os.path.join(PROJECT_ROOT, "config.toml")
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """Reading the input MCAP. Empty topics are found by type."""
+    color_topic: str = ""
+    depth_topic: str = ""
+    camera_info_topic: str = ""
+    sync_tolerance_ms: float = 10.0
+    max_in_flight: int = 4          # offline mode: frames between source and sink (credits)
+    realtime: bool = False          # live mode: replay at the recorded rate, stages take the newest frame
+    rate: float = 1.0               # live-mode replay speed factor
+    max_frames: int = 0             # 0 = all
+
+    def __post_init__(self):
+        if self.max_in_flight < 1:
+            raise ValueError("max_in_flight must be >= 1")
+        if self.rate <= 0:
+            raise ValueError("rate must be > 0")
+        if self.sync_tolerance_ms < 0:
+            raise ValueError("sync_tolerance_ms must be >= 0")
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    """Where object masks come from: the recording's label topic or the segmentation network."""
+    segmenter: Literal["label", "network"] = "label"
+    checkpoint: str = ""
+    min_pixels: int = 50
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """The oracle estimator (tests and tracker benchmarks only): ground truth plus noise."""
+    translation_sigma_m: float = 0.005
+    rotation_sigma_deg: float = 3.0
+    outlier_rate: float = 0.0
+    outlier_translation_m: float = 0.05
+    outlier_rotation_deg: float = 30.0
+    seed: int = 0
+
+    def __post_init__(self):
+        if not 0.0 <= self.outlier_rate <= 1.0:
+            raise ValueError("oracle.outlier_rate must be within [0, 1]")
+        if self.translation_sigma_m < 0 or self.rotation_sigma_deg < 0:
+            raise ValueError("oracle noise sigmas must be >= 0")
+
+
+@dataclass(frozen=True)
+class Csa6dEstimatorConfig:
+    checkpoint: str = "models/demo/csa6d-small.pt"
+    device: str = "cpu"
+    refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
+    icp_refine: bool = False
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    estimator: Literal["csa6d", "oracle"] = "csa6d"
+    csa6d: Csa6dEstimatorConfig = field(default_factory=Csa6dEstimatorConfig)
+    oracle: OracleConfig = field(default_factory=OracleConfig)
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    enabled: bool = True
+    ego_motion: Literal["auto", "none", "odometry", "ground_truth"] = "auto"   # auto: recorded camera pose if any, else odometry
+    filter: dict = field(default_factory=dict)
+    tracker: dict = field(default_factory=dict)
+    odometry: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SinkConfig:
+    copy_input: bool = False
+    compression: Literal["lz4", "zstd", "none"] = "lz4"
+    publish_poses: bool = True      # live poses on csa6d/<run>/poses/<object>
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """Transport. Defaults: peer mode, loopback only, multicast scouting off."""
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()      # empty: a free loopback TCP port is chosen
+    config_file: str = ""             # a zenoh JSON5 config (routers, TLS, access control) applied first
+    multicast_scouting: bool = False
+    shared_memory: bool = True
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    run_id: str = "default"
+    on_stage_failure: Literal["stop", "restart"] = "stop"
+    max_restarts: int = 2
+    start_timeout_s: float = 120.0
+    stall_timeout_s: float = 300.0
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    source: SourceConfig = field(default_factory=SourceConfig)
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
+    sink: SinkConfig = field(default_factory=SinkConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    base_dir: str = PROJECT_ROOT
+
+    def resolve(self, path: str) -> str:
+        """A config path, relative to the config file's folder unless absolute."""
+        return path if not path or os.path.isabs(path) else os.path.normpath(os.path.join(self.base_dir, path))
+
+
+def _validate_track(track: TrackConfig) -> None:
+    try:
+        from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
+    except ImportError:  # tracking not importable: nothing more to check
+        return
+    from tracking.errors import TrackingError
+    try:
+        FilterConfig.from_dict(track.filter, "track.filter")
+        TrackerConfig.from_dict(track.tracker, "track.tracker")
+        OdometryConfig.from_dict(track.odometry, "track.odometry")
+    except TrackingError as e:
+        raise ConfigError(str(e)) from None
+
+
+def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig:
+    data = dict(data)
+    data.pop("base_dir", None)
+    cfg = from_dict(PipelineConfig, data, "")
+    cfg = dataclasses.replace(cfg, base_dir=base_dir)
+    _validate_track(cfg.track)
+    return cfg
+
+
+def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[str] = ()) -> PipelineConfig:
+    """Load ``path`` (default: the project's config.toml), apply ``section.key=value`` overrides."""
+    path = path or default_config_path()
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML ({e})") from None
+    for o in overrides:
+        apply_override(data, o)
+    try:
+        return config_from_dict(data, os.path.dirname(os.path.abspath(path)))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+def config_to_dict(cfg: PipelineConfig) -> dict:
+    return to_dict(cfg)

@@ -1,0 +1,206 @@
+"""``csa6d run``: start every stage as its own process over one Zenoh network and supervise.
+
+The orchestrator's session listens on a loopback endpoint; each stage (spawned, never
+forked) connects to it and listens on its own loopback port so peers link directly. The
+source starts only when every stage has declared its liveliness token. If a stage dies,
+the run reports which and why, tells the sink to finalise what it has, stops the others
+and returns non-zero (or restarts the stage when ``run.on_stage_failure = "restart"`` and
+the stage is not the source or the sink). Ctrl-C does the same and returns 130.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import multiprocessing as mp
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+from .config import PipelineConfig, config_to_dict
+from .errors import StageFailure
+from .runner import StageSpec, stage_main
+from .transport import STAGES, Keys, free_tcp_endpoint, open_session
+
+__all__ = ["RunResult", "run_pipeline"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunResult:
+    exit_code: int
+    summary: dict = field(default_factory=dict)
+    failed_stage: str = ""
+    error: str = ""
+
+
+def _frame_estimate(path: str) -> Optional[int]:
+    try:
+        from recordings.mcap_io import scan_file
+        from recordings.streams import detect_streams
+        scan = scan_file(path, with_attachments=False)
+        return detect_streams(scan).color.message_count
+    except Exception:
+        return None
+
+
+def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, realtime: bool = False,
+                 rate: float = 1.0, progress: bool = True, kill_after: Optional[tuple[str, int]] = None) -> RunResult:
+    """Run all stages as processes; returns when the stream is done, a stage failed, or on Ctrl-C.
+
+    ``kill_after = (stage, n)``: for fault tests, SIGKILL that stage once n frames reached the sink.
+    """
+    import zenoh
+    keys = Keys(cfg.run.run_id)
+    z = cfg.zenoh
+    hub = list(z.listen) or [free_tcp_endpoint()]
+    via_router = bool(z.connect) or z.mode == "client"
+    session = open_session(z, listen=[] if via_router and not z.listen else hub,
+                           connect=list(z.connect) if via_router else [])
+    status_q: "queue.Queue[dict]" = queue.Queue()
+    alive: set[str] = set()
+    acked = [0]
+    subs = [
+        session.declare_subscriber(keys.status(), lambda s: status_q.put(json.loads(s.payload.to_bytes()))),
+        session.liveliness().declare_subscriber(
+            keys.alive(), lambda s: (alive.add if s.kind == zenoh.SampleKind.PUT else alive.discard)(
+                str(s.key_expr).rsplit("/", 1)[-1]), history=True),
+        session.declare_subscriber(keys.ack, lambda s: acked.__setitem__(0, acked[0] + 1)),
+    ]
+    control = session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def send(cmd: str) -> None:
+        control.put(json.dumps({"cmd": cmd}).encode())
+
+    estimator = "oracle" if cfg.estimate.estimator == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
+    cfg_dict = config_to_dict(cfg)
+    cfg_dict.pop("base_dir", None)
+    ctx = mp.get_context("spawn")
+    level = logging.getLogger().getEffectiveLevel()
+
+    def make_spec(name: str) -> StageSpec:
+        connect = list(z.connect) if via_router else hub
+        listen = [] if via_router else [free_tcp_endpoint()]
+        return StageSpec(name=name, config=cfg_dict, base_dir=cfg.base_dir, run_id=keys.run, input_path=input_path,
+                         output_path=output_path, listen=listen, connect=connect, realtime=realtime, rate=rate,
+                         ignore_sigint=True, log_level=level, extra={"estimator": estimator})
+
+    procs: dict[str, mp.Process] = {}
+    for name in reversed(STAGES):      # sink first: it must be listening before anything flows
+        procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}", daemon=False)
+        procs[name].start()
+
+    result = RunResult(0)
+    restarts: dict[str, int] = {}
+    bar = None
+    summary: dict = {}
+    finalised = False
+    try:
+        # --- wait for every stage ----------------------------------------------------------
+        deadline = time.monotonic() + cfg.run.start_timeout_s
+        failure = None
+        while set(STAGES) - alive:
+            failure = _check(procs, status_q, summary_sink=None)
+            if failure or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        if failure:
+            raise StageFailure(failure[1]) from None
+        if set(STAGES) - alive:
+            raise StageFailure(f"stages {', '.join(sorted(set(STAGES) - alive))} did not become ready within "
+                               f"{cfg.run.start_timeout_s:.0f} s")
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=_frame_estimate(input_path), unit="frame", desc="csa6d run", file=sys.stderr,
+                       dynamic_ncols=True, mininterval=0.5)
+        send("start")
+        last_progress, last_count = time.monotonic(), 0
+        killed = False
+        while True:
+            st = _check(procs, status_q, summary_sink=summary)
+            if summary.get("_done"):
+                finalised = True
+                break
+            if st:
+                name, why = st
+                if cfg.run.on_stage_failure == "restart" and name not in ("source", "sink") \
+                        and restarts.get(name, 0) < cfg.run.max_restarts:
+                    restarts[name] = restarts.get(name, 0) + 1
+                    log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, restarts[name],
+                                cfg.run.max_restarts)
+                    procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}")
+                    procs[name].start()
+                    continue
+                result = RunResult(1, failed_stage=name, error=why)
+                break
+            if bar is not None and acked[0] != bar.n:
+                bar.update(acked[0] - bar.n)
+            if acked[0] != last_count:
+                last_count, last_progress = acked[0], time.monotonic()
+            if kill_after and not killed and acked[0] >= kill_after[1]:
+                procs[kill_after[0]].kill()
+                killed = True
+            if time.monotonic() - last_progress > cfg.run.stall_timeout_s:
+                result = RunResult(1, error=f"no frame reached the sink for {cfg.run.stall_timeout_s:.0f} s")
+                break
+            time.sleep(0.02)
+    except StageFailure as e:
+        result = RunResult(1, error=str(e))
+        result.failed_stage = str(e).split(" ", 2)[1] if str(e).startswith("stage ") else ""
+    except KeyboardInterrupt:
+        result = RunResult(130, error="interrupted")
+    finally:
+        if bar is not None:
+            bar.update(acked[0] - bar.n)
+            bar.close()
+        if not finalised:
+            send("abort")
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and procs["sink"].is_alive() and not summary.get("_final"):
+                _check(procs, status_q, summary_sink=summary)
+                time.sleep(0.05)
+        else:
+            send("stop")
+        for name, p in procs.items():
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+                p.join()
+        for s in subs:
+            s.undeclare()
+        control.undeclare()
+        session.close()
+    result.summary = {k: v for k, v in summary.items() if not k.startswith("_")}
+    if result.exit_code == 0 and not finalised:
+        result.exit_code = 1
+    return result
+
+
+def _check(procs: dict, status_q: "queue.Queue[dict]", summary_sink: Optional[dict]):
+    """Drain status messages; return (stage, reason) of a failure, else None."""
+    failure = None
+    while True:
+        try:
+            st = status_q.get_nowait()
+        except queue.Empty:
+            break
+        if st.get("state") == "failed" and failure is None:
+            failure = (st["stage"], f"stage {st['stage']} failed: {st.get('error', 'unknown error')}")
+        if st.get("stage") == "sink" and st.get("state") in ("done", "finalised") and summary_sink is not None:
+            summary_sink.update(st.get("summary", {}))
+            summary_sink["_final"] = True
+            if st["state"] == "done":
+                summary_sink["_done"] = True
+    if failure:
+        return failure
+    for name, p in procs.items():
+        if p.exitcode is not None and not (p.exitcode == 0 and name == "sink"):
+            how = f"exit code {p.exitcode}" if p.exitcode >= 0 else f"killed by signal {-p.exitcode}"
+            return name, f"stage {name} died ({how})"
+    return None

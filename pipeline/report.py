@@ -1,0 +1,33 @@
+"""Human-readable run summaries."""
+from __future__ import annotations
+
+__all__ = ["format_summary"]
+
+
+def format_summary(s: dict, output: str = "") -> str:
+    lines = [f"run summary ({s.get('mode', '?')} mode, estimator {s.get('estimator', '?')}"
+             f"{', ' + s['layout'] if s.get('layout') else ''})"]
+    exp = s.get("expected_frames")
+    lines.append(f"  frames written   {s.get('frames', 0)}" + (f" of {exp}" if exp is not None else "") +
+                 (f"  -> {output}" if output else ""))
+    wall = s.get("wall_s") or s.get("sink_wall_s")
+    if wall and s.get("frames"):
+        lines.append(f"  throughput       {s['frames'] / wall:.1f} frames/s over {wall:.1f} s")
+    lines.append(f"  tracks           {s.get('tracks', 0)}")
+    drops = s.get("drops") or {}
+    if drops:
+        lines.append("  dropped          " + ", ".join(f"{k} {v}" for k, v in drops.items()))
+    if s.get("duplicates"):
+        lines.append(f"  duplicates       {s['duplicates']} (ignored)")
+    st = s.get("stage_time") or {}
+    if st:
+        lines.append("  stage            median ms    p95 ms")
+        for k, v in st.items():
+            if v:
+                lines.append(f"  {k:<16} {v['median_ms']:9.2f} {v['p95_ms']:9.2f}")
+    lat = s.get("latency") or {}
+    if lat:
+        lines.append(f"  end-to-end       {lat['median_ms']:9.2f} {lat['p95_ms']:9.2f}")
+    if s.get("aborted") or s.get("complete") is False:
+        lines.append("  INCOMPLETE: the run stopped before the end of the stream")
+    return "\n".join(lines)

@@ -1,0 +1,311 @@
+"""A stage process: one Zenoh session around one stage object.
+
+The loop subscribes to the stage's input key, calls ``step`` and publishes the result on
+its output key. Offline mode is lossless: publishers block under congestion (bounded by
+the source's credits) and the input queue keeps every packet in order. Live mode keeps
+only the newest input (older ones are counted as dropped) and publishers drop instead of
+blocking. Every stage declares a liveliness token once ready and reports its state on
+``status/<stage>``; errors are reported there before the process exits non-zero.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Optional
+
+from .config import PipelineConfig, config_from_dict
+from .errors import PipelineError
+from .packets import catalogue_to_packet, packet_to_catalogue
+from .transport import STAGE_INPUT, STAGE_OUTPUT, STAGES, Keys, open_session
+from .wire import decode_packet, encode_packet
+
+__all__ = ["StageSpec", "StageRunner", "stage_main", "fetch_catalogue"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class StageSpec:
+    """Everything a stage process needs, as plain data (it crosses a spawn boundary)."""
+    name: str
+    config: dict
+    base_dir: str
+    run_id: str
+    input_path: str = ""
+    output_path: str = ""
+    listen: Optional[list] = None
+    connect: Optional[list] = None
+    realtime: bool = False
+    rate: float = 1.0
+    ignore_sigint: bool = False
+    log_level: int = logging.WARNING
+    extra: dict = field(default_factory=dict)
+
+
+class _BlockingPut:
+    """session.put with congestion control BLOCK: the end-of-stream marker is never dropped."""
+
+    def __init__(self, session, key: str):
+        import zenoh
+        self.session, self.key, self.cc = session, key, zenoh.CongestionControl.BLOCK
+
+    def put(self, data: bytes) -> None:
+        self.session.put(self.key, data, congestion_control=self.cc)
+
+
+class _Inbox:
+    """Input of a stage: FIFO (offline) or newest-only (live, counting drops)."""
+
+    def __init__(self, latest_only: bool):
+        self.latest_only = latest_only
+        self.q: "queue.Queue[bytes]" = queue.Queue()
+        self.cv = threading.Condition()
+        self.slot: Optional[bytes] = None
+        self.slot_eos = False
+        self.dropped = 0
+
+    def put(self, data: bytes) -> None:   # zenoh callback thread: never blocks long
+        if not self.latest_only:
+            self.q.put(data)
+            return
+        with self.cv:
+            if self.slot is not None and not self.slot_eos:
+                self.dropped += 1
+            if not (self.slot_eos and self.slot is not None):
+                self.slot = data
+                self.slot_eos = b'"kind":"eos"' in data[:64]
+            self.cv.notify()
+
+    def get(self, timeout: float) -> Optional[bytes]:
+        if not self.latest_only:
+            try:
+                return self.q.get(timeout=timeout)
+            except queue.Empty:
+                return None
+        with self.cv:
+            if self.slot is None:
+                self.cv.wait(timeout)
+            data, self.slot = self.slot, None
+            return data
+
+
+def fetch_catalogue(session, keys: Keys, timeout_s: float = 60.0):
+    """Ask the source's queryable for the object catalogue (retrying until it answers)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for reply in session.get(keys.catalogue, timeout=2.0):
+            if reply.ok is not None:
+                return packet_to_catalogue(decode_packet(reply.ok.payload.to_bytes()))
+        time.sleep(0.2)
+    raise PipelineError(f"no source answered on {keys.catalogue} within {timeout_s:.0f} s")
+
+
+class StageRunner:
+    def __init__(self, spec: StageSpec):
+        if spec.name not in STAGES:
+            raise PipelineError(f"unknown stage {spec.name!r}; stages: {', '.join(STAGES)}")
+        self.spec = spec
+        self.name = spec.name
+        self.cfg: PipelineConfig = config_from_dict(spec.config, spec.base_dir)
+        self.keys = Keys(spec.run_id)
+        self.control: "queue.Queue[dict]" = queue.Queue()
+        self.acked = -1
+        self.ack_cv = threading.Condition()
+        self.started = threading.Event()
+        self.abort = threading.Event()
+        self.stop = threading.Event()
+
+    # --- control -----------------------------------------------------------------------------
+    def _on_control(self, sample) -> None:
+        try:
+            cmd = json.loads(sample.payload.to_bytes()).get("cmd")
+        except ValueError:
+            return
+        if cmd == "start":
+            self.started.set()
+        elif cmd == "abort":
+            self.abort.set()
+            self.started.set()
+        elif cmd == "stop":
+            self.stop.set()
+            self.started.set()
+        with self.ack_cv:
+            self.ack_cv.notify_all()
+
+    def _on_ack(self, sample) -> None:
+        try:
+            seq = int(json.loads(sample.payload.to_bytes())["seq"])
+        except (ValueError, KeyError):
+            return
+        with self.ack_cv:
+            self.acked = max(self.acked, seq)
+            self.ack_cv.notify_all()
+
+    def _status(self, state: str, **kw) -> None:
+        self.status_pub.put(json.dumps({"stage": self.name, "state": state, **kw}).encode())
+
+    # --- main ----------------------------------------------------------------------------------
+    def run(self) -> int:
+        import zenoh
+        spec = self.spec
+        self.session = open_session(self.cfg.zenoh, spec.listen, spec.connect)
+        s = self.session
+        obj = None
+        token = None
+        subs = []
+        self.status_pub = s.declare_publisher(self.keys.status(self.name), congestion_control=zenoh.CongestionControl.BLOCK)
+        try:
+            subs.append(s.declare_subscriber(self.keys.control, self._on_control))
+            live = spec.realtime
+            cc = zenoh.CongestionControl.DROP if live else zenoh.CongestionControl.BLOCK
+            if self.name == "source":
+                from .stages.source import SourceStage
+                obj = SourceStage(self.cfg, spec.input_path)
+                cat_payload = encode_packet(catalogue_to_packet(obj.catalogue))
+                subs.append(s.declare_queryable(self.keys.catalogue, lambda q: q.reply(self.keys.catalogue, cat_payload)))
+                subs.append(s.declare_subscriber(self.keys.ack, self._on_ack))
+            else:
+                catalogue = fetch_catalogue(s, self.keys, self.cfg.run.start_timeout_s)
+                obj = self._build(catalogue)
+            out_pub = None
+            if self.name in STAGE_OUTPUT:
+                out_pub = s.declare_publisher(self.keys.data(STAGE_OUTPUT[self.name]), congestion_control=cc,
+                                              reliability=zenoh.Reliability.RELIABLE)
+            eos_pub = None
+            if out_pub is not None:
+                key = self.keys.data(STAGE_OUTPUT[self.name])
+                eos_pub = out_pub if not live else _BlockingPut(s, key)
+            inbox = None
+            if self.name in STAGE_INPUT:
+                inbox = _Inbox(latest_only=live and self.name != "sink")
+                subs.append(s.declare_subscriber(self.keys.data(STAGE_INPUT[self.name]),
+                                                 lambda smp: inbox.put(smp.payload.to_bytes())))
+            ack_pub = s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK) \
+                if self.name == "sink" else None
+            token = s.liveliness().declare_token(self.keys.alive(self.name))
+            self._status("ready")
+            if self.name == "source":
+                self._run_source(obj, out_pub, eos_pub)
+            else:
+                self._run_stage(obj, inbox, out_pub, eos_pub, ack_pub)
+            return 0
+        except Exception as e:  # report, then exit non-zero
+            msg = f"{type(e).__name__}: {e}"
+            log.error("stage %s failed: %s", self.name, msg)
+            log.debug("%s", traceback.format_exc())
+            try:
+                self._status("failed", error=msg)
+                time.sleep(0.2)
+            except Exception:
+                pass
+            return 1
+        finally:
+            if obj is not None and self.name == "sink" and not obj.closed:
+                try:
+                    summ = obj.close({"aborted": True})
+                    self._status("finalised", summary=summ)
+                except Exception as e:
+                    log.error("sink: could not finalise %s: %s", spec.output_path, e)
+            if token is not None:
+                token.undeclare()
+            for sub in subs:
+                try:
+                    sub.undeclare()
+                except Exception:
+                    pass
+            time.sleep(0.05)
+            s.close()
+
+    def _build(self, catalogue):
+        spec, cfg = self.spec, self.cfg
+        if self.name == "segment":
+            from .stages.segment import SegmentStage
+            return SegmentStage(cfg, catalogue)
+        if self.name == "estimate":
+            from .stages.estimate import EstimateStage
+            return EstimateStage(cfg, catalogue)
+        if self.name == "track":
+            from .stages.track import TrackStage
+            return TrackStage(cfg, catalogue)
+        from .stages.sink import SinkStage
+        return SinkStage(cfg, spec.output_path, catalogue, estimator_label=spec.extra.get("estimator", ""),
+                         realtime=spec.realtime)
+
+    def _run_source(self, src, pub, eos_pub) -> None:
+        spec = self.spec
+        self.started.wait()
+        if self.abort.is_set() or self.stop.is_set():
+            return
+        max_in_flight = self.cfg.source.max_in_flight
+        t0_wall = stamp0 = None
+        for p in src.packets():
+            if self.abort.is_set() or self.stop.is_set():
+                return
+            if p.is_eos:
+                p.meta["t_source_ns"] = time.time_ns()
+                eos_pub.put(encode_packet(p))
+                break
+            if spec.realtime:
+                if stamp0 is None:
+                    t0_wall, stamp0 = time.monotonic(), p.stamp_ns
+                delay = t0_wall + (p.stamp_ns - stamp0) / 1e9 / spec.rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            else:
+                with self.ack_cv:
+                    while p.seq - self.acked > max_in_flight and not self.abort.is_set():
+                        self.ack_cv.wait(0.5)
+            p.meta["t_source_ns"] = time.time_ns()
+            pub.put(encode_packet(p))
+        self._status("sent", frames=src.count)
+        while not (self.stop.is_set() or self.abort.is_set()):
+            self.stop.wait(0.2)
+
+    def _run_stage(self, obj, inbox, pub, eos_pub, ack_pub) -> None:
+        is_sink = self.name == "sink"
+        finished = False
+        while not (self.stop.is_set() or self.abort.is_set()):
+            data = inbox.get(timeout=0.2)
+            if data is None:
+                continue
+            p = decode_packet(data)
+            if is_sink:
+                for seq in obj.step(p):
+                    ack_pub.put(json.dumps({"seq": seq}).encode())
+                if obj.done and not finished:
+                    finished = True
+                    summ = obj.close()
+                    self._status("done", summary=summ)
+                continue
+            if p.is_eos:
+                p.meta.setdefault("drops", {})[self.name] = inbox.dropped
+                for q in obj.step(p):
+                    eos_pub.put(encode_packet(q))
+                continue
+            for q in obj.step(p):
+                pub.put(encode_packet(q))
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(143)   # unwinds through finally blocks: the sink finalises its file
+
+
+def stage_main(spec: StageSpec) -> None:
+    """Entry point of a spawned stage process."""
+    logging.basicConfig(level=spec.log_level, format=f"%(levelname)s [{spec.name}] %(name)s: %(message)s")
+    if spec.ignore_sigint:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)   # the orchestrator coordinates Ctrl-C
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        code = StageRunner(spec).run()
+    except PipelineError as e:
+        print(f"csa6d stage {spec.name}: error: {e}", file=sys.stderr)
+        code = 2
+    sys.exit(code)

@@ -1,0 +1,70 @@
+"""Estimate stage: per-frame 6D poses of the masked objects, by CSA6D (default) or the oracle.
+
+Output: the packet with ``meta["estimates"]`` = [{name, T (16 floats, T_cam_obj, metres),
+confidence, n_points}]; objects the network skipped appear in ``meta["skipped"]``.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from recordings.catalogue import Catalogue
+
+from ..config import PipelineConfig
+from ..errors import PipelineError
+from ..oracle import OracleEstimator
+from ..wire import Packet
+
+__all__ = ["EstimateStage"]
+
+
+class EstimateStage:
+    name = "estimate"
+
+    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None):
+        self.cfg = cfg
+        self.kind = cfg.estimate.estimator
+        if self.kind == "oracle":
+            self.oracle = OracleEstimator(cfg.estimate.oracle)
+            self.estimator = None
+        else:
+            from csa6d.inference import Estimator
+            c = cfg.estimate.csa6d
+            path = cfg.resolve(c.checkpoint)
+            kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
+            self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels, **kw)
+            if catalogue is not None:
+                unknown = [n for n in catalogue.names if n not in self.estimator.names]
+                if len(unknown) == len(catalogue.names):
+                    raise PipelineError(f"estimate: checkpoint {path} knows objects {', '.join(self.estimator.names)} "
+                                        f"but the recording's catalogue has {', '.join(catalogue.names)}")
+            self.known = set(self.estimator.names)
+        self.label = "oracle" if self.kind == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
+
+    def step(self, p: Packet) -> list[Packet]:
+        if p.is_eos:
+            return [p]
+        t0 = time.perf_counter()
+        masks = p.meta.get("masks", [])
+        if self.kind == "oracle":
+            gt = p.meta.get("gt", {}).get("objects")
+            if gt is None:
+                raise PipelineError("estimate: the oracle needs ground truth (/ground_truth/objects) in the recording")
+            ests = self.oracle.estimate(p.seq, gt, {m["name"]: m["pixels"] for m in masks})
+            skipped = []
+        else:
+            mask_img = np.asarray(p.arrays["mask"])
+            sel = {m["name"]: mask_img == m["index"] for m in masks if m["name"] in self.known}
+            K = np.asarray(p.meta["K"], float).reshape(3, 3)
+            results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), np.asarray(p.arrays["depth"]), K, sel)
+            ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
+                     "n_points": int(r.n_points)} for r in results if r.ok]
+            skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
+        p.meta["estimates"] = ests
+        p.meta["skipped"] = skipped
+        p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3
+        return [p]
+
+    def close(self) -> None:
+        pass

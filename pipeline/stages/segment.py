@@ -1,0 +1,76 @@
+"""Segment stage: per-object masks from the recorded label topic or the segmentation network.
+
+Output: the packet with ``arrays["mask"]`` ((H, W) uint8, catalogue index per pixel, objects
+under ``min_pixels`` removed) and ``meta["masks"]`` = [{name, index, pixels}].
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from recordings.catalogue import Catalogue
+
+from ..config import PipelineConfig
+from ..errors import PipelineError
+from ..wire import Packet
+
+__all__ = ["SegmentStage", "masks_from_label"]
+
+
+def masks_from_label(label: np.ndarray, catalogue: Catalogue, min_pixels: int) -> tuple[np.ndarray, list[dict]]:
+    counts = np.bincount(label.ravel(), minlength=256)
+    mask = label.copy()
+    masks = []
+    for idx in np.nonzero(counts)[0]:
+        if idx == 0:
+            continue
+        name = catalogue.by_index(int(idx)).name if int(idx) in {o.index for o in catalogue} else None
+        if name is None or counts[idx] < min_pixels:
+            mask[label == idx] = 0
+            continue
+        masks.append({"name": name, "index": int(idx), "pixels": int(counts[idx])})
+    return mask, masks
+
+
+class SegmentStage:
+    name = "segment"
+
+    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None):
+        if catalogue is None:
+            raise PipelineError("segment: the recording has no object catalogue (metadata csa6d.objects)")
+        self.catalogue = catalogue
+        self.cfg = cfg.segment
+        self.network = None
+        if self.cfg.segmenter == "network":
+            from csa6d.segmentation import Segmenter
+            path = cfg.resolve(self.cfg.checkpoint)
+            self.network = Segmenter.from_checkpoint(path, device=self.cfg.device)
+            self._index_of = {}
+            for name in self.network.names:
+                if name in catalogue:
+                    self._index_of[name] = catalogue.by_name(name).index
+
+    def step(self, p: Packet) -> list[Packet]:
+        if p.is_eos:
+            return [p]
+        t0 = time.perf_counter()
+        if self.network is not None:
+            pred = self.network.predict(np.asarray(p.arrays["rgb"]))   # (H, W) index into network.names (1-based)
+            label = np.zeros(pred.shape, np.uint8)
+            for k, name in enumerate(self.network.names, start=1):
+                if name in self._index_of:
+                    label[pred == k] = self._index_of[name]
+        else:
+            if "gt_label" not in p.arrays:
+                raise PipelineError("segment: frame has no label image (/ground_truth/label); "
+                                    "use --segmenter network")
+            label = np.asarray(p.arrays["gt_label"])
+        mask, masks = masks_from_label(label, self.catalogue, self.cfg.min_pixels)
+        p.arrays["mask"] = mask
+        p.meta["masks"] = masks
+        p.meta.setdefault("stage_ms", {})["segment"] = (time.perf_counter() - t0) * 1e3
+        return [p]
+
+    def close(self) -> None:
+        pass

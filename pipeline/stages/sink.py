@@ -1,0 +1,178 @@
+"""Sink stage: writes estimates, tracks and /tf (and optionally the input camera topics)
+into the output MCAP, in frame order, each frame exactly once.
+
+The writer is finalised by ``close()`` whatever happened before; frames that arrive out of
+order wait in a buffer (offline mode delivers in order; the buffer is a safeguard), and
+duplicates are counted and dropped.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from typing import Optional
+
+import numpy as np
+
+from recordings import ros2_msgs as M
+from recordings import topics as T
+from recordings.catalogue import Catalogue
+from recordings.transforms import matrix_to_quat_wxyz
+from recordings.writer import RecordingWriter
+
+from ..config import PipelineConfig, config_to_dict
+from ..wire import Packet
+
+__all__ = ["SinkStage", "detections_of"]
+
+log = logging.getLogger(__name__)
+
+
+def detections_of(items: list[dict], default_score: float = 1.0) -> list[dict]:
+    out = []
+    for e in items:
+        out.append({"name": e["name"], "T": np.asarray(e["T"], float).reshape(4, 4),
+                    "score": float(e.get("confidence", default_score)),
+                    "id": str(e.get("track_id", e.get("id", ""))),
+                    "covariance": np.asarray(e["cov"], float).reshape(6, 6) if e.get("cov") is not None else None})
+    return out
+
+
+class SinkStage:
+    name = "sink"
+
+    def __init__(self, cfg: PipelineConfig, output_path: str, catalogue: Optional[Catalogue],
+                 estimator_label: str = "", realtime: bool = False):
+        self.cfg = cfg
+        self.output_path = output_path
+        self.realtime = realtime
+        self.writer = RecordingWriter(output_path, catalogue, compression=cfg.sink.compression,
+                                      chunk_size=256 * 1024)
+        self.writer.open()
+        self.estimator_label = estimator_label
+        self.next_seq = 0
+        self.pending: dict[int, Packet] = {}
+        self.frames = 0
+        self.duplicates = 0
+        self.seen: set[int] = set()
+        self.eos_meta: Optional[dict] = None
+        self.stage_ms: dict[str, list[float]] = {}
+        self.latency_ms: list[float] = []
+        self.track_ids: set[str] = set()
+        self.drops: dict[str, int] = {}
+        self.first_stamp = self.last_stamp = None
+        self.closed = False
+        self.t_start = time.perf_counter()
+        if estimator_label == "oracle":
+            self.writer.write_metadata("csa6d.estimator", {
+                "estimator": "oracle",
+                "warning": "ORACLE estimator: ground truth plus configured noise; for tests and tracker benchmarks only"})
+        elif estimator_label:
+            self.writer.write_metadata("csa6d.estimator", {"estimator": estimator_label})
+        self.writer.write_metadata("csa6d.config", {"toml_json": json.dumps(config_to_dict(cfg))})
+
+    @property
+    def done(self) -> bool:
+        return self.eos_meta is not None and not self.pending
+
+    def step(self, p: Packet) -> list[int]:
+        """Take one packet; returns the seqs written now (for acknowledgements)."""
+        if p.is_eos:
+            self.eos_meta = dict(p.meta)
+            for k, v in p.meta.get("drops", {}).items():
+                self.drops[k] = self.drops.get(k, 0) + int(v)
+            if self.realtime:
+                return self._flush_all()
+            return self._flush_ready()
+        if p.seq in self.seen:
+            self.duplicates += 1
+            return []
+        self.seen.add(p.seq)
+        p.meta["t_sink_ns"] = time.time_ns()
+        self.pending[p.seq] = p
+        return self._flush_all() if self.realtime else self._flush_ready()
+
+    def _flush_ready(self) -> list[int]:
+        written = []
+        while self.next_seq in self.pending:
+            self._write(self.pending.pop(self.next_seq))
+            written.append(self.next_seq)
+            self.next_seq += 1
+        return written
+
+    def _flush_all(self) -> list[int]:
+        written = []
+        for s in sorted(self.pending):
+            self._write(self.pending.pop(s))
+            written.append(s)
+            self.next_seq = s + 1
+        return written
+
+    def _write(self, p: Packet) -> None:
+        w, s, fid = self.writer, p.stamp_ns, p.frame_id
+        ests = p.meta.get("estimates", [])
+        tracks = p.meta.get("tracks", [])
+        w.write(T.ESTIMATES, M.DETECTION3D_ARRAY, M.detection3d_array_msg(s, fid, detections_of(ests)), s)
+        w.write(T.TRACKS, M.DETECTION3D_ARRAY, M.detection3d_array_msg(s, fid, detections_of(tracks)), s)
+        tfs = []
+        if p.meta.get("T_world_cam") is not None:
+            tfs.append(_tf(s, T.WORLD_FRAME, fid, np.asarray(p.meta["T_world_cam"]).reshape(4, 4)))
+        for tr in tracks:
+            self.track_ids.add(str(tr.get("track_id")))
+            if tr.get("status", "confirmed") == "confirmed":
+                tfs.append(_tf(s, fid, f"{tr['name']}_{tr.get('track_id', '')}", np.asarray(tr["T"]).reshape(4, 4)))
+        if tfs:
+            w.write(T.TF, M.TF_MESSAGE, {"transforms": tfs}, s)
+        if self.cfg.sink.copy_input and "rgb" in p.arrays:
+            K = np.asarray(p.meta["K"]).reshape(3, 3)
+            rgb, depth = np.asarray(p.arrays["rgb"]), np.asarray(p.arrays["depth"], np.float32)
+            w.write(T.COLOR, M.IMAGE, M.image_msg(rgb, "rgb8", s, fid), s)
+            w.write(T.DEPTH, M.IMAGE, M.image_msg(depth, "32FC1", s, fid), s)
+            w.write(T.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(K, rgb.shape[1], rgb.shape[0], s, fid), s)
+        self.frames += 1
+        self.first_stamp = s if self.first_stamp is None else self.first_stamp
+        self.last_stamp = s
+        for k, v in p.meta.get("stage_ms", {}).items():
+            self.stage_ms.setdefault(k, []).append(float(v))
+        t_src = p.meta.get("t_source_ns")
+        if t_src is not None:
+            self.latency_ms.append((p.meta["t_sink_ns"] - t_src) / 1e6)
+
+    def summary(self) -> dict:
+        def stats(v):
+            a = np.asarray(v, float)
+            return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
+                    "mean_ms": float(a.mean())} if a.size else {}
+        wall = time.perf_counter() - self.t_start
+        out = {"frames": self.frames, "expected_frames": (self.eos_meta or {}).get("frames"),
+               "duplicates": self.duplicates, "tracks": len(self.track_ids - {"", "None"}),
+               "drops": self.drops, "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
+               "latency": stats(self.latency_ms), "estimator": self.estimator_label,
+               "mode": "live" if self.realtime else "offline", "complete": self.done,
+               "sink_wall_s": wall}
+        return out
+
+    def close(self, extra: Optional[dict] = None) -> dict:
+        """Write whatever waits, the run summary, and finalise the file. Safe to call twice."""
+        if self.closed:
+            return self.summary()
+        self.closed = True
+        try:
+            if self.pending:
+                log.warning("sink: %d frames arrived but frames before them never did; writing them anyway",
+                            len(self.pending))
+                self._flush_all()
+            summ = self.summary()
+            if extra:
+                summ.update(extra)
+            self.writer.write_metadata("csa6d.run", {"summary_json": json.dumps(summ)})
+            return summ
+        finally:
+            self.writer.close()
+
+
+def _tf(stamp: int, parent: str, child: str, Tm: np.ndarray) -> dict:
+    w, x, y, z = matrix_to_quat_wxyz(Tm[:3, :3])
+    return {"header": M.header(stamp, parent), "child_frame_id": child,
+            "transform": {"translation": {"x": float(Tm[0, 3]), "y": float(Tm[1, 3]), "z": float(Tm[2, 3])},
+                          "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}}}

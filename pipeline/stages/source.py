@@ -1,0 +1,34 @@
+"""Source stage: reads the input MCAP and emits frame packets, then an end-of-stream packet."""
+from __future__ import annotations
+
+from typing import Iterator
+
+from recordings.reader import open_recording
+from recordings.streams import StreamConfig
+
+from ..config import PipelineConfig
+from ..packets import frame_to_packet
+from ..wire import Packet
+
+__all__ = ["SourceStage"]
+
+
+class SourceStage:
+    name = "source"
+
+    def __init__(self, cfg: PipelineConfig, input_path: str):
+        s = cfg.source
+        self.cfg = s
+        self.recording = open_recording(input_path, StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic,
+                                                                 s.sync_tolerance_ms))
+        self.catalogue = self.recording.catalogue
+        self.count = 0
+
+    def packets(self) -> Iterator[Packet]:
+        stop = self.cfg.max_frames or None
+        for frame in self.recording.frames(stop=stop):
+            self.count += 1
+            yield frame_to_packet(frame)
+        st = self.recording.stats
+        yield Packet("eos", self.count, meta={"frames": self.count, "unpaired_color": st.unpaired_color,
+                                               "unpaired_depth": st.unpaired_depth, "truncated": st.truncated})

@@ -1,0 +1,96 @@
+"""Zenoh sessions and key expressions of a run.
+
+Keys (``<run>`` is the run id):
+    csa6d/<run>/frames          source  -> segment   (wire packets)
+    csa6d/<run>/masks           segment -> estimate
+    csa6d/<run>/estimates       estimate -> track
+    csa6d/<run>/tracks          track   -> sink
+    csa6d/<run>/ack             sink    -> source    (JSON {"seq": n}: offline-mode credits)
+    csa6d/<run>/control         orchestrator -> all  (JSON {"cmd": "start" | "abort" | "stop"})
+    csa6d/<run>/status/<stage>  stage   -> orchestrator (JSON state, errors, summary)
+    csa6d/<run>/alive/<stage>   liveliness tokens
+    csa6d/<run>/catalogue       queryable on the source: the object catalogue (wire packet)
+    csa6d/<run>/poses/<object>  live poses, JSON (see docs/zenoh.md)
+"""
+from __future__ import annotations
+
+import json
+import socket
+from typing import Iterable, Optional
+
+from .config import ZenohConfig
+from .errors import PipelineError
+
+__all__ = ["Keys", "open_session", "free_tcp_endpoint", "STAGES", "STAGE_INPUT", "STAGE_OUTPUT"]
+
+STAGES = ("source", "segment", "estimate", "track", "sink")
+STAGE_INPUT = {"segment": "frames", "estimate": "masks", "track": "estimates", "sink": "tracks"}
+STAGE_OUTPUT = {"source": "frames", "segment": "masks", "estimate": "estimates", "track": "tracks"}
+
+
+class Keys:
+    def __init__(self, run_id: str):
+        if not run_id or any(c in run_id for c in "/*$#? "):
+            raise PipelineError(f"run id {run_id!r}: use letters, digits, '-' or '_'")
+        self.run = run_id
+        self.base = f"csa6d/{run_id}"
+
+    def data(self, name: str) -> str:
+        return f"{self.base}/{name}"
+
+    @property
+    def ack(self) -> str:
+        return f"{self.base}/ack"
+
+    @property
+    def control(self) -> str:
+        return f"{self.base}/control"
+
+    def status(self, stage: str = "*") -> str:
+        return f"{self.base}/status/{stage}"
+
+    def alive(self, stage: str = "*") -> str:
+        return f"{self.base}/alive/{stage}"
+
+    @property
+    def catalogue(self) -> str:
+        return f"{self.base}/catalogue"
+
+    def poses(self, obj: str = "*") -> str:
+        return f"{self.base}/poses/{obj}"
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """A loopback TCP endpoint on a port that is free now (zenoh reports no ephemeral port)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return f"tcp/{host}:{s.getsockname()[1]}"
+
+
+def open_session(cfg: ZenohConfig, listen: Optional[Iterable[str]] = None, connect: Optional[Iterable[str]] = None,
+                 mode: Optional[str] = None):
+    """Open a zenoh session: the config file first, then mode, endpoints and scouting from ``cfg``.
+
+    ``listen``/``connect`` override the config's endpoint lists when given.
+    """
+    import zenoh
+    try:
+        conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    except Exception as e:  # zenoh raises ZError
+        raise PipelineError(f"zenoh.config_file {cfg.config_file}: {e}") from None
+    listen = list(cfg.listen if listen is None else listen)
+    connect = list(cfg.connect if connect is None else connect)
+    try:
+        conf.insert_json5("mode", json.dumps(mode or cfg.mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(cfg.multicast_scouting)))
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        elif not cfg.config_file and (mode or cfg.mode) != "client":
+            conf.insert_json5("listen/endpoints", json.dumps([free_tcp_endpoint()]))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
+        return zenoh.open(conf)
+    except Exception as e:
+        raise PipelineError(f"cannot open a zenoh session (mode {mode or cfg.mode}, listen {listen}, "
+                            f"connect {connect}): {e}") from None
