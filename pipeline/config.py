@@ -94,6 +94,7 @@ class EstimateConfig:
 @dataclass(frozen=True)
 class TrackConfig:
     enabled: bool = True
+    publish_poses: bool = True      # live poses on csa6d/<run>/poses/<object> (JSON, see docs/zenoh.md)
     ego_motion: Literal["auto", "none", "odometry", "ground_truth"] = "auto"   # auto: recorded camera pose if any, else odometry
     filter: dict = field(default_factory=dict)
     tracker: dict = field(default_factory=dict)
@@ -104,7 +105,6 @@ class TrackConfig:
 class SinkConfig:
     copy_input: bool = False
     compression: Literal["lz4", "zstd", "none"] = "lz4"
-    publish_poses: bool = True      # live poses on csa6d/<run>/poses/<object>
 
 
 @dataclass(frozen=True)

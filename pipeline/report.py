@@ -15,8 +15,9 @@ def format_summary(s: dict, output: str = "") -> str:
         lines.append(f"  throughput       {s['frames'] / wall:.1f} frames/s over {wall:.1f} s")
     lines.append(f"  tracks           {s.get('tracks', 0)}")
     drops = s.get("drops") or {}
-    if drops:
-        lines.append("  dropped          " + ", ".join(f"{k} {v}" for k, v in drops.items()))
+    if s.get("mode") == "live":
+        lines.append("  dropped          " + ", ".join(f"{k} {v}" for k, v in drops.items()) +
+                     f", transport {s.get('transport_drops', 0)}")
     if s.get("duplicates"):
         lines.append(f"  duplicates       {s['duplicates']} (ignored)")
     st = s.get("stage_time") or {}

@@ -189,6 +189,8 @@ class StageRunner:
                                                  lambda smp: inbox.put(smp.payload.to_bytes())))
             ack_pub = s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK) \
                 if self.name == "sink" else None
+            if spec.extra.get("standalone"):
+                subs += self._standalone_watch()
             token = s.liveliness().declare_token(self.keys.alive(self.name))
             self._status("ready")
             if self.name == "source":
@@ -222,6 +224,35 @@ class StageRunner:
                     pass
             time.sleep(0.05)
             s.close()
+
+    def _standalone_watch(self) -> list:
+        """Without an orchestrator: the source starts once every other stage is alive, and
+        every stage stops when the sink reports that it is done."""
+        import zenoh
+        alive: set[str] = set()
+        others = set(STAGES) - {"source"}
+
+        def on_alive(smp):
+            name = str(smp.key_expr).rsplit("/", 1)[-1]
+            (alive.add if smp.kind == zenoh.SampleKind.PUT else alive.discard)(name)
+            if self.name == "source" and others <= alive:
+                self.started.set()
+
+        def on_status(smp):
+            try:
+                st = json.loads(smp.payload.to_bytes())
+            except ValueError:
+                return
+            if st.get("stage") == "sink" and st.get("state") in ("done", "finalised"):
+                self.stop.set()
+                self.started.set()
+            if st.get("state") == "failed":
+                log.error("stage %s failed: %s", st.get("stage"), st.get("error"))
+
+        subs = [self.session.declare_subscriber(self.keys.status(), on_status)]
+        if self.name == "source":
+            subs.append(self.session.liveliness().declare_subscriber(self.keys.alive(), on_alive, history=True))
+        return subs
 
     def _build(self, catalogue):
         spec, cfg = self.spec, self.cfg
@@ -283,6 +314,8 @@ class StageRunner:
                     finished = True
                     summ = obj.close()
                     self._status("done", summary=summ)
+                    if self.spec.extra.get("standalone"):
+                        self.stop.set()
                 continue
             if p.is_eos:
                 p.meta.setdefault("drops", {})[self.name] = inbox.dropped
@@ -291,6 +324,13 @@ class StageRunner:
                 continue
             for q in obj.step(p):
                 pub.put(encode_packet(q))
+                if self.name == "track" and self.cfg.track.publish_poses:
+                    self._publish_poses(q)
+
+    def _publish_poses(self, p) -> None:
+        from .stages.track import pose_messages
+        for obj_name, msg in pose_messages(p, self.keys.run):
+            self.session.put(self.keys.poses(obj_name), json.dumps(msg).encode(), encoding="application/json")
 
 
 def _exit_on_sigterm(signum, frame) -> None:

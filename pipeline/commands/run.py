@@ -39,6 +39,10 @@ def run(args) -> int:
     cfg = load_config(args.config, overrides_from_args(args))
     if not os.path.isfile(args.input):
         raise PipelineError(f"{args.input}: no such file")
+    from recordings.reader import open_recording
+    from recordings.streams import StreamConfig
+    s = cfg.source   # pre-flight: a file without an RGB-D stream is refused before any stage starts
+    open_recording(args.input, StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic, s.sync_tolerance_ms))
     realtime = args.realtime is not None or cfg.source.realtime
     rate = args.realtime if args.realtime is not None else cfg.source.rate
     if args.in_process:

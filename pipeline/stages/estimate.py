@@ -25,6 +25,7 @@ class EstimateStage:
     def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None):
         self.cfg = cfg
         self.kind = cfg.estimate.estimator
+        self.frames = 0
         if self.kind == "oracle":
             self.oracle = OracleEstimator(cfg.estimate.oracle)
             self.estimator = None
@@ -49,9 +50,9 @@ class EstimateStage:
         masks = p.meta.get("masks", [])
         if self.kind == "oracle":
             gt = p.meta.get("gt", {}).get("objects")
-            if gt is None:
+            if gt is None and self.frames == 0:
                 raise PipelineError("estimate: the oracle needs ground truth (/ground_truth/objects) in the recording")
-            ests = self.oracle.estimate(p.seq, gt, {m["name"]: m["pixels"] for m in masks})
+            ests = self.oracle.estimate(p.seq, gt or [], {m["name"]: m["pixels"] for m in masks})
             skipped = []
         else:
             mask_img = np.asarray(p.arrays["mask"])
@@ -61,6 +62,7 @@ class EstimateStage:
             ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
                      "n_points": int(r.n_points)} for r in results if r.ok]
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
+        self.frames += 1
         p.meta["estimates"] = ests
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3

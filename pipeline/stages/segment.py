@@ -5,6 +5,7 @@ under ``min_pixels`` removed) and ``meta["masks"]`` = [{name, index, pixels}].
 """
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -16,6 +17,8 @@ from ..errors import PipelineError
 from ..wire import Packet
 
 __all__ = ["SegmentStage", "masks_from_label"]
+
+log = logging.getLogger(__name__)
 
 
 def masks_from_label(label: np.ndarray, catalogue: Catalogue, min_pixels: int) -> tuple[np.ndarray, list[dict]]:
@@ -42,6 +45,8 @@ class SegmentStage:
         self.catalogue = catalogue
         self.cfg = cfg.segment
         self.network = None
+        self.frames = 0
+        self.missing_label = 0
         if self.cfg.segmenter == "network":
             from csa6d.segmentation import Segmenter
             path = cfg.resolve(self.cfg.checkpoint)
@@ -61,11 +66,17 @@ class SegmentStage:
             for k, name in enumerate(self.network.names, start=1):
                 if name in self._index_of:
                     label[pred == k] = self._index_of[name]
+        elif "gt_label" not in p.arrays:
+            if self.frames == 0:
+                raise PipelineError("segment: the recording has no label image (/ground_truth/label) "
+                                    "for its first frame; use --segmenter network")
+            self.missing_label += 1
+            if self.missing_label == 1:
+                log.warning("segment: frame %d has no label image; it gets no masks", p.seq)
+            label = np.zeros(np.shape(p.arrays["depth"]), np.uint8)
         else:
-            if "gt_label" not in p.arrays:
-                raise PipelineError("segment: frame has no label image (/ground_truth/label); "
-                                    "use --segmenter network")
             label = np.asarray(p.arrays["gt_label"])
+        self.frames += 1
         mask, masks = masks_from_label(label, self.catalogue, self.cfg.min_pixels)
         p.arrays["mask"] = mask
         p.meta["masks"] = masks

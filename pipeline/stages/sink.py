@@ -146,11 +146,18 @@ class SinkStage:
         wall = time.perf_counter() - self.t_start
         out = {"frames": self.frames, "expected_frames": (self.eos_meta or {}).get("frames"),
                "duplicates": self.duplicates, "tracks": len(self.track_ids - {"", "None"}),
-               "drops": self.drops, "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
+               "drops": self.drops, "transport_drops": self._transport_drops(), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
                "mode": "live" if self.realtime else "offline", "complete": self.done,
                "sink_wall_s": wall}
         return out
+
+    def _transport_drops(self) -> int:
+        """Frames neither written nor counted by a stage (live mode: dropped by the network)."""
+        exp = (self.eos_meta or {}).get("frames")
+        if exp is None or not self.realtime:
+            return 0
+        return max(0, int(exp) - self.frames - sum(self.drops.values()))
 
     def close(self, extra: Optional[dict] = None) -> dict:
         """Write whatever waits, the run summary, and finalise the file. Safe to call twice."""

@@ -9,6 +9,7 @@ T_world (T_world_obj), cov (6x6, ROS order x y z rx ry rz), confidence}] and
 """
 from __future__ import annotations
 
+import json
 import logging
 import time
 
@@ -19,7 +20,7 @@ from recordings.catalogue import Catalogue
 from ..config import PipelineConfig
 from ..wire import Packet
 
-__all__ = ["TrackStage", "ros_covariance"]
+__all__ = ["TrackStage", "ros_covariance", "pose_messages"]
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +30,28 @@ def ros_covariance(cov_rot_trans: np.ndarray) -> list[float]:
     P = np.asarray(cov_rot_trans, float)
     idx = [3, 4, 5, 0, 1, 2]
     return [float(v) for v in P[np.ix_(idx, idx)].ravel()]
+
+
+def pose_messages(p: Packet, run_id: str) -> list[tuple[str, dict]]:
+    """Live pose messages of a tracked packet: (object name, JSON-able dict) per track.
+
+    The dict mirrors geometry_msgs/PoseWithCovarianceStamped (quaternion x, y, z, w; metres;
+    camera frame = header.frame_id) plus track_id, status, confidence and the world pose.
+    """
+    from recordings.transforms import matrix_to_quat_wxyz
+    out = []
+    sec, nsec = divmod(int(p.stamp_ns), 1_000_000_000)
+    for t in p.meta.get("tracks", []):
+        T = np.asarray(t["T"], float).reshape(4, 4)
+        w, x, y, z = matrix_to_quat_wxyz(T[:3, :3])
+        msg = {"run": run_id, "object": t["name"], "track_id": t["track_id"], "status": t["status"],
+               "confidence": t.get("confidence", 0.0), "seq": p.seq,
+               "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": p.frame_id},
+               "pose": {"position": {"x": T[0, 3], "y": T[1, 3], "z": T[2, 3]},
+                        "orientation": {"x": x, "y": y, "z": z, "w": w}},
+               "covariance": t.get("cov"), "T_world_obj": t.get("T_world")}
+        out.append((t["name"], json.loads(json.dumps(msg, default=float))))
+    return out
 
 
 class TrackStage:

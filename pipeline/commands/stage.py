@@ -1,0 +1,48 @@
+"""csa6d stage NAME --config FILE [--connect EP] [--listen EP] — one stage by hand."""
+from __future__ import annotations
+
+import logging
+
+
+def register(sub) -> None:
+    p = sub.add_parser("stage", help="run one pipeline stage in this process (for several machines)")
+    p.add_argument("name", choices=("source", "segment", "estimate", "track", "sink"))
+    p.add_argument("--config", default=None, help="pipeline TOML (default: the project's config.toml)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to, e.g. tcp/192.0.2.10:7447 (repeatable)")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--input", default="", help="input .mcap (source stage)")
+    p.add_argument("--output", default="", help="output .mcap (sink stage)")
+    p.add_argument("--run", default=None, help="run id (default: run.run_id of the config)")
+    p.add_argument("--realtime", nargs="?", const=1.0, type=float, default=None, metavar="RATE")
+    p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
+    p.add_argument("--segmenter", choices=("label", "network"), default=None)
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from pipeline.commands.run import overrides_from_args
+    from pipeline.config import config_to_dict, load_config
+    from pipeline.errors import PipelineError
+    from pipeline.runner import StageRunner, StageSpec
+    args.copy_input = False
+    cfg = load_config(args.config, overrides_from_args(args))
+    if args.name == "source" and not args.input:
+        raise PipelineError("stage source needs --input FILE.mcap")
+    if args.name == "sink" and not args.output:
+        raise PipelineError("stage sink needs --output FILE.mcap")
+    d = config_to_dict(cfg)
+    d.pop("base_dir", None)
+    realtime = args.realtime is not None or cfg.source.realtime
+    est = "oracle" if cfg.estimate.estimator == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
+    spec = StageSpec(args.name, d, cfg.base_dir, args.run or cfg.run.run_id, args.input, args.output,
+                     listen=args.listen, connect=args.connect, realtime=realtime,
+                     rate=args.realtime if args.realtime is not None else cfg.source.rate,
+                     log_level=logging.getLogger().getEffectiveLevel() if logging.getLogger().level else logging.INFO,
+                     extra={"standalone": True, "estimator": est})
+    try:
+        return StageRunner(spec).run()
+    except KeyboardInterrupt:
+        return 130

@@ -1,0 +1,94 @@
+"""csa6d train / train-seg / train-render / holdout: training and evaluation of the networks.
+
+    csa6d train --config configs/train-demo.toml [--set optim.lr=3e-4 ...] [--resume]
+    csa6d train-seg --config configs/train-seg-demo.toml [--set seg.epochs=4 ...] [--resume]
+    csa6d train-render OUT_DIR --seeds 1-400 --frames 10 [--width 320 --height 240]
+    csa6d holdout --checkpoint models/demo/csa6d-small.pt --seg models/demo/seg-small.pt --recording heldout.mcap
+
+Configuration errors (unknown keys, bad values, missing paths) are reported before any work.
+"""
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train the CSA6D pose network (and refiner) from a TOML config")
+    p.add_argument("--config", default=None, help="training TOML (see configs/train-*.toml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set optim.lr=3e-4 (repeatable)")
+    p.add_argument("--resume", action="store_true", help="continue from run.out_dir/state.pt")
+    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    p.set_defaults(func=run_train)
+
+    s = sub.add_parser("train-seg", help="train the semantic segmentation network from a TOML config")
+    s.add_argument("--config", default=None)
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--resume", action="store_true", help="continue from the state next to seg.out")
+    s.add_argument("--print-config", action="store_true")
+    s.set_defaults(func=run_train_seg)
+
+    r = sub.add_parser("train-render", help="pre-render synthetic training scenes to MCAP shards")
+    r.add_argument("out_dir")
+    r.add_argument("--seeds", required=True, help="seed ranges, e.g. 1-400 or 1-10,20")
+    r.add_argument("--frames", type=int, default=10, help="frames per scene")
+    r.add_argument("--width", type=int, default=320)
+    r.add_argument("--height", type=int, default=240)
+    r.set_defaults(func=run_render)
+
+    h = sub.add_parser("holdout", help="per-frame accuracy tables of a checkpoint on a held-out recording")
+    h.add_argument("--checkpoint", required=True)
+    h.add_argument("--seg", default=None, help="segmentation checkpoint (adds the predicted-mask table and IoU)")
+    h.add_argument("--recording", required=True)
+    h.add_argument("--max-frames", type=int, default=0)
+    h.add_argument("--refine-iterations", type=int, default=None)
+    h.add_argument("--json", default=None, help="also write the results as JSON here")
+    h.set_defaults(func=run_holdout)
+
+
+def run_train(args) -> int:
+    import logging
+    from csa6d.training_config import TrainConfig
+    cfg = TrainConfig.from_toml(args.config, args.overrides)
+    if args.print_config:
+        print(cfg.to_toml())
+        return 0
+    logging.getLogger("csa6d").setLevel(logging.INFO)
+    from csa6d.train import train
+    res = train(cfg, resume=args.resume)
+    print(f"trained {res.epochs_done} epochs: best validation distance {res.best_val_dis:.4f} m, "
+          f"checkpoints in {res.out_dir}")
+    return 0
+
+
+def run_train_seg(args) -> int:
+    import logging
+    from csa6d.training_config import TrainConfig
+    cfg = TrainConfig.from_toml(args.config, args.overrides)
+    if args.print_config:
+        print(cfg.to_toml())
+        return 0
+    logging.getLogger("csa6d").setLevel(logging.INFO)
+    from csa6d.segmentation import train_segmentation
+    res = train_segmentation(cfg, resume=args.resume)
+    print(f"trained {res['epochs']} epochs: validation mean IoU {res['val_miou']:.3f}, checkpoint {res['checkpoint']}")
+    return 0
+
+
+def run_render(args) -> int:
+    from csa6d.datasets.shards import render_shards
+    from csa6d.training_config import _seeds
+    seeds = _seeds(args.seeds, "--seeds")
+    paths = render_shards(args.out_dir, seeds, args.frames, args.width, args.height)
+    print(f"{len(paths)} shards in {args.out_dir}")
+    return 0
+
+
+def run_holdout(args) -> int:
+    from csa6d.holdout import evaluate_recording, format_report
+    res = evaluate_recording(args.checkpoint, args.recording, seg_checkpoint=args.seg, max_frames=args.max_frames,
+                             refine_iterations=args.refine_iterations)
+    print(format_report(res))
+    if args.json:
+        import json
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=1)
+    return 0

@@ -1,0 +1,43 @@
+import pytest
+
+from pipeline.config import load_config
+from pipeline.errors import ConfigError
+
+
+def test_default_config_loads():
+    cfg = load_config()
+    assert cfg.estimate.estimator == "csa6d"
+    assert cfg.zenoh.mode == "peer" and cfg.zenoh.multicast_scouting is False
+    assert cfg.source.sync_tolerance_ms == 10.0
+    assert cfg.resolve(cfg.estimate.csa6d.checkpoint).endswith("models/demo/csa6d-small.pt")
+
+
+def test_overrides_apply_with_types():
+    cfg = load_config(overrides=["estimate.estimator=oracle", "estimate.oracle.outlier_rate=0.25",
+                                 "source.max_in_flight=2", 'zenoh.connect=["tcp/127.0.0.1:7447"]'])
+    assert cfg.estimate.estimator == "oracle" and cfg.estimate.oracle.outlier_rate == 0.25
+    assert cfg.source.max_in_flight == 2 and cfg.zenoh.connect == ("tcp/127.0.0.1:7447",)
+
+
+@pytest.mark.parametrize("override, fragment", [
+    ("source.colour_topic=x", "source.colour_topic: unknown key"),
+    ("estimate.estimator=magic", "estimate.estimator: 'magic' is not one of"),
+    ("source.max_in_flight=0", "max_in_flight must be >= 1"),
+    ("source.max_in_flight=two", "source.max_in_flight: expected an integer"),
+    ("estimate.oracle.outlier_rate=2.0", "estimate.oracle"),
+    ("nosuchsection.key=1", "nosuchsection: unknown key"),
+    ("track.filter.sigma_foo=1.0", "track.filter"),
+])
+def test_bad_keys_and_values_are_named(override, fragment):
+    with pytest.raises(ConfigError) as e:
+        load_config(overrides=[override])
+    assert fragment in str(e.value)
+
+
+def test_bad_file(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("[source\n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_config(str(p))
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(str(tmp_path / "missing.toml"))

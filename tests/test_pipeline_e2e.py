@@ -1,0 +1,149 @@
+"""End-to-end: every stage in its own process over a real Zenoh session."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.inprocess import run_inprocess
+from pipeline.orchestrator import run_pipeline
+from recordings.reader import open_recording
+from recordings.results import read_detections, read_metadata
+from tests.helpers import THIRD_PARTY
+
+pytestmark = pytest.mark.slow
+
+ORACLE = ["estimate.estimator=oracle", "estimate.oracle.outlier_rate=0.1"]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    from recordings.synth import SynthConfig, generate
+    from recordings.writer import RecordingWriter
+    path = tmp_path_factory.mktemp("rec") / "synth.mcap"
+    cat, frames = generate(SynthConfig(frames=16, seed=5, width=160, height=120))
+    with RecordingWriter(path, cat) as w:
+        for f in frames:
+            w.write_frame(f)
+    return str(path)
+
+
+def same_results(a, b):
+    for topic in ("/csa6d/estimates", "/csa6d/tracks"):
+        ra, rb = read_detections(a, topic), read_detections(b, topic)
+        assert [s for s, _ in ra] == [s for s, _ in rb]
+        for (_, da), (_, db) in zip(ra, rb):
+            assert [(d.name, d.id) for d in da] == [(d.name, d.id) for d in db]
+            for x, y in zip(da, db):
+                np.testing.assert_array_equal(x.T_cam_obj, y.T_cam_obj)
+                np.testing.assert_array_equal(x.covariance, y.covariance)
+
+
+def test_offline_run_equals_sequential_in_process_run(recording, tmp_path):
+    cfg = load_config(overrides=ORACLE + ["source.max_in_flight=2"])
+    res = run_pipeline(recording, str(tmp_path / "z.mcap"), cfg, progress=False)
+    assert res.exit_code == 0, res.error
+    assert res.summary["frames"] == 16 and res.summary["duplicates"] == 0
+    run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
+    same_results(str(tmp_path / "z.mcap"), str(tmp_path / "p.mcap"))
+    stamps = [s for s, _ in read_detections(tmp_path / "z.mcap", "/csa6d/estimates")]
+    assert stamps == [f.stamp_ns for f in open_recording(recording).frames()]
+    assert "oracle" in read_metadata(tmp_path / "z.mcap", "csa6d.estimator")["warning"].lower()
+    assert read_metadata(tmp_path / "z.mcap", "csa6d.run") is not None
+    assert open_recording(recording).catalogue.names == \
+        __import__("recordings.info", fromlist=["x"]).inspect(tmp_path / "z.mcap").catalogue.names
+
+
+def test_run_through_a_router(recording, tmp_path):
+    from pipeline.transport import free_tcp_endpoint, open_session
+    ep = free_tcp_endpoint()
+    cfg = load_config(overrides=ORACLE)
+    router = open_session(cfg.zenoh, listen=[ep], connect=[], mode="router")
+    try:
+        cfg = load_config(overrides=ORACLE + [f'zenoh.connect=["{ep}"]', "zenoh.mode=client"])
+        res = run_pipeline(recording, str(tmp_path / "r.mcap"), cfg, progress=False)
+    finally:
+        router.close()
+    assert res.exit_code == 0, res.error
+    assert res.summary["frames"] == 16
+    run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
+    same_results(str(tmp_path / "r.mcap"), str(tmp_path / "p.mcap"))
+
+
+def test_killed_stage_stops_the_run_and_output_stays_readable(recording, tmp_path):
+    cfg = load_config(overrides=ORACLE + ["source.max_in_flight=1"])
+    out = tmp_path / "k.mcap"
+    res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("estimate", 4))
+    assert res.exit_code == 1
+    assert res.failed_stage == "estimate" and "killed by signal 9" in res.error
+    est = read_detections(out, "/csa6d/estimates")
+    assert 4 <= len(est) < 16
+    assert res.summary["frames"] == len(est)
+    stamps = [f.stamp_ns for f in open_recording(recording).frames()]
+    assert [s for s, _ in est] == stamps[: len(est)]   # a prefix, in order, each once
+
+
+def test_ctrl_c_finalises_output(recording, tmp_path):
+    out = tmp_path / "c.mcap"
+    cmd = [sys.executable, "-m", "pipeline", "run", recording, "-o", str(out), "--no-progress", "--realtime", "2",
+           *sum((["--set", s] for s in ORACLE), [])]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 2000):
+        time.sleep(0.2)
+    time.sleep(1.5)
+    os.killpg(p.pid, signal.SIGINT)   # like Ctrl-C in a terminal: the whole process group
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr
+    assert "interrupted" in stderr
+    est = read_detections(out, "/csa6d/estimates")   # finalised: the indexed reader can read it
+    assert 0 < len(est) < 16
+
+
+def test_live_mode_counts_drops_and_latency(recording, tmp_path):
+    cfg = load_config(overrides=ORACLE)
+    res = run_pipeline(recording, str(tmp_path / "l.mcap"), cfg, realtime=True, rate=4.0, progress=False)
+    assert res.exit_code == 0, res.error
+    s = res.summary
+    assert s["mode"] == "live" and set(s["drops"]) == {"segment", "estimate", "track"}
+    assert s["frames"] + sum(s["drops"].values()) + s["transport_drops"] == 16
+    assert s["transport_drops"] <= 1
+    assert s["latency"]["median_ms"] > 0
+
+
+@pytest.mark.parametrize("bad", ["no-rgbd", "truncated", "wrong-encoding"])
+def test_bad_inputs_exit_with_a_clear_message(recording, tmp_path, bad):
+    if bad == "no-rgbd":
+        path = str(sorted(THIRD_PARTY.glob("*.mcap"))[0])
+        expect, code = "no RGB-D stream", 2
+    elif bad == "truncated":
+        data = open(recording, "rb").read()
+        path = str(tmp_path / "t.mcap")
+        open(path, "wb").write(data[: len(data) * 2 // 3])
+        expect, code = None, 0
+    else:
+        from recordings import ros2_msgs as M, topics
+        from recordings.writer import RecordingWriter
+        rec = open_recording(recording)
+        f = next(iter(rec.frames()))
+        path = str(tmp_path / "w.mcap")
+        with RecordingWriter(path, rec.catalogue) as w:
+            w.write(topics.COLOR, M.IMAGE, M.image_msg(f.rgb[..., :2].copy(), "uyvy", f.stamp_ns, "c"), f.stamp_ns)
+            w.write(topics.DEPTH, M.IMAGE, M.image_msg(f.depth, "32FC1", f.stamp_ns, "c"), f.stamp_ns)
+            w.write(topics.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(f.K, f.width, f.height, f.stamp_ns, "c"), f.stamp_ns)
+        expect, code = "uyvy", 1
+    out = tmp_path / "o.mcap"
+    r = subprocess.run([sys.executable, "-m", "pipeline", "run", path, "-o", str(out), "--no-progress",
+                        "--set", "estimate.estimator=oracle"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == code, r.stderr
+    assert "Traceback" not in r.stderr
+    if expect:
+        assert expect in r.stderr
+    else:
+        est = read_detections(out, "/csa6d/estimates")
+        assert 0 < len(est) < 16
+        assert "truncated" in r.stderr

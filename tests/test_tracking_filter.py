@@ -1,0 +1,275 @@
+"""Error-state SE(3) filter: noise reduction (synthetic and real YCB-Video ground truth), gating,
+symmetric flips, confidence weighting, filterpy equivalence, variable dt, smoother."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tracking import FilterConfig, ObjectSymmetry, PoseFilter, smooth_track
+from tracking.errors import DetectionError, StampError
+from tracking.lie import se3_exp, se3_inv, se3_log, so3_exp
+from tracking.pose_filter import measurement_noise, process_noise
+from tracking.stability import add_errors, jitter
+
+NS = 33_333_333
+YCBV = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv-sample"
+
+
+def noisy(T, rng, st=0.005, sr=math.radians(3)):
+    N = T.copy()
+    N[:3, :3] = T[:3, :3] @ so3_exp(rng.normal(0, sr, 3))
+    N[:3, 3] = T[:3, 3] + rng.normal(0, st, 3)
+    return N
+
+
+def outlier(T, rng, ot=0.05, orot=math.radians(30)):
+    a, b = rng.normal(size=3), rng.normal(size=3)
+    N = T.copy()
+    N[:3, :3] = T[:3, :3] @ so3_exp(orot * a / np.linalg.norm(a))
+    N[:3, 3] = T[:3, 3] + ot * b / np.linalg.norm(b)
+    return N
+
+
+def run(cfg, Zs, stamps, sym=None, conf=None):
+    f = PoseFilter(cfg, Zs[0], int(stamps[0]), symmetry=sym, record=True)
+    out = [f.T]
+    acc = [True]
+    for k in range(1, len(Zs)):
+        ok, _ = f.step(int(stamps[k]), Zs[k], 1.0 if conf is None else conf[k])
+        out.append(f.T)
+        acc.append(ok)
+    return f, np.stack(out), np.array(acc)
+
+
+def static_gt(n, seed=0):
+    T = se3_exp(np.random.default_rng(seed).normal(size=6) * 0.3)
+    return np.repeat(T[None], n, axis=0)
+
+
+def test_static_noise_is_reduced_and_covariance_shrinks():
+    rng = np.random.default_rng(1)
+    gt = static_gt(150)
+    Z = np.stack([noisy(T, rng) for T in gt])
+    f, est, acc = run(FilterConfig(), Z, np.arange(150) * NS)
+    jr, jf = jitter(Z, gt), jitter(est, gt)
+    assert jf.trans_mm.rms < jr.trans_mm.rms / 2 and jf.rot_deg.rms < jr.rot_deg.rms / 2
+    pts = rng.uniform(-0.05, 0.05, (200, 3))
+    assert np.nanmean(add_errors(est[30:], gt[30:], pts)) < np.nanmean(add_errors(Z[30:], gt[30:], pts))
+    sd = np.sqrt(np.diag(f.pose_covariance))
+    assert np.all(sd[3:] < 0.005) and np.all(sd[:3] < math.radians(3))
+    assert acc.mean() > 0.97
+
+
+@pytest.mark.parametrize("video", ["0000", "0001"])
+def test_real_ycbv_ground_truth_with_injected_noise(video):
+    scipy_io = pytest.importorskip("scipy.io")
+    folder = YCBV / "data" / video
+    metas = sorted(folder.glob("*-meta.mat"))
+    if not metas:
+        pytest.skip("ycbv-sample data not available")
+    m = [scipy_io.loadmat(p) for p in metas]
+    T_cw = np.stack([np.vstack([x["rotation_translation_matrix"], [0, 0, 0, 1]]) for x in m])
+    T_wc = np.stack([se3_inv(T) for T in T_cw])
+    cls = m[0]["cls_indexes"].ravel()
+    rng = np.random.default_rng(7)
+    ratios_t, ratios_r = [], []
+    for j in range(len(cls)):
+        T_co = np.stack([np.vstack([x["poses"][:, :, j], [0, 0, 0, 1]]) for x in m])
+        for _ in range(3):
+            Z_co = np.stack([noisy(T, rng) for T in T_co])
+            Z_wo = np.einsum("nij,njk->nik", T_wc, Z_co)
+            _, est_wo, _ = run(FilterConfig(), Z_wo, np.arange(len(m)) * NS)
+            est_co = np.einsum("nij,njk->nik", T_cw, est_wo)
+            jr, jf = jitter(Z_co, T_co), jitter(est_co, T_co)
+            ratios_t.append(jf.trans_mm.rms / jr.trans_mm.rms)
+            ratios_r.append(jf.rot_deg.rms / jr.rot_deg.rms)
+    assert np.mean(ratios_t) < 0.6 and np.mean(ratios_r) < 0.6
+
+
+def test_gate_rejects_outliers_accepts_normal_measurements():
+    rng = np.random.default_rng(3)
+    n = 300
+    gt = static_gt(n, 3)
+    is_out = rng.random(n) < 0.1
+    is_out[:5] = False
+    Z = np.stack([outlier(T, rng) if o else noisy(T, rng) for T, o in zip(gt, is_out)])
+    _, est, acc = run(FilterConfig(), Z, np.arange(n) * NS)
+    assert (~acc[is_out]).mean() >= 0.95
+    assert acc[~is_out].mean() >= 0.97
+    assert jitter(est, gt).trans_mm.rms < jitter(Z, gt).trans_mm.rms / 3
+    # gating off: outliers are accepted and hurt
+    _, est2, acc2 = run(FilterConfig(gate=False), Z, np.arange(n) * NS)
+    assert acc2.all() and jitter(est2, gt).trans_mm.rms > jitter(est, gt).trans_mm.rms
+
+
+def test_gate_uses_innovation_covariance_before_update():
+    f = PoseFilter(FilterConfig(), np.eye(4), 0)
+    f.predict(NS)
+    Z = se3_exp(np.array([0, 0, 0, 0.003, 0, 0]))
+    inn = f.innovation(Z)
+    S = f.P[:6, :6] + measurement_noise(f.config, 1.0)
+    assert np.allclose(inn.S, S)
+    assert np.isclose(inn.d2, inn.y @ np.linalg.solve(S, inn.y))
+    assert f.update(Z)[0]
+
+
+def test_discrete_symmetry_flips_do_not_disturb_the_filter():
+    rng = np.random.default_rng(5)
+    n = 120
+    gt = static_gt(n, 5)
+    flip = np.eye(4)
+    flip[:3, :3] = so3_exp([0, 0, math.pi])
+    flips = rng.random(n) < 0.3
+    Z = np.stack([noisy(T, rng) @ (flip if fl else np.eye(4)) for T, fl in zip(gt, flips)])
+    sym = ObjectSymmetry.discrete(flip[None])
+    _, est, acc = run(FilterConfig(), Z, np.arange(n) * NS, sym=sym)
+    assert acc[1:].mean() > 0.95
+    j = jitter(est, gt, symmetries=flip[None])
+    assert j.rot_deg.rms < 3.0 and j.trans_mm.rms < 6.0
+    # without the symmetry map the flipped measurements are gated out as outliers
+    _, _, acc_nosym = run(FilterConfig(), Z, np.arange(n) * NS)
+    assert (~acc_nosym[flips]).mean() > 0.95
+
+
+def test_continuous_symmetry_aligns_measurement_about_axis():
+    rng = np.random.default_rng(6)
+    n = 80
+    gt = static_gt(n, 6)
+    offset = np.array([0.0, 0.0, 0.02])
+    sym = ObjectSymmetry.continuous([0, 0, 1], offset)
+
+    def spin(phi):
+        S = np.eye(4)
+        S[:3, :3] = so3_exp([0, 0, phi])
+        S[:3, 3] = offset - S[:3, :3] @ offset
+        return S
+    Z = np.stack([noisy(T, rng) @ spin(rng.uniform(-math.pi, math.pi)) for T in gt])
+    f, est, acc = run(FilterConfig(), Z, np.arange(n) * NS, sym=sym)
+    assert acc[1:].mean() > 0.95
+    # the symmetry axis (object z in the world) and the axis point are well estimated
+    z_err = np.degrees(np.arccos(np.clip(est[-1][:3, 2] @ gt[-1][:3, 2], -1, 1)))
+    c_err = np.linalg.norm((est[-1] @ np.r_[offset, 1] - gt[-1] @ np.r_[offset, 1])[:3])
+    assert z_err < 2.0 and c_err < 0.004
+
+
+def test_low_confidence_measurements_weigh_less():
+    cfg = FilterConfig()
+    assert np.allclose(measurement_noise(cfg, 0.5), measurement_noise(cfg, 1.0) * 4)
+    assert np.allclose(measurement_noise(cfg, 1e-6), measurement_noise(cfg, 1.0) * cfg.noise_scale_max ** 2)
+    assert np.allclose(measurement_noise(cfg, 100.0), measurement_noise(cfg, 1.0) * cfg.noise_scale_min ** 2)
+    moves = []
+    for c in (1.0, 0.25):
+        f = PoseFilter(cfg, np.eye(4), 0)
+        for k in range(1, 30):
+            f.step(k * NS, np.eye(4))
+        f.step(30 * NS, se3_exp(np.array([0, 0, 0, 0.004, 0, 0])), c)
+        moves.append(f.T[0, 3])
+    assert moves[1] < moves[0] / 3
+
+
+def test_filterpy_path_matches_fast_path():
+    rng = np.random.default_rng(8)
+    gt = static_gt(40, 8)
+    Z = np.stack([noisy(T, rng) for T in gt])
+    stamps = np.cumsum(rng.integers(20, 50, 40)) * 1_000_000
+    f1, e1, _ = run(FilterConfig(), Z, stamps)
+    f2, e2, _ = run(FilterConfig(use_filterpy_update=True), Z, stamps)
+    assert np.allclose(e1, e2, atol=1e-10) and np.allclose(f1.P, f2.P, atol=1e-12)
+
+
+def test_process_noise_structure_and_variable_dt():
+    cfg = FilterConfig(sigma_acc_rot=2.0, sigma_acc_trans=0.5)
+    Q = process_noise(cfg, 0.1)
+    assert np.isclose(Q[0, 0], 4 * 0.1 ** 3 / 3) and np.isclose(Q[0, 6], 4 * 0.1 ** 2 / 2) and np.isclose(Q[6, 6], 0.4)
+    assert np.isclose(Q[3, 3], 0.25 * 0.1 ** 3 / 3) and Q[0, 3] == 0 and np.allclose(Q, Q.T)
+    f = PoseFilter(cfg, np.eye(4), 0)
+    p0 = f.P[3, 3]
+    f.predict(10_000_000)
+    p1 = f.P[3, 3]
+    f.predict(110_000_000)
+    assert p0 < p1 < f.P[3, 3]
+    with pytest.raises(StampError):
+        f.predict(5)
+    with pytest.raises(StampError):
+        f.predict(1.5)
+
+
+def test_constant_velocity_is_followed_without_bias():
+    v = np.array([0.2, -0.1, 0.05])
+    w = np.array([0.0, 0.0, 0.3])
+    n = 90
+    gt = np.stack([se3_exp(np.r_[w * k / 30, 0, 0, 0]) for k in range(n)])
+    gt[:, :3, 3] = np.arange(n)[:, None] / 30 * v
+    f, est, _ = run(FilterConfig(), gt, np.arange(n) * NS)
+    assert np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]) < 1e-3
+    v_world = est[-1][:3, :3] @ f.velocity[3:]
+    assert np.allclose(v_world, v, atol=0.01) and np.allclose(f.velocity[:3], w, atol=0.01)
+
+
+def test_smoother_beats_filter_and_has_smaller_covariance():
+    rng = np.random.default_rng(9)
+    n = 150
+    gt = static_gt(n, 9)
+    Z = np.stack([noisy(T, rng) for T in gt])
+    f, est, _ = run(FilterConfig(), Z, np.arange(n) * NS)
+    s = smooth_track(f.history)
+    assert s.T_world_obj.shape == (n, 4, 4) and s.covariance.shape == (n, 6, 6)
+    jf, js = jitter(est, gt), jitter(s.T_world_obj, gt)
+    assert js.trans_mm.rms < jf.trans_mm.rms and js.rot_deg.rms < jf.rot_deg.rms
+    assert np.allclose(s.T_world_obj[-1], est[-1])
+    assert np.all(np.diag(s.covariance[n // 2]) < np.diag(f.history[n // 2].post_P)[:6])
+    pts = rng.uniform(-0.05, 0.05, (100, 3))
+    assert np.nanmean(add_errors(s.T_world_obj, gt, pts)) < np.nanmean(add_errors(est, gt, pts))
+
+
+def test_smoother_on_moving_object_with_missing_measurements():
+    rng = np.random.default_rng(10)
+    n = 100
+    gt = np.stack([se3_exp(np.r_[0, 0.2 * k / 30, 0, 0.1 * k / 30, 0, 0]) for k in range(n)])
+    f = PoseFilter(FilterConfig(), noisy(gt[0], rng), 0, record=True)
+    for k in range(1, n):
+        f.step(k * NS, None if 40 <= k < 50 else noisy(gt[k], rng))
+    s = smooth_track(f.history)
+    assert not s.updated[45] and s.updated[55]
+    err = np.linalg.norm(s.T_world_obj[:, :3, 3] - gt[:, :3, 3], axis=1)
+    assert err[40:50].max() < 0.006 and np.sqrt(np.mean(err ** 2)) < 0.004
+
+
+def test_bad_initial_pose_rejected():
+    with pytest.raises(DetectionError):
+        PoseFilter(FilterConfig(), np.ones((4, 4)), 0)
+    with pytest.raises(DetectionError):
+        PoseFilter(FilterConfig(), np.eye(3), 0)
+
+
+def test_transition_matches_finite_difference_of_the_motion_model():
+    f = PoseFilter(FilterConfig(), se3_exp(np.array([0.3, 0.1, -0.2, 0.1, 0.2, 0.5])), 0)
+    f._xi = np.array([0.4, -0.3, 0.2, 0.1, -0.2, 0.05])
+    dt = 1 / 30
+    F = f.transition(dt)
+    T, xi = f.T, f.velocity
+    T1 = T @ se3_exp(xi * dt)
+    eps = 1e-6
+    for i in range(12):
+        d = np.zeros(12)
+        d[i] = eps
+        Tp = T @ se3_exp(d[:6])
+        T1p = Tp @ se3_exp((xi + d[6:]) * dt)
+        num = np.r_[se3_log(se3_inv(T1) @ T1p), d[6:]] / eps
+        assert np.allclose(num, F[:, i], atol=1e-5)
+
+
+def test_symmetry_helpers():
+    from tracking.symmetry import as_symmetry, symmetry_transforms
+    flip = np.eye(4)
+    flip[:3, :3] = so3_exp([math.pi, 0, 0])
+    s = as_symmetry({"kind": "discrete", "transforms": [flip.tolist()]})
+    assert s.symmetric and s.transforms.shape == (1, 4, 4)
+    assert symmetry_transforms(s).shape == (2, 4, 4)
+    c = as_symmetry({"kind": "continuous", "axis": [0, 0, 2], "offset": [0, 0, 0.01]})
+    assert np.allclose(c.axis, [0, 0, 1]) and symmetry_transforms(c, 12).shape == (12, 4, 4)
+    T = se3_exp(np.array([0.1, 0.2, 0.3, 0, 0, 0.5]))
+    Zr = T @ symmetry_transforms(c, 12)[5]
+    assert np.allclose(c.closest(T, Zr), T, atol=1e-9)
+    assert not as_symmetry(None).symmetric

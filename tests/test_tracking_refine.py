@@ -1,0 +1,87 @@
+"""ICP refinement against visible model points."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tracking import RefineConfig
+from tracking.lie import rotation_angle, se3_exp
+from tracking.refine import refine_from_depth, refine_pose, visible_points
+
+pytest.importorskip("kiss_icp")
+MODELS = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv-sample" / "models"
+
+
+def box_points(n=3000, size=(0.08, 0.16, 0.2), seed=0):
+    """Points on the surface of a box (model frame, metres)."""
+    rng = np.random.default_rng(seed)
+    s = np.array(size) / 2
+    p = rng.uniform(-1, 1, (n, 3)) * s
+    face = rng.integers(0, 3, n)
+    p[np.arange(n), face] = np.sign(rng.uniform(-1, 1, n)) * s[face]
+    return p
+
+
+def model_points():
+    f = MODELS / "003_cracker_box" / "points.xyz"
+    return np.loadtxt(f).reshape(-1, 3)[:, :3] if f.exists() else box_points()
+
+
+def err(T, T_gt):
+    D = np.linalg.inv(T_gt) @ T
+    return np.linalg.norm(D[:3, 3]), np.degrees(rotation_angle(D[:3, :3]))
+
+
+def test_visible_points_are_the_camera_facing_side():
+    pts = box_points()
+    T = np.eye(4)
+    T[:3, 3] = [0, 0, 0.7]
+    vis = visible_points(pts, T)
+    assert 0.1 * len(pts) < len(vis) < 0.6 * len(pts)
+    # the face z = -0.1 (towards the camera) is visible, z = +0.1 is not
+    front = np.isclose(pts[:, 2], -0.1)
+    back = np.isclose(pts[:, 2], 0.1)
+    assert np.isin(np.nonzero(front)[0], vis).mean() > 0.8 and np.isin(np.nonzero(back)[0], vis).mean() < 0.05
+
+
+def test_refinement_improves_a_perturbed_pose():
+    rng = np.random.default_rng(1)
+    model = model_points()
+    T_gt = se3_exp(np.array([0.3, -0.5, 0.2, 0.05, -0.02, 0.7]))
+    # observed: a different sampling of the visible surface (half the points) with 1 mm noise
+    vis = visible_points(model, T_gt)
+    vis = vis[rng.random(len(vis)) < 0.5]
+    obs = model[vis] @ T_gt[:3, :3].T + T_gt[:3, 3] + rng.normal(0, 0.001, (len(vis), 3))
+    T0 = T_gt @ se3_exp(np.array([0.04, -0.05, 0.03, 0.008, -0.006, 0.005]))
+    r = refine_pose(T0, obs, model, RefineConfig())
+    e0, e1 = err(T0, T_gt), err(r.T_cam_obj, T_gt)
+    assert r.accepted and r.median_after < r.median_before
+    assert e1[0] < e0[0] / 3 and e1[1] < e0[1] / 3 and e1[0] < 0.003
+
+
+def test_refinement_rejected_when_it_does_not_improve():
+    rng = np.random.default_rng(2)
+    model = box_points()
+    T_gt = se3_exp(np.array([0.1, 0.2, 0.0, 0.0, 0.0, 0.8]))
+    vis = visible_points(model, T_gt)
+    obs = model[vis] @ T_gt[:3, :3].T + T_gt[:3, 3]
+    r = refine_pose(T_gt, obs, model, RefineConfig(min_improvement=0.5))
+    assert not r.accepted and np.allclose(r.T_cam_obj, T_gt) and "improve" in r.reason
+    r = refine_pose(T_gt, obs[:5], model)
+    assert not r.accepted and "too few" in r.reason
+
+
+def test_refine_from_depth_uses_the_mask():
+    model = box_points(6000)
+    T_gt = np.eye(4)
+    T_gt[:3, 3] = [0.0, 0.0, 0.6]
+    K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
+    # depth of the front face z = 0.5 m inside the box outline, background 1.5 m
+    v, u = np.mgrid[0:120, 0:160]
+    x, y = (u - 80) / 500 * 0.5, (v - 60) / 500 * 0.5
+    mask = (np.abs(x) < 0.04) & (np.abs(y) < 0.08)
+    depth = np.where(mask, 0.5, 1.5).astype(np.float32)
+    T0 = T_gt @ se3_exp(np.array([0.0, 0.0, 0.05, 0.006, -0.004, 0.008]))
+    r = refine_from_depth(T0, depth, K, mask, model, RefineConfig())
+    assert r.accepted and r.n_observed == mask.sum()
+    assert err(r.T_cam_obj, T_gt)[0] < err(T0, T_gt)[0]

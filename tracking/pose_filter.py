@@ -1,0 +1,363 @@
+"""Error-state constant-velocity Kalman filter for one 6D pose on SE(3), and its RTS smoother.
+
+Model
+-----
+Nominal state (outside the Kalman filter): pose ``T_world_obj`` (4, 4) and body-frame twist
+``xi = [omega (rad/s), v (m/s)]`` (6,). Constant velocity: ``T_k+1 = T_k Exp(xi dt)``.
+
+Error state (filterpy ``KalmanFilter``, dim_x = 12, dim_z = 6): ``dx = [dtheta, dp, domega, dv]``
+with ``T = T_nom Exp([dtheta, dp])`` (right, body-frame perturbation) and ``xi = xi_nom + [domega,
+dv]``. Linearised propagation::
+
+    F = [[Ad(Exp(xi dt))^-1, J_r(xi dt) dt],
+         [0,                 I           ]]
+
+White acceleration process noise per axis, separately for rotation (``sigma_acc_rot``) and
+translation (``sigma_acc_trans``): ``Q = sigma^2 [[dt^3/3, dt^2/2], [dt^2/2, dt]]``.
+
+Measurement: a pose ``Z = T_world_obj`` (the detector's, moved to the world frame). For a
+symmetric object ``Z`` is first replaced by its symmetry-equivalent closest to the prediction
+(Mahalanobis distance with S^-1). Innovation on the manifold ``y = Log(T_pred^-1 Z)`` (6,),
+``H = [I_6, 0]``, ``S = H P H^T + R``. Gate: reject when ``y^T S^-1 y > gate_chi2`` (done before
+the update: filterpy's own ``mahalanobis`` is only available after it). Update in Joseph form,
+then injection ``T <- T Exp(dx[:6])``, ``xi <- xi + dx[6:]`` and reset ``dx = 0``. (The reset
+Jacobian ``I - hat(dtheta)/2`` is taken as identity, a second-order effect at these step sizes.)
+
+Measurement noise R = diag(sigma_rot^2 I3, sigma_t^2 I3) * s(c)^2 with ``s(c) = clamp(c_ref / c,
+scale_min, scale_max)`` (``noise_model = inverse``), following the expected error ~ w / c of a
+confidence-trained estimator; ``constant`` ignores the confidence.
+
+Because the perturbation is on the right (object frame), the 6x6 pose covariance applies
+unchanged to ``T_cam_obj = T_cam_world T_world_obj`` (camera-pose uncertainty not included).
+
+Smoother: :func:`smooth_track` runs Rauch-Tung-Striebel on the error state, linearised about the
+*filtered* nominal trajectory: the smoothed state at k+1 is expressed as a tangent vector at the
+predicted nominal ``e = [Log(T_k+1|k^-1 T^s_k+1), xi^s_k+1 - xi_k+1|k]``, the gain
+``C = P_k|k F^T P_k+1|k^-1`` maps it to a correction at k which is injected into the filtered
+nominal. Covariances use the standard RTS recursion, ignoring the (small) change of tangent space
+between the predicted and smoothed nominal.
+
+Two numerically identical paths: by default predict/update run as explicit 12x12 numpy (filterpy's
+``KalmanFilter`` still holds P, F, Q, R, H); ``use_filterpy_update = true`` calls
+``KalmanFilter.predict`` / ``update`` (about 3x slower).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from .config import FilterConfig, NoiseModel
+from .errors import DetectionError, StampError
+from .lie import se3_adjoint, se3_exp, se3_inv, se3_log, se3_right_jacobian
+from .symmetry import ObjectSymmetry, as_symmetry
+
+__all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_track",
+           "measurement_noise", "process_noise", "check_pose"]
+
+_H = np.hstack([np.eye(6), np.zeros((6, 6))])
+_I12 = np.eye(12)
+
+
+def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
+    """Validate a rigid transform (4, 4): finite, orthonormal rotation, last row [0 0 0 1]."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise DetectionError(f"{what}: expected a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if (abs(T[3, 3] - 1) > 1e-9 or np.abs(T[3, :3]).max() > 1e-9
+            or np.abs(R.T @ R - np.eye(3)).max() > 1e-5 or np.linalg.det(R) < 0):
+        raise DetectionError(f"{what}: not a rigid transform (rotation not orthonormal or bad last row)")
+    return T
+
+
+def measurement_noise(config: FilterConfig, confidence: float = 1.0) -> np.ndarray:
+    """Measurement covariance R (6, 6) for [rotation (rad), translation (m)] at a confidence.
+
+    ``inverse``: sigma = base * clamp(confidence_ref / confidence, noise_scale_min,
+    noise_scale_max); a confidence <= 0 gives the maximum scale.
+    """
+    key = (config, float(confidence))
+    R = _R_CACHE.get(key)
+    if R is not None:
+        return R.copy()
+    if config.noise_model == NoiseModel.INVERSE:
+        s = config.noise_scale_max if confidence <= 0 else config.confidence_ref / confidence
+        s = min(config.noise_scale_max, max(config.noise_scale_min, s))
+    else:
+        s = 1.0
+    r2 = (config.meas_sigma_rot * s) ** 2
+    t2 = (config.meas_sigma_t * s) ** 2
+    R = np.diag([r2, r2, r2, t2, t2, t2])
+    if len(_R_CACHE) > 4096:
+        _R_CACHE.clear()
+    _R_CACHE[key] = R
+    return R.copy()
+
+
+_R_CACHE: dict = {}
+
+
+def process_noise(config: FilterConfig, dt: float) -> np.ndarray:
+    """White-acceleration process noise Q (12, 12) over ``dt`` seconds, state [dth, dp, dw, dv]."""
+    Q = np.zeros((12, 12))
+    a, b, c = dt ** 3 / 3.0, dt ** 2 / 2.0, dt
+    for off, q in ((0, config.sigma_acc_rot ** 2), (3, config.sigma_acc_trans ** 2)):
+        for i in range(off, off + 3):
+            Q[i, i] = q * a
+            Q[i, i + 6] = Q[i + 6, i] = q * b
+            Q[i + 6, i + 6] = q * c
+    return Q
+
+
+@dataclass
+class Innovation:
+    """Innovation of one measurement against the current prediction.
+
+    y: (6,) Log(T_pred^-1 Z') [rad, m]; S, S_inv: (6, 6); d2: squared Mahalanobis distance;
+    R: (6, 6) measurement noise used; Z_aligned: (4, 4) measurement after symmetry alignment.
+    """
+    y: np.ndarray
+    S: np.ndarray
+    S_inv: np.ndarray
+    d2: float
+    R: np.ndarray
+    Z_aligned: np.ndarray
+
+
+@dataclass
+class FilterRecord:
+    """One time step of a filter's history (what :func:`smooth_track` needs).
+
+    prior_*: state predicted from the previous record (equal to the posterior for the first);
+    F: (12, 12) transition from the previous record (None for the first); post_*: after the
+    update (equal to prior when no measurement was accepted). T in the world frame, 4x4;
+    xi (6,) body twist [rad/s, m/s]; P (12, 12).
+    """
+    stamp_ns: int
+    prior_T: np.ndarray
+    prior_xi: np.ndarray
+    prior_P: np.ndarray
+    F: Optional[np.ndarray]
+    post_T: np.ndarray
+    post_xi: np.ndarray
+    post_P: np.ndarray
+    updated: bool = False
+    d2: float = float("nan")
+
+
+class PoseFilter:
+    """Causal error-state filter for one object pose (see the module docstring).
+
+    Args:
+        config: filter settings.
+        T_world_obj: (4, 4) first measurement, starts the nominal pose.
+        stamp_ns: its time stamp, integer nanoseconds.
+        confidence: detector confidence of the first measurement (sets the initial pose covariance).
+        symmetry: :class:`ObjectSymmetry`, (K, 4, 4) transforms, catalogue dict or None.
+        record: keep a :class:`FilterRecord` per stamp (for :func:`smooth_track`).
+        max_history: records kept (oldest dropped).
+    """
+
+    def __init__(self, config: FilterConfig, T_world_obj: np.ndarray, stamp_ns: int,
+                 confidence: float = 1.0, symmetry=None, record: bool = False,
+                 max_history: int = 100000):
+        self.config = config
+        self.symmetry: ObjectSymmetry = as_symmetry(symmetry)
+        self._T = check_pose(T_world_obj, "initial pose").copy()
+        self._xi = np.zeros(6)
+        self._stamp = _as_stamp(stamp_ns)
+        kf = KalmanFilter(dim_x=12, dim_z=6)
+        kf.H = _H.copy()
+        kf.x = np.zeros((12, 1))
+        R = measurement_noise(config, confidence)
+        kf.R = R
+        P0 = np.zeros((12, 12))
+        P0[:6, :6] = R
+        P0[6:9, 6:9] = np.eye(3) * config.init_sigma_omega ** 2
+        P0[9:, 9:] = np.eye(3) * config.init_sigma_v ** 2
+        kf.P = P0
+        self._kf = kf
+        self._q_cache: tuple[float, np.ndarray] = (-1.0, np.zeros((12, 12)))
+        self.record = record
+        self.max_history = max_history
+        self.history: list[FilterRecord] = []
+        if record:
+            self.history.append(FilterRecord(self._stamp, self._T.copy(), self._xi.copy(), P0.copy(), None,
+                                             self._T.copy(), self._xi.copy(), P0.copy(), True, 0.0))
+
+    # --- state ----------------------------------------------------------------------------
+    @property
+    def T(self) -> np.ndarray:
+        """Nominal pose T_world_obj (4, 4), metres (a copy)."""
+        return self._T.copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Body-frame twist (6,): [omega (rad/s), v (m/s)] in the object frame."""
+        return self._xi.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """Error-state covariance (12, 12) of [dtheta (rad), dp (m), domega (rad/s), dv (m/s)]."""
+        return self._kf.P.copy()
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """Pose covariance (6, 6) of the right perturbation [dtheta (rad), dp (m)]."""
+        return self._kf.P[:6, :6].copy()
+
+    @property
+    def stamp_ns(self) -> int:
+        return self._stamp
+
+    @property
+    def kf(self) -> KalmanFilter:
+        """The underlying filterpy KalmanFilter holding P, F, Q, R, H (x stays 0 between steps)."""
+        return self._kf
+
+    # --- predict ----------------------------------------------------------------------------
+    def transition(self, dt: float) -> np.ndarray:
+        """Error-state transition F (12, 12) over ``dt`` seconds about the current nominal."""
+        return self._transition(se3_exp(self._xi * dt), dt)
+
+    def _transition(self, E: np.ndarray, dt: float) -> np.ndarray:
+        # J_r series to 3rd order: exact to ~|xi dt|^4 / 120, one frame of motion is << 0.1
+        F = np.eye(12)
+        F[:6, :6] = se3_adjoint(se3_inv(E))
+        F[:6, 6:] = se3_right_jacobian(self._xi * dt, order=3) * dt
+        return F
+
+    def predict(self, stamp_ns: int) -> None:
+        """Propagate nominal pose and covariance to ``stamp_ns`` (no-op for the same stamp)."""
+        stamp_ns = _as_stamp(stamp_ns)
+        if stamp_ns < self._stamp:
+            raise StampError(f"stamp {stamp_ns} ns is before the filter's stamp {self._stamp} ns")
+        if stamp_ns == self._stamp:
+            return
+        dt = min((stamp_ns - self._stamp) * 1e-9, self.config.max_dt)
+        E = se3_exp(self._xi * dt)
+        F = self._transition(E, dt)
+        if self._q_cache[0] != dt:
+            self._q_cache = (dt, process_noise(self.config, dt))
+        Q = self._q_cache[1]
+        kf = self._kf
+        if self.config.use_filterpy_update:
+            kf.predict(F=F, Q=Q)
+        else:
+            kf.F, kf.Q = F, Q
+            P = F @ kf.P @ F.T + Q
+            kf.P = 0.5 * (P + P.T)
+        self._T = self._T @ E
+        self._stamp = stamp_ns
+        if self.record:
+            P = kf.P.copy()
+            self.history.append(FilterRecord(stamp_ns, self._T.copy(), self._xi.copy(), P, F,
+                                             self._T.copy(), self._xi.copy(), P, False))
+            if len(self.history) > self.max_history:
+                del self.history[0]
+                self.history[0].F = None
+
+    # --- update -----------------------------------------------------------------------------
+    def innovation(self, Z_world_obj: np.ndarray, confidence: float = 1.0) -> Innovation:
+        """Innovation of a measurement (4, 4) against the current (predicted) state; no update."""
+        R = measurement_noise(self.config, confidence)
+        S = self._kf.P[:6, :6] + R
+        S_inv = np.linalg.inv(S)
+        Z = np.asarray(Z_world_obj, float)
+        if self.symmetry.symmetric:
+            Z = self.symmetry.closest(self._T, Z, S_inv)
+        y = se3_log(se3_inv(self._T) @ Z)
+        return Innovation(y, S, S_inv, float(y @ S_inv @ y), R, Z)
+
+    def gate_ok(self, inn: Innovation) -> bool:
+        """True when the innovation passes the chi^2 gate (always when gating is off)."""
+        return (not self.config.gate) or inn.d2 <= self.config.gate_chi2
+
+    def update(self, Z_world_obj: np.ndarray, confidence: float = 1.0,
+               innovation: Optional[Innovation] = None) -> tuple[bool, Innovation]:
+        """Gate, then update with a measurement at the current stamp.
+
+        Returns (accepted, innovation). A rejected measurement leaves the state unchanged.
+        """
+        inn = innovation if innovation is not None else self.innovation(Z_world_obj, confidence)
+        if not self.gate_ok(inn):
+            if self.record:
+                self.history[-1].d2 = inn.d2
+            return False, inn
+        kf = self._kf
+        if self.config.use_filterpy_update:
+            kf.update(inn.y.reshape(6, 1), R=inn.R)
+            dx = kf.x.ravel().copy()
+            kf.x = np.zeros((12, 1))
+        else:
+            P = kf.P
+            K = P[:, :6] @ inn.S_inv
+            dx = K @ inn.y
+            A = _I12.copy()
+            A[:, :6] -= K
+            P = A @ P @ A.T + K @ inn.R @ K.T
+            kf.P = 0.5 * (P + P.T)
+            kf.R = inn.R
+        self._T = self._T @ se3_exp(dx[:6])
+        self._xi = self._xi + dx[6:]
+        if self.record:
+            rec = self.history[-1]
+            rec.post_T, rec.post_xi, rec.post_P = self._T.copy(), self._xi.copy(), kf.P.copy()
+            rec.updated, rec.d2 = True, inn.d2
+        return True, inn
+
+    def step(self, stamp_ns: int, Z_world_obj: Optional[np.ndarray] = None,
+             confidence: float = 1.0) -> tuple[bool, Optional[Innovation]]:
+        """Predict to ``stamp_ns``, then update with ``Z_world_obj`` if given."""
+        self.predict(stamp_ns)
+        if Z_world_obj is None:
+            return False, None
+        return self.update(Z_world_obj, confidence)
+
+
+@dataclass
+class SmoothedTrack:
+    """Smoothed trajectory: stamps_ns (N,), T_world_obj (N, 4, 4), covariance (N, 6, 6) of the
+    pose, covariance_full (N, 12, 12), velocity (N, 6) body twist [rad/s, m/s], updated (N,) bool
+    (whether a measurement was accepted at that stamp)."""
+    stamps_ns: np.ndarray
+    T_world_obj: np.ndarray
+    covariance: np.ndarray
+    covariance_full: np.ndarray
+    velocity: np.ndarray
+    updated: np.ndarray
+
+
+def smooth_track(history: Sequence[FilterRecord]) -> SmoothedTrack:
+    """Rauch-Tung-Striebel smoothing of a recorded filter history (see the module docstring)."""
+    n = len(history)
+    if n == 0:
+        raise ValueError("smooth_track: empty history")
+    T_s = np.empty((n, 4, 4))
+    xi_s = np.empty((n, 6))
+    P_s = np.empty((n, 12, 12))
+    T_s[-1], xi_s[-1], P_s[-1] = history[-1].post_T, history[-1].post_xi, history[-1].post_P
+    for k in range(n - 2, -1, -1):
+        cur, nxt = history[k], history[k + 1]
+        F, P_pred = nxt.F, nxt.prior_P
+        # C = P_k F^T P_pred^-1  (P_pred symmetric)
+        C = np.linalg.solve(P_pred, F @ cur.post_P).T
+        e = np.empty(12)
+        e[:6] = se3_log(se3_inv(nxt.prior_T) @ T_s[k + 1])
+        e[6:] = xi_s[k + 1] - nxt.prior_xi
+        d = C @ e
+        T_s[k] = cur.post_T @ se3_exp(d[:6])
+        xi_s[k] = cur.post_xi + d[6:]
+        P = cur.post_P + C @ (P_s[k + 1] - P_pred) @ C.T
+        P_s[k] = 0.5 * (P + P.T)
+    return SmoothedTrack(np.array([h.stamp_ns for h in history], dtype=np.int64), T_s,
+                         P_s[:, :6, :6].copy(), P_s, xi_s, np.array([h.updated for h in history]))
+
+
+def _as_stamp(stamp_ns) -> int:
+    if isinstance(stamp_ns, (bool, float)) or not isinstance(stamp_ns, (int, np.integer)):
+        raise StampError(f"stamp {stamp_ns!r}: expected integer nanoseconds")
+    return int(stamp_ns)

@@ -1,0 +1,134 @@
+"""Optional ICP refinement of an object pose against its model points visible from the camera.
+
+Steps (:func:`refine_pose`):
+
+1. visible model points: hidden-point removal (Katz, Tal & Basri 2007: spherical flip about the
+   camera centre with radius ``max|p| * 10**hpr_exponent``, points on the convex hull are
+   visible), computed at the current estimate. Registering against all model points would pull
+   the pose towards the unseen back side (a ~4 mm bias, field notes).
+2. the visible points (model frame) go into a kiss-icp ``VoxelHashMap``; the observed
+   (segmented, camera-frame) points are registered against it with kiss-icp's robust
+   point-to-point ICP starting at ``T_obj_cam = T_cam_obj^-1``; the result is inverted. A second
+   stage recomputes visibility at the new pose with half the correspondence distance and kernel.
+3. accepted only if the median observed-to-nearest-model distance drops (by ``min_improvement``)
+   and the correction stays within ``max_correction_t`` (m) / ``max_correction_rot`` (rad);
+   otherwise the input pose is returned with ``accepted = False``.
+
+kiss-icp is imported on first use.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import QhullError
+
+from .config import RefineConfig
+from .errors import RefineError
+from .lie import rotation_angle, se3_inv
+from .odometry import backproject
+from .pose_filter import check_pose
+
+__all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """T_cam_obj (4, 4): refined pose if accepted, else the input. Distances in metres.
+
+    median_before / median_after: median distance observed point -> nearest visible model point;
+    correction_t (m) / correction_rot (rad): size of T_init^-1 T_refined; n_visible, n_observed:
+    point counts; reason: why it was rejected ("" when accepted).
+    """
+    T_cam_obj: np.ndarray
+    accepted: bool
+    median_before: float
+    median_after: float
+    correction_t: float
+    correction_rot: float
+    n_visible: int
+    n_observed: int
+    reason: str = ""
+
+
+def visible_points(model_points: np.ndarray, T_cam_obj: np.ndarray, hpr_exponent: float = 2.5) -> np.ndarray:
+    """Indices (V,) of model points (P, 3) (model frame, m) visible from the camera at T_cam_obj."""
+    pts = np.asarray(model_points, float).reshape(-1, 3)
+    p = pts @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]         # camera frame, viewpoint at origin
+    n = np.linalg.norm(p, axis=1, keepdims=True)
+    n = np.maximum(n, 1e-12)
+    R = float(n.max()) * 10.0 ** hpr_exponent
+    flipped = p + 2.0 * (R - n) * p / n
+    try:
+        hull = ConvexHull(np.vstack([flipped, np.zeros((1, 3))]))
+    except QhullError:
+        return np.arange(len(pts))
+    v = hull.vertices
+    return np.sort(v[v < len(pts)])
+
+
+def median_fit(observed_cam: np.ndarray, model_cam: np.ndarray) -> float:
+    """Median distance (m) from observed points (M, 3) to the nearest of model points (V, 3)."""
+    d, _ = cKDTree(model_cam).query(observed_cam, k=1)
+    return float(np.median(d))
+
+
+def _posed(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.ndarray,
+                config: RefineConfig = RefineConfig(), stages: int = 2) -> RefineResult:
+    """Refine T_cam_obj (4, 4) so the model points (P, 3, model frame, m) fit the observed object
+    points (M, 3, camera frame, m). See the module docstring."""
+    from kiss_icp.mapping import VoxelHashMap
+    from kiss_icp.registration import Registration
+
+    T0 = check_pose(T_cam_obj, "initial pose")
+    obs = np.asarray(observed_cam, float).reshape(-1, 3)
+    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    model = np.asarray(model_points, float).reshape(-1, 3)
+    if len(model) < config.min_points:
+        raise RefineError(f"model has {len(model)} points, need at least {config.min_points}")
+    vis = model[visible_points(model, T0, config.hpr_exponent)]
+    before = median_fit(obs, _posed(vis, T0)) if len(obs) else float("nan")
+    if len(obs) < config.min_points or len(vis) < config.min_points:
+        return RefineResult(T0, False, before, before, 0.0, 0.0, len(vis), len(obs),
+                            f"too few points (observed {len(obs)}, visible {len(vis)}, need {config.min_points})")
+    reg = Registration(config.max_num_iterations, config.convergence_criterion, config.max_num_threads)
+    T = T0
+    for s in range(max(1, stages)):
+        if s:
+            vis = model[visible_points(model, T, config.hpr_exponent)]
+        f = 0.5 ** s
+        vmap = VoxelHashMap(config.voxel_size, 1e6, max(1, len(vis)))
+        vmap.add_points(np.ascontiguousarray(vis))
+        T_obj_cam = reg.align_points_to_map(np.ascontiguousarray(obs), vmap, se3_inv(T),
+                                            config.max_correspondence * f, config.kernel * f)
+        T = se3_inv(np.asarray(T_obj_cam, float))
+    vis = model[visible_points(model, T, config.hpr_exponent)]
+    after = median_fit(obs, _posed(vis, T))
+    D = se3_inv(T0) @ T
+    ct, cr = float(np.linalg.norm(D[:3, 3])), rotation_angle(D[:3, :3])
+    reason = ""
+    if not after < before * (1.0 - config.min_improvement):
+        reason = f"fit did not improve (median {before * 1000:.2f} -> {after * 1000:.2f} mm)"
+    elif ct > config.max_correction_t or cr > config.max_correction_rot:
+        reason = (f"correction too large ({ct * 1000:.1f} mm, {np.degrees(cr):.1f} deg; limits "
+                  f"{config.max_correction_t * 1000:.1f} mm, {np.degrees(config.max_correction_rot):.1f} deg)")
+    if reason:
+        log.debug("refinement rejected: %s", reason)
+        return RefineResult(T0, False, before, after, ct, cr, len(vis), len(obs), reason)
+    return RefineResult(T, True, before, after, ct, cr, len(vis), len(obs))
+
+
+def refine_from_depth(T_cam_obj: np.ndarray, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                      model_points: np.ndarray, config: RefineConfig = RefineConfig(),
+                      max_depth: float = 10.0) -> RefineResult:
+    """:func:`refine_pose` with the observed points back-projected from depth (H, W, metres)
+    inside the object's ``mask`` (H, W) bool, intrinsics K (3, 3)."""
+    obs = backproject(depth_m, K, ~np.asarray(mask, bool), 1e-6, max_depth)
+    return refine_pose(T_cam_obj, obs, model_points, config)

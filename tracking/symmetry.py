@@ -1,0 +1,153 @@
+"""Object symmetries as plain data, and the symmetry-equivalent pose closest to a reference.
+
+An object with symmetry transforms ``S`` (each a 4x4 ``T_obj_obj'`` in the model frame, metres)
+looks the same in pose ``T_x_obj`` and ``T_x_obj @ S``. A continuous symmetry is a rotation by
+any angle about ``axis`` through ``offset`` (model frame, metres). Both can be combined (a can:
+continuous about its axis plus a discrete flip).
+
+This module does not import the ``recordings`` package: :meth:`ObjectSymmetry.from_dict`
+takes the catalogue's JSON form (``{"kind": "discrete", "transforms": [...]}`` or
+``{"kind": "continuous", "axis": [...], "offset": [...]}``) as plain data.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .errors import SymmetryError
+from .lie import se3_inv, se3_log
+
+__all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms"]
+
+
+@dataclass(frozen=True)
+class ObjectSymmetry:
+    """Symmetry of one object class in its model frame.
+
+    transforms: (K, 4, 4) discrete symmetry transforms T_obj_obj' (the identity may be
+        included or not; it is always a candidate).
+    axis: (3,) unit axis of a continuous rotational symmetry, or None.
+    offset: (3,) a point on that axis, metres.
+    """
+    transforms: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    axis: Optional[np.ndarray] = None
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self):
+        S = np.asarray(self.transforms, float).reshape(-1, 4, 4)
+        if not np.all(np.isfinite(S)) or (len(S) and not np.allclose(S[:, 3], [0, 0, 0, 1])):
+            raise SymmetryError("symmetry transforms must be finite rigid 4x4 matrices")
+        object.__setattr__(self, "transforms", S)
+        if self.axis is not None:
+            a = np.asarray(self.axis, float).reshape(3)
+            n = np.linalg.norm(a)
+            if not np.isfinite(n) or n < 1e-9:
+                raise SymmetryError(f"continuous symmetry axis {a.tolist()} has no direction")
+            object.__setattr__(self, "axis", a / n)
+        object.__setattr__(self, "offset", np.asarray(self.offset, float).reshape(3))
+
+    @staticmethod
+    def none() -> "ObjectSymmetry":
+        return ObjectSymmetry()
+
+    @staticmethod
+    def discrete(transforms: np.ndarray) -> "ObjectSymmetry":
+        """From (K, 4, 4) symmetry transforms T_obj_obj' (metres)."""
+        return ObjectSymmetry(transforms=transforms)
+
+    @staticmethod
+    def continuous(axis, offset=(0.0, 0.0, 0.0), transforms: Optional[np.ndarray] = None) -> "ObjectSymmetry":
+        """Rotation about ``axis`` (3,) through ``offset`` (3,, metres), plus optional discrete flips."""
+        return ObjectSymmetry(transforms=np.zeros((0, 4, 4)) if transforms is None else transforms,
+                              axis=axis, offset=offset)
+
+    @staticmethod
+    def from_dict(d: dict) -> "ObjectSymmetry":
+        """From the catalogue JSON form: kind none | discrete (transforms) | continuous (axis, offset)."""
+        kind = d.get("kind", "none")
+        if kind == "none":
+            return ObjectSymmetry()
+        if kind == "discrete":
+            return ObjectSymmetry(transforms=np.asarray(d.get("transforms", []), float).reshape(-1, 4, 4))
+        if kind == "continuous":
+            return ObjectSymmetry(transforms=np.asarray(d.get("transforms", []), float).reshape(-1, 4, 4),
+                                  axis=d.get("axis", (0.0, 0.0, 1.0)), offset=d.get("offset", (0.0, 0.0, 0.0)))
+        raise SymmetryError(f"symmetry kind {kind!r}: expected none, discrete or continuous")
+
+    @property
+    def symmetric(self) -> bool:
+        return self.axis is not None or len(self.transforms) > 0
+
+    def candidates(self, T_x_obj: np.ndarray) -> np.ndarray:
+        """Discrete candidates (K+1, 4, 4): T_x_obj @ S for the identity and every transform."""
+        T = np.asarray(T_x_obj, float)
+        if not len(self.transforms):
+            return T[None]
+        return np.concatenate([T[None], np.einsum("ij,kjl->kil", T, self.transforms)])
+
+    def align_continuous(self, T_ref: np.ndarray, T_x_obj: np.ndarray) -> np.ndarray:
+        """Rotate ``T_x_obj`` about the symmetry axis to minimise the rotation angle to ``T_ref``.
+
+        Closed form: maximise trace(R_ref^T R R_a(phi)) = A cos(phi) + B sin(phi) + const.
+        """
+        if self.axis is None:
+            return T_x_obj
+        a = self.axis
+        M = T_ref[:3, :3].T @ T_x_obj[:3, :3]
+        Ka = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        A = np.trace(M) - a @ M @ a
+        B = np.trace(M @ Ka)
+        phi = math.atan2(B, A)
+        R_a = np.eye(3) + math.sin(phi) * Ka + (1 - math.cos(phi)) * (Ka @ Ka)
+        S = np.eye(4)
+        S[:3, :3] = R_a
+        S[:3, 3] = self.offset - R_a @ self.offset
+        return T_x_obj @ S
+
+    def closest(self, T_ref: np.ndarray, T_x_obj: np.ndarray, W: Optional[np.ndarray] = None) -> np.ndarray:
+        """The symmetry-equivalent of ``T_x_obj`` (4, 4) closest to ``T_ref`` (4, 4).
+
+        Distance: y^T W y with y = Log(T_ref^-1 T') (6,, [rad, m]); ``W`` (6, 6) is an inverse
+        covariance (the filter passes S^-1); default weights 1 rad ~ 0.1 m.
+        """
+        if not self.symmetric:
+            return T_x_obj
+        inv_ref = se3_inv(T_ref)
+        best, best_d = T_x_obj, math.inf
+        for C in self.candidates(T_x_obj):
+            C = self.align_continuous(T_ref, C)
+            y = se3_log(inv_ref @ C)
+            d = float(y @ W @ y) if W is not None else float(y[:3] @ y[:3] + 100.0 * (y[3:] @ y[3:]))
+            if d < best_d:
+                best, best_d = C, d
+        return best
+
+
+def as_symmetry(s) -> ObjectSymmetry:
+    """Accept an :class:`ObjectSymmetry`, (K, 4, 4) transforms, a dict (catalogue JSON) or None."""
+    if s is None:
+        return ObjectSymmetry()
+    if isinstance(s, ObjectSymmetry):
+        return s
+    if isinstance(s, dict):
+        return ObjectSymmetry.from_dict(s)
+    return ObjectSymmetry.discrete(np.asarray(s, float))
+
+
+def symmetry_transforms(sym: ObjectSymmetry, n_continuous: int = 36) -> np.ndarray:
+    """All symmetry transforms (K, 4, 4) with the identity first; a continuous symmetry is
+    discretised into ``n_continuous`` rotations (times each discrete transform)."""
+    base = [np.eye(4)] + [S for S in sym.transforms if not np.allclose(S, np.eye(4))]
+    if sym.axis is None:
+        return np.stack(base)
+    a, o = sym.axis, sym.offset
+    Ka = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    rots = []
+    for k in range(n_continuous):
+        th = 2 * np.pi * k / n_continuous
+        R = np.eye(3) + np.sin(th) * Ka + (1 - np.cos(th)) * Ka @ Ka
+        rots.append(np.block([[R, (o - R @ o)[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]))
+    return np.stack([B @ Rk for B in base for Rk in rots])

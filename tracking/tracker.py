@@ -1,0 +1,295 @@
+"""Multi-object 6D pose tracker: association, track life cycle, one :class:`PoseFilter` per track.
+
+Life cycle (per track)::
+
+    detection not associated ──► TENTATIVE ──(n_init hits)──► CONFIRMED ◄──(hit)──┐
+                                     │ miss (tentative_max_misses)   │ miss        │
+                                     ▼                               ▼             │
+                                  DELETED ◄──(max_misses misses)── COASTING ──────┘
+
+* A coasting track runs on its prediction (covariance grows, so its gate widens); a detection
+  within ``max_misses`` frames re-acquires it under the **same id**.
+* After deletion a later detection of the object starts a **new** tentative track with a new id
+  (ids are never reused).
+
+Association per class name: squared Mahalanobis distance ``y^T S^-1 y`` of each detection to each
+track's prediction (symmetry-aligned), gated by ``gate_chi2``, solved with the Hungarian method
+(``scipy.optimize.linear_sum_assignment``). Confirmed and coasting tracks are matched first,
+tentative tracks get the remaining detections (an uncertain tentative track would otherwise win
+over a confirmed one because its S is large). Unmatched detections start tentative tracks; so an
+outlier rejected by the gate leaves the confirmed track untouched (it coasts one frame if that
+was its only detection) and typically dies as a one-hit tentative track.
+
+Frames: filters run in the world frame. A detection carries ``T_cam_obj`` (moved to the world
+with the ``T_world_cam`` given to :meth:`Tracker.step`, identity if none) or ``T_world_obj``.
+Outputs carry ``T_world_obj`` and, when ``T_world_cam`` was given, ``T_cam_obj``.
+"""
+from __future__ import annotations
+
+import enum
+import itertools
+import logging
+import math
+from dataclasses import dataclass
+from typing import Mapping, Optional, Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .config import FilterConfig, TrackerConfig
+from .errors import DetectionError, StampError
+from .lie import se3_inv
+from .pose_filter import FilterRecord, Innovation, PoseFilter, SmoothedTrack, check_pose, smooth_track
+from .symmetry import ObjectSymmetry, as_symmetry
+
+__all__ = ["TrackStatus", "Detection", "TrackState", "Tracker", "MatchKind"]
+
+log = logging.getLogger(__name__)
+
+
+class TrackStatus(str, enum.Enum):
+    TENTATIVE = "tentative"
+    CONFIRMED = "confirmed"
+    COASTING = "coasting"
+    DELETED = "deleted"
+
+
+class MatchKind(str, enum.Enum):
+    """What one detection did in the last :meth:`Tracker.step`."""
+    UPDATED = "updated"   # associated to an existing track and accepted by its filter
+    NEW = "new"           # started a new tentative track (not associated, or gated out)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One object pose estimate.
+
+    name: object class name. Exactly one of ``T_cam_obj`` / ``T_world_obj`` (4, 4), metres.
+    confidence: estimator confidence (> 0; scales the measurement noise). stamp_ns: integer ns.
+    """
+    name: str
+    T_cam_obj: Optional[np.ndarray] = None
+    confidence: float = 1.0
+    stamp_ns: int = 0
+    T_world_obj: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        if (self.T_cam_obj is None) == (self.T_world_obj is None):
+            raise DetectionError(f"detection {self.name!r}: give exactly one of T_cam_obj, T_world_obj")
+        if self.T_cam_obj is not None:
+            object.__setattr__(self, "T_cam_obj", check_pose(self.T_cam_obj, f"detection {self.name!r} T_cam_obj"))
+        else:
+            object.__setattr__(self, "T_world_obj", check_pose(self.T_world_obj, f"detection {self.name!r} T_world_obj"))
+        c = float(self.confidence)
+        if not math.isfinite(c) or c < 0:
+            raise DetectionError(f"detection {self.name!r}: confidence {self.confidence!r} must be finite and >= 0")
+
+    def in_world(self, T_world_cam: Optional[np.ndarray]) -> np.ndarray:
+        """The detected pose T_world_obj (4, 4)."""
+        if self.T_world_obj is not None:
+            return self.T_world_obj
+        return self.T_cam_obj if T_world_cam is None else T_world_cam @ self.T_cam_obj
+
+
+@dataclass
+class TrackState:
+    """Output state of one track at ``stamp_ns``.
+
+    T_world_obj: (4, 4) metres; covariance: (6, 6) of the right perturbation [dtheta (rad),
+    dp (m)] (also valid for T_cam_obj); covariance_full: (12, 12) with [domega (rad/s), dv (m/s)];
+    velocity: (6,) body twist [omega (rad/s), v (m/s)]; T_cam_obj: (4, 4) when the camera pose was
+    given to the step, else None; updated: whether a detection was accepted at this stamp.
+    """
+    track_id: int
+    name: str
+    status: TrackStatus
+    T_world_obj: np.ndarray
+    covariance: np.ndarray
+    covariance_full: np.ndarray
+    velocity: np.ndarray
+    stamp_ns: int
+    hits: int
+    misses: int
+    updated: bool = False
+    confidence: float = float("nan")
+    T_cam_obj: Optional[np.ndarray] = None
+
+    @property
+    def T(self) -> np.ndarray:
+        """Alias of ``T_world_obj``."""
+        return self.T_world_obj
+
+
+@dataclass
+class _Track:
+    track_id: int
+    name: str
+    filter: PoseFilter
+    status: TrackStatus
+    hits: int = 1
+    misses: int = 0
+    updated: bool = True
+    confidence: float = 1.0
+
+
+class Tracker:
+    """Tracks several objects (and several instances per class) over time.
+
+    Args:
+        config: life cycle and association settings.
+        filter_config: per-track filter settings.
+        symmetries: per class name: :class:`ObjectSymmetry`, (K, 4, 4) transforms or catalogue dict.
+    """
+
+    def __init__(self, config: TrackerConfig = TrackerConfig(), filter_config: FilterConfig = FilterConfig(),
+                 symmetries: Optional[Mapping[str, object]] = None):
+        self.config = config
+        self.filter_config = filter_config
+        self.symmetries: dict[str, ObjectSymmetry] = {k: as_symmetry(v) for k, v in (symmetries or {}).items()}
+        self._tracks: list[_Track] = []
+        self._ids = itertools.count(1)
+        self._stamp: Optional[int] = None
+        self._finished: dict[int, list[FilterRecord]] = {}
+        self.last_matches: list[tuple[int, MatchKind]] = []
+        self.last_deleted: list[TrackState] = []
+
+    # --- main step --------------------------------------------------------------------------
+    def step(self, detections: Sequence[Detection], stamp_ns: Optional[int] = None,
+             T_world_cam: Optional[np.ndarray] = None) -> list[TrackState]:
+        """Process one frame: predict, associate, update, manage the life cycle.
+
+        Args:
+            detections: this frame's detections (any classes).
+            stamp_ns: frame stamp (integer ns); default the largest detection stamp.
+            T_world_cam: (4, 4) camera pose for detections given as ``T_cam_obj``; identity if None.
+        Returns:
+            States of live tracks (confirmed and coasting; tentative too with ``report_tentative``).
+            ``last_matches`` gives (track_id, MatchKind) per detection in input order.
+        """
+        if stamp_ns is None:
+            if not detections:
+                raise StampError("Tracker.step: no detections and no stamp_ns")
+            stamp_ns = max(d.stamp_ns for d in detections)
+        stamp_ns = int(stamp_ns)
+        if self._stamp is not None and stamp_ns < self._stamp:
+            raise StampError(f"stamp {stamp_ns} ns is before the previous step's {self._stamp} ns")
+        self._stamp = stamp_ns
+        if T_world_cam is not None:
+            T_world_cam = check_pose(T_world_cam, "T_world_cam")
+        for t in self._tracks:
+            t.filter.predict(stamp_ns)
+            t.updated = False
+        Z = [d.in_world(T_world_cam) for d in detections]
+        matches: list[Optional[tuple[int, MatchKind]]] = [None] * len(detections)
+        by_name: dict[str, list[int]] = {}
+        for i, d in enumerate(detections):
+            by_name.setdefault(d.name, []).append(i)
+        for name, det_idx in by_name.items():
+            tracks = [t for t in self._tracks if t.name == name]
+            primary = [t for t in tracks if t.status != TrackStatus.TENTATIVE]
+            secondary = [t for t in tracks if t.status == TrackStatus.TENTATIVE]
+            remaining = list(det_idx)
+            for group in (primary, secondary):
+                if not group or not remaining:
+                    continue
+                remaining = self._associate(group, remaining, detections, Z, matches)
+        new_tracks = []
+        for i, d in enumerate(detections):
+            if matches[i] is None:
+                t = self._new_track(d, Z[i], stamp_ns)
+                new_tracks.append(t)
+                matches[i] = (t.track_id, MatchKind.NEW)
+        self.last_matches = matches  # type: ignore[assignment]
+        self._manage(new_tracks)
+        self._tracks.extend(new_tracks)
+        return self.states(T_world_cam)
+
+    def _associate(self, group: list[_Track], det_idx: list[int], detections, Z, matches) -> list[int]:
+        gate = self.config.gate_chi2
+        cost = np.full((len(group), len(det_idx)), np.inf)
+        inns: dict[tuple[int, int], Innovation] = {}
+        for a, t in enumerate(group):
+            for b, i in enumerate(det_idx):
+                inn = t.filter.innovation(Z[i], detections[i].confidence)
+                if inn.d2 <= gate:
+                    cost[a, b] = inn.d2
+                    inns[a, b] = inn
+        finite = np.isfinite(cost)
+        if not finite.any():
+            return det_idx
+        big = 10.0 * (gate + 1.0) * cost.size
+        rows, cols = linear_sum_assignment(np.where(finite, cost, big))
+        used = set()
+        for a, b in zip(rows, cols):
+            if not finite[a, b]:
+                continue
+            t, i = group[a], det_idx[b]
+            ok, _ = t.filter.update(Z[i], detections[i].confidence, innovation=inns[a, b])
+            if not ok:
+                continue          # the filter's own gate is tighter than the association gate
+            t.updated = True
+            t.hits += 1
+            t.misses = 0
+            t.confidence = float(detections[i].confidence)
+            if t.status == TrackStatus.COASTING or (t.status == TrackStatus.TENTATIVE and t.hits >= self.config.n_init):
+                t.status = TrackStatus.CONFIRMED
+            matches[i] = (t.track_id, MatchKind.UPDATED)
+            used.add(i)
+        return [i for i in det_idx if i not in used]
+
+    def _new_track(self, d: Detection, Z: np.ndarray, stamp_ns: int) -> _Track:
+        f = PoseFilter(self.filter_config, Z, stamp_ns, d.confidence, self.symmetries.get(d.name),
+                       record=self.config.keep_history, max_history=self.config.max_history)
+        status = TrackStatus.CONFIRMED if self.config.n_init <= 1 else TrackStatus.TENTATIVE
+        return _Track(next(self._ids), d.name, f, status, confidence=float(d.confidence))
+
+    def _manage(self, new_tracks: list[_Track]) -> None:
+        keep, self.last_deleted = [], []
+        for t in self._tracks:
+            if not t.updated:
+                t.misses += 1
+                if t.status == TrackStatus.CONFIRMED:
+                    t.status = TrackStatus.COASTING
+                limit = self.config.tentative_max_misses if t.status == TrackStatus.TENTATIVE else self.config.max_misses
+                if t.misses >= limit:
+                    t.status = TrackStatus.DELETED
+                    self.last_deleted.append(self._state(t, None))
+                    if self.config.keep_history:
+                        self._finished[t.track_id] = t.filter.history
+                    log.debug("track %d (%s) deleted after %d misses", t.track_id, t.name, t.misses)
+                    continue
+            keep.append(t)
+        self._tracks = keep
+
+    # --- outputs ----------------------------------------------------------------------------
+    def _state(self, t: _Track, T_world_cam: Optional[np.ndarray]) -> TrackState:
+        f = t.filter
+        T = f.T
+        P = f.P
+        return TrackState(t.track_id, t.name, t.status, T, P[:6, :6].copy(), P, f.velocity, f.stamp_ns,
+                          t.hits, t.misses, t.updated, t.confidence,
+                          None if T_world_cam is None else se3_inv(T_world_cam) @ T)
+
+    def states(self, T_world_cam: Optional[np.ndarray] = None, include_tentative: Optional[bool] = None) -> list[TrackState]:
+        """Current states of live tracks (tentative ones with ``include_tentative``)."""
+        inc = self.config.report_tentative if include_tentative is None else include_tentative
+        return [self._state(t, T_world_cam) for t in self._tracks
+                if inc or t.status != TrackStatus.TENTATIVE]
+
+    @property
+    def track_ids(self) -> list[int]:
+        """Ids of live tracks (all statuses but deleted)."""
+        return [t.track_id for t in self._tracks]
+
+    def history(self, track_id: int) -> list[FilterRecord]:
+        """Recorded filter steps of a live or deleted track (needs ``keep_history``)."""
+        for t in self._tracks:
+            if t.track_id == track_id:
+                return t.filter.history
+        if track_id in self._finished:
+            return self._finished[track_id]
+        raise KeyError(f"no history for track {track_id} (unknown id or keep_history off)")
+
+    def smooth(self, track_id: int) -> SmoothedTrack:
+        """Offline RTS-smoothed trajectory of one track (see :func:`tracking.pose_filter.smooth_track`)."""
+        return smooth_track(self.history(track_id))
