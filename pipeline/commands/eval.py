@@ -1,0 +1,120 @@
+"""csa6d eval GT.mcap RESULT.mcap | csa6d eval ycbv DATASET_ROOT --videos 0048-0059"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+import tempfile
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval", help="accuracy and temporal stability of a result against ground truth "
+                                    "(or: csa6d eval ycbv DATASET_ROOT ...)")
+    p.add_argument("ground_truth", help="recording with /ground_truth/objects, or the word ycbv")
+    p.add_argument("result", help="output of csa6d run, or (after ycbv) the YCB-Video dataset root")
+    p.add_argument("--json", default=None, metavar="OUT.json")
+    p.add_argument("--plots", default=None, metavar="DIR")
+    p.add_argument("--symmetry", choices=("posecnn", "bop"), default="posecnn")
+    p.add_argument("--no-smooth", action="store_true", help="skip the offline RTS-smoothed trajectory")
+    # ycbv mode
+    p.add_argument("--videos", default="0048-0059", help="ycbv: a range A-B and/or a comma list")
+    p.add_argument("--keyframes", default=None, help="ycbv: keyframe.txt (lines NNNN/NNNNNN) to evaluate on")
+    p.add_argument("--checkpoint", default=None, help="ycbv: CSA6D checkpoint (estimate.csa6d.checkpoint)")
+    p.add_argument("--segmenter", choices=("label", "network"), default=None)
+    p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
+    p.add_argument("--config", default=None)
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--out", default=None, metavar="DIR", help="ycbv: keep per-video recordings, results and reports here")
+    p.add_argument("--frames", default=None, metavar="FIRST:LAST", help="ycbv: frame numbers of each video")
+    p.add_argument("--in-process", action="store_true", help="ycbv: run the stages in one process")
+    p.set_defaults(func=run)
+
+
+def _video_list(spec: str) -> list[str]:
+    out = []
+    for part in spec.split(","):
+        part = part.strip()
+        m = re.fullmatch(r"(\d{1,4})-(\d{1,4})", part)
+        if m:
+            out += [f"{v:04d}" for v in range(int(m.group(1)), int(m.group(2)) + 1)]
+        elif part:
+            out.append(f"{int(part):04d}")
+    return out
+
+
+def _emit(args, data, rep, title: str) -> None:
+    from pipeline.evaluate import format_report, json_report
+    print(f"## {title}\n")
+    print(format_report(rep))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(json_report(rep), f, indent=2)
+        print(f"\nwrote {args.json}")
+    if args.plots:
+        from pipeline.plots import write_plots
+        files = write_plots(data, rep, args.plots)
+        print(f"wrote {len(files)} plots to {args.plots}")
+
+
+def run(args) -> int:
+    from pipeline.evaluate import collect, report
+    if args.ground_truth != "ycbv":
+        data = collect(args.ground_truth, args.result, args.symmetry, smooth=not args.no_smooth)
+        _emit(args, data, report(data), f"{os.path.basename(args.result)} against {os.path.basename(args.ground_truth)}")
+        return 0
+    return run_ycbv(args)
+
+
+def run_ycbv(args) -> int:
+    from pipeline.commands.run import overrides_from_args
+    from pipeline.config import load_config
+    from pipeline.errors import PipelineError
+    from pipeline.evaluate import collect, format_report, report
+    from recordings.convert_ycbv import YCBV_BASE_STAMP_NS, YCBV_FPS, convert_ycbv
+    root = args.result
+    if not os.path.isfile(os.path.join(root, "classes.txt")):
+        raise PipelineError(f"{root}: not a YCB-Video dataset root (no classes.txt)")
+    args.copy_input = False
+    sets = overrides_from_args(args)
+    if args.checkpoint:
+        sets.append(f'estimate.csa6d.checkpoint="{os.path.abspath(args.checkpoint)}"')
+    cfg = load_config(args.config, sets)
+    keyframes = None
+    if args.keyframes:
+        keyframes = {}
+        for line in open(args.keyframes):
+            m = re.fullmatch(r"\s*(\d{4})/(\d{6})\s*", line)
+            if m:
+                keyframes.setdefault(m.group(1), set()).add(
+                    YCBV_BASE_STAMP_NS + int(round((int(m.group(2)) - 1) * 1e9 / YCBV_FPS)))
+    out_dir = args.out or tempfile.mkdtemp(prefix="csa6d-ycbv-")
+    os.makedirs(out_dir, exist_ok=True)
+    pooled = None
+    for video in _video_list(args.videos):
+        vdir = os.path.join(root, "data", video)
+        if not os.path.isdir(vdir):
+            print(f"csa6d eval ycbv: skipping video {video}: {vdir} does not exist", file=sys.stderr)
+            continue
+        rec = os.path.join(out_dir, f"{video}.mcap")
+        res = os.path.join(out_dir, f"{video}-result.mcap")
+        convert_ycbv(vdir, rec, frames=args.frames, symmetry=args.symmetry)
+        if args.in_process:
+            from pipeline.inprocess import run_inprocess
+            run_inprocess(rec, res, cfg)
+        else:
+            from pipeline.orchestrator import run_pipeline
+            r = run_pipeline(rec, res, cfg, progress=False)
+            if r.exit_code:
+                raise PipelineError(f"video {video}: pipeline failed: {r.error}")
+        kf = None if keyframes is None else keyframes.get(video, set())
+        data = collect(rec, res, args.symmetry, kf, smooth=not args.no_smooth)
+        print(f"## video {video}\n\n{format_report(report(data))}\n", flush=True)
+        pooled = data if pooled is None else pooled.merge(data)
+        if not args.out:
+            for f in (rec, res):
+                os.remove(f)
+    if pooled is None:
+        raise PipelineError(f"no video of {args.videos} found under {root}/data")
+    _emit(args, pooled, report(pooled), f"YCB-Video {args.videos}, pooled")
+    return 0

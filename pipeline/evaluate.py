@@ -1,0 +1,324 @@
+"""Evaluation of pipeline results against ground truth: per-frame accuracy and temporal stability.
+
+``evaluate(gt_path, result_path)`` matches ``/csa6d/estimates`` and ``/csa6d/tracks`` of a result
+to ``/ground_truth/objects`` by stamp and class (several instances of a class: Hungarian on
+translation distance; an instance with no estimate counts as a miss with infinite error) and
+re-runs the tracker's offline RTS smoother over the estimates for a third, "smoothed" trajectory.
+
+Definitions (../shared/docs/field-notes.md): ADD, ADD-S, ADD(S) with the chosen symmetric
+convention, the YCB-Video toolbox AUC (VOCap, 0.1 m; the "all" row pools every instance into
+one curve), share of ADD-S below 2 cm; jitter = relative pose error with delta 1 against
+ground truth (symmetry-minimal), acceleration error of posed model points, lag by
+cross-correlation, world-frame stationarity spread of T_world_cam T_cam_obj.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Optional
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from recordings import topics as T
+from recordings.catalogue import Catalogue, symmetry_transforms
+from recordings.errors import RecordingError
+from recordings.mcap_io import Decoders, iter_raw, scan_file
+from recordings.reader import message_stamp_ns
+from recordings.results import read_detections, read_metadata
+from recordings.ros2_msgs import pose_to_T
+
+from .errors import PipelineError
+
+__all__ = ["SOURCES", "EvalData", "evaluate", "collect", "report", "format_report", "JSON_KEYS"]
+
+log = logging.getLogger(__name__)
+
+SOURCES = ("estimates", "tracks", "smoothed")
+JSON_KEYS = ("adds_auc", "add_or_adds_auc", "add_auc", "below_2cm", "jitter_t_rms_mm", "jitter_r_rms_deg",
+             "lag_frames", "missed")
+_YCB_POSECNN = ("024_bowl", "036_wood_block", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick")
+_YCB_BOP = _YCB_POSECNN + ("002_master_chef_can", "025_mug", "040_large_marker")
+_YCB_ALL = set(_YCB_BOP) | {"003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
+                            "007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can",
+                            "011_banana", "019_pitcher_base", "021_bleach_cleanser", "035_power_drill",
+                            "037_scissors"}
+
+
+def symmetric_names(catalogue: Catalogue, convention: str) -> set[str]:
+    """Objects that count as symmetric for ADD(S): YCB-Video names follow the PoseCNN or BOP
+    list; other objects follow their catalogue symmetry."""
+    if convention not in ("posecnn", "bop"):
+        raise PipelineError(f"--symmetry {convention!r}: expected posecnn or bop")
+    ycb = set(_YCB_POSECNN if convention == "posecnn" else _YCB_BOP)
+    return {o.name for o in catalogue if (o.name in ycb if o.name in _YCB_ALL else o.symmetry.symmetric)}
+
+
+@dataclass
+class Series:
+    """One object instance seen by one source: per-frame ground truth and result (NaN = missing)."""
+    name: str
+    stamps: np.ndarray
+    T_gt: np.ndarray
+    T_est: np.ndarray
+    T_world_cam: Optional[np.ndarray]
+
+
+@dataclass
+class EvalData:
+    """Raw samples (poolable over videos): distances in metres and per-instance series."""
+    catalogue: Catalogue
+    symmetric: set
+    series: dict = field(default_factory=lambda: {s: [] for s in SOURCES})
+
+    def merge(self, other: "EvalData") -> "EvalData":
+        for s in SOURCES:
+            self.series[s] += other.series[s]
+        return self
+
+
+def _read_gt(path: str):
+    scan = scan_file(path, with_attachments=True)
+    chans = scan.by_topic()
+    if T.GT_OBJECTS not in chans:
+        raise RecordingError(f"{path}: no ground truth ({T.GT_OBJECTS}); found: {scan.describe_channels()}")
+    from recordings.catalogue import METADATA_NAME
+    if METADATA_NAME not in scan.metadata:
+        raise RecordingError(f"{path}: no object catalogue (metadata {METADATA_NAME}) for the model points")
+    cat = Catalogue.from_metadata(scan.metadata[METADATA_NAME], scan.attachments)
+    missing = [o.name for o in cat if o.points is None]
+    if missing:
+        raise RecordingError(f"{path}: no evaluation points for {', '.join(missing)} (attachments points/<name>.ply)")
+    objs = read_detections(path, T.GT_OBJECTS)
+    cams: dict[int, np.ndarray] = {}
+    if T.GT_CAMERA_POSE in chans:
+        dec = Decoders()
+        for schema, channel, message in iter_raw(path, [T.GT_CAMERA_POSE], scan.indexed):
+            m = dec.decode(schema, channel, message)
+            cams[message_stamp_ns(m, message.log_time)] = pose_to_T(m.pose)
+    return cat, objs, cams
+
+
+def _match(gts, dets) -> list[Optional[np.ndarray]]:
+    """Per GT detection, the same-class result pose (Hungarian on translation), else None."""
+    out: list[Optional[np.ndarray]] = [None] * len(gts)
+    for name in {g.name for g in gts}:
+        gi = [i for i, g in enumerate(gts) if g.name == name]
+        di = [j for j, d in enumerate(dets) if d.name == name]
+        if not di:
+            continue
+        cost = np.array([[np.linalg.norm(gts[i].T_cam_obj[:3, 3] - dets[j].T_cam_obj[:3, 3]) for j in di] for i in gi])
+        r, c = linear_sum_assignment(cost)
+        for a, b in zip(r, c):
+            out[gi[a]] = dets[di[b]].T_cam_obj
+    return out
+
+
+def _smoothed(result_path: str, est, cams, catalogue: Catalogue) -> list:
+    """Re-run the tracker (config from the result's metadata) and its RTS smoother over the estimates."""
+    from recordings.results import Detection
+    from tracking.config import FilterConfig, TrackerConfig
+    from tracking.tracker import Detection as TDet, Tracker
+    md = read_metadata(result_path, "csa6d.config")
+    track_cfg = json.loads(md["toml_json"]).get("track", {}) if md else {}
+    tracker = Tracker(TrackerConfig.from_dict({**track_cfg.get("tracker", {}), "keep_history": True}, "track.tracker"),
+                      FilterConfig.from_dict(track_cfg.get("filter", {}), "track.filter"),
+                      symmetries={o.name: o.symmetry.to_json() for o in catalogue})
+    names: dict[int, str] = {}
+    for stamp, dets in est:
+        tracker.step([TDet(d.name, T_cam_obj=d.T_cam_obj, confidence=max(d.score, 1e-6), stamp_ns=stamp) for d in dets],
+                     stamp, cams.get(stamp))
+        for d, m in zip(dets, tracker.last_matches):
+            if m is not None:
+                names[int(m[0])] = d.name
+    out: dict[int, list] = {s: [] for s, _ in est}
+    for tid in tracker.track_ids:
+        try:
+            sm = tracker.smooth(tid)
+        except Exception as e:  # e.g. a track too short to smooth
+            log.debug("track %s not smoothed: %s", tid, e)
+            continue
+        for k, stamp in enumerate(sm.stamps_ns):
+            stamp = int(stamp)
+            if stamp not in out:
+                continue
+            Twc = cams.get(stamp)
+            Tc = np.linalg.inv(Twc) @ sm.T_world_obj[k] if Twc is not None else sm.T_world_obj[k]
+            out[stamp].append(Detection(names.get(int(tid), ""), Tc, 1.0, str(tid), np.zeros((6, 6))))
+    return sorted(out.items())
+
+
+def collect(gt_path: str, result_path: str, symmetry: str = "posecnn", keyframes: Optional[set[int]] = None,
+            smooth: bool = True) -> EvalData:
+    """Match results to ground truth; ``keyframes``: stamps to keep (all when None)."""
+    cat, gt, cams = _read_gt(gt_path)
+    data = EvalData(cat, symmetric_names(cat, symmetry))
+    results = {"estimates": read_detections(result_path, T.ESTIMATES), "tracks": read_detections(result_path, T.TRACKS)}
+    if smooth:
+        results["smoothed"] = _smoothed(result_path, results["estimates"], cams, cat)
+    gt_stamps = [s for s, _ in gt]
+    for src, res in results.items():
+        by_stamp = dict(res)
+        extra = set(by_stamp) - set(gt_stamps)
+        if extra and src != "smoothed":
+            log.warning("%s: %d %s messages have stamps that are not in the ground truth", result_path, len(extra), src)
+        inst: dict[str, dict] = {}
+        for stamp, gts in gt:
+            if keyframes is not None and stamp not in keyframes:
+                continue
+            matched = _match(gts, by_stamp.get(stamp, []))
+            for g, Tm in zip(gts, matched):
+                key = g.id or g.name
+                d = inst.setdefault(key, {"name": g.name, "stamps": [], "gt": [], "est": [], "cam": []})
+                d["stamps"].append(stamp)
+                d["gt"].append(g.T_cam_obj)
+                d["est"].append(Tm if Tm is not None else np.full((4, 4), np.nan))
+                d["cam"].append(cams.get(stamp, np.full((4, 4), np.nan)))
+        for key, d in inst.items():
+            cam = np.asarray(d["cam"])
+            data.series[src].append(Series(d["name"], np.asarray(d["stamps"]), np.asarray(d["gt"]), np.asarray(d["est"]),
+                                           None if np.isnan(cam).all() else cam))
+    return data
+
+
+def evaluate(gt_path: str, result_path: str, symmetry: str = "posecnn", keyframes=None, smooth: bool = True) -> dict:
+    return report(collect(gt_path, result_path, symmetry, keyframes, smooth))
+
+
+# --- numbers ---------------------------------------------------------------------------------
+
+def _distances(data: EvalData, s: Series):
+    from csa6d.metrics import add, adds
+    pts = data.catalogue.by_name(s.name).points
+    sym = s.name in data.symmetric
+    d_add, d_adds = [], []
+    for Te, Tg in zip(s.T_est, s.T_gt):
+        est = None if np.isnan(Te).any() else Te
+        d_add.append(add(est, Tg, pts))
+        d_adds.append(adds(est, Tg, pts))
+    d_add, d_adds = np.asarray(d_add), np.asarray(d_adds)
+    return d_add, d_adds, (d_adds if sym else d_add)
+
+
+def _sym_transforms(data: EvalData, name: str) -> Optional[np.ndarray]:
+    sym = data.catalogue.by_name(name).symmetry
+    if not sym.symmetric:
+        return None
+    Ts = symmetry_transforms(sym, n_continuous=360)
+    return Ts[1:] if len(Ts) > 1 else None
+
+
+def _stability(data: EvalData, group: list[Series]) -> dict:
+    from tracking.stability import (acceleration_error, compose, lag_frames, relative_pose_errors,
+                                    stationarity_spread, summarize)
+    rot, tr, acc, lags, spread_t, spread_r = [], [], [], [], [], []
+    for s in group:
+        syms = _sym_transforms(data, s.name)
+        r, t = relative_pose_errors(s.T_est, s.T_gt, syms)
+        rot.append(r)
+        tr.append(t * 1000.0)
+        pts = data.catalogue.by_name(s.name).points
+        try:
+            a = acceleration_error(s.T_est, s.T_gt, pts[::10])  # m/frame^2
+            acc.append(np.atleast_1d(np.asarray(getattr(a, "values", a), float)))
+        except Exception:
+            pass
+        lag = lag_frames(s.T_est, s.T_gt)
+        if math.isfinite(lag):
+            lags.append(lag)
+        if s.T_world_cam is not None:
+            sp = stationarity_spread(compose(s.T_world_cam, s.T_est), syms)
+            if sp.n:
+                spread_t.append(sp.trans_rms_mm)
+                spread_r.append(sp.rot_rms_deg)
+    R = summarize(np.concatenate(rot) if rot else np.zeros(0))
+    Tt = summarize(np.concatenate(tr) if tr else np.zeros(0))
+    A = summarize(np.concatenate(acc) * 1000.0 if acc else np.zeros(0))
+    return {"jitter_t_rms_mm": Tt.rms, "jitter_t_median_mm": Tt.median, "jitter_t_p95_mm": Tt.p95,
+            "jitter_r_rms_deg": R.rms, "jitter_r_median_deg": R.median, "jitter_r_p95_deg": R.p95,
+            "accel_err_rms_mm": A.rms, "lag_frames": float(np.mean(lags)) if lags else float("nan"),
+            "world_spread_mm": float(np.mean(spread_t)) if spread_t else float("nan"),
+            "world_spread_deg": float(np.mean(spread_r)) if spread_r else float("nan")}
+
+
+def _accuracy(data: EvalData, group: list[Series]) -> dict:
+    from csa6d.metrics import share_below, vocap_auc
+    add_, adds_, adds_or = [], [], []
+    for s in group:
+        a, b, c = _distances(data, s)
+        add_.append(a)
+        adds_.append(b)
+        adds_or.append(c)
+    a, b, c = (np.concatenate(x) if x else np.zeros(0) for x in (add_, adds_, adds_or))
+    return {"adds_auc": vocap_auc(b), "add_or_adds_auc": vocap_auc(c), "add_auc": vocap_auc(a),
+            "below_2cm": share_below(b, 0.02), "missed": int(np.isinf(b).sum()), "instances": int(b.size),
+            "_adds": b, "_add_or_adds": c}
+
+
+def report(data: EvalData) -> dict:
+    """Numbers for "all" and each object name, under each source (JSON_KEYS and more)."""
+    out: dict = {}
+    names = sorted({s.name for s in data.series["estimates"]})
+    for key in ["all"] + names:
+        out[key] = {}
+        for src in SOURCES:
+            group = [s for s in data.series[src] if key == "all" or s.name == key]
+            if not group:
+                continue
+            acc = _accuracy(data, group)
+            curves = {k: acc.pop(k) for k in ("_adds", "_add_or_adds")}
+            out[key][src] = {**acc, **_stability(data, group)}
+            if key == "all":
+                out.setdefault("_curves", {})[src] = curves
+    out["_symmetric"] = sorted(data.symmetric)
+    return out
+
+
+def _f(v, nd=1) -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def format_report(r: dict) -> str:
+    """Markdown tables: accuracy in the layout of the paper's Table 1, then temporal stability."""
+    srcs = [s for s in SOURCES if s in r.get("all", {})]
+    lines = ["### Per-frame accuracy (YCB-Video AUC, 0.1 m)", ""]
+    head = "| object | " + " | ".join(f"{s} ADD-S | {s} ADD(S) | {s} <2cm" for s in srcs[:2]) + \
+        " | missed (" + " / ".join(srcs[:2]) + ") |"
+    lines += [head, "|" + "---|" * (2 + 3 * len(srcs[:2]))]
+    names = [k for k in r if not k.startswith("_") and k != "all"] + ["all"]
+    for n in names:
+        cells = []
+        for s in srcs[:2]:
+            m = r[n].get(s, {})
+            cells += [_f(m.get("adds_auc")), _f(m.get("add_or_adds_auc")), _f(m.get("below_2cm"))]
+        miss = " / ".join(str(r[n].get(s, {}).get("missed", 0)) + " of " + str(r[n].get(s, {}).get("instances", 0))
+                          for s in srcs[:2])
+        lines.append(f"| {'**All**' if n == 'all' else n} | " + " | ".join(cells) + f" | {miss} |")
+    lines += ["", "### Temporal stability (all instances)", "",
+              "| trajectory | jitter t RMS / median / p95 (mm) | jitter R RMS / median / p95 (deg) | accel err RMS (mm/frame²) | lag (frames) | world spread (mm / deg) |",
+              "|---|---|---|---|---|---|"]
+    for s in srcs:
+        m = r["all"][s]
+        lines.append(f"| {s} | {_f(m['jitter_t_rms_mm'], 2)} / {_f(m['jitter_t_median_mm'], 2)} / {_f(m['jitter_t_p95_mm'], 2)} "
+                     f"| {_f(m['jitter_r_rms_deg'], 2)} / {_f(m['jitter_r_median_deg'], 2)} / {_f(m['jitter_r_p95_deg'], 2)} "
+                     f"| {_f(m['accel_err_rms_mm'], 2)} | {_f(m['lag_frames'], 2)} "
+                     f"| {_f(m['world_spread_mm'], 2)} / {_f(m['world_spread_deg'], 2)} |")
+    lines += ["", f"ADD(S) symmetric objects: {', '.join(r.get('_symmetric', [])) or 'none'}"]
+    return "\n".join(lines)
+
+
+def json_report(r: dict) -> dict:
+    """The --json form: only finite numbers (NaN becomes null), no raw curves."""
+    def clean(v):
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items() if not k.startswith("_")}
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, (np.floating, np.integer)):
+            return clean(v.item())
+        return v
+    out = clean(r)
+    out["symmetric"] = r.get("_symmetric", [])
+    return out
