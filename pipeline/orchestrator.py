@@ -93,6 +93,7 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
         procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}", daemon=False)
         procs[name].start()
 
+    t_launch = time.perf_counter()
     result = RunResult(0)
     restarts: dict[str, int] = {}
     bar = None
@@ -117,12 +118,14 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
             bar = tqdm(total=_frame_estimate(input_path), unit="frame", desc="csa6d run", file=sys.stderr,
                        dynamic_ncols=True, mininterval=0.5)
         send("start")
+        t_stream = time.perf_counter()
         last_progress, last_count = time.monotonic(), 0
         killed = False
         while True:
             st = _check(procs, status_q, summary_sink=summary)
             if summary.get("_done"):
                 finalised = True
+                summary["stream_s"] = time.perf_counter() - t_stream
                 break
             if st:
                 name, why = st
@@ -177,6 +180,8 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
         control.undeclare()
         session.close()
     result.summary = {k: v for k, v in summary.items() if not k.startswith("_")}
+    result.summary["wall_s"] = time.perf_counter() - t_launch
+    result.summary["layout"] = "zenoh, one process per stage"
     if result.exit_code == 0 and not finalised:
         result.exit_code = 1
     return result

@@ -10,9 +10,11 @@ def format_summary(s: dict, output: str = "") -> str:
     exp = s.get("expected_frames")
     lines.append(f"  frames written   {s.get('frames', 0)}" + (f" of {exp}" if exp is not None else "") +
                  (f"  -> {output}" if output else ""))
-    wall = s.get("wall_s") or s.get("sink_wall_s")
+    wall = s.get("stream_s") or s.get("wall_s") or s.get("sink_wall_s")
     if wall and s.get("frames"):
-        lines.append(f"  throughput       {s['frames'] / wall:.1f} frames/s over {wall:.1f} s")
+        lines.append(f"  throughput       {s['frames'] / wall:.1f} frames/s over {wall:.1f} s"
+                     + (f" (plus {s['wall_s'] - s['stream_s']:.1f} s to start and stop the stages)"
+                        if s.get("stream_s") and s.get("wall_s") else ""))
     lines.append(f"  tracks           {s.get('tracks', 0)}")
     drops = s.get("drops") or {}
     if s.get("mode") == "live":

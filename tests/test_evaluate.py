@@ -130,5 +130,5 @@ def test_eval_commands_on_synthetic_and_ycbv_sample(gt_file, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "## video 0000" in r.stdout and "## video 0001" in r.stdout and "pooled" in r.stdout
     js = json.load(open(tmp_path / "y.json"))
-    assert js["all"]["estimates"]["instances"] == 8 * 3 + 8 * 4 or js["all"]["estimates"]["instances"] > 0
+    assert js["all"]["estimates"]["instances"] == 8 * 3 + 8 * 4   # 3 objects in 0000, 4 in 0001
     assert js["all"]["tracks"]["jitter_t_rms_mm"] < js["all"]["estimates"]["jitter_t_rms_mm"]

@@ -1,0 +1,83 @@
+"""Pipeline throughput and latency: `python -m benchmarks pipeline [--frames N] [--network CKPT]`.
+
+Offline: frames/s of the Zenoh pipeline (one process per stage) against the same stage
+objects called in one loop in one process, with the oracle estimator and with the CSA6D
+network (the demo checkpoint; without one, a randomly initialised small model, which
+times the same computation). Stream time is from the source's start signal to the sink's
+last write (process start-up is reported separately). Live mode: end-to-end latency
+(source publish to sink receive) median and p95 at the recorded rate.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+
+def _recording(path: str, frames: int, width: int, height: int) -> str:
+    if not os.path.exists(path):
+        from recordings.synth import SynthConfig, generate
+        from recordings.writer import RecordingWriter
+        cat, it = generate(SynthConfig(frames=frames, seed=4242, width=width, height=height))
+        with RecordingWriter(path, cat) as w:
+            for f in it:
+                w.write_frame(f)
+    return path
+
+
+def _random_checkpoint(path: str) -> str:
+    from csa6d.checkpoint import save_checkpoint
+    from csa6d.config import ModelConfig
+    from csa6d.network import build_model
+    from recordings.synth import OBJECT_NAMES, procedural_catalogue
+    cfg = ModelConfig.preset("small", n_objects=len(OBJECT_NAMES))
+    save_checkpoint(path, build_model(cfg), cfg, procedural_catalogue(list(OBJECT_NAMES)), {"note": "untrained"})
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks pipeline")
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--network", default=None, help="CSA6D checkpoint (default: the demo checkpoint)")
+    ap.add_argument("--skip-network", action="store_true")
+    args = ap.parse_args(argv)
+    from pipeline.config import load_config
+    from pipeline.inprocess import run_inprocess
+    from pipeline.orchestrator import run_pipeline
+    tmp = tempfile.mkdtemp(prefix="csa6d-bench-")
+    rec = _recording(os.path.join(tmp, "bench.mcap"), args.frames, args.width, args.height)
+    rows = []
+    variants = [("oracle", ["estimate.estimator=oracle"])]
+    if not args.skip_network:
+        ck = args.network or load_config().resolve(load_config().estimate.csa6d.checkpoint)
+        note = "demo checkpoint"
+        if not os.path.isfile(ck):
+            ck, note = _random_checkpoint(os.path.join(tmp, "random.pt")), "untrained small model"
+        variants.append((f"csa6d ({note})", ["estimate.estimator=csa6d", f'estimate.csa6d.checkpoint="{ck}"']))
+    for label, sets in variants:
+        cfg = load_config(overrides=sets)
+        t = time.perf_counter()
+        s_in = run_inprocess(rec, os.path.join(tmp, "in.mcap"), cfg)
+        t_in = time.perf_counter() - t
+        res = run_pipeline(rec, os.path.join(tmp, "z.mcap"), cfg, progress=False)
+        if res.exit_code:
+            print(f"{label}: zenoh run failed: {res.error}")
+            return 1
+        fps_in = s_in["frames"] / t_in
+        fps_z = res.summary["frames"] / res.summary["stream_s"]
+        est = s_in["stage_time"].get("estimate", {}).get("median_ms", float("nan"))
+        rows.append((label, fps_in, fps_z, fps_z / fps_in, res.summary["wall_s"] - res.summary["stream_s"], est))
+    live_cfg = load_config(overrides=["estimate.estimator=oracle"])
+    live = run_pipeline(rec, os.path.join(tmp, "live.mcap"), live_cfg, realtime=True, progress=False).summary
+    print(f"recording: {args.frames} frames {args.width}x{args.height}, {os.cpu_count()} CPU cores\n")
+    print("| estimator | in-process frames/s | zenoh frames/s | ratio | start+stop s | estimate ms/frame |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]:.1f} | {r[2]:.1f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.1f} |")
+    lat = live.get("latency", {})
+    print(f"\nlive mode (oracle, 1x): {live.get('frames')} frames written, drops {live.get('drops')}, "
+          f"end-to-end latency median {lat.get('median_ms', float('nan')):.1f} ms, p95 {lat.get('p95_ms', float('nan')):.1f} ms")
+    return 0
