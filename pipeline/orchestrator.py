@@ -62,12 +62,19 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
                            connect=list(z.connect) if via_router else [])
     status_q: "queue.Queue[dict]" = queue.Queue()
     alive: set[str] = set()
+    alive_since: dict[str, float] = {}
     acked = [0]
+
+    def on_alive(s) -> None:
+        name = str(s.key_expr).rsplit("/", 1)[-1]
+        if s.kind == zenoh.SampleKind.PUT:
+            alive.add(name)
+            alive_since[name] = time.monotonic()
+        else:
+            alive.discard(name)
     subs = [
         session.declare_subscriber(keys.status(), lambda s: status_q.put(json.loads(s.payload.to_bytes()))),
-        session.liveliness().declare_subscriber(
-            keys.alive(), lambda s: (alive.add if s.kind == zenoh.SampleKind.PUT else alive.discard)(
-                str(s.key_expr).rsplit("/", 1)[-1]), history=True),
+        session.liveliness().declare_subscriber(keys.alive(), on_alive, history=True),
         session.declare_subscriber(keys.ack, lambda s: acked.__setitem__(0, acked[0] + 1)),
     ]
     control = session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -96,6 +103,7 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
     t_launch = time.perf_counter()
     result = RunResult(0)
     restarts: dict[str, int] = {}
+    resend_due: dict[str, float] = {}
     bar = None
     summary: dict = {}
     finalised = False
@@ -136,9 +144,16 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
                                 cfg.run.max_restarts)
                     procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}")
                     procs[name].start()
+                    resend_due[name] = time.monotonic()
                     continue
                 result = RunResult(1, failed_stage=name, error=why)
                 break
+            for name, t in list(resend_due.items()):
+                # once the restarted stage is alive again, the source re-sends unacknowledged frames
+                if (name in alive and alive_since.get(name, 0) > t) or time.monotonic() - t > 60:
+                    send("resend")
+                    del resend_due[name]
+                    last_progress = time.monotonic()
             if bar is not None and acked[0] != bar.n:
                 bar.update(acked[0] - bar.n)
             if acked[0] != last_count:

@@ -121,6 +121,7 @@ class StageRunner:
         self.started = threading.Event()
         self.abort = threading.Event()
         self.stop = threading.Event()
+        self.resend = threading.Event()
 
     # --- control -----------------------------------------------------------------------------
     def _on_control(self, sample) -> None:
@@ -136,6 +137,8 @@ class StageRunner:
         elif cmd == "stop":
             self.stop.set()
             self.started.set()
+        elif cmd == "resend":
+            self.resend.set()
         with self.ack_cv:
             self.ack_cv.notify_all()
 
@@ -270,18 +273,33 @@ class StageRunner:
                          realtime=spec.realtime)
 
     def _run_source(self, src, pub, eos_pub) -> None:
+        """Offline: at most ``max_in_flight`` unacknowledged frames; they are kept and sent
+        again on a ``resend`` command (after a stage restart). Live: paced by the stamps."""
         spec = self.spec
         self.started.wait()
         if self.abort.is_set() or self.stop.is_set():
             return
         max_in_flight = self.cfg.source.max_in_flight
+        unacked: dict[int, bytes] = {}
         t0_wall = stamp0 = None
+
+        def service_resend():
+            if self.resend.is_set():
+                self.resend.clear()
+                with self.ack_cv:
+                    acked = self.acked
+                for seq in sorted(unacked):
+                    if seq > acked:
+                        pub.put(unacked[seq])
+
         for p in src.packets():
             if self.abort.is_set() or self.stop.is_set():
                 return
             if p.is_eos:
                 p.meta["t_source_ns"] = time.time_ns()
-                eos_pub.put(encode_packet(p))
+                data = encode_packet(p)
+                unacked[p.seq] = data
+                eos_pub.put(data)
                 break
             if spec.realtime:
                 if stamp0 is None:
@@ -292,12 +310,26 @@ class StageRunner:
             else:
                 with self.ack_cv:
                     while p.seq - self.acked > max_in_flight and not self.abort.is_set():
-                        self.ack_cv.wait(0.5)
+                        self.ack_cv.wait(0.2)
+                        if self.resend.is_set():
+                            break
+                service_resend()
+                with self.ack_cv:
+                    for seq in [k for k in unacked if k <= self.acked]:
+                        del unacked[seq]
             p.meta["t_source_ns"] = time.time_ns()
-            pub.put(encode_packet(p))
+            data = encode_packet(p)
+            if not spec.realtime:
+                unacked[p.seq] = data
+            pub.put(data)
         self._status("sent", frames=src.count)
         while not (self.stop.is_set() or self.abort.is_set()):
             self.stop.wait(0.2)
+            if not spec.realtime:
+                with self.ack_cv:
+                    for seq in [k for k in unacked if k <= self.acked]:
+                        del unacked[seq]
+                service_resend()
 
     def _run_stage(self, obj, inbox, pub, eos_pub, ack_pub) -> None:
         is_sink = self.name == "sink"

@@ -147,3 +147,13 @@ def test_bad_inputs_exit_with_a_clear_message(recording, tmp_path, bad):
         est = read_detections(out, "/csa6d/estimates")
         assert 0 < len(est) < 16
         assert "truncated" in r.stderr
+
+
+def test_restart_policy_keeps_the_run_lossless(recording, tmp_path):
+    cfg = load_config(overrides=ORACLE + ["source.max_in_flight=2", "run.on_stage_failure=restart"])
+    out = tmp_path / "r.mcap"
+    res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("estimate", 5))
+    assert res.exit_code == 0, res.error
+    assert res.summary["frames"] == 16
+    run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
+    same_results(str(out), str(tmp_path / "p.mcap"))

@@ -78,13 +78,15 @@ class SinkStage:
     def step(self, p: Packet) -> list[int]:
         """Take one packet; returns the seqs written now (for acknowledgements)."""
         if p.is_eos:
+            if self.eos_meta is not None:
+                return []
             self.eos_meta = dict(p.meta)
             for k, v in p.meta.get("drops", {}).items():
                 self.drops[k] = self.drops.get(k, 0) + int(v)
             if self.realtime:
                 return self._flush_all()
             return self._flush_ready()
-        if p.seq in self.seen:
+        if p.seq in self.seen or p.seq < self.next_seq:
             self.duplicates += 1
             return []
         self.seen.add(p.seq)

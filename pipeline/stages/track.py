@@ -69,6 +69,7 @@ class TrackStage:
         self._odo_cfg = OdometryConfig.from_dict(self.cfg.odometry, "track.odometry")
         self.odometry = None
         self._warned = False
+        self.last_seq = -1
 
     def _camera_pose(self, p: Packet):
         mode = self.cfg.ego_motion
@@ -89,8 +90,11 @@ class TrackStage:
         return None
 
     def step(self, p: Packet) -> list[Packet]:
+        if p.seq <= self.last_seq and not p.is_eos:
+            return []          # a frame sent again after a stage restart: already filtered
         if p.is_eos:
             return [p]
+        self.last_seq = p.seq
         t0 = time.perf_counter()
         from tracking.tracker import Detection
         ests = p.meta.get("estimates", [])
