@@ -81,12 +81,12 @@ class Csa6dEstimatorConfig:
     checkpoint: str = "models/demo/csa6d-small.pt"
     device: str = "cpu"
     refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
-    icp_refine: bool = False
 
 
 @dataclass(frozen=True)
 class EstimateConfig:
     estimator: Literal["csa6d", "oracle"] = "csa6d"
+    icp_refine: dict = field(default_factory=dict)   # tracking.config.RefineConfig keys; enabled = false by default
     csa6d: Csa6dEstimatorConfig = field(default_factory=Csa6dEstimatorConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
 
@@ -143,9 +143,9 @@ class PipelineConfig:
         return path if not path or os.path.isabs(path) else os.path.normpath(os.path.join(self.base_dir, path))
 
 
-def _validate_track(track: TrackConfig) -> None:
+def _validate_track(track: TrackConfig, refine: dict) -> None:
     try:
-        from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
+        from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig
     except ImportError:  # tracking not importable: nothing more to check
         return
     from tracking.errors import TrackingError
@@ -153,6 +153,7 @@ def _validate_track(track: TrackConfig) -> None:
         FilterConfig.from_dict(track.filter, "track.filter")
         TrackerConfig.from_dict(track.tracker, "track.tracker")
         OdometryConfig.from_dict(track.odometry, "track.odometry")
+        RefineConfig.from_dict(refine, "estimate.icp_refine")
     except TrackingError as e:
         raise ConfigError(str(e)) from None
 
@@ -162,7 +163,7 @@ def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig
     data.pop("base_dir", None)
     cfg = from_dict(PipelineConfig, data, "")
     cfg = dataclasses.replace(cfg, base_dir=base_dir)
-    _validate_track(cfg.track)
+    _validate_track(cfg.track, cfg.estimate.icp_refine)
     return cfg
 
 

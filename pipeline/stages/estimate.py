@@ -41,6 +41,9 @@ class EstimateStage:
                     raise PipelineError(f"estimate: checkpoint {path} knows objects {', '.join(self.estimator.names)} "
                                         f"but the recording's catalogue has {', '.join(catalogue.names)}")
             self.known = set(self.estimator.names)
+        from tracking.config import RefineConfig
+        self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
+        self.catalogue = catalogue
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
 
     def step(self, p: Packet) -> list[Packet]:
@@ -62,11 +65,31 @@ class EstimateStage:
             ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
                      "n_points": int(r.n_points)} for r in results if r.ok]
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
+        if self.refine_cfg.enabled and ests:
+            self._refine(p, ests)
         self.frames += 1
         p.meta["estimates"] = ests
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3
         return [p]
+
+    def _refine(self, p: Packet, ests: list[dict]) -> None:
+        """ICP refinement of each estimate against the depth inside its mask; kept only if it improves the fit."""
+        from tracking.refine import refine_from_depth
+        mask_img = np.asarray(p.arrays["mask"])
+        index = {m["name"]: m["index"] for m in p.meta.get("masks", [])}
+        K = np.asarray(p.meta["K"], float).reshape(3, 3)
+        depth = np.asarray(p.arrays["depth"], np.float32)
+        for e in ests:
+            obj = self.catalogue.by_name(e["name"]) if self.catalogue is not None and e["name"] in self.catalogue else None
+            if obj is None or obj.points is None or e["name"] not in index:
+                continue
+            r = refine_from_depth(np.asarray(e["T"], float).reshape(4, 4), depth, K, mask_img == index[e["name"]],
+                                  obj.points, self.refine_cfg)
+            e["icp"] = {"accepted": bool(r.accepted), "median_before_mm": float(r.median_before) * 1e3,
+                        "median_after_mm": float(r.median_after) * 1e3}
+            if r.accepted:
+                e["T"] = [float(v) for v in np.asarray(r.T_cam_obj).ravel()]
 
     def close(self) -> None:
         pass
