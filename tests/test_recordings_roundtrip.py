@@ -149,3 +149,26 @@ def test_catalogue_metadata_round_trip():
     Ts = symmetry_transforms(back.by_name("gamma").symmetry)
     assert Ts.shape == (2, 4, 4) and np.allclose(Ts[1], T)
     assert symmetry_transforms(back.by_name("beta").symmetry, 12).shape == (12, 4, 4)
+
+
+def test_synth_to_mcap_round_trip_is_exact_and_deterministic(tmp_path):
+    import subprocess
+    import sys
+    from recordings.synth import SynthConfig, generate
+    cfg = SynthConfig(frames=4, seed=11, width=96, height=72, motion="moving")
+    cat, frames = generate(cfg)
+    frames = list(frames)
+    for name in ("a", "b"):
+        r = subprocess.run([sys.executable, "-m", "pipeline", "synth", str(tmp_path / f"{name}.mcap"), "--frames", "4",
+                            "--seed", "11", "--width", "96", "--height", "72", "--motion", "moving"],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    rec = open_recording(tmp_path / "a.mcap")
+    out = list(rec.frames())
+    assert_same_frames(frames, out)
+    assert rec.catalogue.names == cat.names
+    for o in cat:
+        np.testing.assert_array_equal(rec.catalogue.by_name(o.name).points, o.points)
+        np.testing.assert_allclose(rec.catalogue.by_name(o.name).mesh_vertices, o.mesh_vertices)
+    other = list(open_recording(tmp_path / "b.mcap").frames())
+    assert_same_frames(out, other, pose_atol=0.0)
