@@ -1,0 +1,144 @@
+"""Appearance branch: PSPNet on a dilated ResNet-18 producing a per-pixel embedding.
+
+Layout of the DenseFusion reference (see docs/csa6d-architecture.md): bias-free basic blocks,
+no normalisation layers in the paper configuration, output stride 8 (layers 3 and 4 keep the
+resolution and dilate their second block by 2 and 4), pyramid pooling over 1/2/3/6 grids,
+three x2 bilinear upsamplings back to the crop size and a 1x1 conv to ``embed_dim``
+channels followed by a log-softmax over channels.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = ["BasicBlock", "DilatedResNet18", "PyramidPooling", "UpsampleBlock", "PSPNet"]
+
+
+def _norm(kind: str, channels: int, groups: int) -> nn.Module:
+    if kind == "none":
+        return nn.Identity()
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    if kind == "group":
+        return nn.GroupNorm(groups, channels)
+    raise ValueError(f"norm {kind!r}: expected none, batch or group")
+
+
+class BasicBlock(nn.Module):
+    """conv3x3 -> norm -> ReLU -> conv3x3 -> norm (+ shortcut) -> ReLU, bias-free convs."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1, dilation: int = 1,
+                 norm: str = "none", groups: int = 8):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride, padding=dilation, dilation=dilation, bias=False)
+        self.norm1 = _norm(norm, out_channels, groups)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, 1, padding=dilation, dilation=dilation, bias=False)
+        self.norm2 = _norm(norm, out_channels, groups)
+        self.shortcut = None
+        if stride != 1 or in_channels != out_channels:
+            self.shortcut = nn.Sequential(nn.Conv2d(in_channels, out_channels, 1, stride, bias=False),
+                                          _norm(norm, out_channels, groups))
+
+    def forward(self, x: Tensor) -> Tensor:
+        identity = x if self.shortcut is None else self.shortcut(x)
+        y = F.relu(self.norm1(self.conv1(x)))
+        y = self.norm2(self.conv2(y))
+        return F.relu(y + identity)
+
+
+class DilatedResNet18(nn.Module):
+    """ResNet-18 with output stride 8: (B, 3, H, W) -> (B, 8*width, H/8, W/8)."""
+
+    def __init__(self, width: int = 64, norm: str = "none", groups: int = 8):
+        super().__init__()
+        w = width
+        self.stem = nn.Sequential(nn.Conv2d(3, w, 7, 2, padding=3, bias=False), _norm(norm, w, groups),
+                                  nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, padding=1))
+        self.layer1 = self._stage(w, w, stride=1, dilation=1, norm=norm, groups=groups)
+        self.layer2 = self._stage(w, 2 * w, stride=2, dilation=1, norm=norm, groups=groups)
+        self.layer3 = self._stage(2 * w, 4 * w, stride=1, dilation=2, norm=norm, groups=groups)
+        self.layer4 = self._stage(4 * w, 8 * w, stride=1, dilation=4, norm=norm, groups=groups)
+        self.out_channels = 8 * w
+
+    @staticmethod
+    def _stage(in_channels: int, out_channels: int, stride: int, dilation: int, norm: str, groups: int) -> nn.Sequential:
+        # The first block strides / changes width without dilation; the second one dilates.
+        return nn.Sequential(BasicBlock(in_channels, out_channels, stride, 1, norm, groups),
+                             BasicBlock(out_channels, out_channels, 1, dilation, norm, groups))
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.stem(x)
+        x = self.layer1(x)
+        x = self.layer2(x)
+        x = self.layer3(x)
+        return self.layer4(x)
+
+
+class PyramidPooling(nn.Module):
+    """Average-pool to each grid size, 1x1 conv (no bias), resize back, concat with the input,
+    1x1 conv (+bias) to ``out_channels`` and ReLU."""
+
+    def __init__(self, channels: int, out_channels: int, sizes: tuple = (1, 2, 3, 6)):
+        super().__init__()
+        self.stages = nn.ModuleList(nn.Sequential(nn.AdaptiveAvgPool2d(s), nn.Conv2d(channels, channels, 1, bias=False))
+                                    for s in sizes)
+        self.bottleneck = nn.Conv2d(channels * (len(sizes) + 1), out_channels, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        size = x.shape[-2:]
+        priors = [F.interpolate(stage(x), size=size, mode="bilinear", align_corners=False) for stage in self.stages]
+        return F.relu(self.bottleneck(torch.cat(priors + [x], dim=1)))
+
+
+class UpsampleBlock(nn.Module):
+    """Bilinear x2, conv3x3 (+bias), PReLU."""
+
+    def __init__(self, in_channels: int, out_channels: int):
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, out_channels, 3, padding=1)
+        self.act = nn.PReLU()
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+        return self.act(self.conv(x))
+
+
+class PSPNet(nn.Module):
+    """(B, 3, H, W) normalised RGB crop, H and W multiples of 8 -> (B, embed_dim, H, W)
+    per-pixel log-probability embedding.
+
+    ``classifier`` is PSPNet's auxiliary classification head; the reference builds it but never
+    calls it. It is kept (and counted) only so the paper configuration has the paper's count.
+    """
+
+    def __init__(self, width: int = 64, norm: str = "none", groups: int = 8, psp_sizes: tuple = (1, 2, 3, 6),
+                 psp_channels: int = 1024, up_channels: tuple = (256, 64, 64), embed_dim: int = 32,
+                 psp_dropout: float = 0.3, up_dropout: float = 0.15, classifier: bool = True,
+                 classifier_width: int = 256, classifier_classes: int = 21, channels_last: bool = True):
+        super().__init__()
+        self.channels_last = channels_last
+        self.backbone = DilatedResNet18(width, norm, groups)
+        c = self.backbone.out_channels
+        self.psp = PyramidPooling(c, psp_channels, psp_sizes)
+        self.drop_psp = nn.Dropout2d(psp_dropout)
+        self.up1 = UpsampleBlock(psp_channels, up_channels[0])
+        self.up2 = UpsampleBlock(up_channels[0], up_channels[1])
+        self.up3 = UpsampleBlock(up_channels[1], up_channels[2])
+        self.drop_up = nn.Dropout2d(up_dropout)
+        self.final = nn.Conv2d(up_channels[2], embed_dim, 1)
+        self.classifier = None
+        if classifier:
+            self.classifier = nn.Sequential(nn.Linear(4 * width, classifier_width), nn.ReLU(inplace=True),
+                                            nn.Linear(classifier_width, classifier_classes))
+
+    def forward(self, rgb: Tensor) -> Tensor:
+        if rgb.shape[-1] % 8 or rgb.shape[-2] % 8:
+            raise ValueError(f"crop size {tuple(rgb.shape[-2:])} is not a multiple of 8")
+        if self.channels_last:  # oneDNN's NHWC convolutions: 1.2x (160²) to 1.8x (240²) faster on CPU
+            rgb = rgb.contiguous(memory_format=torch.channels_last)
+        x = self.drop_psp(self.psp(self.backbone(rgb)))
+        x = self.drop_up(self.up1(x))
+        x = self.drop_up(self.up2(x))
+        x = self.up3(x)
+        return F.log_softmax(self.final(x), dim=1)

@@ -1,0 +1,158 @@
+"""Per-frame inference: masks in, one pose per object out.
+
+    est = Estimator.from_checkpoint("model.pt")
+    for e in est.estimate(frame.rgb, frame.depth, frame.K, {"025_mug": mask}):
+        if e.ok: print(e.name, e.T_cam_obj, e.confidence)
+
+All objects of a frame go through one batched forward (crops grouped by size). Skipped objects
+(too few mask pixels with valid depth) are returned in the same list, in the order of
+``masks``, with ``T_cam_obj=None`` and the reason in ``skipped_reason``.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+from dataclasses import dataclass
+from typing import Mapping, Optional, Sequence
+
+import numpy as np
+
+from .crops import SAMPLINGS, Box, ObjectCrop, prepare_crop, valid_depth
+from .errors import InputError, TooFewPointsError, UnknownObjectError
+
+__all__ = ["Estimate", "Estimator"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Estimate:
+    """One object's result.
+
+    T_cam_obj: 4x4 float64, metres, maps model to camera coordinates (None when skipped);
+    confidence: the network's confidence of the selected point, in (0, 1) (0.0 when skipped);
+    n_points: mask pixels with valid depth (before sampling to the network's point count);
+    skipped_reason: why no pose was estimated, else None; box: the crop box used.
+    """
+    name: str
+    T_cam_obj: Optional[np.ndarray]
+    confidence: float
+    n_points: int
+    skipped_reason: Optional[str] = None
+    box: Optional[Box] = None
+
+    @property
+    def ok(self) -> bool:
+        return self.skipped_reason is None
+
+
+class Estimator:
+    """Holds a model (eval mode) and turns masks of a frame into :class:`Estimate` s.
+
+    catalogue_names: object names in model-slot order. n_points / colour range default to
+    the model's config; ``refine_iterations`` defaults to 2 when the model has a refiner
+    (0 otherwise); ``sampling`` is "uniform" (reference) or "farthest" (paper). ``bf16`` runs
+    the network under CPU/GPU bfloat16 autocast. Point sampling is seeded (``seed``) and
+    reproducible per call sequence.
+    """
+
+    def __init__(self, model, catalogue_names: Sequence[str], *, n_points: Optional[int] = None,
+                 sampling: str = "uniform", refine_iterations: Optional[int] = None, min_pixels: int = 50,
+                 seed: int = 0, device: str = "cpu", bf16: bool = False, catalogue=None):
+        cfg = model.config
+        if len(catalogue_names) != cfg.n_objects:
+            raise InputError(f"{len(catalogue_names)} catalogue names for a model with {cfg.n_objects} objects")
+        if sampling not in SAMPLINGS:
+            raise InputError(f"sampling {sampling!r}: expected one of {', '.join(SAMPLINGS)}")
+        self.model = model.to(device).eval()
+        self.config = cfg
+        self.names = list(catalogue_names)
+        self.slots = {n: i for i, n in enumerate(self.names)}
+        self.catalogue = catalogue
+        self.n_points = n_points or cfg.n_points
+        self.sampling = sampling
+        has_refiner = getattr(model, "refiner", None) is not None
+        self.refine_iterations = (2 if has_refiner else 0) if refine_iterations is None else refine_iterations
+        if self.refine_iterations and not has_refiner:
+            raise InputError("refine_iterations > 0 but the model has no refiner")
+        self.min_pixels = min_pixels
+        self.device = device
+        self.bf16 = bf16
+        self.rng = np.random.default_rng(seed)
+
+    @classmethod
+    def from_checkpoint(cls, path, device: str = "cpu", **kwargs) -> "Estimator":
+        """Load a checkpoint once (see :func:`csa6d.checkpoint.load_checkpoint`)."""
+        from .checkpoint import load_checkpoint
+        ck = load_checkpoint(path, device=device)
+        return cls(ck.model, ck.catalogue.names, device=device, catalogue=ck.catalogue, **kwargs)
+
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, name: str, mask: np.ndarray) -> ObjectCrop:
+        """Network inputs of one object; raises TooFewPointsError to skip it."""
+        return prepare_crop(rgb, depth, K, mask, n_points=self.n_points, sampling=self.sampling,
+                            colour_range=self.config.colour_range, min_pixels=self.min_pixels,
+                            rng=self.rng, name=name)
+
+    def estimate(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
+                 masks: Mapping[str, np.ndarray]) -> list[Estimate]:
+        """Poses of the masked objects of one frame.
+
+        rgb: (H, W, 3) uint8; depth: (H, W) float metres (0 / NaN = invalid); K: 3x3;
+        masks: name -> (H, W) bool. Returns one :class:`Estimate` per mask, in order.
+        """
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise InputError(f"rgb must be (H, W, 3), got {rgb.shape}")
+        if np.shape(depth) != rgb.shape[:2]:
+            raise InputError(f"depth {np.shape(depth)} does not match rgb {rgb.shape[:2]}")
+        if np.shape(K) != (3, 3):
+            raise InputError(f"K must be 3x3, got {np.shape(K)}")
+        for name in masks:
+            if name not in self.slots:
+                raise UnknownObjectError(f"object {name!r} is not in the model's catalogue "
+                                         f"({', '.join(self.names)})")
+        results: list[Optional[Estimate]] = []
+        crops: list[tuple[int, ObjectCrop]] = []
+        for name, mask in masks.items():
+            try:
+                crop = self.prepare(rgb, depth, K, name, mask)
+            except TooFewPointsError as e:
+                log.debug("skipping %s: %s", name, e)
+                n_valid = int(np.count_nonzero(np.asarray(mask, bool) & valid_depth(depth)))
+                results.append(Estimate(name, None, 0.0, n_valid, str(e)))
+                continue
+            crops.append((len(results), crop))
+            results.append(None)
+        if crops:
+            poses, confs = self._run([c for _, c in crops])
+            for (k, crop), T, c in zip(crops, poses, confs):
+                results[k] = Estimate(crop.name, T, float(c), crop.n_valid, None, crop.box)
+        return results  # type: ignore[return-value]
+
+    def _run(self, crops: list[ObjectCrop]) -> tuple[np.ndarray, np.ndarray]:
+        """One batched forward (+ refiner iterations) -> T_cam_obj (B, 4, 4) float64, conf (B,)."""
+        import torch
+        from .loss import select_best
+        from .rotations import quat_wxyz_to_matrix
+        dev = self.device
+        rgb = [torch.from_numpy(c.rgb).to(dev) for c in crops]
+        points = torch.from_numpy(np.stack([c.points for c in crops])).to(dev)
+        choose = torch.from_numpy(np.stack([c.choose for c in crops])).to(dev)
+        obj = torch.tensor([self.slots[c.name] for c in crops], dtype=torch.long, device=dev)
+        amp = torch.autocast(device_type=torch.device(dev).type, dtype=torch.bfloat16) if self.bf16 \
+            else contextlib.nullcontext()
+        with torch.inference_mode(), amp:
+            out = self.model.pose(rgb, points, choose, obj)
+            q, t, conf, _ = select_best(out.quat_wxyz.float(), out.trans.float(), out.conf.float())
+            R = quat_wxyz_to_matrix(q.double())
+            t = t.double()
+            for _ in range(self.refine_iterations):
+                p_est = ((points.double() - t.unsqueeze(1)) @ R).float()   # R^T (p - t)
+                dq, dt = self.model.refine(p_est, out.emb, obj)
+                dR = quat_wxyz_to_matrix(dq.double())
+                t = (R @ dt.double().unsqueeze(2)).squeeze(2) + t
+                R = R @ dR
+        T = np.tile(np.eye(4), (len(crops), 1, 1))
+        T[:, :3, :3] = R.cpu().numpy()
+        T[:, :3, 3] = t.cpu().numpy()
+        return T, conf.float().cpu().numpy()
