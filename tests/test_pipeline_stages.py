@@ -1,0 +1,77 @@
+"""The stage objects without transport: the in-process run and what the sink writes."""
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.inprocess import run_inprocess
+from pipeline.oracle import OracleEstimator
+from pipeline.config import OracleConfig
+from recordings.info import inspect
+from recordings.reader import open_recording
+from recordings.results import read_detections, read_metadata
+from recordings.writer import RecordingWriter
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    from recordings.synth import SynthConfig, generate
+    path = tmp_path_factory.mktemp("rec") / "s.mcap"
+    cat, frames = generate(SynthConfig(frames=10, seed=9, width=128, height=96))
+    with RecordingWriter(path, cat) as w:
+        for f in frames:
+            w.write_frame(f)
+    return str(path)
+
+
+def test_copy_input_makes_the_output_a_full_recording(recording, tmp_path):
+    out = tmp_path / "o.mcap"
+    cfg = load_config(overrides=["estimate.estimator=oracle", "sink.copy_input=true"])
+    s = run_inprocess(recording, str(out), cfg)
+    assert s["frames"] == 10 and s["complete"]
+    a, b = list(open_recording(recording).frames()), list(open_recording(out).frames())
+    assert len(a) == len(b) == 10
+    for x, y in zip(a, b):
+        assert x.stamp_ns == y.stamp_ns
+        np.testing.assert_array_equal(x.rgb, y.rgb)
+        np.testing.assert_array_equal(x.depth, y.depth)
+    info = inspect(out)
+    assert info.catalogue.names == open_recording(recording).catalogue.names
+    topics = {c.topic for c in info.scan.channels}
+    assert {"/csa6d/estimates", "/csa6d/tracks", "/tf"} <= topics
+    summary = json.loads(read_metadata(out, "csa6d.run")["summary_json"])
+    assert summary["frames"] == 10
+    assert json.loads(read_metadata(out, "csa6d.config")["toml_json"])["estimate"]["estimator"] == "oracle"
+
+
+def test_estimates_and_tracks_carry_names_scores_ids_covariance(recording, tmp_path):
+    out = tmp_path / "o.mcap"
+    run_inprocess(recording, str(out), load_config(overrides=["estimate.estimator=oracle"]))
+    gt = list(open_recording(recording).frames())
+    est = read_detections(out, "/csa6d/estimates")
+    tr = read_detections(out, "/csa6d/tracks")
+    assert [s for s, _ in est] == [f.stamp_ns for f in gt]
+    names = {o.name for o in gt[0].gt.objects}
+    assert {d.name for d in est[0][1]} <= names and est[0][1]
+    assert all(d.score == 1.0 and d.id for d in est[-1][1])
+    last = tr[-1][1]
+    assert last and all(d.id for d in last)
+    for d in last:
+        cov = d.covariance
+        assert np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
+        assert np.isclose(np.linalg.det(d.T_cam_obj[:3, :3]), 1.0)
+
+
+def test_oracle_noise_statistics_and_determinism():
+    T = np.eye(4)
+    gt = [{"name": "a", "T": T.ravel().tolist()}]
+    o = OracleEstimator(OracleConfig(translation_sigma_m=0.01, rotation_sigma_deg=2.0, outlier_rate=0.2, seed=3))
+    runs = [o.estimate(k, gt, {"a": 100}) for k in range(2000)]
+    assert runs[5] == o.estimate(5, gt, {"a": 100})          # per-(seed, frame) noise
+    assert o.estimate(0, gt, {}) == []                        # not visible: no estimate
+    outl = np.array([r[0]["outlier"] for r in runs])
+    assert abs(outl.mean() - 0.2) < 0.03
+    t = np.array([np.asarray(r[0]["T"]).reshape(4, 4)[:3, 3] for r in runs])
+    assert np.std(t[~outl], axis=0) == pytest.approx([0.01] * 3, rel=0.1)
+    assert np.linalg.norm(t[outl], axis=1) == pytest.approx(0.05)
