@@ -68,6 +68,8 @@ class EstimateStage:
         if self.refine_cfg.enabled and ests:
             self._refine(p, ests)
         self.frames += 1
+        if not self.cfg.sink.copy_input:
+            p.arrays.pop("rgb", None)         # nothing downstream needs colour unless the sink copies it
         p.meta["estimates"] = ests
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3

@@ -79,6 +79,7 @@ class SegmentStage:
         self.frames += 1
         mask, masks = masks_from_label(label, self.catalogue, self.cfg.min_pixels)
         p.arrays["mask"] = mask
+        p.arrays.pop("gt_label", None)        # replaced by the mask: less to send downstream
         p.meta["masks"] = masks
         p.meta.setdefault("stage_ms", {})["segment"] = (time.perf_counter() - t0) * 1e3
         return [p]

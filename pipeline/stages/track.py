@@ -70,6 +70,7 @@ class TrackStage:
         self.odometry = None
         self._warned = False
         self.last_seq = -1
+        self.copy_input = cfg.sink.copy_input
 
     def _camera_pose(self, p: Packet):
         mode = self.cfg.ego_motion
@@ -119,6 +120,9 @@ class TrackStage:
                            "confidence": float(s.confidence) if np.isfinite(s.confidence) else 0.0,
                            "updated": bool(s.updated)})
         p.meta["tracks"] = tracks
+        p.arrays.pop("mask", None)
+        if not self.copy_input:
+            p.arrays.pop("depth", None)
         p.meta["T_world_cam"] = None if T_world_cam is None else [float(v) for v in T_world_cam.ravel()]
         p.meta.setdefault("stage_ms", {})["track"] = (time.perf_counter() - t0) * 1e3
         return [p]
