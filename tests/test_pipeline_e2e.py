@@ -88,16 +88,34 @@ def test_killed_stage_stops_the_run_and_output_stays_readable(recording, tmp_pat
 
 
 def test_ctrl_c_finalises_output(recording, tmp_path):
+    """SIGINT to the whole process group once poses flow (seen live over Zenoh)."""
+    import queue
+    from pipeline.transport import free_tcp_endpoint, open_session
     out = tmp_path / "c.mcap"
-    cmd = [sys.executable, "-m", "pipeline", "run", recording, "-o", str(out), "--no-progress", "--realtime", "2",
-           *sum((["--set", s] for s in ORACLE), [])]
+    ep = free_tcp_endpoint()
+    cmd = [sys.executable, "-m", "pipeline", "run", recording, "-o", str(out), "--no-progress", "--realtime", "0.25",
+           "--set", f'zenoh.listen=["{ep}"]', *sum((["--set", s] for s in ORACLE), [])]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out.exists() and out.stat().st_size > 2000):
-        time.sleep(0.2)
-    time.sleep(1.5)
-    os.killpg(p.pid, signal.SIGINT)   # like Ctrl-C in a terminal: the whole process group
-    stdout, stderr = p.communicate(timeout=60)
+    poses: "queue.Queue[bytes]" = queue.Queue()
+    session = None
+    try:
+        deadline = time.monotonic() + 90
+        while session is None and time.monotonic() < deadline:
+            try:
+                session = open_session(load_config().zenoh, listen=[], connect=[ep])
+            except Exception:
+                time.sleep(0.5)
+        sub = session.declare_subscriber("csa6d/default/poses/**", lambda s: poses.put(s.payload.to_bytes()))
+        poses.get(timeout=90)          # tracks are flowing
+        time.sleep(0.3)
+        os.killpg(p.pid, signal.SIGINT)   # like Ctrl-C in a terminal: the whole process group
+        stdout, stderr = p.communicate(timeout=60)
+        sub.undeclare()
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        if session is not None:
+            session.close()
     assert p.returncode == 130, stderr
     assert "interrupted" in stderr
     est = read_detections(out, "/csa6d/estimates")   # finalised: the indexed reader can read it
