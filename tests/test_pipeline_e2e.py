@@ -175,3 +175,31 @@ def test_restart_policy_keeps_the_run_lossless(recording, tmp_path):
     assert res.summary["frames"] == 16
     run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
     same_results(str(out), str(tmp_path / "p.mcap"))
+
+
+def test_stages_started_by_hand_through_a_router(recording, tmp_path):
+    """`csa6d stage NAME --connect ROUTER` for each stage, as on several machines."""
+    from pipeline.transport import free_tcp_endpoint, open_session
+    ep = free_tcp_endpoint()
+    router = open_session(load_config().zenoh, listen=[ep], connect=[], mode="router")
+    out = tmp_path / "h.mcap"
+    base = [sys.executable, "-m", "pipeline", "stage"]
+    common = ["--connect", ep, "--run", "byhand", *sum((["--set", s] for s in ORACLE), [])]
+    procs = {}
+    try:
+        for name in ("sink", "track", "estimate", "segment"):
+            extra = ["--output", str(out)] if name == "sink" else []
+            procs[name] = subprocess.Popen(base + [name] + common + extra, stdout=subprocess.PIPE,
+                                           stderr=subprocess.PIPE, text=True)
+        procs["source"] = subprocess.Popen(base + ["source", "--input", recording] + common,
+                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, p in procs.items():
+            p.wait(timeout=180)
+            assert p.returncode == 0, (name, p.stderr.read())
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+        router.close()
+    est = read_detections(out, "/csa6d/estimates")
+    assert [s for s, _ in est] == [f.stamp_ns for f in open_recording(recording).frames()]
