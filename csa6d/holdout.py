@@ -1,0 +1,187 @@
+"""Per-frame accuracy of a pose checkpoint (and optionally a segmentation checkpoint) on a
+held-out recording with ground truth — no tracking.
+
+    python -m csa6d.holdout --checkpoint models/demo/csa6d-small.pt --seg models/demo/seg-small.pt \
+        --recording heldout.mcap          # or: csa6d holdout ...
+
+For every frame and every ground-truth object of the model's catalogue whose label has at
+least ``min_pixels`` pixels (the pipeline's segment-stage rule), the pose is estimated from
+
+* the ground-truth mask (table "gt masks"), and
+* with ``seg_checkpoint``, the predicted mask of that object (table "predicted masks"; an
+  object the segmentation misses, or that ends with fewer than ``min_pixels`` pixels,
+  counts as a missing estimate, distance inf).
+
+Distances: ADD-S and ADD(S) (ADD-S for objects whose catalogue symmetry is not "none");
+AUCs are the YCB-Video VOCap AUC up to 0.1 m (csa6d.metrics.vocap_auc), "<2cm" the share
+of ADD-S below 2 cm, all in percent; the "All" row pools every instance. Segmentation:
+per-class IoU over all frames and their mean over the objects.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Optional
+
+import numpy as np
+
+from . import metrics as M
+
+__all__ = ["evaluate_recording", "table_rows", "format_report", "main"]
+
+
+def evaluate_recording(checkpoint: str, recording: str, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
+                       refine_iterations: Optional[int] = None, min_pixels: int = 50, device: str = "cpu",
+                       seed: int = 0, progress: bool = True) -> dict:
+    """Run the evaluation; returns a JSON-able dict (see :func:`format_report`)."""
+    from recordings.reader import open_recording
+    from .inference import Estimator
+    kw = {} if refine_iterations is None else {"refine_iterations": refine_iterations}
+    est = Estimator.from_checkpoint(checkpoint, device=device, min_pixels=min_pixels, seed=seed, **kw)
+    seg = None
+    if seg_checkpoint:
+        from .segmentation import Segmenter
+        seg = Segmenter.from_checkpoint(seg_checkpoint, device=device)
+    points = {o.name: np.asarray(o.points, np.float64) for o in est.catalogue}
+    symmetric = {o.name: o.symmetry.symmetric for o in est.catalogue}
+    rows = {"gt": [], "seg": []}
+    n_seg = len(seg.names) + 1 if seg else 0
+    cm = np.zeros((n_seg, n_seg), np.int64) if seg else None
+    times = {"estimate_gt_ms": [], "segment_ms": [], "estimate_seg_ms": []}
+    n_frames = 0
+    with open_recording(recording) as rec:
+        cat = rec.catalogue
+        if cat is None:
+            raise SystemExit(f"{recording}: no catalogue")
+        frames = rec.frames()
+        if progress:
+            from tqdm import tqdm
+            frames = tqdm(frames, desc="holdout", unit="frame", leave=False)
+        for f in frames:
+            if max_frames and n_frames >= max_frames:
+                break
+            n_frames += 1
+            label = np.asarray(f.gt.label)
+            gts = {}
+            for o in f.gt.objects:
+                if o.name not in est.slots or o.name in gts or o.name not in cat:
+                    continue
+                mask = label == cat.by_name(o.name).index
+                if int(mask.sum()) >= min_pixels:
+                    gts[o.name] = (o.T_cam_obj, mask)
+            t = time.perf_counter()
+            res = est.estimate(f.rgb, f.depth, f.K, {n: m for n, (_, m) in gts.items()}) if gts else []
+            times["estimate_gt_ms"].append((time.perf_counter() - t) * 1e3)
+            for r in res:
+                rows["gt"].append(_row(f.index, r.name, r.T_cam_obj, gts[r.name][0], points, symmetric))
+            if seg is not None:
+                t = time.perf_counter()
+                pred = seg.predict(f.rgb)
+                times["segment_ms"].append((time.perf_counter() - t) * 1e3)
+                lut = np.zeros(256, np.uint8)
+                for k, n in enumerate(seg.names, start=1):
+                    if n in cat:
+                        lut[cat.by_name(n).index] = k
+                cm += _confusion(pred, lut[label], n_seg)
+                masks = {}
+                for k, n in enumerate(seg.names, start=1):
+                    if n in gts:
+                        m = pred == k
+                        if int(m.sum()) >= min_pixels:
+                            masks[n] = m
+                t = time.perf_counter()
+                res = {r.name: r for r in est.estimate(f.rgb, f.depth, f.K, masks)} if masks else {}
+                times["estimate_seg_ms"].append((time.perf_counter() - t) * 1e3)
+                for n, (T_gt, _) in gts.items():
+                    T = res[n].T_cam_obj if n in res else None
+                    rows["seg"].append(_row(f.index, n, T, T_gt, points, symmetric))
+    out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint, "recording": recording, "frames": n_frames,
+           "min_pixels": min_pixels, "refine_iterations": est.refine_iterations,
+           "gt": table_rows(rows["gt"], est.names), "timing_ms": {k: float(np.median(v)) if v else None
+                                                                   for k, v in times.items()}}
+    if seg is not None:
+        out["seg"] = table_rows(rows["seg"], est.names)
+        from .segmentation import iou_from_confusion
+        iou = iou_from_confusion(cm)
+        out["false_positive_px"] = {n: int(cm[:, k].sum()) for k, n in enumerate(["background"] + seg.names)
+                                    if cm[k].sum() == 0 and cm[:, k].sum() > 0}
+        out["iou"] = {n: float(iou[k]) for k, n in enumerate(["background"] + seg.names)}
+        out["miou_objects"] = float(np.nanmean(iou[1:]))
+    return out
+
+
+def _confusion(pred, gt, n):
+    idx = gt.astype(np.int64).ravel() * n + pred.astype(np.int64).ravel()
+    return np.bincount(idx, minlength=n * n).reshape(n, n)
+
+
+def _row(frame, name, T, T_gt, points, symmetric):
+    adds = M.adds(T, T_gt, points[name])
+    adds_ = adds if symmetric[name] else M.add(T, T_gt, points[name])
+    return {"frame": int(frame), "name": name, "adds": adds, "add_s": adds_}
+
+
+def table_rows(rows: list, names: list) -> list:
+    """Per-object rows (object, n, ADD-S AUC, ADD(S) AUC, <2cm) and an "All" row."""
+    out = []
+    for name in list(names) + ["All"]:
+        sel = [r for r in rows if name == "All" or r["name"] == name]
+        if not sel:
+            continue
+        a = [r["adds"] for r in sel]
+        b = [r["add_s"] for r in sel]
+        out.append({"object": name, "n": len(sel), "adds_auc": M.vocap_auc(a), "add_s_auc": M.vocap_auc(b),
+                    "below_2cm": M.share_below(a, 0.02), "missing": int(sum(np.isinf(a)))})
+    return out
+
+
+def format_report(res: dict) -> str:
+    """Markdown tables in the layout of the paper's Table 1."""
+    lines = [f"held-out recording {res['recording']}: {res['frames']} frames, checkpoint {res['checkpoint']}"
+             f" (refine iterations {res['refine_iterations']})", ""]
+    for key, title in (("gt", "ground-truth masks"), ("seg", f"predicted masks ({res.get('seg_checkpoint')})")):
+        if key not in res:
+            continue
+        lines += [f"### {title}", "", "| object | instances | ADD-S AUC | ADD(S) AUC | ADD-S <2cm | missing |",
+                  "|---|---|---|---|---|---|"]
+        for r in res[key]:
+            name = f"**{r['object']}**" if r["object"] == "All" else r["object"]
+            lines.append(f"| {name} | {r['n']} | {r['adds_auc']:.1f} | {r['add_s_auc']:.1f} | {r['below_2cm']:.1f} | "
+                         f"{r['missing']} |")
+        lines.append("")
+    if "iou" in res:
+        lines += ["### segmentation IoU", "", "| class | IoU |", "|---|---|"]
+        lines += [f"| {n} | {v:.3f} |" for n, v in res["iou"].items() if v == v]
+        lines += [f"| **mean (objects present)** | {res['miou_objects']:.3f} |", ""]
+        if res.get("false_positive_px"):
+            lines += ["pixels predicted as objects absent from the recording: " +
+                      ", ".join(f"{n} {v}" for n, v in res["false_positive_px"].items()), ""]
+    t = res.get("timing_ms", {})
+    lines.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in t.items() if v is not None))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m csa6d.holdout", description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--seg", default=None)
+    p.add_argument("--recording", required=True)
+    p.add_argument("--max-frames", type=int, default=0)
+    p.add_argument("--refine-iterations", type=int, default=None)
+    p.add_argument("--min-pixels", type=int, default=50)
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    res = evaluate_recording(a.checkpoint, a.recording, a.seg, a.max_frames, a.refine_iterations, a.min_pixels)
+    print(format_report(res))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(res, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    import torch
+    torch.set_num_threads(int(__import__("os").environ.get("CSA6D_THREADS", "2")))
+    sys.exit(main())

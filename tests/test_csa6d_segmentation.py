@@ -1,0 +1,114 @@
+"""`csa6d train-seg` and the Segmenter API the pipeline uses."""
+import numpy as np
+import pytest
+import torch
+
+from csa6d.errors import CheckpointError
+from csa6d.segmentation import SegNet, Segmenter, confusion, iou_from_confusion, save_segmenter
+from csa6d.training_config import TrainConfig, TrainConfigError
+from pipeline.cli import main as cli_main
+from tests.helpers import YCBV
+
+needs_ycbv = pytest.mark.skipif(not YCBV.is_dir(), reason="../shared/data/ycbv-sample missing")
+
+NAMES = ["box", "can", "mug", "bowl", "block", "drill"]
+
+
+def seg_config(tmp_path, data, epochs=1, extra=""):
+    text = data + f"""
+[run]
+seed = 2
+progress = false
+threads = 1
+
+[seg]
+widths = [16, 16, 16, 16]
+epochs = {epochs}
+batch_size = 2
+crop = [96, 128]
+out = "{tmp_path / 'seg' / 'seg.pt'}"
+{extra}
+"""
+    p = tmp_path / "seg.toml"
+    p.write_text(text)
+    return p
+
+
+SYNTH = """
+[[data.train]]
+kind = "synth"
+seeds = [1]
+frames = 2
+width = 160
+height = 120
+
+[[data.val]]
+kind = "synth"
+seeds = [900]
+frames = 1
+width = 160
+height = 120
+"""
+
+
+def test_segmenter_api_and_weights_only_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    model = SegNet((16, 16, 16, 16), len(NAMES) + 1)
+    save_segmenter(tmp_path / "s.pt", model, NAMES)
+    raw = torch.load(tmp_path / "s.pt", weights_only=True)
+    assert raw["names"] == NAMES
+    seg = Segmenter.from_checkpoint(tmp_path / "s.pt", device="cpu")
+    assert seg.names == NAMES
+    rgb = np.random.default_rng(0).integers(0, 256, (120, 150, 3), dtype=np.uint8)   # not a multiple of 16
+    label = seg.predict(rgb)
+    assert label.shape == (120, 150) and label.dtype == np.uint8 and label.max() <= len(NAMES)
+    masks = seg.masks(rgb)
+    assert set(masks) <= set(NAMES)
+    for name, m in masks.items():
+        assert m.dtype == bool and np.array_equal(m, label == NAMES.index(name) + 1)
+    with pytest.raises(CheckpointError):
+        Segmenter.from_checkpoint(tmp_path / "missing.pt")
+
+
+def test_iou_ignores_classes_absent_from_ground_truth():
+    gt = np.array([0, 0, 1, 1, 2, 2])
+    pred = np.array([0, 3, 1, 1, 2, 0])
+    iou = iou_from_confusion(confusion(pred, gt, 4))
+    assert iou[1] == 1.0 and iou[2] == 0.5 and np.isnan(iou[3])
+
+
+def test_train_seg_synthetic_smoke_and_resume(tmp_path):
+    path = seg_config(tmp_path, SYNTH)
+    assert cli_main(["train-seg", "--config", str(path)]) == 0
+    out = tmp_path / "seg" / "seg.pt"
+    seg = Segmenter.from_checkpoint(out)
+    assert seg.names == NAMES
+    assert seg.predict(np.zeros((120, 160, 3), np.uint8)).shape == (120, 160)
+    log = (tmp_path / "seg" / "seg-log.csv").read_text().splitlines()
+    assert len(log) == 2
+    assert cli_main(["train-seg", "--config", str(path), "--set", "seg.epochs=2", "--resume"]) == 0
+    log2 = (tmp_path / "seg" / "seg-log.csv").read_text().splitlines()
+    assert log2[:2] == log and log2[2].startswith("2,")
+    assert torch.load(tmp_path / "seg" / "seg-state.pt", weights_only=True)["train"]["epoch"] == 2
+
+
+@needs_ycbv
+def test_train_seg_ycbv_sample_smoke(tmp_path):
+    data = f"""
+[[data.train]]
+kind = "ycbv"
+paths = ["{YCBV}"]
+max_frames = 2
+"""
+    path = seg_config(tmp_path, data)
+    assert cli_main(["train-seg", "--config", str(path)]) == 0
+    seg = Segmenter.from_checkpoint(tmp_path / "seg" / "seg.pt")
+    assert len(seg.names) == 21 and seg.names[0] == "002_master_chef_can"
+
+
+def test_train_seg_bad_key(tmp_path, capsys):
+    path = seg_config(tmp_path, SYNTH, extra="widthz = [8]")
+    with pytest.raises(TrainConfigError, match=r"seg\.widthz"):
+        TrainConfig.from_toml(path)
+    assert cli_main(["train-seg", "--config", str(path)]) == 2
+    assert "seg.widthz" in capsys.readouterr().err
