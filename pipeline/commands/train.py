@@ -46,6 +46,7 @@ def register(sub) -> None:
 
 def run_train(args) -> int:
     import logging
+    import os
     from csa6d.training_config import TrainConfig
     cfg = TrainConfig.from_toml(args.config, args.overrides)
     if args.print_config:
@@ -54,6 +55,8 @@ def run_train(args) -> int:
     logging.getLogger("csa6d").setLevel(logging.INFO)
     from csa6d.train import train
     res = train(cfg, resume=args.resume)
+    if int(os.environ.get("RANK", "0")) != 0:   # torchrun: rank 0 reports
+        return 0
     print(f"trained {res.epochs_done} epochs: best validation distance {res.best_val_dis:.4f} m, "
           f"checkpoints in {res.out_dir}")
     return 0
