@@ -266,14 +266,9 @@ def train_segmentation(cfg, resume: bool = False) -> dict:
     """Train the segmentation network on the label images of ``cfg.data.train`` (validation on
     ``cfg.data.val``); writes ``cfg.seg.out`` each epoch (best validation mIoU), the state for
     ``resume`` and a CSV log next to it. Returns {"epochs", "val_miou", "checkpoint"}."""
-    import csv
     import torch
-    import torch.nn.functional as F
-    from tqdm import tqdm
-    from .datasets import build_source, merge_catalogues
-    from .training_config import TrainConfigError
 
-    sc, run = cfg.seg, cfg.run
+    run = cfg.run
     threads = torch.get_num_threads()
     if run.threads:
         torch.set_num_threads(run.threads)

@@ -17,7 +17,7 @@ import json
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Iterable, Optional
+from typing import Optional
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment

@@ -9,7 +9,6 @@ the stage is not the source or the sink). Ctrl-C does the same and returns 130.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import multiprocessing as mp

@@ -26,7 +26,7 @@ from .transforms import invert_T
 from .writer import RecordingWriter
 
 __all__ = ["SYMMETRIC_POSECNN", "SYMMETRIC_BOP", "YCBV_FPS", "YCBV_BASE_STAMP_NS", "ycbv_catalogue",
-           "iter_ycbv_frames", "convert_ycbv", "find_dataset_root", "ycbv_frame_numbers"]
+           "iter_ycbv_frames", "read_ycbv_frame", "convert_ycbv", "find_dataset_root", "ycbv_frame_numbers"]
 
 log = logging.getLogger(__name__)
 
@@ -150,27 +150,32 @@ def _imread(path: str, flags: int) -> np.ndarray:
     return img
 
 
+def read_ycbv_frame(base: str, catalogue: Catalogue, index: int = 0, stamp_ns: int = 0) -> Frame:
+    """One frame from its path prefix (``.../000001`` of 000001-color.png, -depth.png, -label.png,
+    -meta.mat): colour RGB, depth in metres, label, object poses and the camera pose."""
+    meta = _read_meta(base + "-meta.mat")
+    rgb = cv2.cvtColor(_imread(base + "-color.png", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    draw = _imread(base + "-depth.png", cv2.IMREAD_UNCHANGED)
+    if draw.dtype != np.uint16:
+        raise ConversionError(f"{base}-depth.png: expected 16-bit depth, got {draw.dtype}")
+    depth = (draw.astype(np.float64) / meta.factor).astype(np.float32)
+    label = _imread(base + "-label.png", cv2.IMREAD_UNCHANGED).astype(np.uint8)
+    objs = []
+    for k, c in enumerate(meta.cls):
+        T = np.eye(4)
+        T[:3, :] = meta.poses[:, :, k]
+        name = catalogue.by_index(int(c)).name
+        objs.append(ObjectPose(name, T, name))
+    gt = GroundTruth(objs, label, invert_T(meta.T_cam_world) if meta.T_cam_world is not None else None)
+    return Frame(index, stamp_ns, rgb, depth, meta.K, "camera_color_optical_frame", gt)
+
+
 def iter_ycbv_frames(video_dir: str, catalogue: Catalogue, frames: Optional[str] = None) -> Iterator[Frame]:
     """Frames of one video; ``frames`` = "FIRST:LAST" frame numbers, inclusive."""
     nums = _parse_range(frames, ycbv_frame_numbers(video_dir))
     for i, n in enumerate(nums):
-        base = os.path.join(video_dir, f"{n:06d}")
-        meta = _read_meta(base + "-meta.mat")
-        rgb = cv2.cvtColor(_imread(base + "-color.png", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        draw = _imread(base + "-depth.png", cv2.IMREAD_UNCHANGED)
-        if draw.dtype != np.uint16:
-            raise ConversionError(f"{base}-depth.png: expected 16-bit depth, got {draw.dtype}")
-        depth = (draw.astype(np.float64) / meta.factor).astype(np.float32)
-        label = _imread(base + "-label.png", cv2.IMREAD_UNCHANGED).astype(np.uint8)
-        objs = []
-        for k, c in enumerate(meta.cls):
-            T = np.eye(4)
-            T[:3, :] = meta.poses[:, :, k]
-            name = catalogue.by_index(int(c)).name
-            objs.append(ObjectPose(name, T, name))
-        gt = GroundTruth(objs, label, invert_T(meta.T_cam_world) if meta.T_cam_world is not None else None)
         stamp = YCBV_BASE_STAMP_NS + int(round((n - 1) * 1e9 / YCBV_FPS))
-        yield Frame(i, stamp, rgb, depth, meta.K, "camera_color_optical_frame", gt)
+        yield read_ycbv_frame(os.path.join(video_dir, f"{n:06d}"), catalogue, i, stamp)
 
 
 def convert_ycbv(video_dir: str, out_path: str, models_dir: Optional[str] = None, frames: Optional[str] = None,

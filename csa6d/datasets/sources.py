@@ -17,10 +17,9 @@ import os
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
 
-import numpy as np
 
 from recordings.catalogue import Catalogue
-from recordings.frame import Frame, GroundTruth, ObjectPose
+from recordings.frame import Frame
 
 from ..errors import CSA6DError
 
@@ -203,24 +202,12 @@ class YcbvSource:
 
 def read_ycbv_frame(base: str, catalogue: Catalogue, index: int = 0) -> Frame:
     """One YCB-Video frame from its path prefix (…/000001 of 000001-color.png etc.)."""
-    import cv2
-    from recordings.convert_ycbv import _imread, _read_meta
+    from recordings.convert_ycbv import read_ycbv_frame as read_frame
     from recordings.errors import RecordingError
     try:
-        meta = _read_meta(base + "-meta.mat")
-        rgb = cv2.cvtColor(_imread(base + "-color.png", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        draw = _imread(base + "-depth.png", cv2.IMREAD_UNCHANGED)
-        label = _imread(base + "-label.png", cv2.IMREAD_UNCHANGED).astype(np.uint8)
+        return read_frame(base, catalogue, index, index)
     except RecordingError as e:
         raise DatasetError(f"ycbv frame {base}: {e}") from None
-    depth = (draw.astype(np.float64) / meta.factor).astype(np.float32)
-    objs = []
-    for k, c in enumerate(meta.cls):
-        T = np.eye(4)
-        T[:3, :] = meta.poses[:, :, k]
-        name = catalogue.by_index(int(c)).name
-        objs.append(ObjectPose(name, T, name))
-    return Frame(index, index, rgb, depth, meta.K, "camera_color_optical_frame", GroundTruth(objs, label, None))
 
 
 class BopSource:
