@@ -35,3 +35,32 @@ def make_frames(n: int = 4, h: int = 24, w: int = 32, seed: int = 0, period_ns: 
         out.append(Frame(i, t0 + i * period_ns, rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
                          (rng.random((h, w)) * 3).astype(np.float32), K, "cam", gt))
     return out
+
+
+# Tiny synthetic training and validation sources for the training-config tests.
+SYNTH_TRAIN_VAL_TOML = """
+[[data.train]]
+kind = "synth"
+seeds = [1]
+frames = 2
+width = 160
+height = 120
+
+[[data.val]]
+kind = "synth"
+seeds = [900]
+frames = 1
+width = 160
+height = 120
+"""
+
+
+def write_synth_recording(path, frames: int, seed: int, width: int, height: int) -> str:
+    """Render a synthetic sequence into an MCAP recording; returns the path as a string."""
+    from recordings.synth import SynthConfig, generate
+    from recordings.writer import RecordingWriter
+    cat, it = generate(SynthConfig(frames=frames, seed=seed, width=width, height=height))
+    with RecordingWriter(path, cat) as w:
+        for f in it:
+            w.write_frame(f)
+    return str(path)

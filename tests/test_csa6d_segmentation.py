@@ -7,7 +7,7 @@ from csa6d.errors import CheckpointError
 from csa6d.segmentation import SegNet, Segmenter, confusion, iou_from_confusion, save_segmenter
 from csa6d.training_config import TrainConfig, TrainConfigError
 from pipeline.cli import main as cli_main
-from tests.helpers import YCBV
+from tests.helpers import SYNTH_TRAIN_VAL_TOML, YCBV
 
 needs_ycbv = pytest.mark.skipif(not YCBV.is_dir(), reason="../shared/data/ycbv-sample missing")
 
@@ -34,21 +34,7 @@ out = "{tmp_path / 'seg' / 'seg.pt'}"
     return p
 
 
-SYNTH = """
-[[data.train]]
-kind = "synth"
-seeds = [1]
-frames = 2
-width = 160
-height = 120
-
-[[data.val]]
-kind = "synth"
-seeds = [900]
-frames = 1
-width = 160
-height = 120
-"""
+SYNTH = SYNTH_TRAIN_VAL_TOML
 
 
 def test_segmenter_api_and_weights_only_checkpoint(tmp_path):

@@ -11,7 +11,7 @@ from csa6d.inference import Estimator
 from csa6d.train import make_batches, train
 from csa6d.training_config import TrainConfig, TrainConfigError
 from pipeline.cli import main as cli_main
-from tests.helpers import YCBV
+from tests.helpers import SYNTH_TRAIN_VAL_TOML, YCBV
 
 needs_ycbv = pytest.mark.skipif(not YCBV.is_dir(), reason="../shared/data/ycbv-sample missing")
 
@@ -33,21 +33,7 @@ refiner_global = [16, 32]
 refiner_widths = [16]
 """
 
-SYNTH_DATA = """
-[[data.train]]
-kind = "synth"
-seeds = [1]
-frames = 2
-width = 160
-height = 120
-
-[[data.val]]
-kind = "synth"
-seeds = [900]
-frames = 1
-width = 160
-height = 120
-
+SYNTH_DATA = SYNTH_TRAIN_VAL_TOML + """
 [data]
 n_model_points = 32
 """

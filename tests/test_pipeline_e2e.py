@@ -13,7 +13,7 @@ from pipeline.inprocess import run_inprocess
 from pipeline.orchestrator import run_pipeline
 from recordings.reader import open_recording
 from recordings.results import read_detections, read_metadata
-from tests.helpers import THIRD_PARTY
+from tests.helpers import THIRD_PARTY, write_synth_recording
 
 pytestmark = pytest.mark.slow
 
@@ -22,14 +22,7 @@ ORACLE = ["estimate.estimator=oracle", "estimate.oracle.outlier_rate=0.1"]
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
-    from recordings.synth import SynthConfig, generate
-    from recordings.writer import RecordingWriter
-    path = tmp_path_factory.mktemp("rec") / "synth.mcap"
-    cat, frames = generate(SynthConfig(frames=16, seed=5, width=160, height=120))
-    with RecordingWriter(path, cat) as w:
-        for f in frames:
-            w.write_frame(f)
-    return str(path)
+    return write_synth_recording(tmp_path_factory.mktemp("rec") / "synth.mcap", 16, 5, 160, 120)
 
 
 def same_results(a, b):

@@ -11,18 +11,12 @@ from pipeline.config import OracleConfig
 from recordings.info import inspect
 from recordings.reader import open_recording
 from recordings.results import read_detections, read_metadata
-from recordings.writer import RecordingWriter
+from tests.helpers import write_synth_recording
 
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
-    from recordings.synth import SynthConfig, generate
-    path = tmp_path_factory.mktemp("rec") / "s.mcap"
-    cat, frames = generate(SynthConfig(frames=10, seed=9, width=128, height=96))
-    with RecordingWriter(path, cat) as w:
-        for f in frames:
-            w.write_frame(f)
-    return str(path)
+    return write_synth_recording(tmp_path_factory.mktemp("rec") / "s.mcap", 10, 9, 128, 96)
 
 
 def test_copy_input_makes_the_output_a_full_recording(recording, tmp_path):

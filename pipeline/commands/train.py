@@ -44,15 +44,23 @@ def register(sub) -> None:
     h.set_defaults(func=run_holdout)
 
 
-def run_train(args) -> int:
+def _load_config(args):
+    """The training config with --set overrides; None when --print-config printed it."""
     import logging
-    import os
     from csa6d.training_config import TrainConfig
     cfg = TrainConfig.from_toml(args.config, args.overrides)
     if args.print_config:
         print(cfg.to_toml())
-        return 0
+        return None
     logging.getLogger("csa6d").setLevel(logging.INFO)
+    return cfg
+
+
+def run_train(args) -> int:
+    import os
+    cfg = _load_config(args)
+    if cfg is None:
+        return 0
     from csa6d.train import train
     res = train(cfg, resume=args.resume)
     if int(os.environ.get("RANK", "0")) != 0:   # torchrun: rank 0 reports
@@ -63,13 +71,9 @@ def run_train(args) -> int:
 
 
 def run_train_seg(args) -> int:
-    import logging
-    from csa6d.training_config import TrainConfig
-    cfg = TrainConfig.from_toml(args.config, args.overrides)
-    if args.print_config:
-        print(cfg.to_toml())
+    cfg = _load_config(args)
+    if cfg is None:
         return 0
-    logging.getLogger("csa6d").setLevel(logging.INFO)
     from csa6d.segmentation import train_segmentation
     res = train_segmentation(cfg, resume=args.resume)
     print(f"trained {res['epochs']} epochs: validation mean IoU {res['val_miou']:.3f}, checkpoint {res['checkpoint']}")
