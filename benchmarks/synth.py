@@ -3,6 +3,8 @@
 Generates N frames (default 30) at 640x480 and prints frames/s and ms/frame. Run it on one
 core for the reference number: ``OMP_NUM_THREADS=1 taskset -c 0 python -m benchmarks synth``
 (the generator is pure numpy/OpenCV; single-threaded BLAS/OpenCV are requested here too).
+``--models DIR`` renders real meshes instead (default objects: the five textured YCB-Video
+objects 003, 004, 005, 006 and 010 when DIR is a YCB-Video models folder).
 """
 from __future__ import annotations
 
@@ -19,6 +21,8 @@ def main(argv=None) -> int:
     ap.add_argument("--motion", default="static", help="static | moving")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--models", default=None, help="folder of real meshes (YCB-Video or BOP layout)")
+    ap.add_argument("--objects", default=None, help="comma-separated names (with --models)")
     args = ap.parse_args(argv)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
@@ -27,8 +31,12 @@ def main(argv=None) -> int:
     from recordings.synth import SynthConfig, generate
     cv2.setNumThreads(1)
 
+    objects = tuple(args.objects.split(",")) if args.objects else None
+    if args.models and objects is None and os.path.isdir(os.path.join(args.models, "003_cracker_box")):
+        objects = ("003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
+                   "010_potted_meat_can")
     cfg = SynthConfig(frames=args.frames, seed=args.seed, camera=args.camera, motion=args.motion,
-                      width=args.width, height=args.height)
+                      width=args.width, height=args.height, models=args.models, objects=objects)
     t0 = time.perf_counter()
     cat, frames = generate(cfg)
     t1, c1 = time.perf_counter(), time.process_time()
@@ -38,14 +46,15 @@ def main(argv=None) -> int:
     t2, c2 = time.perf_counter(), time.process_time()
     per = (t2 - t1) / max(n, 1)
     cpu = (c2 - c1) / max(n, 1)
-    rows = [("resolution", f"{cfg.width}x{cfg.height}"), ("objects", f"{len(cat)} ({', '.join(cat.names)})"),
+    scene = objects if objects else cat.names
+    rows = [("resolution", f"{cfg.width}x{cfg.height}"), ("objects", f"{len(scene)} ({', '.join(scene)})"),
             ("camera / motion", f"{cfg.camera} / {cfg.motion}"), ("frames", str(n)),
             ("setup", f"{(t1 - t0) * 1000:.0f} ms"), ("ms/frame", f"{per * 1000:.1f}"),
             ("frames/s", f"{1.0 / per:.2f}" if per > 0 else "inf"),
             ("cpu ms/frame", f"{cpu * 1000:.1f} (process CPU time; wall time suffers on a busy machine)"),
             ("cpu affinity", str(len(os.sched_getaffinity(0))) + " core(s)" if hasattr(os, "sched_getaffinity") else "?")]
     w = max(len(k) for k, _ in rows)
-    print("synth: procedural RGB-D scene generation")
+    print(f"synth: {'mesh' if cfg.models else 'procedural'} RGB-D scene generation")
     for k, v in rows:
         print(f"  {k:<{w}}  {v}")
     return 0

@@ -33,11 +33,14 @@ class ModelConfig:
     Input contract: RGB crops are normalised with the ImageNet mean/std applied to values in
     ``colour_range`` ("0-255": raw pixel values, as the DenseFusion reference does; "0-1":
     pixel values / 255). ``n_points`` is the number of observed points sampled per object.
+    ``focal_px``: the focal length (pixels) of the training frames; frames of other cameras
+    are resized to it before cropping (:mod:`csa6d.rescale`); 0 keeps frames as they are.
     """
     # task
     n_objects: int = 21
     n_points: int = 1000
     colour_range: str = "0-255"
+    focal_px: float = 0.0                  # fx (pixels) of the training frames; inference resizes frames to it (0 = as they are)
     # appearance branch: PSPNet on a dilated ResNet-18
     backbone_width: int = 64               # channels of the stem / layer1; layers 2-4 use 2x, 4x, 8x
     backbone_norm: str = "none"            # none | batch | group (paper: none)
@@ -178,6 +181,8 @@ class ModelConfig:
         for name in ("n_objects", "n_points", "backbone_width", "norm_groups", "psp_channels", "embed_dim",
                      "classifier_classes", "classifier_width", "reduction", "spatial_kernel"):
             positive(name, getattr(self, name))
+        if not isinstance(self.focal_px, (int, float)) or isinstance(self.focal_px, bool) or not 0 <= self.focal_px < 1e5:
+            raise ConfigError(f"focal_px must be 0 (frames as they are) or a focal length in pixels, got {self.focal_px!r}")
         for name, length in (("psp_sizes", None), ("up_channels", 3), ("geometry_channels", 2),
                              ("global_channels", 2), ("head_widths", None), ("refiner_global", 2),
                              ("refiner_widths", None)):

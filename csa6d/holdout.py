@@ -34,8 +34,22 @@ __all__ = ["evaluate_recording", "table_rows", "format_report", "main"]
 
 def evaluate_recording(checkpoint: str, recording: str, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
                        refine_iterations: Optional[int] = None, min_pixels: int = 50, device: str = "cpu",
-                       seed: int = 0, progress: bool = True) -> dict:
-    """Run the evaluation; returns a JSON-able dict (see :func:`format_report`)."""
+                       seed: int = 0, progress: bool = True, icp: Optional[dict] = None,
+                       groups: Optional[dict] = None) -> dict:
+    """Run the evaluation; returns a JSON-able dict (see :func:`format_report`). ``icp``:
+    tracking.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
+    given, every table is also computed after ICP refinement against the masked depth."""
+    refine = None
+    if icp is not None:
+        from tracking.config import RefineConfig
+        from tracking.refine import refine_from_depth
+        rcfg = RefineConfig.from_dict({**icp, "enabled": True}, "icp")
+
+        def refine(T, f, mask, name):
+            if T is None:
+                return None
+            r = refine_from_depth(T, np.asarray(f.depth, np.float32), f.K, mask, points[name], rcfg)
+            return r.T_cam_obj if r.accepted else T
     from recordings.reader import open_recording
     from .inference import Estimator
     kw = {} if refine_iterations is None else {"refine_iterations": refine_iterations}
@@ -46,10 +60,10 @@ def evaluate_recording(checkpoint: str, recording: str, seg_checkpoint: Optional
         seg = Segmenter.from_checkpoint(seg_checkpoint, device=device)
     points = {o.name: np.asarray(o.points, np.float64) for o in est.catalogue}
     symmetric = {o.name: o.symmetry.symmetric for o in est.catalogue}
-    rows = {"gt": [], "seg": []}
+    rows = {"gt": [], "seg": [], "gt_icp": [], "seg_icp": []}
     n_seg = len(seg.names) + 1 if seg else 0
     cm = np.zeros((n_seg, n_seg), np.int64) if seg else None
-    times = {"estimate_gt_ms": [], "segment_ms": [], "estimate_seg_ms": []}
+    times = {"estimate_gt_ms": [], "icp_ms": [], "segment_ms": [], "estimate_seg_ms": []}
     n_frames = 0
     with open_recording(recording) as rec:
         cat = rec.catalogue
@@ -76,9 +90,15 @@ def evaluate_recording(checkpoint: str, recording: str, seg_checkpoint: Optional
             times["estimate_gt_ms"].append((time.perf_counter() - t) * 1e3)
             for r in res:
                 rows["gt"].append(_row(f.index, r.name, r.T_cam_obj, gts[r.name][0], points, symmetric))
+            if refine is not None:
+                t = time.perf_counter()
+                for r in res:
+                    T = refine(r.T_cam_obj, f, gts[r.name][1], r.name)
+                    rows["gt_icp"].append(_row(f.index, r.name, T, gts[r.name][0], points, symmetric))
+                times["icp_ms"].append((time.perf_counter() - t) * 1e3)
             if seg is not None:
                 t = time.perf_counter()
-                pred = seg.predict(f.rgb)
+                pred = seg.predict(f.rgb, f.K)
                 times["segment_ms"].append((time.perf_counter() - t) * 1e3)
                 lut = np.zeros(256, np.uint8)
                 for k, n in enumerate(seg.names, start=1):
@@ -97,12 +117,21 @@ def evaluate_recording(checkpoint: str, recording: str, seg_checkpoint: Optional
                 for n, (T_gt, _) in gts.items():
                     T = res[n].T_cam_obj if n in res else None
                     rows["seg"].append(_row(f.index, n, T, T_gt, points, symmetric))
+                    if refine is not None:
+                        T = refine(T, f, masks[n], n) if n in masks else None
+                        rows["seg_icp"].append(_row(f.index, n, T, T_gt, points, symmetric))
     out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint, "recording": recording, "frames": n_frames,
+           "groups": dict(groups or {}),
            "min_pixels": min_pixels, "refine_iterations": est.refine_iterations,
-           "gt": table_rows(rows["gt"], est.names), "timing_ms": {k: float(np.median(v)) if v else None
+           "gt": table_rows(rows["gt"], est.names, groups), "timing_ms": {k: float(np.median(v)) if v else None
                                                                    for k, v in times.items()}}
+    if refine is not None:
+        out["gt_icp"] = table_rows(rows["gt_icp"], est.names, groups)
+        out["icp"] = dict(icp)
     if seg is not None:
-        out["seg"] = table_rows(rows["seg"], est.names)
+        out["seg"] = table_rows(rows["seg"], est.names, groups)
+        if refine is not None:
+            out["seg_icp"] = table_rows(rows["seg_icp"], est.names, groups)
         from .segmentation import iou_from_confusion
         iou = iou_from_confusion(cm)
         out["false_positive_px"] = {n: int(cm[:, k].sum()) for k, n in enumerate(["background"] + seg.names)
@@ -123,11 +152,14 @@ def _row(frame, name, T, T_gt, points, symmetric):
     return {"frame": int(frame), "name": name, "adds": adds, "add_s": adds_}
 
 
-def table_rows(rows: list, names: list) -> list:
-    """Per-object rows (object, n, ADD-S AUC, ADD(S) AUC, <2cm) and an "All" row."""
+def table_rows(rows: list, names: list, groups: Optional[dict] = None) -> list:
+    """Per-object rows (object, n, ADD-S AUC, ADD(S) AUC, <2cm), pooled rows per ``groups``
+    (label -> object names) and an "All" row."""
     out = []
-    for name in list(names) + ["All"]:
-        sel = [r for r in rows if name == "All" or r["name"] == name]
+    groups = dict(groups or {})
+    for name in list(names) + list(groups) + ["All"]:
+        members = set(groups[name]) if name in groups else None
+        sel = [r for r in rows if name == "All" or r["name"] == name or (members is not None and r["name"] in members)]
         if not sel:
             continue
         a = [r["adds"] for r in sel]
@@ -141,13 +173,15 @@ def format_report(res: dict) -> str:
     """Markdown tables in the layout of the paper's Table 1."""
     lines = [f"held-out recording {res['recording']}: {res['frames']} frames, checkpoint {res['checkpoint']}"
              f" (refine iterations {res['refine_iterations']})", ""]
-    for key, title in (("gt", "ground-truth masks"), ("seg", f"predicted masks ({res.get('seg_checkpoint')})")):
+    seg_title = f"predicted masks ({res.get('seg_checkpoint')})"
+    for key, title in (("gt", "ground-truth masks"), ("gt_icp", "ground-truth masks + ICP"), ("seg", seg_title),
+                       ("seg_icp", seg_title + " + ICP")):
         if key not in res:
             continue
         lines += [f"### {title}", "", "| object | instances | ADD-S AUC | ADD(S) AUC | ADD-S <2cm | missing |",
                   "|---|---|---|---|---|---|"]
         for r in res[key]:
-            name = f"**{r['object']}**" if r["object"] == "All" else r["object"]
+            name = f"**{r['object']}**" if r["object"] == "All" or r["object"] in res.get("groups", {}) else r["object"]
             lines.append(f"| {name} | {r['n']} | {r['adds_auc']:.1f} | {r['add_s_auc']:.1f} | {r['below_2cm']:.1f} | "
                          f"{r['missing']} |")
         lines.append("")
@@ -172,8 +206,17 @@ def main(argv=None) -> int:
     p.add_argument("--refine-iterations", type=int, default=None)
     p.add_argument("--min-pixels", type=int, default=50)
     p.add_argument("--json", default=None)
+    p.add_argument("--icp", action="store_true", help="also ICP-refine every estimate as the pipeline's "
+                                                     "estimate.icp_refine does (settings of --config)")
+    p.add_argument("--config", default=None, help="pipeline config whose [estimate.icp_refine] --icp uses "
+                                                  "(default: config.toml)")
     a = p.parse_args(argv)
-    res = evaluate_recording(a.checkpoint, a.recording, a.seg, a.max_frames, a.refine_iterations, a.min_pixels)
+    icp = None
+    if a.icp:
+        from pipeline.config import load_config
+        icp = dict(load_config(a.config).estimate.icp_refine)
+    res = evaluate_recording(a.checkpoint, a.recording, a.seg, a.max_frames, a.refine_iterations, a.min_pixels,
+                             icp=icp)
     print(format_report(res))
     if a.json:
         with open(a.json, "w") as fh:

@@ -19,6 +19,7 @@ import numpy as np
 
 from .crops import SAMPLINGS, Box, ObjectCrop, prepare_crop, valid_depth
 from .errors import InputError, TooFewPointsError, UnknownObjectError
+from .rescale import frame_scale, rescale_images
 
 __all__ = ["Estimate", "Estimator"]
 
@@ -111,6 +112,22 @@ class Estimator:
             if name not in self.slots:
                 raise UnknownObjectError(f"object {name!r} is not in the model's catalogue "
                                          f"({', '.join(self.names)})")
+        s = frame_scale(self.config.focal_px, K)
+        if s != 1.0:                               # to the focal length the network was trained at
+            h0, w0 = rgb.shape[:2]
+            rgb, depth, K, _, masks = rescale_images(s, rgb, depth, K, masks=masks)
+            results = self._estimate(rgb, depth, K, masks)
+            sy, sx = h0 / rgb.shape[0], w0 / rgb.shape[1]
+            for e in results:
+                if e.box is not None:
+                    e.box = Box(int(e.box.top * sy), min(h0, int(np.ceil(e.box.bottom * sy))), int(e.box.left * sx),
+                                min(w0, int(np.ceil(e.box.right * sx))))
+                if e.skipped_reason is None:
+                    e.n_points = int(round(e.n_points / (s * s)))
+            return results
+        return self._estimate(rgb, depth, K, masks)
+
+    def _estimate(self, rgb, depth, K, masks) -> list[Estimate]:
         results: list[Optional[Estimate]] = []
         crops: list[tuple[int, ObjectCrop]] = []
         for name, mask in masks.items():

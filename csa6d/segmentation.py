@@ -113,10 +113,11 @@ def _pad16(h: int, w: int) -> tuple[int, int]:
 class Segmenter:
     """Inference wrapper: a trained :class:`SegNet` and its object names."""
 
-    def __init__(self, model, names: Sequence[str], scale: float = 1.0, device: str = "cpu"):
+    def __init__(self, model, names: Sequence[str], scale: float = 1.0, device: str = "cpu", focal_px: float = 0.0):
         self.model = model.to(device).eval()
         self.names = list(names)
         self.scale = float(scale)
+        self.focal_px = float(focal_px)     # fx the network was trained at; frames with K are resized to it
         self.device = device
         if model.n_classes != len(self.names) + 1:
             raise CheckpointError(f"segmentation network has {model.n_classes} classes for {len(self.names)} names")
@@ -141,10 +142,19 @@ class Segmenter:
             model.load_state_dict(ck["state_dict"], strict=True)
         except RuntimeError as e:
             raise CheckpointError(f"{path}: weights do not match the config: {e}") from None
-        return cls(model, ck["names"], float(c.get("scale", 1.0)), device)
+        return cls(model, ck["names"], float(c.get("scale", 1.0)), device, float(c.get("focal_px", 0.0)))
 
-    def logits(self, rgb: np.ndarray):
-        """(H, W, 3) uint8 -> (n_classes, H, W) float tensor (torch)."""
+    def input_scale(self, K: Optional[np.ndarray] = None) -> float:
+        """Resize factor for a frame with intrinsics ``K``: to the training focal length when
+        both are known, else the configured ``scale``."""
+        from .rescale import frame_scale
+        if self.focal_px and K is not None:
+            return frame_scale(self.focal_px, np.asarray(K, float))
+        return self.scale
+
+    def logits(self, rgb: np.ndarray, K: Optional[np.ndarray] = None):
+        """(H, W, 3) uint8 -> (n_classes, H, W) float tensor (torch); ``K`` (3x3) lets the
+        frame be resized to the training focal length."""
         import cv2
         import torch
         import torch.nn.functional as F
@@ -153,9 +163,10 @@ class Segmenter:
             raise InputError(f"rgb must be (H, W, 3), got {rgb.shape}")
         h, w = rgb.shape[:2]
         x = rgb
-        if self.scale != 1.0:
-            x = cv2.resize(rgb, (max(16, int(round(w * self.scale))), max(16, int(round(h * self.scale)))),
-                           interpolation=cv2.INTER_AREA)
+        scale = self.input_scale(K)
+        if scale != 1.0:
+            x = cv2.resize(rgb, (max(16, int(round(w * scale))), max(16, int(round(h * scale)))),
+                           interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
         t = torch.from_numpy(_normalise(x))[None].to(self.device)
         ph, pw = _pad16(*t.shape[2:])
         if ph or pw:
@@ -166,23 +177,25 @@ class Segmenter:
                 out = F.interpolate(out[None], size=(h, w), mode="bilinear", align_corners=False)[0]
         return out
 
-    def predict(self, rgb: np.ndarray) -> np.ndarray:
+    def predict(self, rgb: np.ndarray, K: Optional[np.ndarray] = None) -> np.ndarray:
         """(H, W, 3) uint8 RGB -> (H, W) uint8: 0 background, k = names[k - 1]."""
-        return self.logits(rgb).argmax(dim=0).to(dtype=__import__("torch").uint8).cpu().numpy()
+        return self.logits(rgb, K).argmax(dim=0).to(dtype=__import__("torch").uint8).cpu().numpy()
 
-    def masks(self, rgb: np.ndarray, min_pixels: int = 1) -> dict:
+    def masks(self, rgb: np.ndarray, min_pixels: int = 1, K: Optional[np.ndarray] = None) -> dict:
         """{name: (H, W) bool} for the objects with at least ``min_pixels`` predicted pixels."""
-        label = self.predict(rgb)
+        label = self.predict(rgb, K)
         counts = np.bincount(label.ravel(), minlength=len(self.names) + 1)
         return {n: label == k for k, n in enumerate(self.names, start=1) if counts[k] >= min_pixels}
 
 
-def save_segmenter(path, model, names: Sequence[str], scale: float = 1.0, extra: Optional[dict] = None) -> None:
+def save_segmenter(path, model, names: Sequence[str], scale: float = 1.0, extra: Optional[dict] = None,
+                   focal_px: float = 0.0) -> None:
     """Write a weights-only segmentation checkpoint (atomic replace)."""
     import torch
     payload = {"format": SEG_FORMAT, "version": SEG_VERSION,
                "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
-               "config": {"widths": list(model.widths), "n_classes": int(model.n_classes), "scale": float(scale)},
+               "config": {"widths": list(model.widths), "n_classes": int(model.n_classes), "scale": float(scale),
+                          "focal_px": float(focal_px)},
                "names": list(names), "extra": dict(extra or {})}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -210,8 +223,11 @@ def iou_from_confusion(cm: np.ndarray) -> np.ndarray:
 
 # --- training --------------------------------------------------------------------------------------
 
-def _frames_to_arrays(sources, names: Sequence[str], max_frames: int = 0, progress: bool = False):
-    """All frames of the sources as (rgb uint8 list, label uint8 list in class ids)."""
+def _frames_to_arrays(sources, names: Sequence[str], max_frames: int = 0, progress: bool = False,
+                      focal_px: float = 0.0):
+    """All frames of the sources as (rgb uint8 list, label uint8 list in class ids), resized
+    to ``focal_px`` when it is set."""
+    from .rescale import frame_scale, rescale_images
     rgbs, labels = [], []
     for src in sources:
         lut = np.zeros(256, np.uint8)
@@ -225,8 +241,12 @@ def _frames_to_arrays(sources, names: Sequence[str], max_frames: int = 0, progre
         for f in frames:
             if f.gt is None or f.gt.label is None:
                 continue
-            rgbs.append(np.ascontiguousarray(f.rgb))
-            labels.append(lut[np.asarray(f.gt.label)])
+            rgb, label = f.rgb, np.asarray(f.gt.label)
+            s = frame_scale(focal_px, np.asarray(f.K, float))
+            if s != 1.0:
+                rgb, _, _, label, _ = rescale_images(s, rgb, np.zeros(label.shape, np.float32), f.K, label=label)
+            rgbs.append(np.ascontiguousarray(rgb))
+            labels.append(lut[label])
             if max_frames and len(rgbs) >= max_frames:
                 break
     return rgbs, labels
@@ -278,6 +298,28 @@ def train_segmentation(cfg, resume: bool = False) -> dict:
         torch.set_num_threads(threads)
 
 
+def _init_segnet(model, path: str, names, device) -> None:
+    """Start from a segmentation checkpoint (e.g. to continue with a new schedule): weights of
+    matching shape are copied; the class layer only when the class names are the same."""
+    import torch
+    from .training_config import TrainConfigError
+    try:
+        ck = torch.load(path, map_location=device, weights_only=True)
+    except FileNotFoundError:
+        raise TrainConfigError(f"seg.init: no checkpoint {path}") from None
+    if not isinstance(ck, dict) or ck.get("format") != SEG_FORMAT:
+        raise TrainConfigError(f"seg.init: {path} is not a {SEG_FORMAT} file")
+    own = model.state_dict()
+    same_classes = list(ck.get("names", [])) == list(names)
+    take = {k: v for k, v in ck["state_dict"].items() if k in own and own[k].shape == v.shape
+            and (same_classes or own[k].shape[0] != model.n_classes)}
+    if not take:
+        raise TrainConfigError(f"seg.init: {path} has no weights matching this network")
+    own.update(take)
+    model.load_state_dict(own)
+    log.info("seg: initialised %d of %d tensors from %s", len(take), len(own), path)
+
+
 def _train_segmentation(cfg, resume: bool) -> dict:
     import csv
     import torch
@@ -302,12 +344,14 @@ def _train_segmentation(cfg, resume: bool) -> dict:
     device = torch.device("cuda" if run.device == "cuda" or (run.device == "auto" and torch.cuda.is_available())
                           else "cpu")
     torch.manual_seed(run.seed)
-    rgbs, labels = _frames_to_arrays(train_src, names, progress=run.progress)
-    vrgb, vlab = _frames_to_arrays(val_src, names, sc.val_frames, progress=run.progress)
+    rgbs, labels = _frames_to_arrays(train_src, names, progress=run.progress, focal_px=sc.focal_px)
+    vrgb, vlab = _frames_to_arrays(val_src, names, sc.val_frames, progress=run.progress, focal_px=sc.focal_px)
     if not rgbs:
         raise TrainConfigError("data.train: the sources have no frames with label images")
     n_classes = len(names) + 1
     model = SegNet(sc.widths, n_classes).to(device)
+    if sc.init and not resume:
+        _init_segnet(model, sc.init, names, device)
     opt = torch.optim.AdamW(model.parameters(), lr=sc.lr, weight_decay=1e-4)
     # class weights: inverse square root of pixel frequency, normalised to background 1
     counts = np.zeros(n_classes, np.float64)
@@ -379,12 +423,12 @@ def _train_segmentation(cfg, resume: bool) -> dict:
         improved = not (miou <= st["best"])   # NaN (no validation data) counts as improved
         extra = {"trained_by": "csa6d train-seg", "epoch": epoch, "val_miou_objects": res["miou_objects"],
                  "val_miou_all": res["miou_all"], "val_iou": res["iou"], "config_toml": cfg.to_toml()}
-        save_segmenter(out.with_name(out.stem + "-last.pt"), model, names, scale, extra)
+        save_segmenter(out.with_name(out.stem + "-last.pt"), model, names, scale, extra, sc.focal_px)
         if improved:
             st["best"] = miou if not math.isnan(miou) else st["best"]
-            save_segmenter(out, model, names, scale, extra)
+            save_segmenter(out, model, names, scale, extra, sc.focal_px)
             if sc.export:
-                save_segmenter(sc.export, model, names, scale, extra)
+                save_segmenter(sc.export, model, names, scale, extra, sc.focal_px)
         st["epoch"] = epoch
         torch.save({"model": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "opt": opt.state_dict(),
                     "train": dict(st), "torch_rng": torch.get_rng_state()}, state_path)

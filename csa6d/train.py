@@ -85,7 +85,8 @@ def build_datasets(cfg: TrainConfig, progress: bool = False):
                                f"{len(catalogue)} objects ({', '.join(catalogue.names)}); set model.n_objects "
                                f"or data.objects")
     common = dict(n_points=cfg.model.n_points, n_model_points=cfg.data.n_model_points, min_pixels=cfg.data.min_pixels,
-                  colour_range=cfg.model.colour_range, sampling=cfg.data.sampling, progress=progress)
+                  colour_range=cfg.model.colour_range, sampling=cfg.data.sampling, progress=progress,
+                  focal_px=cfg.model.focal_px)
     train_ds = ObjectDataset(train_src, catalogue, augment=cfg.augment, desc="train data", **common)
     val_ds = ObjectDataset(val_src, catalogue, augment=None, desc="val data", **common) if val_src else None
     return train_ds, val_ds, catalogue

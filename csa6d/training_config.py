@@ -145,9 +145,14 @@ class RunConfig:
 class SegTrainConfig:
     """Segmentation network and its training: widths of the encoder stages, input scale
     (the network runs on the frame resized by this factor, output upsampled), lr, epochs,
-    batch size, crop (random training crops, pixels h w; 0 0 = whole frames)."""
+    batch size, crop (random training crops, pixels h w; 0 0 = whole frames); focal_px: fx
+    (pixels) the network works at: frames are resized to it in training and, where their K is
+    known, at inference (0 = use ``scale`` instead); init: start from this segmentation
+    checkpoint's weights (matching shapes)."""
     widths: tuple = (16, 32, 64, 96)
     scale: float = 1.0
+    focal_px: float = 0.0
+    init: str = ""
     lr: float = 2e-3
     epochs: int = 10
     epoch_frames: int = 0
@@ -213,12 +218,17 @@ class TrainConfig:
             raise TrainConfigError(f"run.device: {run.device!r} (expected auto, cpu or cuda)")
         seg_d = dict(d.get("seg", {}))
         _check_table(seg_d, "seg")
-        for key in ("out", "export"):
+        for key in ("out", "export", "init"):
             if seg_d.get(key):
                 seg_d[key] = _resolve(seg_d[key], base_dir)
         seg = _build(SegTrainConfig, seg_d, "seg")
         if len(seg.crop) != 2:
             raise TrainConfigError("seg.crop: expected [height, width]")
+        if seg.focal_px < 0 or seg.scale <= 0:
+            raise TrainConfigError(f"seg.focal_px must be >= 0 and seg.scale > 0, got {seg.focal_px} and {seg.scale}")
+        if seg.focal_px and seg.scale != 1.0:
+            raise TrainConfigError("seg.focal_px and seg.scale: set one of them (focal_px resizes every frame to "
+                                   "that focal length)")
         for name, v in (("run.epochs", run.epochs), ("run.batch_size", run.batch_size),
                         ("seg.epochs", seg.epochs), ("seg.batch_size", seg.batch_size),
                         ("data.n_model_points", data.n_model_points)):

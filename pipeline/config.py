@@ -54,7 +54,7 @@ class SourceConfig:
 class SegmentConfig:
     """Where object masks come from: the recording's label topic or the segmentation network."""
     segmenter: Literal["label", "network"] = "label"
-    checkpoint: str = ""
+    checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects
     min_pixels: int = 50
     device: str = "cpu"
 
@@ -78,7 +78,7 @@ class OracleConfig:
 
 @dataclass(frozen=True)
 class Csa6dEstimatorConfig:
-    checkpoint: str = "models/demo/csa6d-small.pt"
+    checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects (pipeline.model_choice)
     device: str = "cpu"
     refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
 
@@ -96,6 +96,8 @@ class TrackConfig:
     enabled: bool = True
     publish_poses: bool = True      # live poses on csa6d/<run>/poses/<object> (JSON, see docs/zenoh.md)
     ego_motion: Literal["auto", "none", "odometry", "ground_truth"] = "auto"   # auto: recorded camera pose if any, else odometry
+    backfill: bool = True           # offline: hold n_init - 1 frames back and write the hits that confirmed a track as part of it
+    live_confirm_confidence: float = 0.5   # live mode: a first detection this confident confirms its track at once (0 = never)
     filter: dict = field(default_factory=dict)
     tracker: dict = field(default_factory=dict)
     odometry: dict = field(default_factory=dict)
@@ -143,7 +145,9 @@ class PipelineConfig:
         return path if not path or os.path.isabs(path) else os.path.normpath(os.path.join(self.base_dir, path))
 
 
-def _validate_track(track: TrackConfig, refine: dict) -> None:
+def _validate_track(track: TrackConfig, refine: dict, source: SourceConfig) -> None:
+    if not 0.0 <= track.live_confirm_confidence <= 1.0:
+        raise ConfigError(f"track.live_confirm_confidence: {track.live_confirm_confidence!r} (expected a number in [0, 1])")
     try:
         from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig
     except ImportError:  # tracking not importable: nothing more to check
@@ -163,7 +167,7 @@ def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig
     data.pop("base_dir", None)
     cfg = from_dict(PipelineConfig, data, "")
     cfg = dataclasses.replace(cfg, base_dir=base_dir)
-    _validate_track(cfg.track, cfg.estimate.icp_refine)
+    _validate_track(cfg.track, cfg.estimate.icp_refine, cfg.source)
     return cfg
 
 

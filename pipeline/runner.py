@@ -267,9 +267,11 @@ class StageRunner:
             return EstimateStage(cfg, catalogue)
         if self.name == "track":
             from .stages.track import TrackStage
-            return TrackStage(cfg, catalogue)
+            return TrackStage(cfg, catalogue, realtime=self.spec.realtime)
         from .stages.sink import SinkStage
-        return SinkStage(cfg, spec.output_path, catalogue, estimator_label=spec.extra.get("estimator", ""),
+        from .model_choice import estimator_label
+        return SinkStage(cfg, spec.output_path, catalogue,
+                         estimator_label=estimator_label(spec.extra.get("estimator", ""), cfg, catalogue),
                          realtime=spec.realtime)
 
     def _run_source(self, src, pub, eos_pub) -> None:
@@ -351,8 +353,10 @@ class StageRunner:
                 continue
             if p.is_eos:
                 p.meta.setdefault("drops", {})[self.name] = inbox.dropped
-                for q in obj.step(p):
-                    eos_pub.put(encode_packet(q))
+                for q in obj.step(p):           # frames a stage held back come out before the end marker
+                    (eos_pub if q.is_eos else pub).put(encode_packet(q))
+                    if not q.is_eos and self.name == "track" and self.cfg.track.publish_poses:
+                        self._publish_poses(q)
                 continue
             for q in obj.step(p):
                 pub.put(encode_packet(q))

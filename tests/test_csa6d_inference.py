@@ -213,3 +213,24 @@ def test_estimator_bf16_runs():
     rgb, depth, masks = frame()
     out = Estimator(model, ["obj0", "obj1", "obj2"], bf16=True).estimate(rgb, depth, K, masks)
     assert all(e.ok and _is_rigid(e.T_cam_obj) for e in out)
+
+
+def test_focal_px_resizes_frames_to_the_training_focal_length():
+    """A network trained at fx = 200 px sees a 2x frame (fx = 400 px) exactly as the 1x frame."""
+    from csa6d.rescale import frame_scale, scale_intrinsics
+    torch.manual_seed(0)
+    model = build_model(tiny_config(focal_px=200.0))
+    rgb, depth, masks = frame()
+    big = lambda a: np.repeat(np.repeat(a, 2, axis=0), 2, axis=1)
+    K2 = scale_intrinsics(K, 2.0, 2.0)
+    assert frame_scale(200.0, K2) == 0.5 and frame_scale(200.0, K) == 1.0 and frame_scale(0.0, K2) == 1.0
+    small = Estimator(model, ["obj0", "obj1", "obj2"], seed=5).estimate(rgb, depth, K, masks)
+    large = Estimator(model, ["obj0", "obj1", "obj2"], seed=5).estimate(
+        big(rgb), big(depth), K2, {k: big(m) for k, m in masks.items()})
+    for a, b in zip(small, large):
+        assert a.ok and b.ok
+        np.testing.assert_allclose(b.T_cam_obj, a.T_cam_obj, atol=1e-6)
+        assert b.n_points == 4 * a.n_points                       # counted in the frame's own pixels
+        assert (b.box.top, b.box.left, b.box.height) == (2 * a.box.top, 2 * a.box.left, 2 * a.box.height)
+    with pytest.raises(Exception, match="focal_px"):
+        tiny_config(focal_px=-1.0)

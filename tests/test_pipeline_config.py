@@ -9,7 +9,7 @@ def test_default_config_loads():
     assert cfg.estimate.estimator == "csa6d"
     assert cfg.zenoh.mode == "peer" and cfg.zenoh.multicast_scouting is False
     assert cfg.source.sync_tolerance_ms == 10.0
-    assert cfg.resolve(cfg.estimate.csa6d.checkpoint).endswith("models/demo/csa6d-small.pt")
+    assert cfg.estimate.csa6d.checkpoint == "auto" and cfg.segment.checkpoint == "auto"   # pipeline.model_choice
 
 
 def test_overrides_apply_with_types():

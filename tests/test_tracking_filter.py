@@ -273,3 +273,42 @@ def test_symmetry_helpers():
     Zr = T @ symmetry_transforms(c, 12)[5]
     assert np.allclose(c.closest(T, Zr), T, atol=1e-9)
     assert not as_symmetry(None).symmetric
+
+
+def test_decoupled_transition_matches_finite_difference():
+    cfg = FilterConfig(motion_model="decoupled")
+    f = PoseFilter(cfg, se3_exp(np.array([0.3, 0.1, -0.2, 0.1, 0.2, 0.5])), 0)
+    f._xi = np.array([0.4, -0.3, 2.0, 0.1, -0.2, 0.05])
+    dt = 1 / 30
+    F = f.transition(dt)
+
+    def move(T, xi):
+        out = np.eye(4)
+        out[:3, :3] = T[:3, :3] @ so3_exp(xi[:3] * dt)
+        out[:3, 3] = T[:3, 3] + xi[3:] * dt
+        return out
+    T, xi = f.T, f.velocity
+    T1 = move(T, xi)
+    eps = 1e-6
+    for i in range(12):
+        d = np.zeros(12)
+        d[i] = eps
+        T1p = move(T @ se3_exp(d[:6]), xi + d[6:])
+        num = np.r_[se3_log(se3_inv(T1) @ T1p), d[6:]] / eps
+        assert np.allclose(num, F[:, i], atol=1e-5), i
+    f.predict(int(dt * 1e9))
+    np.testing.assert_allclose(f.T, T1, atol=1e-12)
+
+
+def test_decoupled_model_keeps_a_fast_spinning_turning_object():
+    """Spin (6 rad/s) and a 90 degree turn at low process noise: the body-twist model couples
+    spin and travel into a screw and breaks the track into pieces; the decoupled one does not."""
+    from benchmarks.tracking import run_moving
+    low = dict(sigma_acc_trans=0.06, sigma_acc_rot=0.3)
+    body = run_moving(filter_config=FilterConfig(motion_model="body_twist", **low), spin=6.0)
+    dec = run_moving(filter_config=FilterConfig(motion_model="decoupled", **low), spin=6.0)
+    assert body["track_ids"] >= 5
+    assert dec["track_ids"] <= 2 and dec["not_updated"] < 0.05
+    assert abs(dec["lag_filter"]) <= 1.0 and dec["rms_err_mm"] < body["rms_err_mm"]
+    with pytest.raises(Exception, match="motion_model"):
+        FilterConfig.from_dict({"motion_model": "screw"}, "track.filter")

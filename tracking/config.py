@@ -20,7 +20,7 @@ from typing import Any, Optional
 
 from .errors import ConfigError
 
-__all__ = ["NoiseModel", "EgoMotionSource", "FilterConfig", "TrackerConfig", "OdometryConfig",
+__all__ = ["NoiseModel", "MotionModel", "EgoMotionSource", "FilterConfig", "TrackerConfig", "OdometryConfig",
            "RefineConfig", "TrackingConfig"]
 
 
@@ -28,6 +28,12 @@ class NoiseModel(str, enum.Enum):
     """How detection confidence scales the measurement noise R."""
     CONSTANT = "constant"   # R = base noise, confidence ignored
     INVERSE = "inverse"     # sigma = base * clamp(confidence_ref / confidence, scale_min, scale_max)
+
+
+class MotionModel(str, enum.Enum):
+    """Constant-velocity model of the pose filter."""
+    BODY_TWIST = "body_twist"   # T_k+1 = T_k Exp(xi dt): one body-frame twist (a screw motion)
+    DECOUPLED = "decoupled"     # R_k+1 = R_k Exp(omega dt), p_k+1 = p_k + v_world dt: spin and travel apart
 
 
 class EgoMotionSource(str, enum.Enum):
@@ -139,9 +145,12 @@ class FilterConfig(_Config):
     following expected error ~ w / c).
     Gating: a measurement whose squared Mahalanobis distance y^T S^-1 y exceeds ``gate_chi2``
     (default chi^2 6 DoF 99 % = 16.81) is rejected (``gate = false`` disables gating).
+    Motion model: ``body_twist`` (one body-frame twist, rotation and translation coupled as a
+    screw) or ``decoupled`` (body angular velocity, world-frame linear velocity).
     """
     _PATH: typing.ClassVar[str] = "track.filter"
 
+    motion_model: MotionModel = MotionModel.BODY_TWIST
     sigma_acc_rot: float = 1.0         # rad/s^2/sqrt(Hz)
     sigma_acc_trans: float = 0.2       # m/s^2/sqrt(Hz)
     meas_sigma_t: float = 0.005        # m
@@ -175,7 +184,8 @@ class TrackerConfig(_Config):
     that misses coasts on its prediction and is deleted after ``max_misses`` consecutive misses;
     a tentative track is deleted after ``tentative_max_misses`` misses. Association per class by
     squared Mahalanobis distance (Hungarian), gated by ``gate_chi2``; confirmed/coasting tracks
-    are matched before tentative ones.
+    are matched before tentative ones. With ``confirm_confidence`` > 0 a first detection at
+    least that confident confirms its track at once (live use, where no frame can wait).
     """
     _PATH: typing.ClassVar[str] = "track.tracker"
 
@@ -184,6 +194,7 @@ class TrackerConfig(_Config):
     tentative_max_misses: int = 1
     gate_chi2: float = 16.81
     report_tentative: bool = False     # include tentative tracks in step() outputs
+    confirm_confidence: float = 0.0    # > 0: a new track whose first detection has at least this confidence is confirmed at once
     keep_history: bool = True          # record filter steps per track (for smoothing)
     max_history: int = 100000          # records kept per track (oldest dropped)
 
@@ -193,6 +204,7 @@ class TrackerConfig(_Config):
         self._check(path, "tentative_max_misses", self.tentative_max_misses >= 1, "an integer >= 1")
         self._check(path, "gate_chi2", self.gate_chi2 > 0, "a number > 0")
         self._check(path, "max_history", self.max_history >= 2, "an integer >= 2")
+        self._check(path, "confirm_confidence", 0.0 <= self.confirm_confidence <= 1.0, "a number in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -259,6 +271,7 @@ class RefineConfig(_Config):
     max_num_threads: int = 1
     hpr_exponent: float = 2.5
     min_points: int = 30
+    max_observed: int = 2000          # observed points used (even subsample); 0 = all
     min_improvement: float = 0.0
     max_correction_t: float = 0.05
     max_correction_rot: float = 0.5
@@ -270,6 +283,8 @@ class RefineConfig(_Config):
         self._check(path, "max_num_iterations", self.max_num_iterations >= 1, "an integer >= 1")
         self._check(path, "max_num_threads", self.max_num_threads >= 0, "an integer >= 0")
         self._check(path, "min_points", self.min_points >= 3, "an integer >= 3")
+        self._check(path, "max_observed", self.max_observed == 0 or self.max_observed >= self.min_points,
+                    "0 (all) or an integer >= min_points")
         self._check(path, "min_improvement", 0.0 <= self.min_improvement < 1.0, "a number in [0, 1)")
 
 

@@ -37,6 +37,17 @@ predicted nominal ``e = [Log(T_k+1|k^-1 T^s_k+1), xi^s_k+1 - xi_k+1|k]``, the ga
 nominal. Covariances use the standard RTS recursion, ignoring the (small) change of tangent space
 between the predicted and smoothed nominal.
 
+Decoupled model (``motion_model = "decoupled"``): the nominal twist is [omega (body, rad/s),
+v (world, m/s)], ``R_k+1 = R_k Exp(omega dt)``, ``p_k+1 = p_k + v dt``: a spinning object
+travels in a straight line instead of a screw. Same error state (dv in the world frame)::
+
+    F = [[Exp(-omega dt), 0,              J_r(omega dt) dt, 0              ],
+         [0,              Exp(-omega dt), 0,                R_k+1^T dt     ],
+         [0,              0,              I,                0              ],
+         [0,              0,              0,                I              ]]
+
+with the translation block of Q rotated accordingly (Q_pv = q dt^2/2 R_k+1^T).
+
 Two numerically identical paths: by default predict/update run as explicit 12x12 numpy (filterpy's
 ``KalmanFilter`` still holds P, F, Q, R, H); ``use_filterpy_update = true`` calls
 ``KalmanFilter.predict`` / ``update`` (about 3x slower).
@@ -49,9 +60,9 @@ from typing import Optional, Sequence
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from .config import FilterConfig, NoiseModel
+from .config import FilterConfig, MotionModel, NoiseModel
 from .errors import DetectionError, StampError
-from .lie import se3_adjoint, se3_exp, se3_inv, se3_log, se3_right_jacobian
+from .lie import se3_adjoint, se3_exp, se3_inv, se3_log, se3_right_jacobian, so3_exp, so3_right_jacobian
 from .symmetry import ObjectSymmetry, as_symmetry
 
 __all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_track",
@@ -196,8 +207,13 @@ class PoseFilter:
 
     @property
     def velocity(self) -> np.ndarray:
-        """Body-frame twist (6,): [omega (rad/s), v (m/s)] in the object frame."""
+        """Twist (6,): [omega (rad/s), v (m/s)]; omega in the object frame, v in the object frame
+        (``body_twist``) or the world frame (``decoupled``)."""
         return self._xi.copy()
+
+    @property
+    def decoupled(self) -> bool:
+        return self.config.motion_model == MotionModel.DECOUPLED
 
     @property
     def P(self) -> np.ndarray:
@@ -221,13 +237,30 @@ class PoseFilter:
     # --- predict ----------------------------------------------------------------------------
     def transition(self, dt: float) -> np.ndarray:
         """Error-state transition F (12, 12) over ``dt`` seconds about the current nominal."""
-        return self._transition(se3_exp(self._xi * dt), dt)
+        return self._transition(*self._motion(dt), dt)
 
-    def _transition(self, E: np.ndarray, dt: float) -> np.ndarray:
-        # J_r series to 3rd order: exact to ~|xi dt|^4 / 120, one frame of motion is << 0.1
+    def _motion(self, dt: float) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """(nominal pose ``dt`` seconds ahead, body increment E = Exp(xi dt) or None) under the model."""
+        if not self.decoupled:
+            E = se3_exp(self._xi * dt)
+            return self._T @ E, E
+        T = np.eye(4)
+        T[:3, :3] = self._T[:3, :3] @ so3_exp(self._xi[:3] * dt)
+        T[:3, 3] = self._T[:3, 3] + self._xi[3:] * dt
+        return T, None
+
+    def _transition(self, T_next: np.ndarray, E: Optional[np.ndarray], dt: float) -> np.ndarray:
         F = np.eye(12)
-        F[:6, :6] = se3_adjoint(se3_inv(E))
-        F[:6, 6:] = se3_right_jacobian(self._xi * dt, order=3) * dt
+        if E is not None:
+            # J_r series to 3rd order: exact to ~|xi dt|^4 / 120, one frame of motion is << 0.1
+            F[:6, :6] = se3_adjoint(se3_inv(E))
+            F[:6, 6:] = se3_right_jacobian(self._xi * dt, order=3) * dt
+            return F
+        Rt = so3_exp(self._xi[:3] * dt).T
+        F[:3, :3] = Rt
+        F[3:6, 3:6] = Rt
+        F[:3, 6:9] = so3_right_jacobian(self._xi[:3] * dt) * dt
+        F[3:6, 9:] = T_next[:3, :3].T * dt
         return F
 
     def predict(self, stamp_ns: int) -> None:
@@ -238,11 +271,16 @@ class PoseFilter:
         if stamp_ns == self._stamp:
             return
         dt = min((stamp_ns - self._stamp) * 1e-9, self.config.max_dt)
-        E = se3_exp(self._xi * dt)
-        F = self._transition(E, dt)
+        T_next, E = self._motion(dt)
+        F = self._transition(T_next, E, dt)
         if self._q_cache[0] != dt:
             self._q_cache = (dt, process_noise(self.config, dt))
         Q = self._q_cache[1]
+        if self.decoupled:                 # dp is body-frame, dv world-frame
+            Q = Q.copy()
+            Rt = T_next[:3, :3].T
+            Q[3:6, 9:] = Rt * Q[3, 9]
+            Q[9:, 3:6] = Q[3:6, 9:].T
         kf = self._kf
         if self.config.use_filterpy_update:
             kf.predict(F=F, Q=Q)
@@ -250,7 +288,7 @@ class PoseFilter:
             kf.F, kf.Q = F, Q
             P = F @ kf.P @ F.T + Q
             kf.P = 0.5 * (P + P.T)
-        self._T = self._T @ E
+        self._T = T_next
         self._stamp = stamp_ns
         if self.record:
             P = kf.P.copy()

@@ -10,6 +10,8 @@ Steps (:func:`refine_pose`):
    (segmented, camera-frame) points are registered against it with kiss-icp's robust
    point-to-point ICP starting at ``T_obj_cam = T_cam_obj^-1``; the result is inverted. A second
    stage recomputes visibility at the new pose with half the correspondence distance and kernel.
+   At most ``max_observed`` observed points take part (an even subsample): a 640x480 object has
+   tens of thousands, which cost seconds and add nothing over a few thousand.
 3. accepted only if the median observed-to-nearest-model distance drops (by ``min_improvement``)
    and the correction stays within ``max_correction_t`` (m) / ``max_correction_rot`` (rad);
    otherwise the input pose is returned with ``accepted = False``.
@@ -39,7 +41,8 @@ log = logging.getLogger(__name__)
 class RefineResult:
     """T_cam_obj (4, 4): refined pose if accepted, else the input. Distances in metres.
 
-    median_before / median_after: median distance observed point -> nearest visible model point;
+    median_before / median_after: median distance observed point -> nearest visible model point
+    (over the points used, see ``max_observed``); n_observed counts all valid observed points;
     correction_t (m) / correction_rot (rad): size of T_init^-1 T_refined; n_visible, n_observed:
     point counts; reason: why it was rejected ("" when accepted).
     """
@@ -90,13 +93,16 @@ def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: n
     T0 = check_pose(T_cam_obj, "initial pose")
     obs = np.asarray(observed_cam, float).reshape(-1, 3)
     obs = obs[np.all(np.isfinite(obs), axis=1)]
+    n_obs = len(obs)
+    if config.max_observed and len(obs) > config.max_observed:      # even stride: deterministic, keeps coverage
+        obs = obs[np.linspace(0, len(obs) - 1, config.max_observed).astype(np.int64)]
     model = np.asarray(model_points, float).reshape(-1, 3)
     if len(model) < config.min_points:
         raise RefineError(f"model has {len(model)} points, need at least {config.min_points}")
     vis = model[visible_points(model, T0, config.hpr_exponent)]
     before = median_fit(obs, _posed(vis, T0)) if len(obs) else float("nan")
     if len(obs) < config.min_points or len(vis) < config.min_points:
-        return RefineResult(T0, False, before, before, 0.0, 0.0, len(vis), len(obs),
+        return RefineResult(T0, False, before, before, 0.0, 0.0, len(vis), n_obs,
                             f"too few points (observed {len(obs)}, visible {len(vis)}, need {config.min_points})")
     reg = Registration(config.max_num_iterations, config.convergence_criterion, config.max_num_threads)
     T = T0
@@ -121,8 +127,8 @@ def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: n
                   f"{config.max_correction_t * 1000:.1f} mm, {np.degrees(config.max_correction_rot):.1f} deg)")
     if reason:
         log.debug("refinement rejected: %s", reason)
-        return RefineResult(T0, False, before, after, ct, cr, len(vis), len(obs), reason)
-    return RefineResult(T, True, before, after, ct, cr, len(vis), len(obs))
+        return RefineResult(T0, False, before, after, ct, cr, len(vis), n_obs, reason)
+    return RefineResult(T, True, before, after, ct, cr, len(vis), n_obs)
 
 
 def refine_from_depth(T_cam_obj: np.ndarray, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,

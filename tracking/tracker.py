@@ -240,7 +240,9 @@ class Tracker:
     def _new_track(self, d: Detection, Z: np.ndarray, stamp_ns: int) -> _Track:
         f = PoseFilter(self.filter_config, Z, stamp_ns, d.confidence, self.symmetries.get(d.name),
                        record=self.config.keep_history, max_history=self.config.max_history)
-        status = TrackStatus.CONFIRMED if self.config.n_init <= 1 else TrackStatus.TENTATIVE
+        cc = self.config.confirm_confidence
+        sure = cc > 0 and d.confidence >= cc
+        status = TrackStatus.CONFIRMED if self.config.n_init <= 1 or sure else TrackStatus.TENTATIVE
         return _Track(next(self._ids), d.name, f, status, confidence=float(d.confidence))
 
     def _manage(self, new_tracks: list[_Track]) -> None:

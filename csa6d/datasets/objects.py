@@ -18,6 +18,7 @@ from recordings.catalogue import Catalogue
 
 from .. import augment as A
 from ..crops import crop_box, normalise_rgb, sample_farthest, sample_uniform
+from ..rescale import frame_scale, rescale_images
 from .sources import DatasetError
 
 __all__ = ["TrainSample", "Instance", "PoseDataset", "ObjectDataset", "merge_catalogues"]
@@ -108,8 +109,10 @@ class ObjectDataset:
 
     def __init__(self, sources: Sequence, catalogue: Catalogue, *, n_points: int, n_model_points: int = 500,
                  min_pixels: int = 50, colour_range: str = "0-1", sampling: str = "uniform", step: int = 40,
-                 augment=None, max_frames: int = 0, progress: bool = False, desc: str = "load"):
+                 augment=None, max_frames: int = 0, progress: bool = False, desc: str = "load",
+                 focal_px: float = 0.0):
         self.catalogue = catalogue
+        self.focal_px = focal_px
         self.slots = {n: k for k, n in enumerate(catalogue.names)}
         self.points = {o.name: np.asarray(o.points, np.float32) for o in catalogue}
         self.symmetric = {o.name: o.symmetry.symmetric for o in catalogue}
@@ -140,6 +143,10 @@ class ObjectDataset:
             return
         label = np.asarray(gt.label)
         depth = np.asarray(frame.depth, np.float32)
+        rgb, K = frame.rgb, np.asarray(frame.K, np.float64)
+        s = frame_scale(self.focal_px, K)
+        if s != 1.0:                    # to the network's focal length, as inference does
+            rgb, depth, K, label, _ = rescale_images(s, rgb, depth, K, label=label)
         valid = np.isfinite(depth) & (depth > 0)
         seen = set()
         for obj in gt.objects:
@@ -156,9 +163,9 @@ class ObjectDataset:
                 continue
             d = np.where(valid[sl], depth[sl], 0.0)
             self.instances.append(Instance(
-                obj.name, self.slots[obj.name], box.top, box.left, np.ascontiguousarray(frame.rgb[sl]),
+                obj.name, self.slots[obj.name], box.top, box.left, np.ascontiguousarray(rgb[sl]),
                 np.clip(np.round(d / _DEPTH_UNIT), 0, 65535).astype(np.uint16), m.copy(),
-                np.asarray(frame.K, np.float64), np.asarray(obj.T_cam_obj, np.float64), synthetic))
+                K, np.asarray(obj.T_cam_obj, np.float64), synthetic))
 
     # --- access -----------------------------------------------------------------------------------
     def __len__(self) -> int:

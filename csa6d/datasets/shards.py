@@ -37,10 +37,18 @@ def scene_options(seed: int) -> tuple[str, str]:
     return camera, motion
 
 
+def _without_meshes(catalogue):
+    from dataclasses import replace
+    from recordings.catalogue import Catalogue
+    return Catalogue([replace(o, mesh_vertices=None, mesh_faces=None, mesh_colors=None) for o in catalogue])
+
+
 def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: int, width: int = 320,
-                  height: int = 240, skip_existing: bool = True, progress: bool = True) -> list[Path]:
-    """Render one MCAP recording per seed into ``out_dir``; returns their paths."""
-    from recordings.synth import SynthConfig, generate
+                  height: int = 240, skip_existing: bool = True, progress: bool = True,
+                  models: "str | None" = None) -> list[Path]:
+    """Render one MCAP recording per seed into ``out_dir``; returns their paths. ``models``:
+    a folder of real meshes (YCB-Video or BOP layout) instead of the procedural objects."""
+    from recordings.synth import SynthConfig, SynthConfigError, generate
     from recordings.writer import RecordingWriter
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -56,12 +64,20 @@ def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: in
         if skip_existing and path.exists():
             continue
         camera, motion = scene_options(seed)
-        cfg = SynthConfig(frames=frames, seed=seed, camera=camera, motion=motion, width=width, height=height)
-        catalogue, frame_iter = generate(cfg)
+        cfg = SynthConfig(frames=frames, seed=seed, camera=camera, motion=motion, width=width, height=height,
+                          models=models)
+        try:
+            catalogue, frame_iter = generate(cfg)
+        except SynthConfigError as e:            # e.g. a crowded table; the seed is skipped, not the set
+            log.warning("scene seed %d skipped: %s", seed, e)
+            paths.pop()
+            continue
+        catalogue = _without_meshes(catalogue)      # training reads points only; meshes would be ~9 MB a shard
         tmp = path.with_name(path.name + ".tmp")
         with RecordingWriter(tmp, catalogue, compression="lz4") as w:
             w.write_metadata("csa6d.source", {"dataset": "synthetic", "seed": str(seed), "camera": camera,
-                                              "motion": motion, "frames": str(frames)})
+                                              "motion": motion, "frames": str(frames),
+                                              **({"models": str(models)} if models else {})})
             for f in frame_iter:
                 w.write_frame(f)
         tmp.replace(path)

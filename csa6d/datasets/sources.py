@@ -48,13 +48,15 @@ class SynthSource:
     """Scenes of ``recordings.synth`` rendered on the fly (in memory), one per seed."""
 
     def __init__(self, seeds: Sequence[int], frames: int = 10, width: int = 320, height: int = 240,
-                 camera: str = "mixed", stride: int = 1, max_frames: int = 0):
+                 camera: str = "mixed", stride: int = 1, max_frames: int = 0, models: str = ""):
         from recordings.synth import procedural_catalogue
+        from recordings.synth.meshes import load_mesh_set
         if not seeds:
             raise DatasetError("synth source: no seeds")
         self.seeds, self.n_frames, self.width, self.height = list(seeds), frames, width, height
         self.camera, self.stride, self.max_frames = camera, stride, max_frames
-        self.catalogue = procedural_catalogue()
+        self.models = models or None
+        self.catalogue = load_mesh_set(models).catalogue if models else procedural_catalogue()
         self.synthetic = True
 
     def frames(self) -> Iterator[Frame]:
@@ -67,7 +69,7 @@ class SynthSource:
                 if self.camera != "mixed":
                     camera = self.camera
                 cfg = SynthConfig(frames=self.n_frames, seed=seed, camera=camera, motion=motion,
-                                  width=self.width, height=self.height)
+                                  width=self.width, height=self.height, models=self.models)
                 yield from generate(cfg)[1]
         return _strided(gen(), self.stride, self.max_frames)
 
@@ -238,7 +240,8 @@ class BopSource:
 def build_source(src) -> "SynthSource | McapSource | YcbvSource | BopSource":
     """A source from a :class:`csa6d.training_config.SourceConfig`."""
     if src.kind == "synth":
-        return SynthSource(src.seeds, src.frames, src.width, src.height, src.camera, src.stride, src.max_frames)
+        return SynthSource(src.seeds, src.frames, src.width, src.height, src.camera, src.stride, src.max_frames,
+                           src.models)
     if src.kind == "mcap":
         synthetic = bool(src.synthetic) if src.synthetic is not None else False
         return McapSource(src.paths, src.stride, src.max_frames, synthetic)

@@ -39,6 +39,8 @@ def run(args) -> int:
     cfg = load_config(args.config, overrides_from_args(args))
     if not os.path.isfile(args.input):
         raise PipelineError(f"{args.input}: no such file")
+    from pipeline.outputs import check_output_path
+    check_output_path(args.input, args.output)
     from recordings.reader import open_recording
     from recordings.streams import StreamConfig
     s = cfg.source   # pre-flight: a file without an RGB-D stream is refused before any stage starts

@@ -32,6 +32,8 @@ def register(sub) -> None:
     r.add_argument("--frames", type=int, default=10, help="frames per scene")
     r.add_argument("--width", type=int, default=320)
     r.add_argument("--height", type=int, default=240)
+    r.add_argument("--models", default=None, help="folder of real meshes (YCB-Video or BOP layout) to render "
+                                                   "instead of the procedural objects")
     r.set_defaults(func=run_render)
 
     h = sub.add_parser("holdout", help="per-frame accuracy tables of a checkpoint on a held-out recording")
@@ -41,6 +43,11 @@ def register(sub) -> None:
     h.add_argument("--max-frames", type=int, default=0)
     h.add_argument("--refine-iterations", type=int, default=None)
     h.add_argument("--json", default=None, help="also write the results as JSON here")
+    h.add_argument("--icp", action="store_true", help="also ICP-refine every estimate with the pipeline config's "
+                                                     "[estimate.icp_refine] settings")
+    h.add_argument("--config", default=None, help="pipeline config for --icp (default: config.toml)")
+    h.add_argument("--group", action="append", default=[], metavar="LABEL=A,B",
+                   help="also pool these objects into one row (repeatable)")
     h.set_defaults(func=run_holdout)
 
 
@@ -84,15 +91,29 @@ def run_render(args) -> int:
     from csa6d.datasets.shards import render_shards
     from csa6d.training_config import _seeds
     seeds = _seeds(args.seeds, "--seeds")
-    paths = render_shards(args.out_dir, seeds, args.frames, args.width, args.height)
+    paths = render_shards(args.out_dir, seeds, args.frames, args.width, args.height, models=args.models)
     print(f"{len(paths)} shards in {args.out_dir}")
     return 0
 
 
+def _groups(specs) -> dict:
+    out = {}
+    for g in specs:
+        label, sep, names = g.partition("=")
+        if not sep or not label or not names:
+            raise SystemExit(f"--group {g!r}: expected LABEL=OBJECT,OBJECT,...")
+        out[label] = [n.strip() for n in names.split(",") if n.strip()]
+    return out
+
+
 def run_holdout(args) -> int:
     from csa6d.holdout import evaluate_recording, format_report
+    icp = None
+    if args.icp:
+        from pipeline.config import load_config
+        icp = dict(load_config(args.config).estimate.icp_refine)
     res = evaluate_recording(args.checkpoint, args.recording, seg_checkpoint=args.seg, max_frames=args.max_frames,
-                             refine_iterations=args.refine_iterations)
+                             refine_iterations=args.refine_iterations, icp=icp, groups=_groups(args.group))
     print(format_report(res))
     if args.json:
         import json

@@ -5,6 +5,7 @@ confidence, n_points}]; objects the network skipped appear in ``meta["skipped"]`
 """
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -13,6 +14,7 @@ from recordings.catalogue import Catalogue
 
 from ..config import PipelineConfig
 from ..errors import PipelineError
+from ..model_choice import resolve_checkpoint
 from ..oracle import OracleEstimator
 from ..wire import Packet
 
@@ -32,7 +34,7 @@ class EstimateStage:
         else:
             from csa6d.inference import Estimator
             c = cfg.estimate.csa6d
-            path = cfg.resolve(c.checkpoint)
+            path = resolve_checkpoint(c.checkpoint, "pose", cfg.base_dir, catalogue.names if catalogue else None)
             kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
             self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels, **kw)
             if catalogue is not None:
@@ -41,10 +43,12 @@ class EstimateStage:
                     raise PipelineError(f"estimate: checkpoint {path} knows objects {', '.join(self.estimator.names)} "
                                         f"but the recording's catalogue has {', '.join(catalogue.names)}")
             self.known = set(self.estimator.names)
+            base = os.path.abspath(cfg.base_dir)
+            self.checkpoint = os.path.relpath(path, base) if os.path.abspath(path).startswith(base + os.sep) else path
         from tracking.config import RefineConfig
         self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
         self.catalogue = catalogue
-        self.label = "oracle" if self.kind == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
+        self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
 
     def step(self, p: Packet) -> list[Packet]:
         if p.is_eos:

@@ -49,7 +49,8 @@ class SegmentStage:
         self.missing_label = 0
         if self.cfg.segmenter == "network":
             from csa6d.segmentation import Segmenter
-            path = cfg.resolve(self.cfg.checkpoint)
+            from ..model_choice import resolve_checkpoint
+            path = resolve_checkpoint(self.cfg.checkpoint, "segmentation", cfg.base_dir, catalogue.names)
             self.network = Segmenter.from_checkpoint(path, device=self.cfg.device)
             self._index_of = {}
             for name in self.network.names:
@@ -61,7 +62,8 @@ class SegmentStage:
             return [p]
         t0 = time.perf_counter()
         if self.network is not None:
-            pred = self.network.predict(np.asarray(p.arrays["rgb"]))   # (H, W) index into network.names (1-based)
+            K = np.asarray(p.meta["K"], float).reshape(3, 3) if "K" in p.meta else None
+            pred = self.network.predict(np.asarray(p.arrays["rgb"]), K)   # (H, W) index into network.names (1-based)
             label = np.zeros(pred.shape, np.uint8)
             for k, name in enumerate(self.network.names, start=1):
                 if name in self._index_of:

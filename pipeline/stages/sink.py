@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from typing import Optional
 
@@ -38,6 +39,11 @@ def detections_of(items: list[dict], default_score: float = 1.0) -> list[dict]:
     return out
 
 
+def partial_path(output_path: str) -> str:
+    """Where the sink writes until the file is finalised: ``OUT.mcap.part`` beside it."""
+    return os.fspath(output_path) + ".part"
+
+
 class SinkStage:
     name = "sink"
 
@@ -46,7 +52,10 @@ class SinkStage:
         self.cfg = cfg
         self.output_path = output_path
         self.realtime = realtime
-        self.writer = RecordingWriter(output_path, catalogue, compression=cfg.sink.compression,
+        # written under a temporary name and renamed into place once finalised: a run that dies
+        # never leaves a half file where a good one was
+        self.part_path = partial_path(output_path)
+        self.writer = RecordingWriter(self.part_path, catalogue, compression=cfg.sink.compression,
                                       chunk_size=256 * 1024)
         self.writer.open()
         self.estimator_label = estimator_label
@@ -178,6 +187,7 @@ class SinkStage:
             return summ
         finally:
             self.writer.close()
+            os.replace(self.part_path, self.output_path)
 
 
 def _tf(stamp: int, parent: str, child: str, Tm: np.ndarray) -> dict:

@@ -6,12 +6,21 @@ is the camera frame itself (``none``); ``auto`` takes the recorded pose when the
 one, else odometry. Output: ``meta["tracks"]`` = [{track_id, name, status, T (T_cam_obj),
 T_world (T_world_obj), cov (6x6, ROS order x y z rx ry rz), confidence}] and
 ``meta["T_world_cam"]``; each estimate gets the ``track_id`` it updated.
+
+Track start (``track.backfill``, offline runs): a track is confirmed after ``n_init`` hits;
+the stage holds the last ``n_init - 1`` frames back (at most ``source.max_in_flight - 1``), and when a tentative track confirms, its
+tentative states in those frames become part of it (``"backfilled": true``), so a track's
+first frames are not lost; frames leave in order, tracks that never confirm leave nothing.
+Live runs cannot wait: there a first detection with confidence of at least
+``track.live_confirm_confidence`` confirms its track at once.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
+from collections import deque
 
 import numpy as np
 
@@ -54,18 +63,39 @@ def pose_messages(p: Packet, run_id: str) -> list[tuple[str, dict]]:
     return out
 
 
+def _entry(s) -> dict:
+    """The wire form of one tracking.TrackState."""
+    T_cam = s.T_cam_obj if s.T_cam_obj is not None else s.T_world_obj
+    return {"track_id": int(s.track_id), "name": s.name, "status": str(s.status.value),
+            "T": [float(v) for v in np.asarray(T_cam).ravel()],
+            "T_world": [float(v) for v in s.T_world_obj.ravel()],
+            "cov": ros_covariance(s.covariance),
+            "confidence": float(s.confidence) if np.isfinite(s.confidence) else 0.0,
+            "updated": bool(s.updated)}
+
+
 class TrackStage:
     name = "track"
 
-    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None):
+    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False):
         from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
         from tracking.tracker import Tracker
         self.cfg = cfg.track
         syms = {}
         if catalogue is not None:
             syms = {o.name: o.symmetry.to_json() for o in catalogue}
-        self.tracker = Tracker(TrackerConfig.from_dict(self.cfg.tracker, "track.tracker"),
-                               FilterConfig.from_dict(self.cfg.filter, "track.filter"), symmetries=syms)
+        tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
+        if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
+            tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
+        self.tracker = Tracker(tcfg, FilterConfig.from_dict(self.cfg.filter, "track.filter"), symmetries=syms)
+        # offline track start: frames held back, each with the tentative track entries of that frame
+        self.hold = tcfg.n_init - 1 if (self.cfg.backfill and not realtime and self.cfg.enabled) else 0
+        if self.hold >= cfg.source.max_in_flight:     # held frames take credits: leave one for the sink
+            log.warning("track: backfill holds %d frame(s), not n_init - 1 = %d: source.max_in_flight = %d limits it",
+                        cfg.source.max_in_flight - 1, self.hold, cfg.source.max_in_flight)
+            self.hold = cfg.source.max_in_flight - 1
+        self._pending: deque = deque()
+        self.backfilled = 0
         self._odo_cfg = OdometryConfig.from_dict(self.cfg.odometry, "track.odometry")
         self.odometry = None
         self._warned = False
@@ -94,7 +124,9 @@ class TrackStage:
         if p.seq <= self.last_seq and not p.is_eos:
             return []          # a frame sent again after a stage restart: already filtered
         if p.is_eos:
-            return [p]
+            out = [q for q, _ in self._pending]
+            self._pending.clear()
+            return out + [p]
         self.last_seq = p.seq
         t0 = time.perf_counter()
         from tracking.tracker import Detection
@@ -105,27 +137,43 @@ class TrackStage:
         T_world_cam = self._camera_pose(p)
         dets = [Detection(e["name"], T_cam_obj=np.asarray(e["T"], float).reshape(4, 4),
                           confidence=max(float(e.get("confidence", 1.0)), 1e-6), stamp_ns=p.stamp_ns) for e in ests]
-        states = self.tracker.step(dets, p.stamp_ns, T_world_cam)
+        self.tracker.step(dets, p.stamp_ns, T_world_cam)
         for e, m in zip(ests, self.tracker.last_matches):
             if m is not None:
                 e["track_id"] = int(m[0])
                 e["match"] = str(getattr(m[1], "value", m[1]))
-        tracks = []
-        for s in states:
-            T_cam = s.T_cam_obj if s.T_cam_obj is not None else s.T_world_obj
-            tracks.append({"track_id": int(s.track_id), "name": s.name, "status": str(s.status.value),
-                           "T": [float(v) for v in np.asarray(T_cam).ravel()],
-                           "T_world": [float(v) for v in s.T_world_obj.ravel()],
-                           "cov": ros_covariance(s.covariance),
-                           "confidence": float(s.confidence) if np.isfinite(s.confidence) else 0.0,
-                           "updated": bool(s.updated)})
+        tracks, tentative = [], {}
+        for s in self.tracker.states(T_world_cam, include_tentative=bool(self.hold) or None):
+            entry = _entry(s)
+            if s.status.value == "tentative" and self.hold and not self.tracker.config.report_tentative:
+                tentative[int(s.track_id)] = entry
+            else:
+                tracks.append(entry)
         p.meta["tracks"] = tracks
         p.arrays.pop("mask", None)
         if not self.copy_input:
             p.arrays.pop("depth", None)
         p.meta["T_world_cam"] = None if T_world_cam is None else [float(v) for v in T_world_cam.ravel()]
         p.meta.setdefault("stage_ms", {})["track"] = (time.perf_counter() - t0) * 1e3
-        return [p]
+        if not self.hold:
+            return [p]
+        return self._release(p, tentative, {t["track_id"] for t in tracks})
+
+    def _release(self, p: Packet, tentative: dict, live_ids: set) -> list[Packet]:
+        """Backfill held frames with the tentative states of tracks confirmed now; let out the
+        frames older than ``hold``."""
+        for q, tent in self._pending:
+            for tid in [t for t in tent if t in live_ids]:
+                e = tent.pop(tid)
+                e["status"], e["backfilled"] = "confirmed", True
+                q.meta["tracks"].append(e)
+                q.meta["tracks"].sort(key=lambda t: t["track_id"])
+                self.backfilled += 1
+        self._pending.append((p, tentative))
+        out = []
+        while len(self._pending) > self.hold:
+            out.append(self._pending.popleft()[0])
+        return out
 
     def close(self) -> None:
         pass

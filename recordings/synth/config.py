@@ -27,7 +27,12 @@ class SynthConfig:
     objects: names of the objects on the table (one instance each) or None for a seeded
     random choice of 3 to 6; camera: "handheld" | "orbit" | "static"; motion: "static" (all
     objects still) or "moving" (some slide and turn on the table); width, height: pixels;
-    fps: frames per second; start_stamp_ns: stamp of frame 0 in integer nanoseconds.
+    fps: frames per second; start_stamp_ns: stamp of frame 0 in integer nanoseconds;
+    models: a folder of real meshes (YCB-Video or BOP layout, ``recordings.synth.meshes``)
+    instead of the procedural objects, ``objects`` then names objects of that folder (None:
+    3 to 7 chosen by seed); distractors: uncatalogued clutter objects (None: 0 for
+    procedural scenes, 0-3 by seed for mesh scenes); depth_noise: False gives the exact
+    rendered depth (for checks).
     """
     frames: int = 100
     seed: int = 0
@@ -38,6 +43,9 @@ class SynthConfig:
     height: int = 480
     fps: float = 30.0
     start_stamp_ns: int = 1_700_000_000_000_000_000
+    models: Optional[str] = None
+    distractors: Optional[int] = None
+    depth_noise: bool = True
 
     def __post_init__(self):
         if self.objects is not None and not isinstance(self.objects, str):
@@ -59,12 +67,18 @@ class SynthConfig:
             raise SynthConfigError(f"SynthConfig.fps={self.fps!r}: expected a finite number > 0")
         _choice_field("camera", self.camera, CAMERA_PATHS)
         _choice_field("motion", self.motion, MOTIONS)
+        if self.models is not None and (not isinstance(self.models, str) or not self.models):
+            raise SynthConfigError(f"SynthConfig.models={self.models!r}: expected the path of a models folder")
+        if self.distractors is not None:
+            _int_field("distractors", self.distractors, 0, 20)
+        if not isinstance(self.depth_noise, bool):
+            raise SynthConfigError(f"SynthConfig.depth_noise={self.depth_noise!r}: expected true or false")
         if self.objects is not None:
             if not isinstance(self.objects, tuple) or not self.objects:
                 raise SynthConfigError(f"SynthConfig.objects={self.objects!r}: expected None or a non-empty "
                                        f"sequence of names from {', '.join(KNOWN_OBJECTS)}")
             for name in self.objects:
-                if name not in KNOWN_OBJECTS:
+                if self.models is None and name not in KNOWN_OBJECTS:
                     raise SynthConfigError(f"SynthConfig.objects: unknown object {name!r}; known objects are "
                                            f"{', '.join(KNOWN_OBJECTS)}")
             if len(set(self.objects)) != len(self.objects):

@@ -29,7 +29,8 @@ N_POINTS = 2000
 class ObjectModel:
     """Everything the renderer and the scene builder need about one class (model frame,
     metres). ``footprint``: (P, 2) convex hull of the mesh projected on the xy plane,
-    counter-clockwise; ``z_min``: lowest mesh z (the object rests on z = z_min)."""
+    counter-clockwise; ``z_min``: lowest mesh z (the object rests on z = z_min). Mesh models
+    (``recordings.synth.meshes``) may carry a UV texture and stable resting rotations."""
     index: int
     name: str
     vertices: np.ndarray        # (V, 3)
@@ -43,6 +44,9 @@ class ObjectModel:
     diameter: float
     footprint: np.ndarray
     z_min: float
+    uv: Optional[np.ndarray] = None          # (V, 2) texture coordinates (OBJ convention) of ``texture``
+    texture: Optional[np.ndarray] = None     # (H, W, 3) uint8 RGB; when set it replaces ``albedo``
+    rest_poses: Optional[tuple] = None       # ((R_support_model (3, 3), probability), ...); None = upright
 
     def info(self) -> ObjectInfo:
         """A catalogue entry with its own copies of the arrays."""

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..transforms import invert_T
 from .objects import ObjectModel
+from .meshes import texture_lookup
 from .raster import rasterize
 from .room import SURFACE_NORMALS, Room, table_luminance
 
@@ -73,6 +74,8 @@ class Renderer:
         self.face_object = np.concatenate([np.full(len(m.faces), k) for k, m in enumerate(self.models)])
         self.face_material = np.concatenate([m.face_material for m in self.models])
         self.labels = np.array([m.index for m in self.models], np.uint8)
+        self.uv = np.concatenate([m.uv if m.uv is not None and m.texture is not None else np.zeros((len(m.vertices), 2))
+                                  for m in self.models])
         jj, ii = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
         self.ray_x = ((jj - K[0, 2]) / K[0, 0]).ravel()        # camera ray (x, y, 1) per pixel
         self.ray_y = ((ii - K[1, 2]) / K[1, 1]).ravel()
@@ -157,7 +160,12 @@ class Renderer:
             if b > a:
                 T = T_world_objs[k]
                 p_model = (c_w[a:b] - T[:3, 3]) @ T[:3, :3]
-                albedo[a:b] = m.albedo(p_model, n_model[a:b], self.face_material[faces[a:b]])
+                if m.texture is not None:
+                    w, f = bary[a:b], fv[:, a:b]
+                    uv = (w[:, 0:1] * self.uv[f[0]] + w[:, 1:2] * self.uv[f[1]] + w[:, 2:3] * self.uv[f[2]])
+                    albedo[a:b] = texture_lookup(m.texture, uv)
+                else:
+                    albedo[a:b] = m.albedo(p_model, n_model[a:b], self.face_material[faces[a:b]])
                 n_world[a:b] = n_model[a:b] @ T[:3, :3].T
         view_w = -(np.stack([rx, ry, np.ones_like(rx)], 1) @ R_wc.T) / self.ray_norm[pix][:, None]
         ndl = n_world @ L.direction_world

@@ -8,7 +8,7 @@ whole (periodic) motion of moving objects. All poses are ``T_world_obj`` (4x4, m
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -40,6 +40,21 @@ class Placement:
     amp_yaw: float = 0.0
     harm_yaw: int = 1
     phase_yaw: float = 0.0
+    R_rest: Optional[np.ndarray] = None     # resting rotation (support frame <- model) before the yaw
+
+    @property
+    def rest_footprint(self) -> np.ndarray:
+        """(P, 2) footprint of the resting model in the support frame (before yaw and shift)."""
+        if self.R_rest is None:
+            return self.model.footprint
+        return _rested(self.model, self.R_rest)[0]
+
+    @property
+    def z_rest(self) -> float:
+        """Lowest z of the resting model (the object's origin sits at -z_rest above the table)."""
+        if self.R_rest is None:
+            return self.model.z_min
+        return _rested(self.model, self.R_rest)[1]
 
     @property
     def moving(self) -> bool:
@@ -59,14 +74,16 @@ class Placement:
         c, s = np.cos(yaw), np.sin(yaw)
         T = np.eye(4)
         T[:2, :2] = [[c, -s], [s, c]]
-        T[:3, 3] = (x, y, -self.model.z_min)
+        if self.R_rest is not None:
+            T[:3, :3] = T[:3, :3] @ self.R_rest
+        T[:3, 3] = (x, y, -self.z_rest)
         return T
 
     def footprint(self, t_s: float) -> np.ndarray:
         """(P, 2) footprint polygon in world xy at time ``t_s``."""
         x, y, yaw = self.state(t_s)
         c, s = np.cos(yaw), np.sin(yaw)
-        return self.model.footprint @ np.array([[c, s], [-s, c]]) + (x, y)
+        return self.rest_footprint @ np.array([[c, s], [-s, c]]) + (x, y)
 
 
 @dataclass(frozen=True)
@@ -78,11 +95,37 @@ class Layout:
     def centre(self) -> np.ndarray:
         """World point (metres) the cameras look at: the mean rest position at mid height."""
         xy = np.mean([(p.x, p.y) for p in self.placements], axis=0)
-        h = np.mean([-2 * p.model.z_min for p in self.placements])
+        h = np.mean([-2 * p.z_rest for p in self.placements])
         return np.array([xy[0], xy[1], 0.5 * h])
 
     def poses(self, t_s: float) -> list[np.ndarray]:
         return [p.T_world_obj(t_s) for p in self.placements]
+
+
+_REST_CACHE: dict = {}
+
+
+def _rested(model: ObjectModel, R: np.ndarray) -> tuple[np.ndarray, float]:
+    """(footprint (P, 2), lowest z) of ``model`` rotated by ``R`` (cached per model and R)."""
+    key = (id(model.vertices), R.tobytes())
+    hit = _REST_CACHE.get(key)
+    if hit is None:
+        from scipy.spatial import ConvexHull
+        V = model.vertices @ R.T
+        xy = V[:, :2]
+        hit = (xy[ConvexHull(xy).vertices], float(V[:, 2].min()))
+        if len(_REST_CACHE) > 4096:
+            _REST_CACHE.clear()
+        _REST_CACHE[key] = hit
+    return hit
+
+
+def _rest_rotation(rng: np.random.Generator, model: ObjectModel) -> Optional[np.ndarray]:
+    """A stable resting rotation drawn by its probability (mesh models), else None (upright)."""
+    if not model.rest_poses:
+        return None
+    p = np.array([q for _, q in model.rest_poses])
+    return model.rest_poses[int(rng.choice(len(p), p=p / p.sum()))][0]
 
 
 def _overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
@@ -111,7 +154,7 @@ def _collides(p: Placement, others: Sequence[Placement]) -> bool:
 def _random_motion(rng: np.random.Generator, p: Placement) -> Placement:
     """Give ``p`` a smooth periodic slide (2-4 cm) and turn (8-25 degrees): a few mm/frame."""
     sgn = rng.choice([-1.0, 1.0], 2)
-    return Placement(p.model, p.x, p.y, p.yaw, amp_xy=tuple(rng.uniform(0.02, 0.04, 2) * sgn),
+    return Placement(p.model, p.x, p.y, p.yaw, R_rest=p.R_rest, amp_xy=tuple(rng.uniform(0.02, 0.04, 2) * sgn),
                      harm_xy=tuple(int(h) for h in rng.integers(2, 5, 2)), phase_xy=tuple(rng.uniform(0, 2 * np.pi, 2)),
                      amp_yaw=float(np.radians(rng.uniform(8, 25)) * rng.choice([-1.0, 1.0])),
                      harm_yaw=int(rng.integers(1, 4)), phase_yaw=float(rng.uniform(0, 2 * np.pi)))
@@ -128,17 +171,18 @@ def random_layout(rng: np.random.Generator, models: Sequence[ObjectModel], movin
         for k in rng.permutation(n):
             m = models[k]
             for _try in range(60):
+                R = _rest_rotation(rng, m)
                 yaw = float(rng.uniform(-np.pi, np.pi))
                 if not placed:
                     xy = rng.uniform(-0.03, 0.03, 2)
                 else:
                     anchor = placed[int(rng.integers(len(placed)))]
-                    r_a = np.linalg.norm(anchor.model.footprint, axis=1).max()
-                    r_m = np.linalg.norm(m.footprint, axis=1).max()
+                    r_a = np.linalg.norm(anchor.rest_footprint, axis=1).max()
+                    r_m = np.linalg.norm(m.footprint if R is None else _rested(m, R)[0], axis=1).max()
                     ang = rng.uniform(0, 2 * np.pi)
                     dist = (r_a + r_m) * rng.uniform(0.55, 1.0) + rng.uniform(0.005, 0.03)
                     xy = np.array([anchor.x, anchor.y]) + dist * np.array([np.cos(ang), np.sin(ang)])
-                cand = Placement(m, float(xy[0]), float(xy[1]), yaw)
+                cand = Placement(m, float(xy[0]), float(xy[1]), yaw, R_rest=R)
                 if k in movers:
                     cand = _random_motion(rng, cand)
                 if np.hypot(*xy) < 0.28 and not _collides(cand, placed):

@@ -1,0 +1,78 @@
+"""Track start (issue: tracks never worse than the estimates): offline runs write the hits
+that confirmed a track as part of it; live runs confirm on one confident detection."""
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.errors import ConfigError
+from pipeline.evaluate import evaluate
+from pipeline.inprocess import run_inprocess
+from tests.helpers import write_synth_recording
+
+ORACLE = ["estimate.estimator=oracle", "estimate.oracle.outlier_rate=0.0", "track.ego_motion=ground_truth"]
+
+
+@pytest.fixture(scope="module")
+def ten_frames(tmp_path_factory):
+    return write_synth_recording(tmp_path_factory.mktemp("ts") / "in.mcap", 10, 5, 160, 120)
+
+
+def _run(src, out, *sets):
+    run_inprocess(src, str(out), load_config(overrides=ORACLE + list(sets)))
+    return evaluate(src, str(out), smooth=False)
+
+
+def test_backfill_loses_no_instance_at_track_start(ten_frames, tmp_path):
+    r = _run(ten_frames, tmp_path / "bf.mcap")
+    old = _run(ten_frames, tmp_path / "old.mcap", "track.backfill=false")
+    names = [k for k in r if k != "all" and not k.startswith("_")]
+    assert names
+    for n in names + ["all"]:
+        est, trk = r[n]["estimates"], r[n]["tracks"]
+        assert trk["instances"] == est["instances"]
+        assert trk["missed"] <= est["missed"] + (0 if n == "all" else 1), n
+        assert trk["adds_auc"] >= est["adds_auc"] - 1e-9, n
+    # without it every object loses its first n_init - 1 = 2 frames
+    assert old["all"]["tracks"]["missed"] == r["all"]["tracks"]["missed"] + 2 * len(names)
+
+
+def test_backfilled_frames_keep_order_and_ids(ten_frames, tmp_path):
+    from recordings import topics
+    from recordings.results import read_detections
+    out = tmp_path / "o.mcap"
+    run_inprocess(ten_frames, str(out), load_config(overrides=ORACLE))
+    tracks = read_detections(str(out), topics.TRACKS)
+    ests = read_detections(str(out), topics.ESTIMATES)
+    assert [s for s, _ in tracks] == [s for s, _ in ests] and len(tracks) == 10
+    first_ids = sorted(d.id for d in tracks[0][1])
+    assert len(first_ids) == len(ests[0][1])                       # every object tracked from its first frame
+    assert first_ids == sorted(d.id for d in tracks[-1][1])         # and by the same track throughout
+    # the first frame of each track is its first detection (the filter starts there)
+    e0 = {d.name: d.T_cam_obj for d in ests[0][1]}
+    for d in tracks[0][1]:
+        np.testing.assert_allclose(d.T_cam_obj, e0[d.name], atol=1e-9)
+
+
+def test_backfill_is_limited_by_the_frames_in_flight(caplog):
+    from pipeline.stages.track import TrackStage
+    assert TrackStage(load_config(overrides=["source.max_in_flight=4"]), None).hold == 2
+    assert TrackStage(load_config(overrides=["source.max_in_flight=2"]), None).hold == 1
+    assert "source.max_in_flight = 2 limits it" in caplog.text
+    assert TrackStage(load_config(overrides=["source.max_in_flight=1"]), None).hold == 0
+    assert TrackStage(load_config(), None, realtime=True).hold == 0
+    assert TrackStage(load_config(overrides=["track.backfill=false"]), None).hold == 0
+    with pytest.raises(ConfigError, match="track.live_confirm_confidence"):
+        load_config(overrides=["track.live_confirm_confidence=2"])
+
+
+def test_confident_first_detection_confirms_at_once():
+    from tracking.config import TrackerConfig
+    from tracking.tracker import Detection, Tracker
+    T = np.eye(4)
+    T[2, 3] = 0.8
+    sure = Tracker(TrackerConfig(confirm_confidence=0.5))
+    assert [s.track_id for s in sure.step([Detection("a", T_world_obj=T, confidence=0.9, stamp_ns=0)], 0)] == [1]
+    unsure = Tracker(TrackerConfig(confirm_confidence=0.5))
+    assert unsure.step([Detection("a", T_world_obj=T, confidence=0.2, stamp_ns=0)], 0) == []
+    with pytest.raises(Exception, match="confirm_confidence"):
+        TrackerConfig(confirm_confidence=1.5)
