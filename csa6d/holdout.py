@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from typing import Optional
@@ -32,11 +33,12 @@ from . import metrics as M
 __all__ = ["evaluate_recording", "table_rows", "format_report", "main"]
 
 
-def evaluate_recording(checkpoint: str, recording: str, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
+def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
                        refine_iterations: Optional[int] = None, min_pixels: int = 50, device: str = "cpu",
                        seed: int = 0, progress: bool = True, icp: Optional[dict] = None,
                        groups: Optional[dict] = None) -> dict:
-    """Run the evaluation; returns a JSON-able dict (see :func:`format_report`). ``icp``:
+    """Run the evaluation over one recording or a list of them (pooled); returns a JSON-able
+    dict (see :func:`format_report`). ``icp``:
     tracking.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
     given, every table is also computed after ICP refinement against the masked depth."""
     refine = None
@@ -65,62 +67,69 @@ def evaluate_recording(checkpoint: str, recording: str, seg_checkpoint: Optional
     cm = np.zeros((n_seg, n_seg), np.int64) if seg else None
     times = {"estimate_gt_ms": [], "icp_ms": [], "segment_ms": [], "estimate_seg_ms": []}
     n_frames = 0
-    with open_recording(recording) as rec:
-        cat = rec.catalogue
-        if cat is None:
-            raise SystemExit(f"{recording}: no catalogue")
-        frames = rec.frames()
-        if progress:
-            from tqdm import tqdm
-            frames = tqdm(frames, desc="holdout", unit="frame", leave=False)
-        for f in frames:
-            if max_frames and n_frames >= max_frames:
-                break
-            n_frames += 1
-            label = np.asarray(f.gt.label)
-            gts = {}
-            for o in f.gt.objects:
-                if o.name not in est.slots or o.name in gts or o.name not in cat:
-                    continue
-                mask = label == cat.by_name(o.name).index
-                if int(mask.sum()) >= min_pixels:
-                    gts[o.name] = (o.T_cam_obj, mask)
+    paths = [recording] if isinstance(recording, (str, os.PathLike)) else list(recording)
+
+    def all_frames():
+        for path in paths:
+            with open_recording(path) as rec:
+                if rec.catalogue is None:
+                    raise SystemExit(f"{path}: no catalogue")
+                for f in rec.frames():
+                    yield rec.catalogue, f
+
+    frames = all_frames()
+    if progress:
+        from tqdm import tqdm
+        frames = tqdm(frames, desc="holdout", unit="frame", leave=False)
+    for cat, f in frames:
+        if max_frames and n_frames >= max_frames:
+            break
+        n_frames += 1
+        label = np.asarray(f.gt.label)
+        gts = {}
+        for o in f.gt.objects:
+            if o.name not in est.slots or o.name in gts or o.name not in cat:
+                continue
+            mask = label == cat.by_name(o.name).index
+            if int(mask.sum()) >= min_pixels:
+                gts[o.name] = (o.T_cam_obj, mask)
+        t = time.perf_counter()
+        res = est.estimate(f.rgb, f.depth, f.K, {n: m for n, (_, m) in gts.items()}) if gts else []
+        times["estimate_gt_ms"].append((time.perf_counter() - t) * 1e3)
+        for r in res:
+            rows["gt"].append(_row(f.index, r.name, r.T_cam_obj, gts[r.name][0], points, symmetric))
+        if refine is not None:
             t = time.perf_counter()
-            res = est.estimate(f.rgb, f.depth, f.K, {n: m for n, (_, m) in gts.items()}) if gts else []
-            times["estimate_gt_ms"].append((time.perf_counter() - t) * 1e3)
             for r in res:
-                rows["gt"].append(_row(f.index, r.name, r.T_cam_obj, gts[r.name][0], points, symmetric))
-            if refine is not None:
-                t = time.perf_counter()
-                for r in res:
-                    T = refine(r.T_cam_obj, f, gts[r.name][1], r.name)
-                    rows["gt_icp"].append(_row(f.index, r.name, T, gts[r.name][0], points, symmetric))
-                times["icp_ms"].append((time.perf_counter() - t) * 1e3)
-            if seg is not None:
-                t = time.perf_counter()
-                pred = seg.predict(f.rgb, f.K)
-                times["segment_ms"].append((time.perf_counter() - t) * 1e3)
-                lut = np.zeros(256, np.uint8)
-                for k, n in enumerate(seg.names, start=1):
-                    if n in cat:
-                        lut[cat.by_name(n).index] = k
-                cm += _confusion(pred, lut[label], n_seg)
-                masks = {}
-                for k, n in enumerate(seg.names, start=1):
-                    if n in gts:
-                        m = pred == k
-                        if int(m.sum()) >= min_pixels:
-                            masks[n] = m
-                t = time.perf_counter()
-                res = {r.name: r for r in est.estimate(f.rgb, f.depth, f.K, masks)} if masks else {}
-                times["estimate_seg_ms"].append((time.perf_counter() - t) * 1e3)
-                for n, (T_gt, _) in gts.items():
-                    T = res[n].T_cam_obj if n in res else None
-                    rows["seg"].append(_row(f.index, n, T, T_gt, points, symmetric))
-                    if refine is not None:
-                        T = refine(T, f, masks[n], n) if n in masks else None
-                        rows["seg_icp"].append(_row(f.index, n, T, T_gt, points, symmetric))
-    out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint, "recording": recording, "frames": n_frames,
+                T = refine(r.T_cam_obj, f, gts[r.name][1], r.name)
+                rows["gt_icp"].append(_row(f.index, r.name, T, gts[r.name][0], points, symmetric))
+            times["icp_ms"].append((time.perf_counter() - t) * 1e3)
+        if seg is not None:
+            t = time.perf_counter()
+            pred = seg.predict(f.rgb, f.K)
+            times["segment_ms"].append((time.perf_counter() - t) * 1e3)
+            lut = np.zeros(256, np.uint8)
+            for k, n in enumerate(seg.names, start=1):
+                if n in cat:
+                    lut[cat.by_name(n).index] = k
+            cm += _confusion(pred, lut[label], n_seg)
+            masks = {}
+            for k, n in enumerate(seg.names, start=1):
+                if n in gts:
+                    m = pred == k
+                    if int(m.sum()) >= min_pixels:
+                        masks[n] = m
+            t = time.perf_counter()
+            res = {r.name: r for r in est.estimate(f.rgb, f.depth, f.K, masks)} if masks else {}
+            times["estimate_seg_ms"].append((time.perf_counter() - t) * 1e3)
+            for n, (T_gt, _) in gts.items():
+                T = res[n].T_cam_obj if n in res else None
+                rows["seg"].append(_row(f.index, n, T, T_gt, points, symmetric))
+                if refine is not None:
+                    T = refine(T, f, masks[n], n) if n in masks else None
+                    rows["seg_icp"].append(_row(f.index, n, T, T_gt, points, symmetric))
+    out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint, "recording": ", ".join(map(str, paths)),
+           "frames": n_frames,
            "groups": dict(groups or {}),
            "min_pixels": min_pixels, "refine_iterations": est.refine_iterations,
            "gt": table_rows(rows["gt"], est.names, groups), "timing_ms": {k: float(np.median(v)) if v else None
@@ -201,7 +210,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m csa6d.holdout", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--seg", default=None)
-    p.add_argument("--recording", required=True)
+    p.add_argument("--recording", required=True, action="append", help="repeatable: results are pooled")
     p.add_argument("--max-frames", type=int, default=0)
     p.add_argument("--refine-iterations", type=int, default=None)
     p.add_argument("--min-pixels", type=int, default=50)

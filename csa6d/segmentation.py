@@ -118,6 +118,7 @@ class Segmenter:
         self.names = list(names)
         self.scale = float(scale)
         self.focal_px = float(focal_px)     # fx the network was trained at; frames with K are resized to it
+        self.bf16 = False                   # bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
         self.device = device
         if model.n_classes != len(self.names) + 1:
             raise CheckpointError(f"segmentation network has {model.n_classes} classes for {len(self.names)} names")
@@ -171,8 +172,11 @@ class Segmenter:
         ph, pw = _pad16(*t.shape[2:])
         if ph or pw:
             t = F.pad(t, (0, pw, 0, ph), mode="replicate")
-        with torch.inference_mode():
-            out = self.model(t)[0, :, :t.shape[2] - ph, :t.shape[3] - pw]
+        import contextlib
+        amp = torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16) if self.bf16 \
+            else contextlib.nullcontext()
+        with torch.inference_mode(), amp:
+            out = self.model(t)[0, :, :t.shape[2] - ph, :t.shape[3] - pw].float()
             if out.shape[1:] != (h, w):
                 out = F.interpolate(out[None], size=(h, w), mode="bilinear", align_corners=False)[0]
         return out
@@ -263,6 +267,11 @@ def _augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, acfg,
         rgb, label = rgb[top:top + ch, left:left + cw], label[top:top + ch, left:left + cw]
     rgb = np.ascontiguousarray(rgb)
     if acfg.enabled:
+        if acfg.background_p > 0 and rng.random() < acfg.background_p:
+            rgb = A.random_background(rgb, label > 0, rng)     # unknown surroundings: clutter is background
+        if acfg.blur_p > 0 and rng.random() < acfg.blur_p:
+            import cv2
+            rgb = cv2.GaussianBlur(rgb, (0, 0), float(rng.uniform(0.5, 1.5)))
         rgb = A.colour_jitter(rgb, rng, acfg.colour_jitter)
         if acfg.pixel_noise > 0:
             rgb = A.pixel_noise(rgb, rng, float(rng.uniform(0, acfg.pixel_noise)))

@@ -89,7 +89,9 @@ class AugmentConfig:
     """Augmentation of the parent design. colour_jitter: brightness, contrast, saturation,
     hue; translation_noise_m: uniform ±, added to cloud and target alike; background_p /
     pixel_noise (std, 0-255 units) on synthetic frames; occluder_p: probability of pasting
-    another object's pixels over the crop (max_occlusion: largest share of the mask hidden)."""
+    another object's pixels over the crop (max_occlusion: largest share of the mask hidden);
+    the segmentation trainer replaces the background of a frame by a random texture with
+    background_p and blurs it (sigma 0.5-1.5 px) with blur_p."""
     enabled: bool = True
     colour_jitter: tuple = (0.2, 0.2, 0.2, 0.05)
     translation_noise_m: float = 0.03
@@ -97,6 +99,7 @@ class AugmentConfig:
     pixel_noise: float = 6.0
     occluder_p: float = 0.3
     max_occlusion: float = 0.5
+    blur_p: float = 0.0
 
 
 @dataclass(frozen=True)

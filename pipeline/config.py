@@ -48,6 +48,8 @@ class SourceConfig:
             raise ValueError("rate must be > 0")
         if self.sync_tolerance_ms < 0:
             raise ValueError("sync_tolerance_ms must be >= 0")
+        if self.max_frames < 0:
+            raise ValueError(f"max_frames must be >= 0 (0 = all), got {self.max_frames}")
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,7 @@ class SegmentConfig:
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects
     min_pixels: int = 50
     device: str = "cpu"
+    precision: Literal["fp32", "bf16"] = "fp32"
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,7 @@ class Csa6dEstimatorConfig:
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects (pipeline.model_choice)
     device: str = "cpu"
     refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
+    precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,13 @@ class RunConfig:
     max_restarts: int = 2
     start_timeout_s: float = 120.0
     stall_timeout_s: float = 300.0
+
+    def __post_init__(self):
+        if self.max_restarts < 0:
+            raise ValueError(f"max_restarts must be >= 0, got {self.max_restarts}")
+        for name in ("start_timeout_s", "stall_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 seconds, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,10 @@ def test_overrides_apply_with_types():
     ("estimate.oracle.outlier_rate=2.0", "estimate.oracle"),
     ("nosuchsection.key=1", "nosuchsection: unknown key"),
     ("track.filter.sigma_foo=1.0", "track.filter"),
+    ("source.max_frames=-3", "source: max_frames must be >= 0"),
+    ("run.stall_timeout_s=0", "run: stall_timeout_s must be > 0"),
+    ("run.start_timeout_s=-1", "run: start_timeout_s must be > 0"),
+    ("run.max_restarts=-1", "run: max_restarts must be >= 0"),
 ])
 def test_bad_keys_and_values_are_named(override, fragment):
     with pytest.raises(ConfigError) as e:

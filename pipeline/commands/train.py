@@ -39,7 +39,7 @@ def register(sub) -> None:
     h = sub.add_parser("holdout", help="per-frame accuracy tables of a checkpoint on a held-out recording")
     h.add_argument("--checkpoint", required=True)
     h.add_argument("--seg", default=None, help="segmentation checkpoint (adds the predicted-mask table and IoU)")
-    h.add_argument("--recording", required=True)
+    h.add_argument("--recording", required=True, action="append", help="repeatable: the tables pool them")
     h.add_argument("--max-frames", type=int, default=0)
     h.add_argument("--refine-iterations", type=int, default=None)
     h.add_argument("--json", default=None, help="also write the results as JSON here")

@@ -36,7 +36,8 @@ class EstimateStage:
             c = cfg.estimate.csa6d
             path = resolve_checkpoint(c.checkpoint, "pose", cfg.base_dir, catalogue.names if catalogue else None)
             kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
-            self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels, **kw)
+            self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels,
+                                                       bf16=c.precision == "bf16", **kw)
             if catalogue is not None:
                 unknown = [n for n in catalogue.names if n not in self.estimator.names]
                 if len(unknown) == len(catalogue.names):

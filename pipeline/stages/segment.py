@@ -52,6 +52,7 @@ class SegmentStage:
             from ..model_choice import resolve_checkpoint
             path = resolve_checkpoint(self.cfg.checkpoint, "segmentation", cfg.base_dir, catalogue.names)
             self.network = Segmenter.from_checkpoint(path, device=self.cfg.device)
+            self.network.bf16 = self.cfg.precision == "bf16"
             self._index_of = {}
             for name in self.network.names:
                 if name in catalogue:
