@@ -40,6 +40,7 @@ class SourceConfig:
     realtime: bool = False          # live mode: replay at the recorded rate, stages take the newest frame
     rate: float = 1.0               # live-mode replay speed factor
     max_frames: int = 0             # 0 = all
+    max_bad_fraction: float = 0.5   # undecodable frames cost themselves; above this share the run fails
 
     def __post_init__(self):
         if self.max_in_flight < 1:
@@ -48,6 +49,8 @@ class SourceConfig:
             raise ValueError("rate must be > 0")
         if self.sync_tolerance_ms < 0:
             raise ValueError("sync_tolerance_ms must be >= 0")
+        if not 0.0 <= self.max_bad_fraction <= 1.0:
+            raise ValueError(f"max_bad_fraction must be within [0, 1], got {self.max_bad_fraction}")
         if self.max_frames < 0:
             raise ValueError(f"max_frames must be >= 0 (0 = all), got {self.max_frames}")
 

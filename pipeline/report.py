@@ -20,6 +20,9 @@ def format_summary(s: dict, output: str = "") -> str:
     if s.get("mode") == "live":
         lines.append("  dropped          " + ", ".join(f"{k} {v}" for k, v in drops.items()) +
                      f", transport {s.get('transport_drops', 0)}")
+    lost = {k: v for k, v in (s.get("input_dropped") or {}).items() if v}
+    if lost:
+        lines.append("  input frames lost " + ", ".join(f"{k} {v}" for k, v in lost.items()))
     if s.get("duplicates"):
         lines.append(f"  duplicates       {s['duplicates']} (ignored)")
     st = s.get("stage_time") or {}

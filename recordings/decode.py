@@ -12,7 +12,7 @@ import struct
 import cv2
 import numpy as np
 
-from .errors import UnsupportedEncodingError
+from .errors import BadMessageError, UnsupportedEncodingError
 
 __all__ = ["COLOR_ENCODINGS", "DEPTH_ENCODINGS", "decode_color", "decode_depth", "decode_label",
            "decode_compressed_color", "decode_compressed_depth", "camera_matrix", "field"]
@@ -45,8 +45,8 @@ def _raw_array(msg, dtype, channels: int, where: str) -> np.ndarray:
     row = w * channels * itemsize
     step = step or row
     if len(data) < step * (h - 1) + row:
-        raise UnsupportedEncodingError(f"{where}: image data has {len(data)} bytes, expected {step * h} "
-                                       f"for {w}x{h} step {step}")
+        raise BadMessageError(f"{where}: image data has {len(data)} bytes, expected {step * h} "
+                              f"for {w}x{h} step {step}")
     big = bool(field(msg, "is_bigendian", 0))
     dt = np.dtype(dtype).newbyteorder(">" if big else "<") if itemsize > 1 else np.dtype(dtype)
     buf = np.frombuffer(data, dtype=np.uint8, count=step * (h - 1) + row)
@@ -103,7 +103,7 @@ def decode_compressed_color(msg, where: str = "compressed colour image") -> np.n
     fmt = str(field(msg, "format", "")).lower()
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
-        raise UnsupportedEncodingError(f"{where}: format {fmt!r} could not be decoded (expected png or jpeg)")
+        raise BadMessageError(f"{where}: format {fmt!r} could not be decoded (expected png or jpeg)")
     if img.ndim == 2:
         return np.repeat(img[..., None], 3, axis=2)
     if img.dtype != np.uint8:
@@ -123,11 +123,11 @@ def decode_compressed_depth(msg, where: str = "compressed depth image") -> np.nd
             raise UnsupportedEncodingError(f"{where}: compressedDepth RVL is not supported (format {fmt!r}); "
                                            "record with png compression")
         if len(data) < 12:
-            raise UnsupportedEncodingError(f"{where}: compressedDepth payload of {len(data)} bytes is too short")
+            raise BadMessageError(f"{where}: compressedDepth payload of {len(data)} bytes is too short")
         _, qa, qb = struct.unpack("<iff", data[:12])
         img = cv2.imdecode(np.frombuffer(data[12:], np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
-            raise UnsupportedEncodingError(f"{where}: compressedDepth PNG could not be decoded")
+            raise BadMessageError(f"{where}: compressedDepth PNG could not be decoded")
         if fmt.split(";")[0].strip().upper() == "32FC1":
             inv = img.astype(np.float32)
             out = np.zeros_like(inv)

@@ -1,6 +1,6 @@
 """Exception root of the recordings package; the CLI turns these into one line and an exit code."""
 
-__all__ = ["RecordingError", "NoRgbdStreamError", "UnsupportedEncodingError",
+__all__ = ["RecordingError", "NoRgbdStreamError", "UnsupportedEncodingError", "BadMessageError",
            "MissingCameraInfoError", "CatalogueError", "ConversionError"]
 
 
@@ -14,6 +14,11 @@ class NoRgbdStreamError(RecordingError):
 
 class UnsupportedEncodingError(RecordingError):
     """An image message uses an encoding the reader does not decode."""
+
+
+class BadMessageError(UnsupportedEncodingError):
+    """One message's payload cannot be decoded (wrong size, damaged data): costs its frame,
+    not the stream (an unsupported encoding, by contrast, concerns every message)."""
 
 
 class MissingCameraInfoError(RecordingError):

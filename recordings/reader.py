@@ -19,7 +19,7 @@ import numpy as np
 
 from . import decode as D
 from .catalogue import METADATA_NAME, Catalogue
-from .errors import MissingCameraInfoError, RecordingError
+from .errors import BadMessageError, MissingCameraInfoError, RecordingError
 from .frame import Frame, GroundTruth, ObjectPose
 from .mcap_io import Decoders, FileScan, ReadStats, iter_raw, scan_file
 from .ros2_msgs import pose_to_T, stamp_to_ns
@@ -32,12 +32,25 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class PairingStats:
+    """What reading cost: frames read, images without a partner, messages and frames that
+    could not be decoded (``bad_messages``: the message itself; ``bad_frames``: its image
+    payload), whether the file was cut short."""
     frames: int = 0
     unpaired_color: int = 0
     unpaired_depth: int = 0
     messages: int = 0
     truncated: bool = False
     error: str = ""
+    bad_messages: int = 0
+    bad_frames: int = 0
+    upsampled_depth: bool = False
+
+    @property
+    def dropped(self) -> dict:
+        """Input frames lost, by reason."""
+        return {"unpaired_color": self.unpaired_color, "bad_message": self.bad_messages, "bad_image": self.bad_frames}
+
+_MAX_WARNINGS = 5      # per kind; later ones are counted, not printed
 
 
 def message_stamp_ns(msg, log_time: int) -> int:
@@ -147,8 +160,15 @@ class Recording:
                     stats.unpaired_depth += 1
                 _, dmsg = depths.popleft()
                 if index >= start and (stop is None or index < stop):
-                    yield self._make_frame(index, tc, cmsg, dmsg, K, lookup(gt_objs, tc), lookup(gt_label, tc),
-                                           lookup(gt_cam, tc))
+                    try:
+                        frame = self._make_frame(index, tc, cmsg, dmsg, K, lookup(gt_objs, tc), lookup(gt_label, tc),
+                                                 lookup(gt_cam, tc))
+                    except BadMessageError as e:
+                        stats.bad_frames += 1
+                        self._bad(stats.bad_frames, f"{e} (stamp {tc} ns); frame skipped")
+                        self._check_bad(stats)
+                        continue
+                    yield frame
                 index += 1
                 stats.frames = index
                 for d in (gt_objs, gt_label, gt_cam):
@@ -160,7 +180,14 @@ class Recording:
             if stop is not None and index >= stop:
                 break
             topic = channel.topic
-            msg = dec.decode(schema, channel, message)
+            try:
+                msg = dec.decode(schema, channel, message)
+            except Exception as e:     # any decoder failure of one payload: that message is lost, not the file
+                stats.bad_messages += 1
+                self._bad(stats.bad_messages, f"{self.path}: topic {topic}, log time {message.log_time} ns: "
+                                              f"message cannot be decoded ({type(e).__name__}: {e}); skipped")
+                self._check_bad(stats)
+                continue
             stamp = message_stamp_ns(msg, message.log_time)
             if topic == st.color.topic:
                 colors.append((stamp, msg))
@@ -188,14 +215,48 @@ class Recording:
         if stats.truncated:
             log.warning("%s: file is truncated or damaged (%s); read %d frames from %d messages before the cut",
                         self.path, stats.error or self.scan.error, stats.frames, stats.messages)
+        if stats.bad_messages + stats.bad_frames:
+            log.warning("%s: %d messages and %d images could not be decoded; their frames were skipped", self.path,
+                        stats.bad_messages, stats.bad_frames)
+        if stats.frames == 0 and stats.bad_messages + stats.bad_frames:
+            raise RecordingError(f"{self.path}: no frame could be read: {stats.bad_messages} messages and "
+                                 f"{stats.bad_frames} images could not be decoded")
         if stats.unpaired_color or stats.unpaired_depth:
             log.warning("%s: %d colour and %d depth images had no partner within %.1f ms", self.path,
                         stats.unpaired_color, stats.unpaired_depth, self.config.sync_tolerance_ms)
+
+    def _upsample_depth(self, depth: np.ndarray, shape: tuple) -> np.ndarray:
+        """Depth at 1/k of the colour size (same field of view) -> nearest upsampling into the
+        colour camera, with one warning; other sizes are left to the caller's refusal."""
+        k = _integer_factor(depth.shape, shape)
+        if not k:
+            return depth
+        if not self.stats.upsampled_depth:
+            self.stats.upsampled_depth = True
+            log.warning("%s: depth %s is %dx%d, 1/%d of colour %s (%dx%d): upsampled (nearest) into the colour camera",
+                        self.path, self.streams.depth.topic, depth.shape[1], depth.shape[0], k,
+                        self.streams.color.topic, shape[1], shape[0])
+        return np.repeat(np.repeat(depth, k, axis=0), k, axis=1)
+
+    def _bad(self, count: int, message: str) -> None:
+        if count <= _MAX_WARNINGS:
+            log.warning("%s%s", message, " (further ones are counted, not shown)" if count == _MAX_WARNINGS else "")
+
+    def _check_bad(self, stats: PairingStats) -> None:
+        """Fail once more than ``max_bad_fraction`` of the frames so far were bad (after 10)."""
+        bad = stats.bad_messages + stats.bad_frames
+        seen = bad + stats.frames
+        if seen >= 10 and bad > self.config.max_bad_fraction * seen:
+            raise RecordingError(f"{self.path}: {bad} of {seen} frames so far could not be decoded, more than "
+                                 f"source.max_bad_fraction = {self.config.max_bad_fraction}: the recording is "
+                                 "too damaged to use")
 
     def _make_frame(self, index, stamp, cmsg, dmsg, K, objs, label, T_world_cam) -> Frame:
         K3, _, _ = K
         rgb = self._decode_color(cmsg)
         depth = self._decode_depth(dmsg)
+        if depth.shape != rgb.shape[:2]:
+            depth = self._upsample_depth(depth, rgb.shape[:2])
         if depth.shape != rgb.shape[:2]:
             raise RecordingError(f"{self.path}: depth {self.streams.depth.topic} is {depth.shape[1]}x{depth.shape[0]} "
                                  f"but colour {self.streams.color.topic} is {rgb.shape[1]}x{rgb.shape[0]}; "
@@ -204,6 +265,14 @@ class Recording:
         if objs is not None or label is not None or T_world_cam is not None:
             gt = GroundTruth(objects=list(objs or []), label=label, T_world_cam=T_world_cam)
         return Frame(index=index, stamp_ns=stamp, rgb=rgb, depth=depth, K=K3, frame_id=_frame_id(cmsg), gt=gt)
+
+
+def _integer_factor(small: tuple, big: tuple) -> int:
+    """k when ``big`` is exactly k times ``small`` in both dimensions (k >= 2), else 0."""
+    (h, w), (H, W) = small, big
+    if h <= 0 or w <= 0 or H % h or W % w or H // h != W // w or H // h < 2:
+        return 0
+    return H // h
 
 
 def open_recording(path: str | os.PathLike, config: Optional[StreamConfig] = None) -> Recording:

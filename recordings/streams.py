@@ -21,16 +21,20 @@ POSE_TYPES = ("geometry_msgs/msg/PoseStamped",)
 
 @dataclass(frozen=True)
 class StreamConfig:
-    """Topic overrides (empty = found by type) and colour/depth pairing tolerance."""
+    """Topic overrides (empty = found by type), colour/depth pairing tolerance, and the share of
+    undecodable frames a recording may have before reading it fails."""
     color_topic: str = ""
     depth_topic: str = ""
     camera_info_topic: str = ""
     sync_tolerance_ms: float = 10.0
     max_pending: int = 64
+    max_bad_fraction: float = 0.5     # reading fails once more frames than this share are undecodable
 
     def __post_init__(self):
         if self.sync_tolerance_ms < 0:
             raise ValueError("sync_tolerance_ms must be >= 0")
+        if not 0.0 <= self.max_bad_fraction <= 1.0:
+            raise ValueError("max_bad_fraction must be within [0, 1]")
         if self.max_pending < 1:
             raise ValueError("max_pending must be >= 1")
 

@@ -157,7 +157,8 @@ class SinkStage:
         wall = time.perf_counter() - self.t_start
         out = {"frames": self.frames, "expected_frames": (self.eos_meta or {}).get("frames"),
                "duplicates": self.duplicates, "tracks": len(self.track_ids - {"", "None"}),
-               "drops": self.drops, "transport_drops": self._transport_drops(), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
+               "drops": self.drops, "transport_drops": self._transport_drops(),
+               "input_dropped": (self.eos_meta or {}).get("input_dropped", {}), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
                "mode": "live" if self.realtime else "offline", "complete": self.done,
                "sink_wall_s": wall}

@@ -20,7 +20,8 @@ class SourceStage:
         s = cfg.source
         self.cfg = s
         self.recording = open_recording(input_path, StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic,
-                                                                 s.sync_tolerance_ms))
+                                                                 s.sync_tolerance_ms,
+                                                                 max_bad_fraction=s.max_bad_fraction))
         self.catalogue = self.recording.catalogue
         self.count = 0
 
@@ -31,4 +32,5 @@ class SourceStage:
             yield frame_to_packet(frame)
         st = self.recording.stats
         yield Packet("eos", self.count, meta={"frames": self.count, "unpaired_color": st.unpaired_color,
-                                               "unpaired_depth": st.unpaired_depth, "truncated": st.truncated})
+                                               "unpaired_depth": st.unpaired_depth, "truncated": st.truncated,
+                                               "input_dropped": st.dropped})

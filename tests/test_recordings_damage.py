@@ -1,0 +1,70 @@
+"""Damaged and unusual recordings: one bad message costs its frame, depth at a fraction of
+the colour size is upsampled (issue: reliability)."""
+import numpy as np
+import pytest
+
+from recordings import ros2_msgs as M, topics
+from recordings.errors import RecordingError
+from recordings.reader import open_recording
+from recordings.streams import StreamConfig
+from recordings.writer import RecordingWriter
+from tests.helpers import make_frames, tiny_catalogue
+
+
+def _write(path, frames, color=None, depth=None):
+    """A ROS 2 recording; ``color(i, f)`` / ``depth(i, f)`` may replace a message (None = skip it)."""
+    with RecordingWriter(path, tiny_catalogue()) as w:
+        for i, f in enumerate(frames):
+            cm = M.image_msg(f.rgb, "rgb8", f.stamp_ns, "c")
+            dm = M.image_msg(f.depth, "32FC1", f.stamp_ns, "c")
+            cm = color(i, f, cm) if color else cm
+            dm = depth(i, f, dm) if depth else dm
+            w.write(topics.COLOR, M.IMAGE, cm, f.stamp_ns)
+            w.write(topics.DEPTH, M.IMAGE, dm, f.stamp_ns)
+            w.write(topics.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(f.K, f.width, f.height, f.stamp_ns, "c"),
+                    f.stamp_ns)
+    return path
+
+
+def test_a_truncated_image_payload_costs_one_frame(tmp_path, caplog):
+    frames = make_frames(12)
+
+    def cut(i, f, msg):
+        if i == 4:
+            msg["data"] = bytes(msg["data"])[:100]
+        return msg
+    rec = open_recording(_write(tmp_path / "a.mcap", frames, color=cut))
+    got = list(rec.frames())
+    assert [g.stamp_ns for g in got] == [f.stamp_ns for k, f in enumerate(frames) if k != 4]
+    assert rec.stats.bad_frames == 1 and rec.stats.dropped["bad_image"] == 1
+    assert "topic /camera/color/image_raw" in caplog.text and "frame skipped" in caplog.text
+    np.testing.assert_array_equal(got[4].rgb, frames[5].rgb)
+
+
+def test_too_many_bad_frames_fail_the_read(tmp_path):
+    frames = make_frames(12)
+
+    def cut(i, f, msg):
+        if i % 2 == 0:
+            msg["data"] = bytes(msg["data"])[:10]
+        return msg
+    path = _write(tmp_path / "b.mcap", frames, color=cut)
+    with pytest.raises(RecordingError, match="max_bad_fraction = 0.4"):
+        list(open_recording(path, StreamConfig(max_bad_fraction=0.4)).frames())
+    assert len(list(open_recording(path, StreamConfig(max_bad_fraction=0.6)).frames())) == 6
+    with pytest.raises(RecordingError, match="no frame could be read"):
+        list(open_recording(_write(tmp_path / "c.mcap", frames[:3], color=lambda i, f, m: {**m, "data": b"x"}),
+                            StreamConfig(max_bad_fraction=1.0)).frames())
+
+
+def test_depth_at_half_the_colour_size_is_upsampled(tmp_path, caplog):
+    frames = make_frames(3, h=24, w=32)
+    half = lambda i, f, m: M.image_msg(np.ascontiguousarray(f.depth[::2, ::2]), "32FC1", f.stamp_ns, "c")
+    got = list(open_recording(_write(tmp_path / "d.mcap", frames, depth=half)).frames())
+    assert len(got) == 3 and got[0].depth.shape == (24, 32)
+    np.testing.assert_array_equal(got[1].depth[::2, ::2], frames[1].depth[::2, ::2])
+    assert got[1].depth[1, 1] == frames[1].depth[0, 0]
+    assert "upsampled (nearest)" in caplog.text
+    odd = lambda i, f, m: M.image_msg(np.ascontiguousarray(f.depth[:20, :30]), "32FC1", f.stamp_ns, "c")
+    with pytest.raises(RecordingError, match="registered to the colour camera"):
+        list(open_recording(_write(tmp_path / "e.mcap", frames, depth=odd)).frames())
