@@ -41,6 +41,7 @@ class SourceConfig:
     rate: float = 1.0               # live-mode replay speed factor
     max_frames: int = 0             # 0 = all
     max_bad_fraction: float = 0.5   # undecodable frames cost themselves; above this share the run fails
+    reorder_window_s: float = 0.5   # log order may differ from header-stamp order by this much
 
     def __post_init__(self):
         if self.max_in_flight < 1:
@@ -49,6 +50,8 @@ class SourceConfig:
             raise ValueError("rate must be > 0")
         if self.sync_tolerance_ms < 0:
             raise ValueError("sync_tolerance_ms must be >= 0")
+        if self.reorder_window_s < 0:
+            raise ValueError(f"reorder_window_s must be >= 0 seconds, got {self.reorder_window_s}")
         if not 0.0 <= self.max_bad_fraction <= 1.0:
             raise ValueError(f"max_bad_fraction must be within [0, 1], got {self.max_bad_fraction}")
         if self.max_frames < 0:

@@ -9,9 +9,9 @@ at most ``StreamConfig.max_pending`` images wait for a partner.
 """
 from __future__ import annotations
 
+import bisect
 import logging
 import os
-from collections import deque
 from dataclasses import dataclass
 from typing import Iterator, Optional
 
@@ -32,8 +32,9 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class PairingStats:
-    """What reading cost: frames read, images without a partner, messages and frames that
-    could not be decoded (``bad_messages``: the message itself; ``bad_frames``: its image
+    """What reading cost: frames read, images without a partner, colour images older than a
+    frame already given out (``out_of_order``: log order beyond the reorder window), messages
+    and frames that could not be decoded (``bad_messages``: the message itself; ``bad_frames``: its image
     payload), whether the file was cut short."""
     frames: int = 0
     unpaired_color: int = 0
@@ -43,12 +44,14 @@ class PairingStats:
     error: str = ""
     bad_messages: int = 0
     bad_frames: int = 0
+    out_of_order: int = 0
     upsampled_depth: bool = False
 
     @property
     def dropped(self) -> dict:
         """Input frames lost, by reason."""
-        return {"unpaired_color": self.unpaired_color, "bad_message": self.bad_messages, "bad_image": self.bad_frames}
+        return {"unpaired_color": self.unpaired_color, "out_of_order": self.out_of_order,
+                "bad_message": self.bad_messages, "bad_image": self.bad_frames}
 
 _MAX_WARNINGS = 5      # per kind; later ones are counted, not printed
 
@@ -116,13 +119,16 @@ class Recording:
         stats = self.stats = PairingStats()
         raw_stats = ReadStats()
         dec = Decoders()
-        colors: deque = deque()   # (stamp, msg)
-        depths: deque = deque()
+        colors: list = []          # (stamp, arrival, msg), kept sorted by header stamp
+        depths: list = []
         K: Optional[tuple] = None
         gt_objs: dict[int, list] = {}
         gt_label: dict[int, np.ndarray] = {}
         gt_cam: dict[int, np.ndarray] = {}
         last_depth_stamp = -1
+        last_emitted = -1          # stamp of the last colour image paired or given up
+        window = int(self.config.reorder_window_s * 1e9)
+        arrival = 0
         index = 0
 
         def lookup(d: dict, stamp: int):
@@ -134,31 +140,32 @@ class Recording:
             return d[k] if abs(k - stamp) <= tol else None
 
         def emit(final: bool):
-            nonlocal index
+            nonlocal index, last_emitted
             while colors:
-                tc, cmsg = colors[0]
-                ready = final or last_depth_stamp > tc + tol or len(colors) > cap
+                tc, _, cmsg = colors[0]
+                ready = final or last_depth_stamp > tc + tol + window or len(colors) > cap
                 if not ready or (K is None and not final):
                     return
                 if K is None:
                     raise MissingCameraInfoError(f"{self.path}: no message on camera info topic "
                                                  f"{st.camera_info.topic} decoded before the end of the file")
-                colors.popleft()
+                colors.pop(0)
+                last_emitted = max(last_emitted, tc)
                 best = None
                 if depths:
-                    j = int(np.argmin([abs(s - tc) for s, _ in depths]))
+                    j = int(np.argmin([abs(d[0] - tc) for d in depths]))
                     if abs(depths[j][0] - tc) <= tol:
                         best = j
                 if best is None:
                     stats.unpaired_color += 1
                     while depths and depths[0][0] < tc - tol:
-                        depths.popleft()
+                        depths.pop(0)
                         stats.unpaired_depth += 1
                     continue
                 for _ in range(best):
-                    depths.popleft()
+                    depths.pop(0)
                     stats.unpaired_depth += 1
-                _, dmsg = depths.popleft()
+                dmsg = depths.pop(0)[2]
                 if index >= start and (stop is None or index < stop):
                     try:
                         frame = self._make_frame(index, tc, cmsg, dmsg, K, lookup(gt_objs, tc), lookup(gt_label, tc),
@@ -189,13 +196,21 @@ class Recording:
                 self._check_bad(stats)
                 continue
             stamp = message_stamp_ns(msg, message.log_time)
+            arrival += 1
             if topic == st.color.topic:
-                colors.append((stamp, msg))
+                if stamp <= last_emitted:          # older than a frame already given out: beyond the window
+                    stats.out_of_order += 1
+                    self._bad(stats.out_of_order, f"{self.path}: topic {topic}: stamp {stamp} ns arrives after "
+                                                  f"{last_emitted} ns was paired (log order differs from stamp order "
+                                                  f"by more than source.reorder_window_s = "
+                                                  f"{self.config.reorder_window_s} s); frame dropped")
+                else:
+                    bisect.insort(colors, (stamp, arrival, msg), key=lambda c: (c[0], c[1]))
             elif topic == st.depth.topic:
-                depths.append((stamp, msg))
+                bisect.insort(depths, (stamp, arrival, msg), key=lambda c: (c[0], c[1]))
                 last_depth_stamp = max(last_depth_stamp, stamp)
                 if len(depths) > cap and not colors:
-                    depths.popleft()
+                    depths.pop(0)
                     stats.unpaired_depth += 1
             elif topic == st.camera_info.topic:
                 K = D.camera_matrix(msg, f"{self.path}: topic {topic}")
@@ -221,6 +236,10 @@ class Recording:
         if stats.frames == 0 and stats.bad_messages + stats.bad_frames:
             raise RecordingError(f"{self.path}: no frame could be read: {stats.bad_messages} messages and "
                                  f"{stats.bad_frames} images could not be decoded")
+        lost = sum(stats.dropped.values())
+        if lost > 0.01 * max(1, stats.frames + lost):
+            log.warning("%s: %d of %d input frames dropped (%s)", self.path, lost, stats.frames + lost,
+                        ", ".join(f"{k} {v}" for k, v in stats.dropped.items() if v))
         if stats.unpaired_color or stats.unpaired_depth:
             log.warning("%s: %d colour and %d depth images had no partner within %.1f ms", self.path,
                         stats.unpaired_color, stats.unpaired_depth, self.config.sync_tolerance_ms)

@@ -29,10 +29,13 @@ class StreamConfig:
     sync_tolerance_ms: float = 10.0
     max_pending: int = 64
     max_bad_fraction: float = 0.5     # reading fails once more frames than this share are undecodable
+    reorder_window_s: float = 0.5     # log order may differ from header-stamp order by this much
 
     def __post_init__(self):
         if self.sync_tolerance_ms < 0:
             raise ValueError("sync_tolerance_ms must be >= 0")
+        if self.reorder_window_s < 0:
+            raise ValueError("reorder_window_s must be >= 0")
         if not 0.0 <= self.max_bad_fraction <= 1.0:
             raise ValueError("max_bad_fraction must be within [0, 1]")
         if self.max_pending < 1:

@@ -68,3 +68,39 @@ def test_depth_at_half_the_colour_size_is_upsampled(tmp_path, caplog):
     odd = lambda i, f, m: M.image_msg(np.ascontiguousarray(f.depth[:20, :30]), "32FC1", f.stamp_ns, "c")
     with pytest.raises(RecordingError, match="registered to the colour camera"):
         list(open_recording(_write(tmp_path / "e.mcap", frames, depth=odd)).frames())
+
+
+def _write_logged(path, frames, color_order):
+    """Colour messages logged in ``color_order`` (indices), depth and camera info in order."""
+    with RecordingWriter(path, tiny_catalogue()) as w:
+        for f in frames:
+            w.write(topics.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(f.K, f.width, f.height, f.stamp_ns, "c"),
+                    f.stamp_ns)
+        t = frames[0].stamp_ns
+        for n, (i, f) in enumerate(zip(color_order, frames)):
+            g = frames[i]
+            w.write(topics.COLOR, M.IMAGE, M.image_msg(g.rgb, "rgb8", g.stamp_ns, "c"), t + n)
+            w.write(topics.DEPTH, M.IMAGE, M.image_msg(f.depth, "32FC1", f.stamp_ns, "c"), t + n)
+    return path
+
+
+def test_log_order_within_the_reorder_window_pairs_by_header_stamp(tmp_path):
+    frames = make_frames(12)
+    order = [1, 0, 3, 2, 5, 4, 7, 6, 9, 8, 11, 10]          # neighbours swapped: 33 ms out of order
+    rec = open_recording(_write_logged(tmp_path / "s.mcap", frames, order))
+    got = list(rec.frames())
+    assert [g.stamp_ns for g in got] == [f.stamp_ns for f in frames]
+    for g, f in zip(got, frames):
+        np.testing.assert_array_equal(g.rgb, f.rgb)
+        np.testing.assert_array_equal(g.depth, f.depth)
+    assert sum(rec.stats.dropped.values()) == 0
+
+
+def test_reversed_log_order_is_counted_not_silent(tmp_path, caplog):
+    frames = make_frames(40)
+    rec = open_recording(_write_logged(tmp_path / "r.mcap", frames, list(range(39, -1, -1))),
+                         StreamConfig(reorder_window_s=0.1))
+    got = list(rec.frames())
+    st = rec.stats
+    assert len(got) + st.out_of_order + st.unpaired_color == 40 and st.out_of_order >= 10   # every frame accounted for
+    assert "input frames dropped" in caplog.text and "out_of_order" in caplog.text

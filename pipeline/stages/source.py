@@ -21,7 +21,8 @@ class SourceStage:
         self.cfg = s
         self.recording = open_recording(input_path, StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic,
                                                                  s.sync_tolerance_ms,
-                                                                 max_bad_fraction=s.max_bad_fraction))
+                                                                 max_bad_fraction=s.max_bad_fraction,
+                                                                 reorder_window_s=s.reorder_window_s))
         self.catalogue = self.recording.catalogue
         self.count = 0
 
