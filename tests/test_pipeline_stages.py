@@ -69,3 +69,29 @@ def test_oracle_noise_statistics_and_determinism():
     t = np.array([np.asarray(r[0]["T"]).reshape(4, 4)[:3, 3] for r in runs])
     assert np.std(t[~outl], axis=0) == pytest.approx([0.01] * 3, rel=0.1)
     assert np.linalg.norm(t[outl], axis=1) == pytest.approx(0.05)
+
+
+def test_network_estimates_are_icp_refined_by_default_and_the_demo_model_is_chosen(recording):
+    """config.toml: checkpoint = "auto" picks models/demo for the procedural objects, and
+    estimate.icp_refine runs on the network's estimates (only kept when the fit improves)."""
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config()
+    assert cfg.estimate.icp_refine["enabled"] is True
+    src = SourceStage(cfg, recording)
+    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
+    assert est.label == "csa6d:models/demo/csa6d-small.pt"
+    n_icp = 0
+    for p in list(src.packets())[:3]:
+        for q in est.step(seg.step(p)[0]):
+            for e in q.meta.get("estimates", []):
+                n_icp += 1
+                icp = e["icp"]
+                assert isinstance(icp["accepted"], bool)
+                if icp["accepted"]:
+                    assert icp["median_after_mm"] < icp["median_before_mm"]
+    assert n_icp >= 3
+    oracle = EstimateStage(load_config(overrides=["estimate.estimator=oracle"]), src.catalogue)
+    q = oracle.step(seg.step(next(iter(SourceStage(cfg, recording).packets())))[0])[0]
+    assert q.meta["estimates"] and all("icp" not in e for e in q.meta["estimates"])

@@ -272,6 +272,7 @@ class RefineConfig(_Config):
     hpr_exponent: float = 2.5
     min_points: int = 30
     max_observed: int = 2000          # observed points used (even subsample); 0 = all
+    max_points_per_voxel: int = 0     # model points kept per voxel of the kiss-icp map (0 = all)
     min_improvement: float = 0.0
     max_correction_t: float = 0.05
     max_correction_rot: float = 0.5

@@ -110,7 +110,7 @@ def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: n
         if s:
             vis = model[visible_points(model, T, config.hpr_exponent)]
         f = 0.5 ** s
-        vmap = VoxelHashMap(config.voxel_size, 1e6, max(1, len(vis)))
+        vmap = VoxelHashMap(config.voxel_size, 1e6, config.max_points_per_voxel or max(1, len(vis)))
         vmap.add_points(np.ascontiguousarray(vis))
         T_obj_cam = reg.align_points_to_map(np.ascontiguousarray(obs), vmap, se3_inv(T),
                                             config.max_correspondence * f, config.kernel * f)

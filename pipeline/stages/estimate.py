@@ -70,7 +70,7 @@ class EstimateStage:
             ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
                      "n_points": int(r.n_points)} for r in results if r.ok]
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
-        if self.refine_cfg.enabled and ests:
+        if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
             self._refine(p, ests)
         self.frames += 1
         if not self.cfg.sink.copy_input:
