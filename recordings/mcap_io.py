@@ -20,7 +20,7 @@ from mcap.stream_reader import StreamReader
 
 from .errors import RecordingError
 
-__all__ = ["ChannelInfo", "FileScan", "scan_file", "iter_raw", "Decoders", "ReadStats"]
+__all__ = ["ChannelInfo", "FileScan", "scan_file", "iter_raw", "check_chunks", "DamagedChunk", "Decoders", "ReadStats"]
 
 log = logging.getLogger(__name__)
 
@@ -149,12 +149,109 @@ def _linear_scan(path, f, with_counts, with_attachments) -> FileScan:
     return scan
 
 
+@dataclass(frozen=True)
+class DamagedChunk:
+    """A chunk whose data fails its CRC (or does not decompress / parse): its messages are lost.
+    Times are log times (ns) of its first and last message; ``offset`` is its byte offset."""
+    offset: int
+    start_ns: int
+    end_ns: int
+    reason: str
+
+    def describe(self) -> str:
+        return (f"chunk at byte {self.offset} (log time {self.start_ns * 1e-9:.3f}-{self.end_ns * 1e-9:.3f} s): "
+                f"{self.reason}")
+
+
 @dataclass
 class ReadStats:
     """What a streaming pass read and what it had to give up on."""
     messages: int = 0
     truncated: bool = False
     error: str = ""
+    damaged: list = field(default_factory=list)     # DamagedChunk
+
+
+def _chunk_records(f, ci):
+    """Records of the chunk of chunk index ``ci``, CRC-checked; raises on damage."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.reader import breakup_chunk
+    from mcap.records import Chunk
+    f.seek(ci.chunk_start_offset + 1 + 8)
+    return breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
+
+
+_DAMAGE_ERRORS = _READ_ERRORS + (RuntimeError, MemoryError, OverflowError)   # lz4/zstd raise RuntimeError & co
+
+
+def _damage_reason(e: Exception) -> str:
+    name = type(e).__name__
+    return "CRC mismatch" if "CRC" in name else f"cannot be read ({name}: {e})"
+
+
+def _iter_chunks_checked(f, summary, topics: list, stats: ReadStats):
+    """Messages of ``topics`` from every chunk, CRC-checked, merged in log-time order; a
+    damaged chunk is recorded in ``stats.damaged`` and skipped."""
+    import heapq
+    wanted = {cid for cid, c in summary.channels.items() if c.topic in set(topics)}
+    chunks = sorted((ci for ci in summary.chunk_indexes if wanted & set(ci.message_index_offsets)),
+                    key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
+    heap: list = []
+    order = 0
+    k = 0
+
+    def load(ci):
+        nonlocal order
+        try:
+            records = _chunk_records(f, ci)
+        except _DAMAGE_ERRORS as e:
+            stats.damaged.append(DamagedChunk(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time,
+                                              _damage_reason(e)))
+            return
+        for r in records:
+            if isinstance(r, Message) and r.channel_id in wanted:
+                heapq.heappush(heap, (r.log_time, order, r))
+                order += 1
+
+    while k < len(chunks) or heap:
+        if not heap:
+            load(chunks[k])
+            k += 1
+            continue
+        while k < len(chunks) and chunks[k].message_start_time <= heap[0][0]:
+            load(chunks[k])
+            k += 1
+        _, _, msg = heapq.heappop(heap)
+        ch = summary.channels[msg.channel_id]
+        yield summary.schemas.get(ch.schema_id), ch, msg
+
+
+def check_chunks(path: str | os.PathLike) -> list[DamagedChunk]:
+    """Every chunk of an indexed file checked against its CRC (``csa6d info --check``)."""
+    path = os.fspath(path)
+    out = []
+    with _open(path) as f:
+        try:
+            summary = SeekingReader(f).get_summary()
+        except _READ_ERRORS as e:
+            raise RecordingError(f"{path}: no readable summary to locate the chunks ({type(e).__name__}: {e})") \
+                from None
+        if summary is None or not summary.chunk_indexes:
+            stats = ReadStats()
+            f.seek(0)
+            try:
+                for _ in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+                    pass
+            except _DAMAGE_ERRORS as e:
+                out.append(DamagedChunk(-1, 0, 0, f"unindexed file damaged ({_damage_reason(e)})"))
+            return out
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                _chunk_records(f, ci)
+            except _DAMAGE_ERRORS as e:
+                out.append(DamagedChunk(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time,
+                                        _damage_reason(e)))
+    return out
 
 
 def iter_raw(path: str | os.PathLike, topics: Iterable[str], indexed: bool,
@@ -164,10 +261,17 @@ def iter_raw(path: str | os.PathLike, topics: Iterable[str], indexed: bool,
     topics = list(topics)
     stats = stats if stats is not None else ReadStats()
     with _open(path) as f:
+        summary = None
         if indexed:
-            it = SeekingReader(f).iter_messages(topics=topics, log_time_order=True)
+            try:
+                summary = SeekingReader(f).get_summary()
+            except _READ_ERRORS:
+                summary = None
+            f.seek(0)
+        if summary is not None and summary.chunk_indexes:
+            it = _iter_chunks_checked(f, summary, topics, stats)
         else:
-            it = NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
+            it = NonSeekingReader(f, validate_crcs=True).iter_messages(topics=topics, log_time_order=False)
         try:
             for item in it:
                 stats.messages += 1

@@ -45,13 +45,15 @@ class PairingStats:
     bad_messages: int = 0
     bad_frames: int = 0
     out_of_order: int = 0
+    damaged_chunks: list = None          # mcap_io.DamagedChunk of chunks failing their CRC
+    damaged_frames: int = 0              # colour images lost in them
     upsampled_depth: bool = False
 
     @property
     def dropped(self) -> dict:
         """Input frames lost, by reason."""
         return {"unpaired_color": self.unpaired_color, "out_of_order": self.out_of_order,
-                "bad_message": self.bad_messages, "bad_image": self.bad_frames}
+                "bad_message": self.bad_messages, "bad_image": self.bad_frames, "damaged_chunk": self.damaged_frames}
 
 _MAX_WARNINGS = 5      # per kind; later ones are counted, not printed
 
@@ -129,6 +131,7 @@ class Recording:
         last_emitted = -1          # stamp of the last colour image paired or given up
         window = int(self.config.reorder_window_s * 1e9)
         arrival = 0
+        n_color = 0
         index = 0
 
         def lookup(d: dict, stamp: int):
@@ -198,6 +201,7 @@ class Recording:
             stamp = message_stamp_ns(msg, message.log_time)
             arrival += 1
             if topic == st.color.topic:
+                n_color += 1
                 if stamp <= last_emitted:          # older than a frame already given out: beyond the window
                     stats.out_of_order += 1
                     self._bad(stats.out_of_order, f"{self.path}: topic {topic}: stamp {stamp} ns arrives after "
@@ -227,6 +231,15 @@ class Recording:
         stats.unpaired_color += len(colors)
         stats.unpaired_depth += len(depths)
         stats.messages, stats.truncated, stats.error = raw_stats.messages, raw_stats.truncated or self.scan.truncated, raw_stats.error
+        stats.damaged_chunks = list(raw_stats.damaged)
+        if stats.damaged_chunks:
+            expected = self.streams.color.message_count
+            stats.damaged_frames = max(0, expected - n_color) if expected and stop is None and start == 0 \
+                else len(stats.damaged_chunks)
+            for d in stats.damaged_chunks:
+                log.warning("%s: damaged %s; its messages were skipped", self.path, d.describe())
+            log.warning("%s: %d damaged chunk(s) cost %d colour frames", self.path, len(stats.damaged_chunks),
+                        stats.damaged_frames)
         if stats.truncated:
             log.warning("%s: file is truncated or damaged (%s); read %d frames from %d messages before the cut",
                         self.path, stats.error or self.scan.error, stats.frames, stats.messages)

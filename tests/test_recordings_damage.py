@@ -104,3 +104,46 @@ def test_reversed_log_order_is_counted_not_silent(tmp_path, caplog):
     st = rec.stats
     assert len(got) + st.out_of_order + st.unpaired_color == 40 and st.out_of_order >= 10   # every frame accounted for
     assert "input frames dropped" in caplog.text and "out_of_order" in caplog.text
+
+
+def _multi_chunk(tmp_path, compression):
+    from recordings.synth import SynthConfig, generate
+    cat, it = generate(SynthConfig(frames=12, seed=3, width=64, height=48))
+    path = tmp_path / f"m-{compression}.mcap"
+    with RecordingWriter(path, cat, compression=compression, chunk_size=20_000) as w:
+        for f in it:
+            w.write_frame(f)
+    return path
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd", "lz4"])
+def test_a_damaged_chunk_costs_its_frames_and_is_named(tmp_path, caplog, compression):
+    import subprocess
+    import sys
+    from mcap.reader import SeekingReader
+    path = _multi_chunk(tmp_path, compression)
+    with open(path, "rb") as fh:
+        chunks = sorted(SeekingReader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 4
+    ci = chunks[len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    mid = ci.chunk_start_offset + ci.chunk_length // 2
+    data[mid:mid + 2000] = bytes(b ^ 0x5A for b in data[mid:mid + 2000])
+    path.write_bytes(bytes(data))
+    rec = open_recording(path)
+    got = list(rec.frames())
+    st = rec.stats
+    assert len(st.damaged_chunks) == 1 and st.damaged_frames >= 1
+    assert 0 < len(got) < 12 and len(got) + sum(st.dropped.values()) >= 12 - 1
+    assert f"chunk at byte {ci.chunk_start_offset}" in caplog.text and "damaged" in caplog.text
+    r = subprocess.run([sys.executable, "-m", "pipeline", "info", "--check", str(path)], capture_output=True, text=True)
+    assert r.returncode == 1 and "1 damaged chunk" in r.stdout and str(ci.chunk_start_offset) in r.stdout
+
+
+def test_info_check_passes_an_intact_file(tmp_path):
+    import subprocess
+    import sys
+    path = _multi_chunk(tmp_path, "lz4")
+    r = subprocess.run([sys.executable, "-m", "pipeline", "info", "--check", str(path)], capture_output=True, text=True)
+    assert r.returncode == 0 and "every chunk matches its CRC" in r.stdout
+    assert len(list(open_recording(path).frames())) == 12
