@@ -12,8 +12,11 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing as mp
+import os
 import queue
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Optional
@@ -21,6 +24,7 @@ from typing import Optional
 from .config import PipelineConfig, config_to_dict
 from .errors import StageFailure
 from .runner import StageSpec, stage_main
+from .stages.sink import partial_path
 from .transport import STAGES, Keys, free_tcp_endpoint, open_session
 
 __all__ = ["RunResult", "run_pipeline"]
@@ -95,11 +99,9 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
                          ignore_sigint=True, log_level=level, extra={"estimator": estimator})
 
     procs: dict[str, mp.Process] = {}
-    for name in reversed(STAGES):      # sink first: it must be listening before anything flows
-        procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}", daemon=False)
-        procs[name].start()
 
     t_launch = time.perf_counter()
+    hurry = [False, False]          # [interrupted once, interrupted twice]
     result = RunResult(0)
     restarts: dict[str, int] = {}
     resend_due: dict[str, float] = {}
@@ -107,6 +109,10 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
     summary: dict = {}
     finalised = False
     try:
+        for name in reversed(STAGES):      # sink first: it must be listening before anything flows
+            procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}",
+                                      daemon=False)
+            procs[name].start()
         # --- wait for every stage ----------------------------------------------------------
         deadline = time.monotonic() + cfg.run.start_timeout_s
         failure = None
@@ -169,26 +175,55 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
         result.failed_stage = str(e).split(" ", 2)[1] if str(e).startswith("stage ") else ""
     except KeyboardInterrupt:
         result = RunResult(130, error="interrupted")
+        hurry[0] = True
     finally:
-        if bar is not None:
-            bar.update(acked[0] - bar.n)
-            bar.close()
-        if not finalised:
-            send("abort")
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline and procs["sink"].is_alive() and not summary.get("_final"):
-                _check(procs, status_q, summary_sink=summary)
-                time.sleep(0.05)
-        else:
-            send("stop")
-        for name, p in procs.items():
-            p.join(timeout=10)
-            if p.is_alive():
-                p.terminate()
-                p.join(timeout=5)
-            if p.is_alive():
-                p.kill()
-                p.join()
+        # after Ctrl-C: short waits (the sink finalises what it has); a second Ctrl-C kills at once
+        def second_interrupt(signum, frame):
+            hurry[1] = True
+            for p in procs.values():
+                if p.is_alive():
+                    p.kill()
+        old_handler = None
+        if threading.current_thread() is threading.main_thread():
+            old_handler = signal.signal(signal.SIGINT, second_interrupt)
+        try:
+            if bar is not None:
+                bar.update(acked[0] - bar.n)
+                bar.close()
+            if not finalised:
+                send("abort")
+                wait = 30.0
+                if hurry[0]:                # a sink that is up finalises what it has; one still starting has nothing
+                    wait = 3.0 if "sink" in alive else 0.0
+                deadline = time.monotonic() + wait
+                while time.monotonic() < deadline and "sink" in procs and procs["sink"].is_alive() and not summary.get("_final") \
+                        and not hurry[1]:
+                    _check(procs, status_q, summary_sink=summary)
+                    time.sleep(0.05)
+            else:
+                send("stop")
+            if hurry[0]:                    # all at once: SIGTERM, a moment, then SIGKILL
+                for p in procs.values():
+                    if p.is_alive():
+                        p.terminate()
+                end = time.monotonic() + 1.5
+                for p in procs.values():
+                    p.join(timeout=max(0.0, end - time.monotonic()))
+            for name, p in procs.items():
+                p.join(timeout=10)
+                if p.is_alive():
+                    p.terminate()
+                    p.join(timeout=5)
+                if p.is_alive():
+                    p.kill()
+                    p.join()
+        finally:
+            if old_handler is not None:
+                signal.signal(signal.SIGINT, old_handler)
+        part = partial_path(output_path)
+        if os.path.exists(part):        # the sink died before finalising: no half file is left behind
+            log.warning("output %s was not finalised (the sink stopped early); nothing was written", output_path)
+            os.remove(part)
         for s in subs:
             s.undeclare()
         control.undeclare()

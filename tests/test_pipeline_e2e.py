@@ -196,3 +196,33 @@ def test_stages_started_by_hand_through_a_router(recording, tmp_path):
         router.close()
     est = read_detections(out, "/csa6d/estimates")
     assert [s for s, _ in est] == [f.stamp_ns for f in open_recording(recording).frames()]
+
+
+@pytest.mark.parametrize("twice", [False, True])
+def test_ctrl_c_while_the_stages_start(recording, tmp_path, twice):
+    """Ctrl-C before the stages are up: exit within 5 s (a second Ctrl-C at once), no stage
+    process left, and either a finalised output or none (never a half file)."""
+    out = tmp_path / "s.mcap"
+    cmd = [sys.executable, "-m", "pipeline", "run", recording, "-o", str(out), "--no-progress",
+           *sum((["--set", s] for s in ORACLE), [])]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        time.sleep(2.5)                    # python is up, the stage processes are being spawned
+        t0 = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)
+        if twice:
+            time.sleep(0.2)
+            os.killpg(p.pid, signal.SIGINT)
+        p.communicate(timeout=30)
+        dt = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode in ((130, 1, -signal.SIGINT) if twice else (130, 1)) and dt < (2.0 if twice else 5.0), dt
+    time.sleep(0.5)
+    ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(p.pid)], capture_output=True, text=True).stdout
+    alive = [l for l in ps.splitlines() if l.strip() and not l.strip().startswith("Z")]
+    assert not alive, ps                   # nothing of the group runs on (an unreaped zombie holds nothing)
+    assert not (tmp_path / "s.mcap.part").exists()
+    if out.exists():
+        read_detections(out, "/csa6d/estimates")

@@ -60,6 +60,9 @@ def run(args) -> int:
         print(format_summary(res.summary, args.output))
     if res.exit_code:
         import sys
-        print(f"csa6d run: {res.error or 'failed'}; output {args.output} was finalised with "
-              f"{res.summary.get('frames', 0)} frames", file=sys.stderr)
+        if os.path.exists(args.output) and res.summary.get("frames") is not None and "sink_wall_s" in res.summary:
+            print(f"csa6d run: {res.error or 'failed'}; output {args.output} was finalised with "
+                  f"{res.summary.get('frames', 0)} frames", file=sys.stderr)
+        else:
+            print(f"csa6d run: {res.error or 'failed'}; no output was written", file=sys.stderr)
     return res.exit_code
