@@ -1,4 +1,6 @@
 """`csa6d train`: config, datasets, augmentation, smoke runs, resume, determinism, overfitting."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -253,3 +255,14 @@ objects = ["box", "can", "mug", "bowl", "block", "drill"]
     losses = [r["train_loss"] for r in res.history]
     assert len(losses) == 16
     assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:3])
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).resolve().parents[1] / "configs").glob("*.toml")))
+def test_every_shipped_training_config_loads(name):
+    """configs/*.toml stay valid as the config code changes (paths need not exist to load)."""
+    cfg = TrainConfig.from_toml(Path(__file__).resolve().parents[1] / "configs" / name)
+    if "ycbv" in name and "seg" not in name:
+        assert cfg.model.n_objects == 21 and cfg.model.focal_px > 0
+    if name == "train-ycbv-full.toml":
+        from csa6d.network import build_model
+        assert sum(p.numel() for p in build_model(cfg.model).parameters()) == 23_639_707   # paper, 21 objects + refiner

@@ -6,8 +6,9 @@ import os
 
 def register(sub) -> None:
     p = sub.add_parser("run", help="run the pipeline (source, segment, estimate, track, sink) over a recording")
-    p.add_argument("input", help="input RGB-D .mcap")
-    p.add_argument("-o", "--output", required=True, help="output .mcap")
+    p.add_argument("input", nargs="+", help="input RGB-D .mcap (several, or folders of them: a batch)")
+    p.add_argument("-o", "--output", required=True, help="output .mcap (a folder for a batch)")
+    p.add_argument("--jobs", type=int, default=1, help="batch: recordings run at the same time")
     p.add_argument("--config", default=None, help="pipeline TOML (default: the project's config.toml)")
     p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
     p.add_argument("--segmenter", choices=("label", "network"), default=None)
@@ -32,10 +33,31 @@ def overrides_from_args(args) -> list[str]:
     return sets
 
 
+def _batch_args(args) -> list[str]:
+    out = []
+    if args.config:
+        out += ["--config", args.config]
+    for s in overrides_from_args(args):
+        out += ["--set", s]
+    if args.realtime is not None:
+        out += ["--realtime", str(args.realtime)]
+    if args.in_process:
+        out.append("--in-process")
+    return out
+
+
 def run(args) -> int:
     from pipeline.config import load_config
     from pipeline.errors import PipelineError
     from pipeline.report import format_summary
+    inputs = args.input
+    if len(inputs) > 1 or os.path.isdir(inputs[0]):
+        from pipeline.batch import expand_inputs, format_batch, run_batch
+        load_config(args.config, overrides_from_args(args))          # a bad key fails once, before any run
+        rows = run_batch(expand_inputs(inputs), args.output, _batch_args(args), args.jobs)
+        print(format_batch(rows))
+        return 1 if any(r.status == "failed" for r in rows) else 0
+    args.input = inputs[0]
     cfg = load_config(args.config, overrides_from_args(args))
     if not os.path.isfile(args.input):
         raise PipelineError(f"{args.input}: no such file")

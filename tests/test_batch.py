@@ -1,0 +1,27 @@
+"""csa6d run over many recordings: outputs per input, a broken one named, re-runs skip finished ones."""
+import os
+import subprocess
+import sys
+
+from pipeline.batch import is_complete
+from tests.helpers import write_synth_recording
+
+
+def test_batch_of_three_with_one_broken_and_a_resumed_rerun(tmp_path):
+    inp = tmp_path / "in"
+    inp.mkdir()
+    write_synth_recording(inp / "a.mcap", 3, 1, 96, 72)
+    write_synth_recording(inp / "b.mcap", 3, 2, 96, 72)
+    (inp / "c.mcap").write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 10)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "pipeline", "run", str(inp), "-o", str(out), "--estimator", "oracle", "--in-process",
+           "--jobs", "2"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 1, r.stderr
+    assert "3 recordings: 2 done, 0 skipped (complete already), 1 failed" in r.stdout
+    line = next(l for l in r.stdout.splitlines() if l.startswith("c.mcap"))
+    assert "failed" in line and "c.mcap" in line.split("failed", 1)[1]       # the error names the file
+    assert is_complete(str(out / "a.mcap")) and is_complete(str(out / "b.mcap"))
+    mtime = os.path.getmtime(out / "a.mcap")
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert "2 skipped" in r.stdout and os.path.getmtime(out / "a.mcap") == mtime
