@@ -198,12 +198,22 @@ def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[st
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: invalid TOML ({e})") from None
-    for o in overrides:
-        apply_override(data, o)
+    base_dir = os.path.dirname(os.path.abspath(path))
     try:
-        return config_from_dict(data, os.path.dirname(os.path.abspath(path)))
+        cfg = config_from_dict(data, base_dir)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+    if not overrides:
+        return cfg
+    for o in overrides:
+        try:
+            apply_override(data, o)
+        except ConfigError as e:
+            raise ConfigError(f"--set {o}: {e}") from None
+    try:
+        return config_from_dict(data, base_dir)
+    except ConfigError as e:            # the file alone was valid: an override is at fault
+        raise ConfigError(f"--set {' '.join(overrides)}: {e}") from None
 
 
 def config_to_dict(cfg: PipelineConfig) -> dict:

@@ -45,3 +45,13 @@ def test_bad_file(tmp_path):
         load_config(str(p))
     with pytest.raises(ConfigError, match="cannot read"):
         load_config(str(tmp_path / "missing.toml"))
+
+
+def test_set_errors_name_the_command_line_not_the_file(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        load_config(overrides=["source.max_frames=-3"])
+    assert str(e.value).startswith("--set source.max_frames=-3: ") and "config.toml" not in str(e.value)
+    bad = tmp_path / "c.toml"
+    bad.write_text("[source]\nmax_frames = -1\n")
+    with pytest.raises(ConfigError, match=r"c.toml: source: max_frames must be >= 0"):
+        load_config(str(bad), overrides=["source.rate=2.0"])
