@@ -63,7 +63,6 @@ class SinkStage:
         self.pending: dict[int, Packet] = {}
         self.frames = 0
         self.duplicates = 0
-        self.seen: set[int] = set()
         self.eos_meta: Optional[dict] = None
         self.stage_ms: dict[str, list[float]] = {}
         self.latency_ms: list[float] = []
@@ -95,10 +94,9 @@ class SinkStage:
             if self.realtime:
                 return self._flush_all()
             return self._flush_ready()
-        if p.seq in self.seen or p.seq < self.next_seq:
+        if p.seq in self.pending or p.seq < self.next_seq:     # memory bounded by the frames waiting
             self.duplicates += 1
             return []
-        self.seen.add(p.seq)
         p.meta["t_sink_ns"] = time.time_ns()
         self.pending[p.seq] = p
         return self._flush_all() if self.realtime else self._flush_ready()
