@@ -8,13 +8,16 @@ import sys
 import benchmarks
 
 
+LONG = {"soak"}      # run only when named: minutes long
+
+
 def main(argv: list[str]) -> int:
     names = sorted(m.name for m in pkgutil.iter_modules(benchmarks.__path__) if not m.name.startswith("_"))
     if argv and argv[0] in ("-h", "--help"):
         print(__doc__.strip())
         print("available:", ", ".join(names))
         return 0
-    chosen = [a for a in argv if not a.startswith("-")][:1] or names
+    chosen = [a for a in argv if not a.startswith("-")][:1] or [n for n in names if n not in LONG]
     rest = argv[1:] if argv else []
     for name in chosen:
         if name not in names:

@@ -85,6 +85,8 @@ class TrackStage:
         if catalogue is not None:
             syms = {o.name: o.symmetry.to_json() for o in catalogue}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
+        if "keep_history" not in self.cfg.tracker:     # the stage never smooths: flat memory on long runs
+            tcfg = dataclasses.replace(tcfg, keep_history=False)
         if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
             tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
         self.tracker = Tracker(tcfg, FilterConfig.from_dict(self.cfg.filter, "track.filter"), symmetries=syms)
