@@ -31,8 +31,8 @@ run() {  # name, args...
 }
 run real-network "${REAL[@]}" --refine-iterations 0
 run real-refiner "${REAL[@]}"
-run heldout-network "${HELD[@]}" --refine-iterations 0 --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER"
-run heldout-refiner "${HELD[@]}" --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER"
+
+run heldout "${HELD[@]}" --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER"
 # time per frame, 5 objects at 640x480, one core
 taskset -c 0 $BIN/csa6d holdout --checkpoint models/ycbv/csa6d-ycbv.pt --seg models/ycbv/seg-ycbv.pt --icp \
   --recording out/eval/heldout-20005.mcap --json models/ycbv/report-timing.json > models/ycbv/report-timing.md
