@@ -35,7 +35,7 @@ def test_copy_input_makes_the_output_a_full_recording(recording, tmp_path):
     topics = {c.topic for c in info.scan.channels}
     assert {"/csa6d/estimates", "/csa6d/tracks", "/tf"} <= topics
     summary = json.loads(read_metadata(out, "csa6d.run")["summary_json"])
-    assert summary["frames"] == 10
+    assert summary["frames"] == 10 and summary["stream_fps"] > 0      # frames/s between first and last write
     assert json.loads(read_metadata(out, "csa6d.config")["toml_json"])["estimate"]["estimator"] == "oracle"
 
 

@@ -76,3 +76,24 @@ def test_confident_first_detection_confirms_at_once():
     assert unsure.step([Detection("a", T_world_obj=T, confidence=0.2, stamp_ns=0)], 0) == []
     with pytest.raises(Exception, match="confirm_confidence"):
         TrackerConfig(confirm_confidence=1.5)
+
+
+def test_a_bad_pose_is_rejected_and_the_track_survives(caplog):
+    """A NaN pose or a non-rotation from the estimator: counted, warned, the others tracked."""
+    from pipeline.stages.track import TrackStage
+    from pipeline.wire import Packet
+    stage = TrackStage(load_config(overrides=["track.backfill=false", "track.ego_motion=none"]), None)
+    good = np.eye(4)
+    good[2, 3] = 0.8
+    nan, skew = good.copy(), good.copy()
+    nan[0, 3] = np.nan
+    skew[:3, :3] *= 1.5
+    out = []
+    for k in range(5):
+        ests = [{"name": "a", "T": list(good.ravel()), "confidence": 0.9}]
+        if k == 3:
+            ests += [{"name": "b", "T": list(nan.ravel())}, {"name": "a", "T": list(skew.ravel())}]
+        out += stage.step(Packet("frame", k, stamp_ns=k * 33_333_333, meta={"estimates": ests}))
+    assert stage.rejected == 2 and "rejected" in caplog.text
+    assert [len(p.meta["tracks"]) for p in out][-1] == 1 and out[-1].meta["tracks"][0]["status"] == "confirmed"
+    assert "rejected" in out[3].meta["estimates"][1]

@@ -71,6 +71,7 @@ class SinkStage:
         self.first_stamp = self.last_stamp = None
         self.closed = False
         self.t_start = time.perf_counter()
+        self.t_first_write = self.t_last_write = 0.0
         if estimator_label == "oracle":
             self.writer.write_metadata("csa6d.estimator", {
                 "estimator": "oracle",
@@ -118,6 +119,9 @@ class SinkStage:
         return written
 
     def _write(self, p: Packet) -> None:
+        now = time.perf_counter()
+        self.t_first_write = self.t_first_write or now
+        self.t_last_write = now
         w, s, fid = self.writer, p.stamp_ns, p.frame_id
         ests = p.meta.get("estimates", [])
         tracks = p.meta.get("tracks", [])
@@ -159,8 +163,14 @@ class SinkStage:
                "input_dropped": (self.eos_meta or {}).get("input_dropped", {}), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
                "mode": "live" if self.realtime else "offline", "complete": self.done,
-               "sink_wall_s": wall}
+               "sink_wall_s": wall, "stream_fps": self._stream_fps()}
         return out
+
+    def _stream_fps(self) -> Optional[float]:
+        """Frames per second over the stream: between the first and the last frame written
+        (process start and stop excluded); None with fewer than two frames."""
+        span = self.t_last_write - self.t_first_write
+        return (self.frames - 1) / span if self.frames > 1 and span > 0 else None
 
     def _transport_drops(self) -> int:
         """Frames neither written nor counted by a stage (live mode: dropped by the network)."""

@@ -98,6 +98,7 @@ class TrackStage:
             self.hold = cfg.source.max_in_flight - 1
         self._pending: deque = deque()
         self.backfilled = 0
+        self.rejected = 0           # estimates the filters refused (NaN, not rigid, bad confidence)
         self._odo_cfg = OdometryConfig.from_dict(self.cfg.odometry, "track.odometry")
         self.odometry = None
         self._warned = False
@@ -131,16 +132,27 @@ class TrackStage:
             return out + [p]
         self.last_seq = p.seq
         t0 = time.perf_counter()
+        from tracking.errors import DetectionError
         from tracking.tracker import Detection
         ests = p.meta.get("estimates", [])
         if not self.cfg.enabled:
             p.meta["tracks"] = []
             return [p]
         T_world_cam = self._camera_pose(p)
-        dets = [Detection(e["name"], T_cam_obj=np.asarray(e["T"], float).reshape(4, 4),
-                          confidence=max(float(e.get("confidence", 1.0)), 1e-6), stamp_ns=p.stamp_ns) for e in ests]
+        dets, used = [], []
+        for e in ests:
+            try:
+                dets.append(Detection(e["name"], T_cam_obj=np.asarray(e["T"], float).reshape(4, 4),
+                                      confidence=max(float(e.get("confidence", 1.0)), 1e-6), stamp_ns=p.stamp_ns))
+                used.append(e)
+            except (DetectionError, ValueError, TypeError) as err:     # NaN, not a rotation, bad confidence
+                self.rejected += 1
+                e["rejected"] = str(err)
+                if self.rejected <= 5:
+                    log.warning("track: frame %d: estimate of %s rejected (%s); the tracks go on%s", p.seq,
+                                e.get("name"), err, " (further ones are counted)" if self.rejected == 5 else "")
         self.tracker.step(dets, p.stamp_ns, T_world_cam)
-        for e, m in zip(ests, self.tracker.last_matches):
+        for e, m in zip(used, self.tracker.last_matches):
             if m is not None:
                 e["track_id"] = int(m[0])
                 e["match"] = str(getattr(m[1], "value", m[1]))
