@@ -36,7 +36,7 @@ __all__ = ["evaluate_recording", "table_rows", "format_report", "main"]
 def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
                        refine_iterations: Optional[int] = None, min_pixels: int = 50, device: str = "cpu",
                        seed: int = 0, progress: bool = True, icp: Optional[dict] = None,
-                       groups: Optional[dict] = None) -> dict:
+                       groups: Optional[dict] = None, hypotheses: int = 1) -> dict:
     """Run the evaluation over one recording or a list of them (pooled); returns a JSON-able
     dict (see :func:`format_report`). ``icp``:
     tracking.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
@@ -55,7 +55,20 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     from recordings.reader import open_recording
     from .inference import Estimator
     kw = {} if refine_iterations is None else {"refine_iterations": refine_iterations}
-    est = Estimator.from_checkpoint(checkpoint, device=device, min_pixels=min_pixels, seed=seed, **kw)
+    est = Estimator.from_checkpoint(checkpoint, device=device, min_pixels=min_pixels, seed=seed,
+                                    hypotheses=hypotheses, **kw)
+
+    def verified(results, f, masks):
+        """With hypotheses > 1: per object the hypothesis fitting the depth best (as the pipeline)."""
+        if hypotheses <= 1:
+            return results
+        from tracking.refine import best_fitting
+        for r in results:
+            if r.ok and r.alternatives:
+                cands = [r.T_cam_obj] + [T for T, _ in r.alternatives]
+                j, _ = best_fitting(cands, np.asarray(f.depth, np.float32), f.K, masks[r.name], points[r.name])
+                r.T_cam_obj = cands[j]
+        return results
     seg = None
     if seg_checkpoint:
         from .segmentation import Segmenter
@@ -94,7 +107,8 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
             if int(mask.sum()) >= min_pixels:
                 gts[o.name] = (o.T_cam_obj, mask)
         t = time.perf_counter()
-        res = est.estimate(f.rgb, f.depth, f.K, {n: m for n, (_, m) in gts.items()}) if gts else []
+        gmasks = {n: m for n, (_, m) in gts.items()}
+        res = verified(est.estimate(f.rgb, f.depth, f.K, gmasks), f, gmasks) if gts else []
         times["estimate_gt_ms"].append((time.perf_counter() - t) * 1e3)
         for r in res:
             rows["gt"].append(_row(f.index, r.name, r.T_cam_obj, gts[r.name][0], points, symmetric))
@@ -120,7 +134,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                     if int(m.sum()) >= min_pixels:
                         masks[n] = m
             t = time.perf_counter()
-            res = {r.name: r for r in est.estimate(f.rgb, f.depth, f.K, masks)} if masks else {}
+            res = {r.name: r for r in verified(est.estimate(f.rgb, f.depth, f.K, masks), f, masks)} if masks else {}
             times["estimate_seg_ms"].append((time.perf_counter() - t) * 1e3)
             for n, (T_gt, _) in gts.items():
                 T = res[n].T_cam_obj if n in res else None
@@ -129,6 +143,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                     T = refine(T, f, masks[n], n) if n in masks else None
                     rows["seg_icp"].append(_row(f.index, n, T, T_gt, points, symmetric))
     out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint, "recording": ", ".join(map(str, paths)),
+           "hypotheses": hypotheses,
            "frames": n_frames,
            "groups": dict(groups or {}),
            "min_pixels": min_pixels, "refine_iterations": est.refine_iterations,
@@ -181,7 +196,7 @@ def table_rows(rows: list, names: list, groups: Optional[dict] = None) -> list:
 def format_report(res: dict) -> str:
     """Markdown tables in the layout of the paper's Table 1."""
     lines = [f"held-out recording {res['recording']}: {res['frames']} frames, checkpoint {res['checkpoint']}"
-             f" (refine iterations {res['refine_iterations']})", ""]
+             f" (refine iterations {res['refine_iterations']}, hypotheses {res.get('hypotheses', 1)})", ""]
     seg_title = f"predicted masks ({res.get('seg_checkpoint')})"
     for key, title in (("gt", "ground-truth masks"), ("gt_icp", "ground-truth masks + ICP"), ("seg", seg_title),
                        ("seg_icp", seg_title + " + ICP")):

@@ -33,7 +33,10 @@ class Estimate:
     T_cam_obj: 4x4 float64, metres, maps model to camera coordinates (None when skipped);
     confidence: the network's confidence of the selected point, in (0, 1) (0.0 when skipped);
     n_points: mask pixels with valid depth (before sampling to the network's point count);
-    skipped_reason: why no pose was estimated, else None; box: the crop box used.
+    skipped_reason: why no pose was estimated, else None; box: the crop box used;
+    alternatives: with ``Estimator(hypotheses=k)``, up to k - 1 further per-point hypotheses,
+    most confident first, each rotated at least 20 degrees from those before it (for
+    verification against the depth, :func:`tracking.refine.best_fitting`).
     """
     name: str
     T_cam_obj: Optional[np.ndarray]
@@ -41,6 +44,8 @@ class Estimate:
     n_points: int
     skipped_reason: Optional[str] = None
     box: Optional[Box] = None
+    alternatives: Optional[list] = None     # (T_cam_obj, confidence) of other, rotation-distinct hypotheses
+
 
     @property
     def ok(self) -> bool:
@@ -59,7 +64,7 @@ class Estimator:
 
     def __init__(self, model, catalogue_names: Sequence[str], *, n_points: Optional[int] = None,
                  sampling: str = "uniform", refine_iterations: Optional[int] = None, min_pixels: int = 50,
-                 seed: int = 0, device: str = "cpu", bf16: bool = False, catalogue=None):
+                 seed: int = 0, device: str = "cpu", bf16: bool = False, catalogue=None, hypotheses: int = 1):
         cfg = model.config
         if len(catalogue_names) != cfg.n_objects:
             raise InputError(f"{len(catalogue_names)} catalogue names for a model with {cfg.n_objects} objects")
@@ -79,6 +84,9 @@ class Estimator:
         self.min_pixels = min_pixels
         self.device = device
         self.bf16 = bf16
+        if int(hypotheses) < 1:
+            raise InputError(f"hypotheses must be >= 1, got {hypotheses}")
+        self.hypotheses = int(hypotheses)
         self.rng = np.random.default_rng(seed)
 
     @classmethod
@@ -141,13 +149,14 @@ class Estimator:
             crops.append((len(results), crop))
             results.append(None)
         if crops:
-            poses, confs = self._run([c for _, c in crops])
-            for (k, crop), T, c in zip(crops, poses, confs):
-                results[k] = Estimate(crop.name, T, float(c), crop.n_valid, None, crop.box)
+            poses, confs, alts = self._run([c for _, c in crops])
+            for (k, crop), T, c, a in zip(crops, poses, confs, alts):
+                results[k] = Estimate(crop.name, T, float(c), crop.n_valid, None, crop.box, a)
         return results  # type: ignore[return-value]
 
-    def _run(self, crops: list[ObjectCrop]) -> tuple[np.ndarray, np.ndarray]:
-        """One batched forward (+ refiner iterations) -> T_cam_obj (B, 4, 4) float64, conf (B,)."""
+    def _run(self, crops: list[ObjectCrop]) -> tuple[np.ndarray, np.ndarray, list]:
+        """One batched forward (+ refiner iterations) -> T_cam_obj (B, 4, 4) float64, conf (B,),
+        alternative hypotheses per crop (None unless ``hypotheses`` > 1)."""
         import torch
         from .loss import select_best
         from .rotations import quat_wxyz_to_matrix
@@ -172,4 +181,28 @@ class Estimator:
         T = np.tile(np.eye(4), (len(crops), 1, 1))
         T[:, :3, :3] = R.cpu().numpy()
         T[:, :3, 3] = t.cpu().numpy()
-        return T, conf.float().cpu().numpy()
+        alts: list = [None] * len(crops)
+        if self.hypotheses > 1:
+            Rq = quat_wxyz_to_matrix(out.quat_wxyz.float().reshape(-1, 4).double()).reshape(len(crops), -1, 3, 3)
+            alts = [_distinct(Rq[b].cpu().numpy(), out.trans[b].float().cpu().numpy(), out.conf[b].float().cpu().numpy(),
+                              T[b], self.hypotheses - 1) for b in range(len(crops))]
+        return T, conf.float().cpu().numpy(), alts
+
+
+def _distinct(R: np.ndarray, t: np.ndarray, conf: np.ndarray, T_best: np.ndarray, k: int,
+              min_angle_deg: float = 20.0) -> list:
+    """Up to ``k`` per-point hypotheses (R (N, 3, 3), t (N, 3), conf (N,)), most confident first,
+    each at least ``min_angle_deg`` from the best and from each other."""
+    cos_min = np.cos(np.radians(min_angle_deg))
+    chosen = [T_best[:3, :3]]
+    out = []
+    for i in np.argsort(-conf):
+        if len(out) >= k:
+            break
+        # rotation angle between R_i and each chosen: trace(R_a^T R_b) = 1 + 2 cos(angle)
+        if all((np.trace(c.T @ R[i]) - 1) / 2 < cos_min for c in chosen):
+            chosen.append(R[i])
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R[i], t[i]
+            out.append((T, float(conf[i])))
+    return out

@@ -91,6 +91,11 @@ class Csa6dEstimatorConfig:
     device: str = "cpu"
     refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
     precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
+    hypotheses: int = 1             # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
+
+    def __post_init__(self):
+        if self.hypotheses < 1:
+            raise ValueError(f"hypotheses must be >= 1, got {self.hypotheses}")
 
 
 @dataclass(frozen=True)

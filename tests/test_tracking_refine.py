@@ -85,3 +85,48 @@ def test_refine_from_depth_uses_the_mask():
     r = refine_from_depth(T0, depth, K, mask, model, RefineConfig())
     assert r.accepted and r.n_observed == mask.sum()
     assert err(r.T_cam_obj, T_gt)[0] < err(T0, T_gt)[0]
+
+
+def test_best_fitting_picks_the_hypothesis_that_matches_the_depth():
+    from tracking.refine import best_fitting
+    model = box_points(6000)
+    T_gt = np.eye(4)
+    T_gt[:3, 3] = [0.0, 0.0, 0.6]
+    K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
+    v, u = np.mgrid[0:120, 0:160]
+    x, y = (u - 80) / 500 * 0.5, (v - 60) / 500 * 0.5
+    mask = (np.abs(x) < 0.04) & (np.abs(y) < 0.08)
+    depth = np.where(mask, 0.5, 1.5).astype(np.float32)         # the front face of the box at z = 0.5 m
+    lying = T_gt @ se3_exp(np.array([np.pi / 2, 0, 0, 0, 0, 0]))   # the same box turned by 90 degrees
+    j, fits = best_fitting([lying, T_gt], depth, K, mask, model)
+    assert j == 1 and fits[1] < 0.005 < fits[0]
+
+
+def test_estimator_alternatives_are_rotation_distinct():
+    import torch
+    from csa6d.config import ModelConfig
+    from csa6d.inference import Estimator
+    from csa6d.network import build_model
+    torch.manual_seed(0)
+    cfg = ModelConfig.small(n_objects=1, n_points=64, backbone_width=8, norm_groups=4, psp_channels=32,
+                            up_channels=(16, 16, 16), embed_dim=8, geometry_channels=(8, 16), global_channels=(32, 64),
+                            head_widths=(32, 16))
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    depth = (0.8 + 0.05 * rng.random((120, 160))).astype(np.float32)
+    mask = np.zeros((120, 160), bool)
+    mask[20:100, 30:130] = True
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    e = Estimator(build_model(cfg), ["a"], hypotheses=5).estimate(rgb, depth, K, {"a": mask})[0]
+    assert isinstance(e.alternatives, list) and len(e.alternatives) <= 4
+    assert Estimator(build_model(cfg), ["a"]).estimate(rgb, depth, K, {"a": mask})[0].alternatives is None
+    # the selection itself: most confident first, 20 degrees apart from the best and each other
+    from csa6d.inference import _distinct
+    from tracking.lie import so3_exp
+    angles = [0.0, 0.1, 0.5, 0.55, 1.2, 2.0, 2.05]                # radians about z
+    R = np.stack([so3_exp(np.array([0, 0, a])) for a in angles])
+    conf = np.array([0.9, 0.8, 0.7, 0.65, 0.6, 0.5, 0.4])
+    best = np.eye(4)
+    picked = _distinct(R, np.zeros((7, 3)), conf, best, k=10)
+    got = [round(float(np.arctan2(T[1, 0], T[0, 0])), 2) for T, _ in picked]
+    assert got == [0.5, 1.2, 2.0] and [c for _, c in picked] == [0.7, 0.6, 0.5]

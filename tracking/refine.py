@@ -32,7 +32,7 @@ from .lie import rotation_angle, se3_inv
 from .odometry import backproject
 from .pose_filter import check_pose
 
-__all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit"]
+__all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting"]
 
 log = logging.getLogger(__name__)
 
@@ -138,3 +138,21 @@ def refine_from_depth(T_cam_obj: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
     inside the object's ``mask`` (H, W) bool, intrinsics K (3, 3)."""
     obs = backproject(depth_m, K, ~np.asarray(mask, bool), 1e-6, max_depth)
     return refine_pose(T_cam_obj, obs, model_points, config)
+
+
+def best_fitting(candidates, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, model_points: np.ndarray,
+                 hpr_exponent: float = 2.5, max_observed: int = 500, max_depth: float = 10.0) -> tuple[int, list]:
+    """Index of the pose among ``candidates`` (list of (4, 4) T_cam_obj) whose visible model
+    points fit the masked depth best (median nearest distance, metres), and all the fits."""
+    obs = backproject(depth_m, K, ~np.asarray(mask, bool), 1e-6, max_depth)
+    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    if len(obs) == 0:
+        return 0, [float("nan")] * len(candidates)
+    if max_observed and len(obs) > max_observed:
+        obs = obs[np.linspace(0, len(obs) - 1, max_observed).astype(np.int64)]
+    model = np.asarray(model_points, float).reshape(-1, 3)
+    fits = []
+    for T in candidates:
+        vis = model[visible_points(model, T, hpr_exponent)]
+        fits.append(median_fit(obs, _posed(vis, T)))
+    return int(np.nanargmin(fits)), fits

@@ -46,6 +46,8 @@ def register(sub) -> None:
     h.add_argument("--icp", action="store_true", help="also ICP-refine every estimate with the pipeline config's "
                                                      "[estimate.icp_refine] settings")
     h.add_argument("--config", default=None, help="pipeline config for --icp (default: config.toml)")
+    h.add_argument("--hypotheses", type=int, default=1, help="verify that many network hypotheses against the depth "
+                                                             "(as estimate.csa6d.hypotheses)")
     h.add_argument("--group", action="append", default=[], metavar="LABEL=A,B",
                    help="also pool these objects into one row (repeatable)")
     h.set_defaults(func=run_holdout)
@@ -113,7 +115,8 @@ def run_holdout(args) -> int:
         from pipeline.config import load_config
         icp = dict(load_config(args.config).estimate.icp_refine)
     res = evaluate_recording(args.checkpoint, args.recording, seg_checkpoint=args.seg, max_frames=args.max_frames,
-                             refine_iterations=args.refine_iterations, icp=icp, groups=_groups(args.group))
+                             refine_iterations=args.refine_iterations, icp=icp, groups=_groups(args.group),
+                             hypotheses=args.hypotheses)
     print(format_report(res))
     if args.json:
         import json

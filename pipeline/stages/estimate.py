@@ -37,7 +37,7 @@ class EstimateStage:
             path = resolve_checkpoint(c.checkpoint, "pose", cfg.base_dir, catalogue.names if catalogue else None)
             kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
             self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels,
-                                                       bf16=c.precision == "bf16", **kw)
+                                                       bf16=c.precision == "bf16", hypotheses=c.hypotheses, **kw)
             if catalogue is not None:
                 unknown = [n for n in catalogue.names if n not in self.estimator.names]
                 if len(unknown) == len(catalogue.names):
@@ -67,6 +67,8 @@ class EstimateStage:
             sel = {m["name"]: mask_img == m["index"] for m in masks if m["name"] in self.known}
             K = np.asarray(p.meta["K"], float).reshape(3, 3)
             results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), np.asarray(p.arrays["depth"]), K, sel)
+            if self.estimator.hypotheses > 1:
+                self._verify(results, np.asarray(p.arrays["depth"], np.float32), K, sel)
             ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
                      "n_points": int(r.n_points)} for r in results if r.ok]
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
@@ -79,6 +81,17 @@ class EstimateStage:
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3
         return [p]
+
+    def _verify(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> None:
+        """Keep, per object, the network hypothesis whose visible model points fit the depth best."""
+        from tracking.refine import best_fitting
+        for r in results:
+            if not r.ok or not r.alternatives or self.catalogue is None or r.name not in self.catalogue:
+                continue
+            cands = [r.T_cam_obj] + [T for T, _ in r.alternatives]
+            j, _ = best_fitting(cands, depth, K, masks[r.name], self.catalogue.by_name(r.name).points)
+            if j:
+                r.T_cam_obj, r.confidence = cands[j], r.alternatives[j - 1][1]
 
     def _refine(self, p: Packet, ests: list[dict]) -> None:
         """ICP refinement of each estimate against the depth inside its mask; kept only if it improves the fit."""
