@@ -31,6 +31,7 @@ run() {  # name, args...
 }
 run real-network "${REAL[@]}" --refine-iterations 0
 run real-refiner "${REAL[@]}"
+run real-default "${REAL[@]}" --refine-iterations 0 --hypotheses 8      # what config.toml runs
 
 run heldout "${HELD[@]}" --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER"
 # time per frame, 5 objects at 640x480, one core
