@@ -71,16 +71,21 @@ def test_refinement_rejected_when_it_does_not_improve():
     assert not r.accepted and "too few" in r.reason
 
 
-def test_refine_from_depth_uses_the_mask():
+def _box_seen_from_the_front():
+    """A box model 0.6 m in front of the camera: (model points, T_gt, K, mask, depth) with the
+    depth of its front face (z = 0.5 m) inside its outline and 1.5 m behind."""
     model = box_points(6000)
     T_gt = np.eye(4)
     T_gt[:3, 3] = [0.0, 0.0, 0.6]
     K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
-    # depth of the front face z = 0.5 m inside the box outline, background 1.5 m
     v, u = np.mgrid[0:120, 0:160]
     x, y = (u - 80) / 500 * 0.5, (v - 60) / 500 * 0.5
     mask = (np.abs(x) < 0.04) & (np.abs(y) < 0.08)
-    depth = np.where(mask, 0.5, 1.5).astype(np.float32)
+    return model, T_gt, K, mask, np.where(mask, 0.5, 1.5).astype(np.float32)
+
+
+def test_refine_from_depth_uses_the_mask():
+    model, T_gt, K, mask, depth = _box_seen_from_the_front()
     T0 = T_gt @ se3_exp(np.array([0.0, 0.0, 0.05, 0.006, -0.004, 0.008]))
     r = refine_from_depth(T0, depth, K, mask, model, RefineConfig())
     assert r.accepted and r.n_observed == mask.sum()
@@ -89,14 +94,7 @@ def test_refine_from_depth_uses_the_mask():
 
 def test_best_fitting_picks_the_hypothesis_that_matches_the_depth():
     from tracking.refine import best_fitting
-    model = box_points(6000)
-    T_gt = np.eye(4)
-    T_gt[:3, 3] = [0.0, 0.0, 0.6]
-    K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
-    v, u = np.mgrid[0:120, 0:160]
-    x, y = (u - 80) / 500 * 0.5, (v - 60) / 500 * 0.5
-    mask = (np.abs(x) < 0.04) & (np.abs(y) < 0.08)
-    depth = np.where(mask, 0.5, 1.5).astype(np.float32)         # the front face of the box at z = 0.5 m
+    model, T_gt, K, mask, depth = _box_seen_from_the_front()
     lying = T_gt @ se3_exp(np.array([np.pi / 2, 0, 0, 0, 0, 0]))   # the same box turned by 90 degrees
     j, fits = best_fitting([lying, T_gt], depth, K, mask, model)
     assert j == 1 and fits[1] < 0.005 < fits[0]
