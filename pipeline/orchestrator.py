@@ -91,12 +91,12 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
     ctx = mp.get_context("spawn")
     level = logging.getLogger().getEffectiveLevel()
 
-    def make_spec(name: str) -> StageSpec:
+    def make_spec(name: str, restarted: bool = False) -> StageSpec:
         connect = list(z.connect) if via_router else hub
         listen = [] if via_router else [free_tcp_endpoint()]
         return StageSpec(name=name, config=cfg_dict, base_dir=cfg.base_dir, run_id=keys.run, input_path=input_path,
                          output_path=output_path, listen=listen, connect=connect, realtime=realtime, rate=rate,
-                         ignore_sigint=True, log_level=level, extra={"estimator": estimator})
+                         ignore_sigint=True, log_level=level, extra={"estimator": estimator, "restarted": restarted})
 
     procs: dict[str, mp.Process] = {}
 
@@ -147,7 +147,8 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
                     restarts[name] = restarts.get(name, 0) + 1
                     log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, restarts[name],
                                 cfg.run.max_restarts)
-                    procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}")
+                    procs[name] = ctx.Process(target=stage_main, args=(make_spec(name, restarted=True),),
+                                              name=f"csa6d-{name}")
                     procs[name].start()
                     resend_due[name] = time.monotonic()
                     continue

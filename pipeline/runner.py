@@ -267,7 +267,8 @@ class StageRunner:
             return EstimateStage(cfg, catalogue)
         if self.name == "track":
             from .stages.track import TrackStage
-            return TrackStage(cfg, catalogue, realtime=self.spec.realtime)
+            return TrackStage(cfg, catalogue, realtime=self.spec.realtime,
+                              restarted=bool(self.spec.extra.get("restarted")))
         from .stages.sink import SinkStage
         from .model_choice import estimator_label
         return SinkStage(cfg, spec.output_path, catalogue,

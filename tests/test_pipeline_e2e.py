@@ -1,4 +1,5 @@
 """End-to-end: every stage in its own process over a real Zenoh session."""
+import json
 import os
 import signal
 import subprocess
@@ -226,3 +227,15 @@ def test_ctrl_c_while_the_stages_start(recording, tmp_path, twice):
     assert not (tmp_path / "s.mcap.part").exists()
     if out.exists():
         read_detections(out, "/csa6d/estimates")
+
+
+def test_a_restarted_track_stage_is_said_in_the_output(recording, tmp_path):
+    """Killing the track stage under the restart policy: the run completes, and the output's
+    summary says from which frame on track ids and filters started anew."""
+    cfg = load_config(overrides=ORACLE + ["run.on_stage_failure=restart"])
+    out = tmp_path / "t.mcap"
+    res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("track", 5))
+    assert res.exit_code == 0, res.error
+    assert res.summary["frames"] == 16
+    s = json.loads(read_metadata(out, "csa6d.run")["summary_json"])
+    assert len(s["track_resets_at"]) == 1 and 5 <= s["track_resets_at"][0] < 16

@@ -72,6 +72,7 @@ class SinkStage:
         self.closed = False
         self.t_start = time.perf_counter()
         self.t_first_write = self.t_last_write = 0.0
+        self.track_resets: list[int] = []     # frames (seq) at which a restarted track stage began
         if estimator_label == "oracle":
             self.writer.write_metadata("csa6d.estimator", {
                 "estimator": "oracle",
@@ -119,6 +120,9 @@ class SinkStage:
         return written
 
     def _write(self, p: Packet) -> None:
+        if p.meta.get("track_reset"):
+            self.track_resets.append(int(p.seq))
+            log.warning("sink: the track stage was restarted: track ids and filters start anew at frame %d", p.seq)
         now = time.perf_counter()
         self.t_first_write = self.t_first_write or now
         self.t_last_write = now
@@ -163,7 +167,7 @@ class SinkStage:
                "input_dropped": (self.eos_meta or {}).get("input_dropped", {}), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
                "mode": "live" if self.realtime else "offline", "complete": self.done,
-               "sink_wall_s": wall, "stream_fps": self._stream_fps()}
+               "sink_wall_s": wall, "stream_fps": self._stream_fps(), "track_resets_at": list(self.track_resets)}
         return out
 
     def _stream_fps(self) -> Optional[float]:

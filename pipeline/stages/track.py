@@ -77,7 +77,8 @@ def _entry(s) -> dict:
 class TrackStage:
     name = "track"
 
-    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False):
+    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False,
+                 restarted: bool = False):
         from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
         from tracking.tracker import Tracker
         self.cfg = cfg.track
@@ -99,6 +100,7 @@ class TrackStage:
         self._pending: deque = deque()
         self.backfilled = 0
         self.rejected = 0           # estimates the filters refused (NaN, not rigid, bad confidence)
+        self._announce_reset = restarted   # a restarted stage starts new tracks: the first frame out says so
         self._odo_cfg = OdometryConfig.from_dict(self.cfg.odometry, "track.odometry")
         self.odometry = None
         self._warned = False
@@ -124,6 +126,16 @@ class TrackStage:
         return None
 
     def step(self, p: Packet) -> list[Packet]:
+        out = self._step(p)
+        if self._announce_reset:
+            for q in out:
+                if not q.is_eos:
+                    q.meta["track_reset"] = True
+                    self._announce_reset = False
+                    break
+        return out
+
+    def _step(self, p: Packet) -> list[Packet]:
         if p.seq <= self.last_seq and not p.is_eos:
             return []          # a frame sent again after a stage restart: already filtered
         if p.is_eos:
