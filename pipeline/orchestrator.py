@@ -195,7 +195,7 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
                 send("abort")
                 wait = 30.0
                 if hurry[0]:                # a sink that is up finalises what it has; one still starting has nothing
-                    wait = 3.0 if "sink" in alive else 0.0
+                    wait = 2.0 if "sink" in alive else 0.0
                 deadline = time.monotonic() + wait
                 while time.monotonic() < deadline and "sink" in procs and procs["sink"].is_alive() and not summary.get("_final") \
                         and not hurry[1]:
@@ -207,9 +207,12 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
                 for p in procs.values():
                     if p.is_alive():
                         p.terminate()
-                end = time.monotonic() + 1.5
+                end = time.monotonic() + 1.0
                 for p in procs.values():
                     p.join(timeout=max(0.0, end - time.monotonic()))
+                for p in procs.values():     # one busy in native code (a Zenoh call) may not get to its handler
+                    if p.is_alive():
+                        p.kill()
             for name, p in procs.items():
                 p.join(timeout=10)
                 if p.is_alive():
