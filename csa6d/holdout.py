@@ -62,12 +62,8 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
         """With hypotheses > 1: per object the hypothesis fitting the depth best (as the pipeline)."""
         if hypotheses <= 1:
             return results
-        from tracking.refine import best_fitting
-        for r in results:
-            if r.ok and r.alternatives:
-                cands = [r.T_cam_obj] + [T for T, _ in r.alternatives]
-                j, _ = best_fitting(cands, np.asarray(f.depth, np.float32), f.K, masks[r.name], points[r.name])
-                r.T_cam_obj = cands[j]
+        from tracking.refine import keep_best_fitting
+        keep_best_fitting(results, np.asarray(f.depth, np.float32), f.K, masks, points.get)
         return results
     seg = None
     if seg_checkpoint:

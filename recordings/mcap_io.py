@@ -237,7 +237,6 @@ def check_chunks(path: str | os.PathLike) -> list[DamagedChunk]:
             raise RecordingError(f"{path}: no readable summary to locate the chunks ({type(e).__name__}: {e})") \
                 from None
         if summary is None or not summary.chunk_indexes:
-            stats = ReadStats()
             f.seek(0)
             try:
                 for _ in StreamReader(f, skip_magic=False, validate_crcs=True).records:

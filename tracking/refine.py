@@ -32,7 +32,8 @@ from .lie import rotation_angle, se3_inv
 from .odometry import backproject
 from .pose_filter import check_pose
 
-__all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting"]
+__all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting",
+           "keep_best_fitting"]
 
 log = logging.getLogger(__name__)
 
@@ -156,3 +157,17 @@ def best_fitting(candidates, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarra
         vis = model[visible_points(model, T, hpr_exponent)]
         fits.append(median_fit(obs, _posed(vis, T)))
     return int(np.nanargmin(fits)), fits
+
+
+def keep_best_fitting(estimates, depth_m: np.ndarray, K: np.ndarray, masks, points_of) -> None:
+    """For each estimate with ``alternatives`` (csa6d.inference.Estimate), keep the candidate
+    that fits the masked depth best (:func:`best_fitting`), in place. ``masks``: name -> (H, W)
+    bool; ``points_of``: name -> model points (N, 3), or None to leave that object as it is."""
+    for e in estimates:
+        pts = points_of(e.name) if e.T_cam_obj is not None and e.alternatives else None
+        if pts is None:
+            continue
+        cands = [e.T_cam_obj] + [T for T, _ in e.alternatives]
+        j, _ = best_fitting(cands, depth_m, K, masks[e.name], pts)
+        if j:
+            e.T_cam_obj, e.confidence = cands[j], e.alternatives[j - 1][1]

@@ -84,14 +84,10 @@ class EstimateStage:
 
     def _verify(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> None:
         """Keep, per object, the network hypothesis whose visible model points fit the depth best."""
-        from tracking.refine import best_fitting
-        for r in results:
-            if not r.ok or not r.alternatives or self.catalogue is None or r.name not in self.catalogue:
-                continue
-            cands = [r.T_cam_obj] + [T for T, _ in r.alternatives]
-            j, _ = best_fitting(cands, depth, K, masks[r.name], self.catalogue.by_name(r.name).points)
-            if j:
-                r.T_cam_obj, r.confidence = cands[j], r.alternatives[j - 1][1]
+        from tracking.refine import keep_best_fitting
+        cat = self.catalogue
+        keep_best_fitting(results, depth, K, masks,
+                          lambda n: cat.by_name(n).points if cat is not None and n in cat else None)
 
     def _refine(self, p: Packet, ests: list[dict]) -> None:
         """ICP refinement of each estimate against the depth inside its mask; kept only if it improves the fit."""

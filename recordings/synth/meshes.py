@@ -16,14 +16,14 @@ import logging
 import os
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from typing import Optional, Sequence
+from typing import Optional
 
 import cv2
 import numpy as np
 from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
-from ..catalogue import Catalogue, ObjectInfo, Symmetry
+from ..catalogue import Catalogue, Symmetry
 from ..errors import ConversionError
 from .objects import ObjectModel
 
