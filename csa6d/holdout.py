@@ -36,21 +36,32 @@ __all__ = ["evaluate_recording", "table_rows", "format_report", "main"]
 def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
                        refine_iterations: Optional[int] = None, min_pixels: int = 50, device: str = "cpu",
                        seed: int = 0, progress: bool = True, icp: Optional[dict] = None,
-                       groups: Optional[dict] = None, hypotheses: int = 1) -> dict:
+                       groups: Optional[dict] = None, hypotheses: int = 1, verify: Optional[dict] = None) -> dict:
     """Run the evaluation over one recording or a list of them (pooled); returns a JSON-able
     dict (see :func:`format_report`). ``icp``:
     tracking.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
-    given, every table is also computed after ICP refinement against the masked depth."""
+    given, every table is also computed after ICP refinement against the masked depth.
+    ``verify``: tracking.config.VerifyConfig keys (as ``estimate.verify``); when given (with
+    ``icp``), the ICP tables come from the verification search over the network's hypotheses
+    and the principal-axis flips (:func:`tracking.verify.verify_pose`) instead."""
     refine = None
     if icp is not None:
-        from tracking.config import RefineConfig
+        from tracking.config import RefineConfig, VerifyConfig
         from tracking.refine import refine_from_depth
+        from tracking.verify import verify_pose
         rcfg = RefineConfig.from_dict({**icp, "enabled": True}, "icp")
+        vcfg = VerifyConfig.from_dict({**verify, "enabled": True}, "verify") if verify is not None else None
 
-        def refine(T, f, mask, name):
+        def refine(r, f, mask, name):
+            T = r.T_cam_obj if r is not None else None
             if T is None:
                 return None
-            r = refine_from_depth(T, np.asarray(f.depth, np.float32), f.K, mask, points[name], rcfg)
+            depth = np.asarray(f.depth, np.float32)
+            if vcfg is not None:
+                cands = [T] + [A for A, _ in (r.alternatives or [])]
+                v = verify_pose(cands, depth, f.K, mask, points[name], vcfg, rcfg)
+                return T if v is None else v.T_cam_obj
+            r = refine_from_depth(T, depth, f.K, mask, points[name], rcfg)
             return r.T_cam_obj if r.accepted else T
     from recordings.reader import open_recording
     from .inference import Estimator
@@ -60,7 +71,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
 
     def verified(results, f, masks):
         """With hypotheses > 1: per object the hypothesis fitting the depth best (as the pipeline)."""
-        if hypotheses <= 1:
+        if hypotheses <= 1 or verify is not None:
             return results
         from tracking.refine import keep_best_fitting
         keep_best_fitting(results, np.asarray(f.depth, np.float32), f.K, masks, points.get)
@@ -111,12 +122,12 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
         if refine is not None:
             t = time.perf_counter()
             for r in res:
-                T = refine(r.T_cam_obj, f, gts[r.name][1], r.name)
+                T = refine(r, f, gts[r.name][1], r.name)
                 rows["gt_icp"].append(_row(f.index, r.name, T, gts[r.name][0], points, symmetric))
             times["icp_ms"].append((time.perf_counter() - t) * 1e3)
         if seg is not None:
             t = time.perf_counter()
-            pred = seg.predict(f.rgb, f.K)
+            pred = seg.predict(f.rgb, f.K, np.asarray(f.depth, np.float32) if seg.uses_depth else None)
             times["segment_ms"].append((time.perf_counter() - t) * 1e3)
             lut = np.zeros(256, np.uint8)
             for k, n in enumerate(seg.names, start=1):
@@ -136,10 +147,10 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                 T = res[n].T_cam_obj if n in res else None
                 rows["seg"].append(_row(f.index, n, T, T_gt, points, symmetric))
                 if refine is not None:
-                    T = refine(T, f, masks[n], n) if n in masks else None
+                    T = refine(res.get(n), f, masks[n], n) if n in masks else None
                     rows["seg_icp"].append(_row(f.index, n, T, T_gt, points, symmetric))
     out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint, "recording": ", ".join(map(str, paths)),
-           "hypotheses": hypotheses,
+           "hypotheses": hypotheses, "verify": dict(verify) if verify is not None else None,
            "frames": n_frames,
            "groups": dict(groups or {}),
            "min_pixels": min_pixels, "refine_iterations": est.refine_iterations,

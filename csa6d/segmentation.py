@@ -10,12 +10,14 @@ Network (:class:`SegNet`): four stride-2 encoder stages (conv3x3 s2 + GroupNorm 
 conv3x3 + GroupNorm + ReLU; widths ``widths``), a U-Net decoder (bilinear x2, concatenation
 with the skip, conv3x3 + GroupNorm + ReLU), logits at half resolution, bilinearly resized
 to the input. Input: the frame (optionally resized by ``scale``), ImageNet-normalised 0-1
-colours.
+colours, and for a network trained with ``seg.depth = true`` three depth channels
+(:func:`depth_features`).
 
 Checkpoint (``torch.load(..., weights_only=True)``: tensors and plain data only)::
 
     {"format": "csa6d-segmentation", "version": 1, "state_dict": {...},
-     "config": {"widths": [...], "n_classes": int, "scale": float}, "names": [...], "extra": {...}}
+     "config": {"widths": [...], "n_classes": int, "scale": float, "focal_px": float,
+                "in_channels": 3 | 6}, "names": [...], "extra": {...}}
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ import numpy as np
 
 from .errors import CheckpointError, InputError
 
-__all__ = ["SEG_FORMAT", "SEG_VERSION", "SegNet", "Segmenter", "save_segmenter", "train_segmentation",
+__all__ = ["SEG_FORMAT", "SEG_VERSION", "SegNet", "depth_features", "Segmenter", "save_segmenter", "train_segmentation",
            "confusion", "iou_from_confusion"]
 
 log = logging.getLogger(__name__)
@@ -47,9 +49,10 @@ def _groups(ch: int) -> int:
     return 1
 
 
-def SegNet(widths: Sequence[int] = (16, 32, 64, 96), n_classes: int = 7):
-    """Build the encoder-decoder (a torch module; torch imported here)."""
-    return _segnet_class()(tuple(widths), n_classes)
+def SegNet(widths: Sequence[int] = (16, 32, 64, 96), n_classes: int = 7, in_channels: int = 3):
+    """Build the encoder-decoder (a torch module; torch imported here); ``in_channels`` 3 (RGB)
+    or 6 (RGB + :func:`depth_features`)."""
+    return _segnet_class()(tuple(widths), n_classes, in_channels)
 
 
 _SEGNET = None
@@ -69,12 +72,12 @@ def _segnet_class():
             nn.Conv2d(cout, cout, 3, 1, 1, bias=False), nn.GroupNorm(_groups(cout), cout), nn.ReLU(inplace=True))
 
     class _SegNet(nn.Module):
-        """(B, 3, H, W) normalised -> (B, n_classes, H, W) logits; H, W multiples of 16."""
+        """(B, C, H, W) normalised -> (B, n_classes, H, W) logits; H, W multiples of 16."""
 
-        def __init__(self, widths: tuple, n_classes: int):
+        def __init__(self, widths: tuple, n_classes: int, in_channels: int = 3):
             super().__init__()
-            self.widths, self.n_classes = widths, n_classes
-            chans = (3,) + widths
+            self.widths, self.n_classes, self.in_channels = widths, n_classes, in_channels
+            chans = (in_channels,) + widths
             self.down = nn.ModuleList(block(chans[i], chans[i + 1], 2) for i in range(len(widths)))
             self.up = nn.ModuleList()
             for i in range(len(widths) - 1, 0, -1):
@@ -104,6 +107,38 @@ def _normalise(rgb: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 -> (3, H, W) float32 ImageNet-normalised 0-1 colours."""
     x = (np.asarray(rgb, np.float32) / 255.0 - _MEAN) / _STD
     return np.ascontiguousarray(x.transpose(2, 0, 1))
+
+
+def depth_features(depth_m: np.ndarray, relief_range: float = 0.15, window_px: int = 120) -> np.ndarray:
+    """(H, W) depth in metres (0 or non-finite = none) -> (3, H, W) float32 network input:
+
+    * relief: how far each pixel stands out of its surroundings, (median depth over a window of
+      about ``window_px`` pixels) - depth, clipped to +-``relief_range`` metres and scaled to
+      [-1, 1]; objects on a table stand out, walls and tables do not;
+    * disparity: 0.5 m / depth, clipped to [0, 2] (near = large);
+    * valid: 1 where there is depth.
+
+    Holes take the relief 0 and disparity 0. Computed at 1/8 size, resized back (nearest)."""
+    import cv2
+    from scipy.ndimage import grey_dilation, median_filter
+    d = np.asarray(depth_m, np.float32)
+    valid = np.isfinite(d) & (d > 0)
+    d = np.where(valid, d, 0.0).astype(np.float32)
+    h, w = d.shape
+    f = 8
+    small = cv2.resize(d, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_NEAREST)
+    for _ in range(3):                                     # fill holes from valid neighbours (farthest)
+        hole = small <= 0
+        if not hole.any():
+            break
+        small = np.where(hole, grey_dilation(small, size=3), small)
+    if (small <= 0).any():
+        small[small <= 0] = float(np.median(small[small > 0])) if (small > 0).any() else 1.0
+    k = max(3, (window_px // f) | 1)
+    back = cv2.resize(median_filter(small, size=k, mode="nearest"), (w, h), interpolation=cv2.INTER_LINEAR)
+    relief = np.where(valid, np.clip((back - d) / relief_range, -1.0, 1.0), 0.0)
+    disp = np.where(valid, np.clip(0.5 / np.maximum(d, 1e-3), 0.0, 2.0), 0.0)
+    return np.stack([relief, disp, valid.astype(np.float32)]).astype(np.float32)
 
 
 def _pad16(h: int, w: int) -> tuple[int, int]:
@@ -138,7 +173,7 @@ class Segmenter:
             raise CheckpointError(f"{path}: segmentation checkpoint version {ck.get('version')!r}, "
                                   f"this code reads {SEG_VERSION}")
         c = ck["config"]
-        model = SegNet(c["widths"], int(c["n_classes"]))
+        model = SegNet(c["widths"], int(c["n_classes"]), int(c.get("in_channels", 3)))
         try:
             model.load_state_dict(ck["state_dict"], strict=True)
         except RuntimeError as e:
@@ -153,9 +188,15 @@ class Segmenter:
             return frame_scale(self.focal_px, np.asarray(K, float))
         return self.scale
 
-    def logits(self, rgb: np.ndarray, K: Optional[np.ndarray] = None):
+    @property
+    def uses_depth(self) -> bool:
+        """Whether the network also takes the depth image (trained with ``seg.depth``)."""
+        return getattr(self.model, "in_channels", 3) > 3
+
+    def logits(self, rgb: np.ndarray, K: Optional[np.ndarray] = None, depth: Optional[np.ndarray] = None):
         """(H, W, 3) uint8 -> (n_classes, H, W) float tensor (torch); ``K`` (3x3) lets the
-        frame be resized to the training focal length."""
+        frame be resized to the training focal length; ``depth`` (H, W) metres, required by a
+        network that uses depth."""
         import cv2
         import torch
         import torch.nn.functional as F
@@ -164,11 +205,23 @@ class Segmenter:
             raise InputError(f"rgb must be (H, W, 3), got {rgb.shape}")
         h, w = rgb.shape[:2]
         x = rgb
+        if self.uses_depth:
+            if depth is None:
+                raise InputError("this segmentation network uses depth (trained with seg.depth = true): "
+                                 "the frame has no depth image")
+            depth = np.asarray(depth, np.float32)
+            if depth.shape != (h, w):
+                raise InputError(f"depth is {depth.shape}, the colour image {(h, w)}")
         scale = self.input_scale(K)
         if scale != 1.0:
-            x = cv2.resize(rgb, (max(16, int(round(w * scale))), max(16, int(round(h * scale)))),
-                           interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
-        t = torch.from_numpy(_normalise(x))[None].to(self.device)
+            size = (max(16, int(round(w * scale))), max(16, int(round(h * scale))))
+            x = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+            if self.uses_depth:
+                depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+        arr = _normalise(x)
+        if self.uses_depth:
+            arr = np.concatenate([arr, depth_features(depth)])
+        t = torch.from_numpy(arr)[None].to(self.device)
         ph, pw = _pad16(*t.shape[2:])
         if ph or pw:
             t = F.pad(t, (0, pw, 0, ph), mode="replicate")
@@ -181,13 +234,16 @@ class Segmenter:
                 out = F.interpolate(out[None], size=(h, w), mode="bilinear", align_corners=False)[0]
         return out
 
-    def predict(self, rgb: np.ndarray, K: Optional[np.ndarray] = None) -> np.ndarray:
-        """(H, W, 3) uint8 RGB -> (H, W) uint8: 0 background, k = names[k - 1]."""
-        return self.logits(rgb, K).argmax(dim=0).to(dtype=__import__("torch").uint8).cpu().numpy()
+    def predict(self, rgb: np.ndarray, K: Optional[np.ndarray] = None,
+                depth: Optional[np.ndarray] = None) -> np.ndarray:
+        """(H, W, 3) uint8 RGB (+ depth, metres, for a network that uses it) -> (H, W) uint8:
+        0 background, k = names[k - 1]."""
+        return self.logits(rgb, K, depth).argmax(dim=0).to(dtype=__import__("torch").uint8).cpu().numpy()
 
-    def masks(self, rgb: np.ndarray, min_pixels: int = 1, K: Optional[np.ndarray] = None) -> dict:
+    def masks(self, rgb: np.ndarray, min_pixels: int = 1, K: Optional[np.ndarray] = None,
+              depth: Optional[np.ndarray] = None) -> dict:
         """{name: (H, W) bool} for the objects with at least ``min_pixels`` predicted pixels."""
-        label = self.predict(rgb, K)
+        label = self.predict(rgb, K, depth)
         counts = np.bincount(label.ravel(), minlength=len(self.names) + 1)
         return {n: label == k for k, n in enumerate(self.names, start=1) if counts[k] >= min_pixels}
 
@@ -199,7 +255,7 @@ def save_segmenter(path, model, names: Sequence[str], scale: float = 1.0, extra:
     payload = {"format": SEG_FORMAT, "version": SEG_VERSION,
                "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
                "config": {"widths": list(model.widths), "n_classes": int(model.n_classes), "scale": float(scale),
-                          "focal_px": float(focal_px)},
+                          "focal_px": float(focal_px), "in_channels": int(getattr(model, "in_channels", 3))},
                "names": list(names), "extra": dict(extra or {})}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -228,11 +284,11 @@ def iou_from_confusion(cm: np.ndarray) -> np.ndarray:
 # --- training --------------------------------------------------------------------------------------
 
 def _frames_to_arrays(sources, names: Sequence[str], max_frames: int = 0, progress: bool = False,
-                      focal_px: float = 0.0):
-    """All frames of the sources as (rgb uint8 list, label uint8 list in class ids), resized
-    to ``focal_px`` when it is set."""
+                      focal_px: float = 0.0, depth: bool = False):
+    """All frames of the sources as (rgb uint8 list, label uint8 list in class ids, depth
+    float16 metres list or None), resized to ``focal_px`` when it is set."""
     from .rescale import frame_scale, rescale_images
-    rgbs, labels = [], []
+    rgbs, labels, depths = [], [], []
     for src in sources:
         lut = np.zeros(256, np.uint8)
         for k, n in enumerate(names, start=1):
@@ -246,25 +302,32 @@ def _frames_to_arrays(sources, names: Sequence[str], max_frames: int = 0, progre
             if f.gt is None or f.gt.label is None:
                 continue
             rgb, label = f.rgb, np.asarray(f.gt.label)
+            dep = np.asarray(f.depth, np.float32) if depth else np.zeros(label.shape, np.float32)
             s = frame_scale(focal_px, np.asarray(f.K, float))
             if s != 1.0:
-                rgb, _, _, label, _ = rescale_images(s, rgb, np.zeros(label.shape, np.float32), f.K, label=label)
+                rgb, dep, _, label, _ = rescale_images(s, rgb, dep, f.K, label=label)
             rgbs.append(np.ascontiguousarray(rgb))
             labels.append(lut[label])
+            if depth:
+                depths.append(np.asarray(dep, np.float16))
             if max_frames and len(rgbs) >= max_frames:
                 break
-    return rgbs, labels
+    return rgbs, labels, (depths if depth else None)
 
 
-def _augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, acfg, crop):
+def _augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, acfg, crop, depth=None):
+    """Flip, crop and colour augmentation; returns (rgb, label) or (rgb, label, depth) when
+    ``depth`` is given (flipped and cropped with the image)."""
     from . import augment as A
     if rng.random() < 0.5:
         rgb, label = rgb[:, ::-1], label[:, ::-1]
+        depth = depth[:, ::-1] if depth is not None else None
     ch, cw = crop
     h, w = label.shape
     if ch and cw and (ch < h or cw < w):
         top, left = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
         rgb, label = rgb[top:top + ch, left:left + cw], label[top:top + ch, left:left + cw]
+        depth = depth[top:top + ch, left:left + cw] if depth is not None else None
     rgb = np.ascontiguousarray(rgb)
     if acfg.enabled:
         if acfg.background_p > 0 and rng.random() < acfg.background_p:
@@ -275,15 +338,18 @@ def _augment(rgb: np.ndarray, label: np.ndarray, rng: np.random.Generator, acfg,
         rgb = A.colour_jitter(rgb, rng, acfg.colour_jitter)
         if acfg.pixel_noise > 0:
             rgb = A.pixel_noise(rgb, rng, float(rng.uniform(0, acfg.pixel_noise)))
+    if depth is not None:
+        return rgb, np.ascontiguousarray(label), np.ascontiguousarray(depth, np.float32)
     return rgb, np.ascontiguousarray(label)
 
 
-def evaluate_segmenter(seg: Segmenter, rgbs, labels) -> dict:
+def evaluate_segmenter(seg: Segmenter, rgbs, labels, depths=None) -> dict:
     """Per-class IoU and mean IoU (objects only, and with background) over frames."""
     n = len(seg.names) + 1
     cm = np.zeros((n, n), np.int64)
-    for rgb, lab in zip(rgbs, labels):
-        cm += confusion(seg.predict(rgb), lab, n)
+    for i, (rgb, lab) in enumerate(zip(rgbs, labels)):
+        d = np.asarray(depths[i], np.float32) if depths is not None else None
+        cm += confusion(seg.predict(rgb, depth=d), lab, n)
     iou = iou_from_confusion(cm)
     return {"iou": {name: float(iou[k]) for k, name in enumerate(["background"] + seg.names)},
             "false_positive_px": {name: int(cm[:, k].sum()) for k, name in enumerate(["background"] + seg.names)
@@ -322,6 +388,13 @@ def _init_segnet(model, path: str, names, device) -> None:
     same_classes = list(ck.get("names", [])) == list(names)
     take = {k: v for k, v in ck["state_dict"].items() if k in own and own[k].shape == v.shape
             and (same_classes or own[k].shape[0] != model.n_classes)}
+    first = "down.0.0.weight"       # an RGB network starting an RGB-D one: its colour filters, depth filters 0
+    if first in own and first in ck["state_dict"] and first not in take:
+        w, w0 = own[first], ck["state_dict"][first]
+        if w.shape[0] == w0.shape[0] and w.shape[2:] == w0.shape[2:] and w0.shape[1] < w.shape[1]:
+            w = torch.zeros_like(w)
+            w[:, :w0.shape[1]] = w0
+            take[first] = w
     if not take:
         raise TrainConfigError(f"seg.init: {path} has no weights matching this network")
     own.update(take)
@@ -353,12 +426,14 @@ def _train_segmentation(cfg, resume: bool) -> dict:
     device = torch.device("cuda" if run.device == "cuda" or (run.device == "auto" and torch.cuda.is_available())
                           else "cpu")
     torch.manual_seed(run.seed)
-    rgbs, labels = _frames_to_arrays(train_src, names, progress=run.progress, focal_px=sc.focal_px)
-    vrgb, vlab = _frames_to_arrays(val_src, names, sc.val_frames, progress=run.progress, focal_px=sc.focal_px)
+    rgbs, labels, depths = _frames_to_arrays(train_src, names, progress=run.progress, focal_px=sc.focal_px,
+                                             depth=sc.depth)
+    vrgb, vlab, vdep = _frames_to_arrays(val_src, names, sc.val_frames, progress=run.progress, focal_px=sc.focal_px,
+                                         depth=sc.depth)
     if not rgbs:
         raise TrainConfigError("data.train: the sources have no frames with label images")
     n_classes = len(names) + 1
-    model = SegNet(sc.widths, n_classes).to(device)
+    model = SegNet(sc.widths, n_classes, 6 if sc.depth else 3).to(device)
     if sc.init and not resume:
         _init_segnet(model, sc.init, names, device)
     opt = torch.optim.AdamW(model.parameters(), lr=sc.lr, weight_decay=1e-4)
@@ -400,14 +475,19 @@ def _train_segmentation(cfg, resume: bool) -> dict:
                 g["lr"] = sc.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, frac)))
             xs, ys = [], []
             for i in order[k:k + sc.batch_size]:
-                r, l = _augment(rgbs[i], labels[i], rng, cfg.augment, sc.crop)
+                d = None
+                if depths is not None:
+                    r, l, d = _augment(rgbs[i], labels[i], rng, cfg.augment, sc.crop, np.asarray(depths[i], np.float32))
+                else:
+                    r, l = _augment(rgbs[i], labels[i], rng, cfg.augment, sc.crop)
                 if scale != 1.0:
                     import cv2
                     hh, ww = l.shape
                     size = (int(round(ww * scale)), int(round(hh * scale)))
                     r = cv2.resize(r, size, interpolation=cv2.INTER_AREA)
                     l = cv2.resize(l, size, interpolation=cv2.INTER_NEAREST)
-                xs.append(_normalise(r))
+                    d = cv2.resize(d, size, interpolation=cv2.INTER_NEAREST) if d is not None else None
+                xs.append(_normalise(r) if d is None else np.concatenate([_normalise(r), depth_features(d)]))
                 ys.append(l.astype(np.int64))
             x = torch.from_numpy(np.stack(xs)).to(device)
             y = torch.from_numpy(np.stack(ys)).to(device)
@@ -425,7 +505,7 @@ def _train_segmentation(cfg, resume: bool) -> dict:
             bar.set_postfix(loss=f"{tot / nb:.4f}", miou=f"{miou:.3f}")
         bar.close()
         seg = Segmenter(model, names, scale, str(device))
-        res = evaluate_segmenter(seg, vrgb, vlab) if vrgb else {"miou_objects": float("nan"), "miou_all": float("nan"),
+        res = evaluate_segmenter(seg, vrgb, vlab, vdep) if vrgb else {"miou_objects": float("nan"), "miou_all": float("nan"),
                                                                "iou": {}}
         model.train()
         miou = res["miou_objects"]

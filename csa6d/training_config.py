@@ -151,8 +151,11 @@ class SegTrainConfig:
     batch size, crop (random training crops, pixels h w; 0 0 = whole frames); focal_px: fx
     (pixels) the network works at: frames are resized to it in training and, where their K is
     known, at inference (0 = use ``scale`` instead); init: start from this segmentation
-    checkpoint's weights (matching shapes)."""
+    checkpoint's weights (matching shapes); depth: the network also sees the depth image
+    (:func:`csa6d.segmentation.depth_features`: relief against the surroundings, disparity,
+    validity), so an RGB-D recording is needed at inference."""
     widths: tuple = (16, 32, 64, 96)
+    depth: bool = False
     scale: float = 1.0
     focal_px: float = 0.0
     init: str = ""

@@ -102,6 +102,7 @@ class Csa6dEstimatorConfig:
 class EstimateConfig:
     estimator: Literal["csa6d", "oracle"] = "csa6d"
     icp_refine: dict = field(default_factory=dict)   # tracking.config.RefineConfig keys; enabled = false by default
+    verify: dict = field(default_factory=dict)       # tracking.config.VerifyConfig keys; enabled = false by default
     csa6d: Csa6dEstimatorConfig = field(default_factory=Csa6dEstimatorConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
 
@@ -113,6 +114,10 @@ class TrackConfig:
     ego_motion: Literal["auto", "none", "odometry", "ground_truth"] = "auto"   # auto: recorded camera pose if any, else odometry
     backfill: bool = True           # offline: hold n_init - 1 frames back and write the hits that confirmed a track as part of it
     live_confirm_confidence: float = 0.5   # live mode: a first detection this confident confirms its track at once (0 = never)
+    mode: Literal["estimate", "refine"] = "estimate"   # refine: confirmed tracks are refined (ICP) from their predicted pose
+    reinit_every: int = 10          # refine mode: the network estimates every object on every N-th frame (0 = never)
+    refine_min_score: float = 0.5   # refine mode: a refined pose whose fit (tracking.verify score) is lower gets the network
+    feedback_timeout_s: float = 120.0   # refine mode, offline: how long the estimate stage waits for the track stage's poses
     filter: dict = field(default_factory=dict)
     tracker: dict = field(default_factory=dict)
     odometry: dict = field(default_factory=dict)
@@ -167,11 +172,17 @@ class PipelineConfig:
         return path if not path or os.path.isabs(path) else os.path.normpath(os.path.join(self.base_dir, path))
 
 
-def _validate_track(track: TrackConfig, refine: dict, source: SourceConfig) -> None:
+def _validate_track(track: TrackConfig, refine: dict, source: SourceConfig, verify: Optional[dict] = None) -> None:
+    if track.reinit_every < 0:
+        raise ConfigError(f"track.reinit_every: {track.reinit_every!r} (expected an integer >= 0, 0 = never)")
+    if not 0.0 <= track.refine_min_score <= 1.0:
+        raise ConfigError(f"track.refine_min_score: {track.refine_min_score!r} (expected a number in [0, 1])")
+    if track.feedback_timeout_s <= 0:
+        raise ConfigError(f"track.feedback_timeout_s: {track.feedback_timeout_s!r} (expected a number > 0, seconds)")
     if not 0.0 <= track.live_confirm_confidence <= 1.0:
         raise ConfigError(f"track.live_confirm_confidence: {track.live_confirm_confidence!r} (expected a number in [0, 1])")
     try:
-        from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig
+        from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
     except ImportError:  # tracking not importable: nothing more to check
         return
     from tracking.errors import TrackingError
@@ -180,6 +191,7 @@ def _validate_track(track: TrackConfig, refine: dict, source: SourceConfig) -> N
         TrackerConfig.from_dict(track.tracker, "track.tracker")
         OdometryConfig.from_dict(track.odometry, "track.odometry")
         RefineConfig.from_dict(refine, "estimate.icp_refine")
+        VerifyConfig.from_dict(verify or {}, "estimate.verify")
     except TrackingError as e:
         raise ConfigError(str(e)) from None
 
@@ -189,7 +201,10 @@ def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig
     data.pop("base_dir", None)
     cfg = from_dict(PipelineConfig, data, "")
     cfg = dataclasses.replace(cfg, base_dir=base_dir)
-    _validate_track(cfg.track, cfg.estimate.icp_refine, cfg.source)
+    _validate_track(cfg.track, cfg.estimate.icp_refine, cfg.source, cfg.estimate.verify)
+    if cfg.track.mode == "refine" and (cfg.estimate.estimator != "csa6d" or not cfg.track.enabled):
+        raise ConfigError("track.mode = \"refine\": needs estimate.estimator = \"csa6d\" and track.enabled = true "
+                          f"(got estimator {cfg.estimate.estimator!r}, track.enabled = {cfg.track.enabled})")
     return cfg
 
 

@@ -40,6 +40,9 @@ def run_inprocess(input_path: str, output_path: str, cfg: PipelineConfig, serial
                         q = decode_packet(encode_packet(q))
                     nxt.extend(st.step(q))
                 packets = nxt
+            if stages[2].feedback is not None:            # refine mode: predicted poses for the next frame
+                stages[1].feedback(stages[2].feedback)
+                stages[2].feedback = None
             for q in packets:
                 sink.step(decode_packet(encode_packet(q)) if serialize else q)
             if progress is not None and not p.is_eos:

@@ -122,6 +122,7 @@ class StageRunner:
         self.abort = threading.Event()
         self.stop = threading.Event()
         self.resend = threading.Event()
+        self.feedback_pub = None
 
     # --- control -----------------------------------------------------------------------------
     def _on_control(self, sample) -> None:
@@ -150,6 +151,45 @@ class StageRunner:
         with self.ack_cv:
             self.acked = max(self.acked, seq)
             self.ack_cv.notify_all()
+
+    def _on_feedback(self, sample) -> None:
+        try:
+            fb = json.loads(sample.payload.to_bytes())
+            seq = int(fb["seq"])
+        except (ValueError, KeyError, TypeError):
+            return
+        with self._fb_cv:
+            self._fb[seq] = fb
+            self._fb_cv.notify_all()
+
+    def _await_feedback(self, obj) -> None:
+        """Refine mode, before the estimate stage takes a frame: hand it the track stage's
+        predicted poses. Offline: wait for those of the frame it processed last (deterministic:
+        the same input gives the same output); live: the newest that arrived, never waiting."""
+        with self._fb_cv:
+            if self.spec.realtime:
+                if self._fb:
+                    newest = max(self._fb)
+                    obj.feedback(self._fb.pop(newest))
+                    obj.counts["feedback_stale"] += len(self._fb)
+                    self._fb.clear()
+                return
+            want = obj.last_seq
+            if want < 0:
+                return
+            deadline = time.monotonic() + self.cfg.track.feedback_timeout_s
+            while want not in self._fb:
+                if self.stop.is_set() or self.abort.is_set():
+                    return
+                if time.monotonic() > deadline:
+                    raise PipelineError(f"estimate: no tracked poses for frame {want} from the track stage within "
+                                        f"track.feedback_timeout_s = {self.cfg.track.feedback_timeout_s:g} s "
+                                        f"(on {self.keys.feedback})")
+                self._fb_cv.wait(0.2)
+            for k in [k for k in self._fb if k < want]:     # older ones: passed, dropped and counted
+                del self._fb[k]
+                obj.counts["feedback_stale"] += 1
+            obj.feedback(self._fb.pop(want))
 
     def _status(self, state: str, **kw) -> None:
         self.status_pub.put(json.dumps({"stage": self.name, "state": state, **kw}).encode())
@@ -192,6 +232,14 @@ class StageRunner:
                                                  lambda smp: inbox.put(smp.payload.to_bytes())))
             ack_pub = s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK) \
                 if self.name == "sink" else None
+            self.feedback_pub = None
+            if self.cfg.track.mode == "refine" and self.name == "track":
+                self.feedback_pub = s.declare_publisher(self.keys.feedback, congestion_control=cc,
+                                                        reliability=zenoh.Reliability.RELIABLE)
+            if self.cfg.track.mode == "refine" and self.name == "estimate":
+                self._fb: dict[int, dict] = {}
+                self._fb_cv = threading.Condition()
+                subs.append(s.declare_subscriber(self.keys.feedback, self._on_feedback))
             if spec.extra.get("standalone"):
                 subs += self._standalone_watch()
             token = s.liveliness().declare_token(self.keys.alive(self.name))
@@ -264,7 +312,7 @@ class StageRunner:
             return SegmentStage(cfg, catalogue)
         if self.name == "estimate":
             from .stages.estimate import EstimateStage
-            return EstimateStage(cfg, catalogue)
+            return EstimateStage(cfg, catalogue, realtime=self.spec.realtime)
         if self.name == "track":
             from .stages.track import TrackStage
             return TrackStage(cfg, catalogue, realtime=self.spec.realtime,
@@ -359,10 +407,15 @@ class StageRunner:
                     if not q.is_eos and self.name == "track" and self.cfg.track.publish_poses:
                         self._publish_poses(q)
                 continue
+            if self.name == "estimate" and self.cfg.track.mode == "refine":
+                self._await_feedback(obj)
             for q in obj.step(p):
                 pub.put(encode_packet(q))
                 if self.name == "track" and self.cfg.track.publish_poses:
                     self._publish_poses(q)
+            if self.feedback_pub is not None and obj.feedback is not None:
+                self.feedback_pub.put(json.dumps(obj.feedback).encode())
+                obj.feedback = None
 
     def _publish_poses(self, p) -> None:
         from .stages.track import pose_messages

@@ -53,6 +53,11 @@ class Keys:
         return f"{self.base}/alive/{stage}"
 
     @property
+    def feedback(self) -> str:
+        """Refine mode: the track stage's predicted poses for the next frame (JSON)."""
+        return f"{self.base}/feedback"
+
+    @property
     def catalogue(self) -> str:
         return f"{self.base}/catalogue"
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from csa6d.errors import CheckpointError
-from csa6d.segmentation import SegNet, Segmenter, confusion, iou_from_confusion, save_segmenter
+from csa6d.segmentation import SegNet, Segmenter, confusion, depth_features, iou_from_confusion, save_segmenter
 from csa6d.training_config import TrainConfig, TrainConfigError
 from pipeline.cli import main as cli_main
 from tests.helpers import SYNTH_TRAIN_VAL_TOML, YCBV
@@ -98,3 +98,34 @@ def test_train_seg_bad_key(tmp_path, capsys):
         TrainConfig.from_toml(path)
     assert cli_main(["train-seg", "--config", str(path)]) == 2
     assert "seg.widthz" in capsys.readouterr().err
+
+
+def test_depth_features_show_what_stands_out_of_a_plane():
+    depth = np.full((120, 160), 1.0, np.float32)
+    depth[40:80, 60:100] = 0.9            # a box 10 cm in front of a wall
+    depth[0:5, 0:5] = 0.0                 # a hole
+    f = depth_features(depth)
+    assert f.shape == (3, 120, 160) and f.dtype == np.float32
+    relief, disp, valid = f
+    assert relief[60, 80] == pytest.approx(0.1 / 0.15, abs=0.05) and abs(relief[10, 10]) < 0.05
+    assert disp[60, 80] == pytest.approx(0.5 / 0.9, abs=1e-3) and valid[2, 2] == 0 and relief[2, 2] == 0
+
+
+def test_train_seg_with_depth_needs_depth_at_inference(tmp_path):
+    path = seg_config(tmp_path, SYNTH, extra="depth = true")
+    assert cli_main(["train-seg", "--config", str(path)]) == 0
+    seg = Segmenter.from_checkpoint(tmp_path / "seg" / "seg.pt")
+    assert seg.uses_depth and seg.model.in_channels == 6
+    rgb = np.zeros((120, 160, 3), np.uint8)
+    assert seg.predict(rgb, depth=np.ones((120, 160), np.float32)).shape == (120, 160)
+    from csa6d.errors import InputError
+    with pytest.raises(InputError, match="uses depth"):
+        seg.predict(rgb)
+    # an RGB network starts an RGB-D one: its colour filters are copied, the depth filters start at 0
+    rgb_net = SegNet((16, 16, 16, 16), len(NAMES) + 1)
+    save_segmenter(tmp_path / "rgb.pt", rgb_net, NAMES)
+    from csa6d.segmentation import _init_segnet
+    net = SegNet((16, 16, 16, 16), len(NAMES) + 1, 6)
+    _init_segnet(net, str(tmp_path / "rgb.pt"), NAMES, "cpu")
+    w = net.state_dict()["down.0.0.weight"]
+    assert torch.equal(w[:, :3], rgb_net.state_dict()["down.0.0.weight"]) and not w[:, 3:].any()

@@ -72,23 +72,37 @@ def test_oracle_noise_statistics_and_determinism():
 
 
 def test_network_estimates_are_icp_refined_by_default_and_the_demo_model_is_chosen(recording):
-    """config.toml: checkpoint = "auto" picks models/demo for the procedural objects, and
-    estimate.icp_refine runs on the network's estimates (only kept when the fit improves)."""
+    """config.toml: checkpoint = "auto" picks models/demo for the procedural objects, the
+    verification search (estimate.verify) settles every network estimate against depth with ICP
+    on its best candidates; without it estimate.icp_refine runs on the network's estimates
+    (only kept when the fit improves)."""
     from pipeline.stages.estimate import EstimateStage
     from pipeline.stages.segment import SegmentStage
     from pipeline.stages.source import SourceStage
     cfg = load_config()
-    assert cfg.estimate.icp_refine["enabled"] is True
+    assert cfg.estimate.icp_refine["enabled"] is True and cfg.estimate.verify["enabled"] is True
     src = SourceStage(cfg, recording)
-    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
+    seg = SegmentStage(cfg, src.catalogue)
+    packets = [seg.step(p)[0] for p in list(src.packets())[:3]]
+    est = EstimateStage(cfg, src.catalogue)
     assert est.label == "csa6d:models/demo/csa6d-small.pt"
+    import copy
+    n = 0
+    for p in packets:
+        for q in est.step(copy.deepcopy(p)):      # the stage drops the colour image it no longer needs
+            for e in q.meta.get("estimates", []):
+                n += 1
+                assert 0.0 <= e["verify"]["score"] <= 1.0 and isinstance(e["verify"]["icp"], bool)
+                assert "icp" not in e
+    assert n >= 3
+    est = EstimateStage(load_config(overrides=["estimate.verify.enabled=false"]), src.catalogue)
     n_icp = 0
-    for p in list(src.packets())[:3]:
-        for q in est.step(seg.step(p)[0]):
+    for p in packets:
+        for q in est.step(copy.deepcopy(p)):
             for e in q.meta.get("estimates", []):
                 n_icp += 1
                 icp = e["icp"]
-                assert isinstance(icp["accepted"], bool)
+                assert isinstance(icp["accepted"], bool) and "verify" not in e
                 if icp["accepted"]:
                     assert icp["median_after_mm"] < icp["median_before_mm"]
     assert n_icp >= 3

@@ -21,7 +21,7 @@ from typing import Any, Optional
 from .errors import ConfigError
 
 __all__ = ["NoiseModel", "MotionModel", "EgoMotionSource", "FilterConfig", "TrackerConfig", "OdometryConfig",
-           "RefineConfig", "TrackingConfig"]
+           "RefineConfig", "VerifyConfig", "TrackingConfig"]
 
 
 class NoiseModel(str, enum.Enum):
@@ -287,6 +287,38 @@ class RefineConfig(_Config):
         self._check(path, "max_observed", self.max_observed == 0 or self.max_observed >= self.min_points,
                     "0 (all) or an integer >= min_points")
         self._check(path, "min_improvement", 0.0 <= self.min_improvement < 1.0, "a number in [0, 1)")
+
+
+@dataclass(frozen=True)
+class VerifyConfig(_Config):
+    """Pose hypothesis verification and principal-axis flip search (see :mod:`tracking.verify`).
+
+    ``tau``: depth agreement distance (m); ``refine_top``: candidates ICP-refined after the
+    cheap scoring; ``tie_margin``: scores this close to the best count as tied, and a tie goes
+    to the candidate nearest in rotation to the first (the network's most confident);
+    ``hold_margin``: the same with the pose kept in the previous frame as the reference, when
+    there is one (hysteresis: no flipping between symmetric twins);
+    ``max_observed`` / ``max_model_points``: even subsamples used for scoring (0 = all).
+    """
+    _PATH: typing.ClassVar[str] = "estimate.verify"
+
+    enabled: bool = False
+    axis_flips: bool = True
+    recentre: bool = True
+    tau: float = 0.01
+    refine_top: int = 3
+    tie_margin: float = 0.02
+    hold_margin: float = 0.05
+    max_observed: int = 500
+    max_model_points: int = 1000
+
+    def _validate(self, path: str) -> None:
+        self._check(path, "tau", self.tau > 0, "a number > 0 (metres)")
+        self._check(path, "refine_top", self.refine_top >= 1, "an integer >= 1")
+        self._check(path, "tie_margin", 0.0 <= self.tie_margin < 1.0, "a number in [0, 1)")
+        self._check(path, "hold_margin", 0.0 <= self.hold_margin < 1.0, "a number in [0, 1)")
+        for n in ("max_observed", "max_model_points"):
+            self._check(path, n, getattr(self, n) == 0 or getattr(self, n) >= 10, "0 (all) or an integer >= 10")
 
 
 @dataclass(frozen=True)

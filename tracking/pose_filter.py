@@ -263,6 +263,10 @@ class PoseFilter:
         F[3:6, 9:] = T_next[:3, :3].T * dt
         return F
 
+    def predicted_pose(self, dt: float) -> np.ndarray:
+        """T_world_obj (4, 4) ``dt`` seconds ahead under the motion model; the state is unchanged."""
+        return self._motion(min(max(float(dt), 0.0), self.config.max_dt))[0].copy()
+
     def predict(self, stamp_ns: int) -> None:
         """Propagate nominal pose and covariance to ``stamp_ns`` (no-op for the same stamp)."""
         stamp_ns = _as_stamp(stamp_ns)

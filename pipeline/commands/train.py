@@ -48,6 +48,8 @@ def register(sub) -> None:
     h.add_argument("--config", default=None, help="pipeline config for --icp (default: config.toml)")
     h.add_argument("--hypotheses", type=int, default=1, help="verify that many network hypotheses against the depth "
                                                              "(as estimate.csa6d.hypotheses)")
+    h.add_argument("--verify", action="store_true", help="with --icp: the verification search of the config's "
+                                                        "[estimate.verify] (network hypotheses + principal-axis flips)")
     h.add_argument("--group", action="append", default=[], metavar="LABEL=A,B",
                    help="also pool these objects into one row (repeatable)")
     h.set_defaults(func=run_holdout)
@@ -110,13 +112,15 @@ def _groups(specs) -> dict:
 
 def run_holdout(args) -> int:
     from csa6d.holdout import evaluate_recording, format_report
-    icp = None
-    if args.icp:
+    icp = verify = None
+    if args.icp or args.verify:
         from pipeline.config import load_config
-        icp = dict(load_config(args.config).estimate.icp_refine)
+        est = load_config(args.config).estimate
+        icp = dict(est.icp_refine)
+        verify = dict(est.verify) if args.verify else None
     res = evaluate_recording(args.checkpoint, args.recording, seg_checkpoint=args.seg, max_frames=args.max_frames,
                              refine_iterations=args.refine_iterations, icp=icp, groups=_groups(args.group),
-                             hypotheses=args.hypotheses)
+                             hypotheses=args.hypotheses, verify=verify)
     print(format_report(res))
     if args.json:
         import json

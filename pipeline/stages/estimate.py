@@ -24,8 +24,9 @@ __all__ = ["EstimateStage"]
 class EstimateStage:
     name = "estimate"
 
-    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None):
+    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False):
         self.cfg = cfg
+        self.cfg_realtime = realtime
         self.kind = cfg.estimate.estimator
         self.frames = 0
         if self.kind == "oracle":
@@ -46,13 +47,71 @@ class EstimateStage:
             self.known = set(self.estimator.names)
             base = os.path.abspath(cfg.base_dir)
             self.checkpoint = os.path.relpath(path, base) if os.path.abspath(path).startswith(base + os.sep) else path
-        from tracking.config import RefineConfig
+        from tracking.config import RefineConfig, VerifyConfig
         self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
+        self.verify_cfg = VerifyConfig.from_dict(cfg.estimate.verify, "estimate.verify")
         self.catalogue = catalogue
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
+        # tracking by refinement (track.mode = "refine"): poses predicted by the track stage
+        self.refine_mode = cfg.track.mode == "refine" and self.kind != "oracle"
+        self.last_seq = -1
+        self._feedback = None
+        self._kept: dict = {}       # name -> T_cam_obj kept in the previous frame (verification hysteresis)
+        self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0}
+
+    def feedback(self, fb: dict) -> None:
+        """Refine mode: the track stage's predicted poses after frame ``fb["seq"]`` (see
+        TrackStage._feedback). Used for the next frame only if they belong to the frame this
+        stage processed last (live: to any earlier frame); anything else is dropped and
+        counted, never applied to the wrong frame."""
+        seq = int(fb.get("seq", -1))
+        if self._feedback is not None and seq <= int(self._feedback["seq"]):
+            self.counts["feedback_stale"] += 1
+            return
+        self._feedback = fb
+
+    def _predicted(self, p: Packet) -> dict:
+        """name -> predicted T_cam_obj for this frame (refine mode), {} on a full frame."""
+        fb = self._feedback
+        if not self.refine_mode or fb is None:
+            return {}
+        every = self.cfg.track.reinit_every
+        if every and self.frames % every == 0:
+            return {}
+        if int(fb["seq"]) != self.last_seq and not (self.cfg_realtime and int(fb["seq"]) < p.seq):
+            self.counts["feedback_stale"] += 1
+            return {}
+        out = {}
+        for e in fb.get("poses", []):
+            out.setdefault(e["name"], np.asarray(e["T"], float).reshape(4, 4))
+        return out
+
+    def _refined(self, name: str, T_pred: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray):
+        """ICP from the predicted pose; the entry if its fit scores at least track.refine_min_score."""
+        from tracking.refine import refine_pose
+        from tracking.odometry import backproject
+        from tracking.verify import pose_score
+        pts = self._points(name)
+        if pts is None:
+            return None
+        obs = backproject(depth, K, ~mask, 1e-6, 10.0)
+        obs = obs[np.all(np.isfinite(obs), axis=1)]
+        if len(obs) < self.refine_cfg.min_points:
+            return None
+        vc = self.verify_cfg
+        if vc.max_observed and len(obs) > vc.max_observed:
+            obs = obs[np.linspace(0, len(obs) - 1, vc.max_observed).astype(np.int64)]
+        r = refine_pose(T_pred, obs, pts, self.refine_cfg)
+        s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau)
+        if s.score < self.cfg.track.refine_min_score:
+            return None
+        return {"name": name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(s.score),
+                "n_points": int(mask.sum()), "refined": {"score": round(float(s.score), 4), "icp": bool(r.accepted)}}
 
     def step(self, p: Packet) -> list[Packet]:
         if p.is_eos:
+            if self.refine_mode:
+                p.meta["estimate_counts"] = dict(self.counts)
             return [p]
         t0 = time.perf_counter()
         masks = p.meta.get("masks", [])
@@ -66,15 +125,38 @@ class EstimateStage:
             mask_img = np.asarray(p.arrays["mask"])
             sel = {m["name"]: mask_img == m["index"] for m in masks if m["name"] in self.known}
             K = np.asarray(p.meta["K"], float).reshape(3, 3)
-            results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), np.asarray(p.arrays["depth"]), K, sel)
-            if self.estimator.hypotheses > 1:
-                self._verify(results, np.asarray(p.arrays["depth"], np.float32), K, sel)
+            depth = np.asarray(p.arrays["depth"], np.float32)
+            refined = []
+            for name, T_pred in self._predicted(p).items():
+                if name in sel:
+                    e = self._refined(name, T_pred, depth, K, sel[name])
+                    if e is not None:
+                        refined.append(e)
+                        del sel[name]
+                    else:
+                        self.counts["refine_failed"] += 1
+            self.counts["refined"] += len(refined)
+            self.counts["network"] += len(sel)
+            results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), depth, K, sel) if sel else []
+            if self.verify_cfg.enabled:
+                verified = self._search(results, depth, K, sel)
+            else:
+                verified = {}
+                if self.estimator.hypotheses > 1:
+                    self._verify(results, depth, K, sel)
             ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
                      "n_points": int(r.n_points)} for r in results if r.ok]
+            for e in ests:
+                if e["name"] in verified:
+                    e["verify"] = verified[e["name"]]
+            ests = ests + refined
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
         if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
-            self._refine(p, ests)
+            self._refine(p, [e for e in ests if "verify" not in e and "refined" not in e])
+        if self.kind != "oracle":
+            self._keep(ests)
         self.frames += 1
+        self.last_seq = p.seq
         if not self.cfg.sink.copy_input:
             p.arrays.pop("rgb", None)         # nothing downstream needs colour unless the sink copies it
         p.meta["estimates"] = ests
@@ -88,6 +170,37 @@ class EstimateStage:
         cat = self.catalogue
         keep_best_fitting(results, depth, K, masks,
                           lambda n: cat.by_name(n).points if cat is not None and n in cat else None)
+
+    def _points(self, name: str):
+        cat = self.catalogue
+        return cat.by_name(name).points if cat is not None and name in cat else None
+
+    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> dict:
+        """The verification search (tracking.verify): per object, the network's hypotheses and
+        the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
+        (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
+        from tracking.verify import verify_pose
+        refine = self.refine_cfg if self.refine_cfg.enabled else None
+        out = {}
+        for r in results:
+            pts = self._points(r.name) if r.ok else None
+            if pts is None:
+                continue
+            cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
+            v = verify_pose(cands, depth, K, masks[r.name], pts, self.verify_cfg, refine,
+                            previous=self._kept.get(r.name))
+            if v is None:
+                continue
+            r.T_cam_obj = v.T_cam_obj
+            if v.index > 0:
+                r.confidence = r.alternatives[v.index - 1][1]
+            out[r.name] = {"score": round(float(v.score.score), 4), "index": int(v.index), "icp": bool(v.icp_accepted)}
+        return out
+
+    def _keep(self, ests: list[dict]) -> None:
+        """Remember this frame's poses: the verification's reference in the next frame (an
+        object not seen in this frame has none)."""
+        self._kept = {e["name"]: np.asarray(e["T"], float).reshape(4, 4) for e in ests}
 
     def _refine(self, p: Packet, ests: list[dict]) -> None:
         """ICP refinement of each estimate against the depth inside its mask; kept only if it improves the fit."""

@@ -64,7 +64,8 @@ class SegmentStage:
         t0 = time.perf_counter()
         if self.network is not None:
             K = np.asarray(p.meta["K"], float).reshape(3, 3) if "K" in p.meta else None
-            pred = self.network.predict(np.asarray(p.arrays["rgb"]), K)   # (H, W) index into network.names (1-based)
+            depth = np.asarray(p.arrays["depth"], np.float32) if self.network.uses_depth else None
+            pred = self.network.predict(np.asarray(p.arrays["rgb"]), K, depth)   # (H, W) index into network.names (1-based)
             label = np.zeros(pred.shape, np.uint8)
             for k, name in enumerate(self.network.names, start=1):
                 if name in self._index_of:

@@ -168,6 +168,8 @@ class SinkStage:
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
                "mode": "live" if self.realtime else "offline", "complete": self.done,
                "sink_wall_s": wall, "stream_fps": self._stream_fps(), "track_resets_at": list(self.track_resets)}
+        if (self.eos_meta or {}).get("estimate_counts"):
+            out["estimates_by"] = dict(self.eos_meta["estimate_counts"])   # refine mode: network / refined objects
         return out
 
     def _stream_fps(self) -> Optional[float]:

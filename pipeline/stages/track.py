@@ -106,6 +106,9 @@ class TrackStage:
         self._warned = False
         self.last_seq = -1
         self.copy_input = cfg.sink.copy_input
+        self.refine_mode = self.cfg.mode == "refine"
+        self.feedback = None        # refine mode: the predicted poses for the next frame, see feedback_message
+        self._last_stamp = None
 
     def _camera_pose(self, p: Packet):
         mode = self.cfg.ego_motion
@@ -164,6 +167,8 @@ class TrackStage:
                     log.warning("track: frame %d: estimate of %s rejected (%s); the tracks go on%s", p.seq,
                                 e.get("name"), err, " (further ones are counted)" if self.rejected == 5 else "")
         self.tracker.step(dets, p.stamp_ns, T_world_cam)
+        if self.refine_mode:
+            self.feedback = self._feedback(p, T_world_cam)
         for e, m in zip(used, self.tracker.last_matches):
             if m is not None:
                 e["track_id"] = int(m[0])
@@ -184,6 +189,15 @@ class TrackStage:
         if not self.hold:
             return [p]
         return self._release(p, tentative, {t["track_id"] for t in tracks})
+
+    def _feedback(self, p: Packet, T_world_cam) -> dict:
+        """Refine mode: each confirmed track's pose predicted one frame interval ahead (the last
+        interval; 1/30 s at the start), camera frame of this frame. JSON-able: {"seq": this
+        frame's seq, "poses": [{"track_id", "name", "T": 16 floats T_cam_obj}]}."""
+        dt = (p.stamp_ns - self._last_stamp) * 1e-9 if self._last_stamp is not None else 1.0 / 30.0
+        self._last_stamp = p.stamp_ns
+        return {"seq": int(p.seq), "poses": [{"track_id": int(i), "name": n, "T": [float(v) for v in T.ravel()]}
+                                             for i, n, T in self.tracker.predictions(dt, T_world_cam)]}
 
     def _release(self, p: Packet, tentative: dict, live_ids: set) -> list[Packet]:
         """Backfill held frames with the tentative states of tracks confirmed now; let out the

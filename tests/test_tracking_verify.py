@@ -1,0 +1,111 @@
+"""Pose verification against depth and mask, and the principal-axis flip search."""
+import numpy as np
+import pytest
+
+from tracking import RefineConfig
+from tracking.config import VerifyConfig
+from tracking.errors import ConfigError
+from tracking.lie import rotation_angle, se3_exp
+from tracking.verify import axis_flips, pose_score, verify_pose
+from tracking.odometry import backproject
+
+pytest.importorskip("kiss_icp")
+
+SIZE = (0.08, 0.16, 0.2)
+K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
+
+
+def box_surface(n, seed=0):
+    rng = np.random.default_rng(seed)
+    s = np.array(SIZE) / 2
+    p = rng.uniform(-1, 1, (n, 3)) * s
+    face = rng.integers(0, 3, n)
+    p[np.arange(n), face] = np.sign(rng.uniform(-1, 1, n)) * s[face]
+    return p
+
+
+def render_depth(T, shape=(120, 160)):
+    """Depth (m) of the box at T_cam_obj by splatting a dense surface sampling (nearest wins)."""
+    p = box_surface(400_000, seed=7) @ T[:3, :3].T + T[:3, 3]
+    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(int)
+    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(int)
+    ok = (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
+    depth = np.full(shape, np.inf)
+    np.minimum.at(depth, (v[ok], u[ok]), p[ok, 2])
+    mask = np.isfinite(depth)
+    depth[~mask] = 1.5                                  # a wall behind the box
+    return depth.astype(np.float32), mask
+
+
+def adds(T, T_gt, pts):
+    from scipy.spatial import cKDTree
+    a = pts @ T[:3, :3].T + T[:3, 3]
+    b = pts @ T_gt[:3, :3].T + T_gt[:3, 3]
+    return float(cKDTree(a).query(b)[0].mean())
+
+
+@pytest.fixture(scope="module")
+def scene():
+    T_gt = se3_exp(np.array([0.4, -0.6, 0.3, 0.0, 0.0, 0.0]))
+    T_gt[:3, 3] = [0.01, -0.02, 0.6]
+    depth, mask = render_depth(T_gt)
+    return T_gt, depth, mask, box_surface(2000, seed=1)
+
+
+def flip(T, axis, angle_deg):
+    F = np.eye(4)
+    F[:3, :3] = se3_exp(np.r_[np.radians(angle_deg) * np.asarray(axis, float), 0, 0, 0])[:3, :3]
+    return T @ F
+
+
+def test_axis_flips_are_24_distinct_rotations_mapping_the_box_onto_its_axes():
+    R = axis_flips(box_surface(3000))
+    assert len(R) == 24 and np.allclose(R[0], np.eye(3))
+    for Ri in R:
+        assert np.allclose(Ri @ Ri.T, np.eye(3), atol=1e-9) and np.isclose(np.linalg.det(Ri), 1.0)
+        # a signed permutation of the box axes (PCA of a random sampling: within a few degrees)
+        assert np.allclose(np.abs(Ri).sum(axis=1), 1.0, atol=0.08) and np.abs(Ri).max(axis=1).min() > 0.99
+    assert min(rotation_angle(R[i].T @ R[j]) for i in range(24) for j in range(i)) > np.radians(80)
+
+
+def test_the_true_pose_scores_higher_than_a_box_lying_on_its_side(scene):
+    T_gt, depth, mask, pts = scene
+    obs = backproject(depth, K, ~mask, 1e-6, 10.0)
+    good = pose_score(T_gt, obs, depth, K, mask, pts)
+    bad = pose_score(flip(T_gt, (1, 0, 0), 90), obs, depth, K, mask, pts)
+    assert good.score > 0.8 and good.violate < 0.05
+    assert bad.score < good.score - 0.2
+
+
+def test_search_recovers_a_box_from_a_wrong_basin(scene):
+    T_gt, depth, mask, pts = scene
+    wrong = flip(T_gt, (0, 1, 0), 90) @ se3_exp(np.array([0.05, 0.04, -0.03, 0.01, -0.008, 0.006]))
+    assert adds(wrong, T_gt, pts) > 0.02
+    v = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True), RefineConfig(enabled=True))
+    assert v is not None and v.n_scored == 24
+    assert adds(v.T_cam_obj, T_gt, pts) < 0.006
+    # without the flips and without ICP it keeps what it was given
+    v0 = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, axis_flips=False, recentre=False))
+    assert np.allclose(v0.T_cam_obj, wrong) and v0.index == 0
+
+
+def test_a_tie_keeps_the_network_s_rotation(scene):
+    """A 180-degree turn about a box axis looks the same in depth: the first candidate's
+    rotation (the network's) is kept, not its symmetric twin."""
+    T_gt, depth, mask, pts = scene
+    twin = flip(T_gt, (0, 0, 1), 180)
+    # scores of symmetric twins differ by the sampling of the model points (here ~0.04): a margin above that
+    v = verify_pose([twin], depth, K, mask, pts, VerifyConfig(enabled=True, tie_margin=0.1), RefineConfig(enabled=True))
+    assert np.degrees(rotation_angle(twin[:3, :3].T @ v.T_cam_obj[:3, :3])) < 5.0
+
+
+def test_verify_needs_depth_in_the_mask(scene):
+    T_gt, depth, mask, pts = scene
+    assert verify_pose([T_gt], depth, K, np.zeros_like(mask), pts) is None
+
+
+def test_verify_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match="estimate.verify.tau"):
+        VerifyConfig.from_dict({"tau": 0})
+    with pytest.raises(ConfigError, match="estimate.verify.refine_topp"):
+        VerifyConfig.from_dict({"refine_topp": 2})

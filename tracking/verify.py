@@ -1,0 +1,221 @@
+"""Pose hypothesis verification against depth and the object's mask: which candidate pose
+explains the observation, and a search over the model's principal-axis flips.
+
+A network that gets an object's shape but not its rotation (a box standing where it lies, a
+can upside down) leaves ICP in the wrong basin: ICP only corrects what is near. The search
+(:func:`verify_pose`) adds to the candidates each of the 24 proper rotations that map the
+model's principal axes onto themselves (signed permutations, about the model centroid),
+re-centres every candidate on the observed points, scores all of them cheaply, ICP-refines
+the best few and keeps the one that scores best (ties, within ``tie_margin``, go to the
+candidate closest to the first one, the network's; given the pose kept in the previous frame,
+ties within ``hold_margin`` go to the candidate closest to that one).
+
+Score (:func:`pose_score`) of a pose, all in the camera frame, metres:
+
+* model side: the model points visible at the pose (a z-buffer over the projected points),
+  projected into the image. A point *agrees* when the observed depth at its pixel is within
+  ``tau`` of it and the pixel is in the mask; it *violates* when the observed surface lies more
+  than ``tau`` behind it (the model would hide what the camera sees). Points behind the
+  observed surface (occluded), outside the image or on pixels without depth are not counted.
+  ``agree`` and ``violate`` are fractions of the counted points.
+* observed side: ``coverage``, the fraction of observed (masked, back-projected) points within
+  ``tau`` of a visible model point.
+* ``score = coverage * max(agree - violate, 0)``, in [0, 1].
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .config import RefineConfig, VerifyConfig
+from .lie import rotation_angle
+from .odometry import backproject
+from .refine import refine_pose
+
+__all__ = ["PoseScore", "point_spacing", "pose_score", "axis_flips", "recentred", "verify_pose", "VerifyResult"]
+
+
+@dataclass(frozen=True)
+class PoseScore:
+    """score in [0, 1] (higher is better); coverage, agree, violate: fractions (see module)."""
+    score: float
+    coverage: float
+    agree: float
+    violate: float
+
+
+def _posed(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def point_spacing(model_points: np.ndarray) -> float:
+    """Median nearest-neighbour distance of the model points (m)."""
+    pts = np.asarray(model_points, float)
+    d, _ = cKDTree(pts).query(pts, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -> np.ndarray:
+    """Bool (N,): camera-frame points p (N, 3) not hidden by other points, by a z-buffer on
+    image cells two point spacings wide; a point within ``depth_slack`` (m) of its cell's
+    nearest counts as visible. Cheaper than hidden-point removal (a convex hull per pose)."""
+    z = p[:, 2]
+    ok = z > 1e-3
+    if not ok.any():
+        return ok
+    cell = max(1.0, 2.0 * K[0, 0] * spacing / float(np.median(z[ok])))
+    u = np.floor((K[0, 0] * p[ok, 0] / z[ok] + K[0, 2]) / cell).astype(np.int64)
+    v = np.floor((K[1, 1] * p[ok, 1] / z[ok] + K[1, 2]) / cell).astype(np.int64)
+    u -= u.min()
+    v -= v.min()
+    key = v * (int(u.max()) + 1) + u
+    zmin = np.full(int(key.max()) + 1, np.inf)
+    np.minimum.at(zmin, key, z[ok])
+    out = np.zeros(len(p), bool)
+    out[np.flatnonzero(ok)] = z[ok] <= zmin[key] + depth_slack
+    return out
+
+
+def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
+               mask: np.ndarray, model_points: np.ndarray, tau: float = 0.01,
+               spacing: Optional[float] = None) -> PoseScore:
+    """Score of one pose (see the module docstring). observed_cam (M, 3): the masked depth
+    back-projected (camera frame, m); depth_m (H, W) metres (0 = none); mask (H, W) bool;
+    ``spacing``: :func:`point_spacing` of the model points (computed when None)."""
+    pts = np.asarray(model_points, float)
+    spacing = point_spacing(pts) if spacing is None else spacing
+    p = _posed(pts, T_cam_obj)
+    p = p[_visible(p, K, spacing, 0.5 * tau)]
+    if len(p) == 0 or len(observed_cam) == 0:
+        return PoseScore(0.0, 0.0, 0.0, 0.0)
+    H, W = depth_m.shape
+    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    d = np.zeros(len(p))
+    m = np.zeros(len(p), bool)
+    d[inside] = depth_m[v[inside], u[inside]]
+    m[inside] = mask[v[inside], u[inside]]
+    valid = inside & (d > 0) & np.isfinite(d)
+    dz = p[:, 2] - d
+    agree = valid & m & (np.abs(dz) < tau)
+    violate = valid & (dz < -tau)                 # model in front of what the camera sees
+    seen = valid & (dz < tau)                     # not behind an occluder
+    n_seen = max(int(seen.sum()), 1)
+    a, b = float(agree.sum()) / n_seen, float(violate.sum()) / n_seen
+    near, _ = cKDTree(p).query(observed_cam, k=1, distance_upper_bound=tau)
+    cov = float(np.mean(np.isfinite(near)))
+    return PoseScore(cov * max(a - b, 0.0), cov, a, b)
+
+
+def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
+    """The 24 proper rotations (3, 3, model frame) mapping the principal axes of the model
+    points onto themselves (signed permutations), identity first; about the centroid, see
+    :func:`verify_pose`."""
+    pts = np.asarray(model_points, float)
+    c = pts - pts.mean(axis=0)
+    _, V = np.linalg.eigh(c.T @ c)
+    if np.linalg.det(V) < 0:
+        V[:, 0] = -V[:, 0]
+    out = [np.eye(3)]
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            S = np.zeros((3, 3))
+            S[np.arange(3), perm] = signs
+            if np.linalg.det(S) < 0 or np.allclose(S, np.eye(3)):
+                continue
+            out.append(V @ S @ V.T)
+    return out
+
+
+def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.ndarray, K: np.ndarray,
+              spacing: float, iterations: int = 3, max_step: float = 0.05) -> np.ndarray:
+    """T_cam_obj with its translation moved onto the observed points (camera frame, m): a
+    few translation-only steps, each by the median offset of the observed points from their
+    nearest visible model point (unbiased by the different densities of pixels and model
+    points, which a centroid match is not); each step at most ``max_step`` (m)."""
+    pts = np.asarray(model_points, float)
+    T = np.array(T_cam_obj, float)
+    for _ in range(iterations):
+        p = _posed(pts, T)
+        vis = p[_visible(p, K, spacing, 0.005)]
+        if len(vis) == 0:
+            break
+        _, j = cKDTree(vis).query(observed_cam, k=1)
+        step = np.median(observed_cam - vis[j], axis=0)
+        n = float(np.linalg.norm(step))
+        T[:3, 3] += step * min(1.0, max_step / n) if n > 0 else 0.0
+    return T
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    """T_cam_obj (4, 4) kept; index: which input candidate it came from (-1: a flip of the
+    first); score of it; n_scored: candidates scored; icp_accepted: whether ICP moved it."""
+    T_cam_obj: np.ndarray
+    index: int
+    score: PoseScore
+    n_scored: int
+    icp_accepted: bool
+
+
+def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                model_points: np.ndarray, config: VerifyConfig = VerifyConfig(),
+                refine: Optional[RefineConfig] = None, max_depth: float = 10.0,
+                previous: Optional[np.ndarray] = None) -> Optional[VerifyResult]:
+    """The candidate (list of (4, 4) T_cam_obj, the most trusted first) that best explains the
+    masked depth, after the flip search and ICP (``refine``; None: no ICP). None when the mask
+    holds no depth. ``previous``: the pose kept for this object in the previous frame (camera
+    frame); candidates within ``config.hold_margin`` of the best score then go to the one
+    nearest to it in rotation, so that near-symmetric objects do not flip between twins from
+    frame to frame."""
+    depth = np.asarray(depth_m, np.float32)
+    mask = np.asarray(mask, bool)
+    obs = backproject(depth, K, ~mask, 1e-6, max_depth)
+    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    if len(obs) < 3:
+        return None
+    if config.max_observed and len(obs) > config.max_observed:
+        obs = obs[np.linspace(0, len(obs) - 1, config.max_observed).astype(np.int64)]
+    pts = np.asarray(model_points, float)
+    if config.max_model_points and len(pts) > config.max_model_points:
+        pts_s = pts[np.linspace(0, len(pts) - 1, config.max_model_points).astype(np.int64)]
+    else:
+        pts_s = pts
+    cands = [(i, np.asarray(T, float)) for i, T in enumerate(candidates)]
+    if config.axis_flips:
+        c = pts.mean(axis=0)
+        T0 = cands[0][1]
+        for R in axis_flips(pts)[1:]:
+            F = np.eye(4)
+            F[:3, :3] = R
+            F[:3, 3] = c - R @ c
+            cands.append((-1, T0 @ F))
+    spacing = point_spacing(pts_s)
+    scored = []
+    for i, T in cands:
+        if config.recentre:
+            T = recentred(T, obs, pts_s, K, spacing)
+        scored.append((pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing), i, T))
+    order = sorted(range(len(scored)), key=lambda k: -scored[k][0].score)
+    top = [scored[k] for k in order[:max(1, config.refine_top)]]
+    final = []
+    for s, i, T in top:
+        accepted = False
+        if refine is not None:
+            r = refine_pose(T, obs, pts_s, refine)
+            if r.accepted:
+                T, accepted = r.T_cam_obj, True
+                s = pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing)
+        final.append((s, i, T, accepted))
+    best = max(f[0].score for f in final)
+    ref, margin = np.asarray(candidates[0], float)[:3, :3], config.tie_margin
+    if previous is not None:
+        ref, margin = np.asarray(previous, float)[:3, :3], config.hold_margin
+    near = [f for f in final if f[0].score >= best - margin]
+    s, i, T, accepted = min(near, key=lambda f: rotation_angle(ref.T @ f[2][:3, :3]))
+    return VerifyResult(T, i, s, len(scored), accepted)
