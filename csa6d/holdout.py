@@ -44,7 +44,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     ``verify``: tracking.config.VerifyConfig keys (as ``estimate.verify``); when given (with
     ``icp``), the ICP tables come from the verification search over the network's hypotheses
     and the principal-axis flips (:func:`tracking.verify.verify_pose`) instead."""
-    refine = None
+    refine = vcfg = None
     if icp is not None:
         from tracking.config import RefineConfig, VerifyConfig
         from tracking.refine import refine_from_depth
@@ -59,7 +59,9 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
             depth = np.asarray(f.depth, np.float32)
             if vcfg is not None:
                 cands = [T] + [A for A, _ in (r.alternatives or [])]
-                v = verify_pose(cands, depth, f.K, mask, points[name], vcfg, rcfg)
+                cp, cc = colour_of.get(name, (None, None))
+                v = verify_pose(cands, depth, f.K, mask, points[name], vcfg, rcfg, rgb=np.asarray(f.rgb),
+                                colour_points=cp, colours=cc)
                 return T if v is None else v.T_cam_obj
             r = refine_from_depth(T, depth, f.K, mask, points[name], rcfg)
             return r.T_cam_obj if r.accepted else T
@@ -81,6 +83,8 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
         from .segmentation import Segmenter
         seg = Segmenter.from_checkpoint(seg_checkpoint, device=device)
     points = {o.name: np.asarray(o.points, np.float64) for o in est.catalogue}
+    colour_of: dict = {}        # name -> coloured model points of the recording's catalogue (verification)
+    colour_cats: set = set()
     symmetric = {o.name: o.symmetry.symmetric for o in est.catalogue}
     rows = {"gt": [], "seg": [], "gt_icp": [], "seg_icp": []}
     n_seg = len(seg.names) + 1 if seg else 0
@@ -104,6 +108,11 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     for cat, f in frames:
         if max_frames and n_frames >= max_frames:
             break
+        if vcfg is not None and id(cat) not in colour_cats:     # each recording's catalogue: its meshes
+            from tracking.verify import coloured_points
+            colour_cats.add(id(cat))
+            colour_of.clear()
+            colour_of.update({o.name: cp for o in cat if (cp := coloured_points(o)) is not None})
         n_frames += 1
         label = np.asarray(f.gt.label)
         gts = {}

@@ -126,6 +126,7 @@ class TrackConfig:
 @dataclass(frozen=True)
 class SinkConfig:
     copy_input: bool = False
+    foxglove: bool = True            # also /csa6d/scene (foxglove.SceneUpdate) and /csa6d/annotations (ImageAnnotations)
     compression: Literal["lz4", "zstd", "none"] = "lz4"
 
 

@@ -21,7 +21,8 @@ def list_to_T(v) -> np.ndarray:
 
 
 def frame_to_packet(frame: Frame) -> Packet:
-    meta: dict = {"K": [float(v) for v in np.asarray(frame.K).ravel()], "index": frame.index}
+    meta: dict = {"K": [float(v) for v in np.asarray(frame.K).ravel()], "index": frame.index,
+                  "width": int(np.shape(frame.rgb)[1]), "height": int(np.shape(frame.rgb)[0])}
     arrays = {"rgb": frame.rgb, "depth": frame.depth}
     if frame.gt is not None:
         gt: dict = {"objects": [{"name": o.name, "id": o.instance_id, "T": T_to_list(o.T_cam_obj)}

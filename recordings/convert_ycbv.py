@@ -62,9 +62,12 @@ def _read_xyz(path: str) -> np.ndarray:
 
 
 def _load_obj(path: str):
+    """(vertices (V, 3) m, faces (F, 3), colours (V, 3) uint8 from the folder's texture or None)."""
     import trimesh
+    from .synth.meshes import textured_vertex_colours
     m = trimesh.load(path, force="mesh", process=False, skip_materials=True)
-    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64), \
+        textured_vertex_colours(os.path.dirname(path), m)
 
 
 def ycbv_catalogue(root: str, models_dir: Optional[str] = None, symmetry: str = "posecnn",
@@ -95,7 +98,7 @@ def ycbv_catalogue(root: str, models_dir: Optional[str] = None, symmetry: str = 
         o = ObjectInfo(i, name, diameter, sym, points=pts)
         mfile = os.path.join(models_dir, name, "textured_simple.obj")
         if meshes_for is not None and name in meshes_for and os.path.isfile(mfile):
-            o.mesh_vertices, o.mesh_faces = _load_obj(mfile)
+            o.mesh_vertices, o.mesh_faces, o.mesh_colors = _load_obj(mfile)
         objs.append(o)
     return Catalogue(objs)
 

@@ -79,7 +79,8 @@ def test_confident_first_detection_confirms_at_once():
 
 
 def test_a_bad_pose_is_rejected_and_the_track_survives(caplog):
-    """A NaN pose or a non-rotation from the estimator: counted, warned, the others tracked."""
+    """A NaN pose, a non-rotation or a covariance that is not positive definite from the
+    estimator: counted, warned, the others tracked."""
     from pipeline.stages.track import TrackStage
     from pipeline.wire import Packet
     stage = TrackStage(load_config(overrides=["track.backfill=false", "track.ego_motion=none"]), None)
@@ -93,7 +94,13 @@ def test_a_bad_pose_is_rejected_and_the_track_survives(caplog):
         ests = [{"name": "a", "T": list(good.ravel()), "confidence": 0.9}]
         if k == 3:
             ests += [{"name": "b", "T": list(nan.ravel())}, {"name": "a", "T": list(skew.ravel())}]
+        if k == 4:      # a covariance that is not positive definite (ROS order), and a good one
+            bad = np.diag([1e-4, 1e-4, -1e-4, 1e-3, 1e-3, 1e-3])
+            ests = [{"name": "a", "T": list(good.ravel()), "confidence": 0.9, "cov": list(bad.ravel())},
+                    {"name": "c", "T": list(good.ravel()), "cov": list(np.diag([1e-4] * 3 + [1e-3] * 3).ravel())}]
         out += stage.step(Packet("frame", k, stamp_ns=k * 33_333_333, meta={"estimates": ests}))
-    assert stage.rejected == 2 and "rejected" in caplog.text
-    assert [len(p.meta["tracks"]) for p in out][-1] == 1 and out[-1].meta["tracks"][0]["status"] == "confirmed"
+    assert stage.rejected == 3 and "rejected" in caplog.text and "positive definite" in out[4].meta["estimates"][0]["rejected"]
+    assert "rejected" not in out[4].meta["estimates"][1]
+    assert [t["status"] for t in out[-2].meta["tracks"]] == ["confirmed"]
+    assert any(t["name"] == "a" and t["status"] in ("confirmed", "coasting") for t in out[-1].meta["tracks"])
     assert "rejected" in out[3].meta["estimates"][1]

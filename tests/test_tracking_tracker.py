@@ -1,7 +1,6 @@
 """Tracker: life cycle, re-acquisition, association of several objects and instances, moving
 objects (lag), frames, configuration."""
 import math
-import time
 
 import numpy as np
 import pytest
@@ -212,15 +211,13 @@ def test_config_from_dict_names_key_path():
         c.filter.gate_chi2 = 3.0  # frozen
 
 
-def test_step_time_per_object():
+def test_five_objects_keep_their_tracks_over_sixty_frames():
+    """(The time per object and step is measured by ``python -m benchmarks tracking``, not here.)"""
     rng = np.random.default_rng(4)
     objs = [pose(0.1 * i, 0, 0.7) for i in range(5)]
     tr = Tracker()
-    times = []
     for k in range(60):
         dets = [Detection(f"o{i}", noisy(T, rng), 1.0, k * NS) for i, T in enumerate(objs)]
-        t0 = time.perf_counter()
-        tr.step(dets, k * NS)
-        times.append(time.perf_counter() - t0)
-    per_obj = float(np.median(times[10:])) / len(objs)
-    assert per_obj < 1e-3  # generous here (shared CI cores); the benchmark reports the real number
+        states = tr.step(dets, k * NS)
+    assert sorted(s.name for s in states) == [f"o{i}" for i in range(5)]
+    assert len(tr.track_ids) == 5 and all(s.status.value == "confirmed" for s in states)

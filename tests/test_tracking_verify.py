@@ -109,3 +109,49 @@ def test_verify_config_errors_name_the_key():
         VerifyConfig.from_dict({"tau": 0})
     with pytest.raises(ConfigError, match="estimate.verify.refine_topp"):
         VerifyConfig.from_dict({"refine_topp": 2})
+
+
+def box_colours(p):
+    """A printed box: the +x face red, the +y face green, the rest grey-blue (uint8)."""
+    s = np.array(SIZE) / 2
+    c = np.tile(np.array([90, 100, 140], np.uint8), (len(p), 1))
+    c[p[:, 0] > s[0] - 1e-6] = (220, 30, 30)
+    c[p[:, 1] > s[1] - 1e-6] = (30, 200, 40)
+    return c
+
+
+def render_rgbd(T, shape=(120, 160)):
+    surf = box_surface(400_000, seed=7)
+    p = surf @ T[:3, :3].T + T[:3, 3]
+    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(int)
+    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(int)
+    ok = (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
+    order = np.argsort(-p[ok, 2])                       # far first: the nearest is written last
+    rgb = np.zeros(shape + (3,), np.uint8)
+    depth = np.full(shape, np.inf)
+    uu, vv = u[ok][order], v[ok][order]
+    rgb[vv, uu] = box_colours(surf[ok][order])
+    depth[vv, uu] = p[ok, 2][order]
+    mask = np.isfinite(depth)
+    depth[~mask] = 1.5
+    return (rgb * 0.6 + 20).astype(np.uint8), depth.astype(np.float32), mask     # another camera response
+
+
+def test_colours_tell_apart_twins_the_depth_cannot(scene):
+    T_gt = scene[0]
+    rgb, depth, mask = render_rgbd(T_gt)
+    pts = box_surface(2000, seed=1)
+    cpts = box_surface(3000, seed=3)
+    twin = flip(T_gt, (0, 0, 1), 180)                  # the red and green faces turned away
+    cfg = VerifyConfig(enabled=True, tie_margin=0.1)
+    v0 = verify_pose([twin], depth, K, mask, pts, cfg, RefineConfig(enabled=True))
+    assert np.degrees(rotation_angle(T_gt[:3, :3].T @ v0.T_cam_obj[:3, :3])) > 170 and not v0.by_colour
+    v = verify_pose([twin], depth, K, mask, pts, cfg, RefineConfig(enabled=True), rgb=rgb,
+                    colour_points=cpts, colours=box_colours(cpts))
+    assert v.by_colour and np.degrees(rotation_angle(T_gt[:3, :3].T @ v.T_cam_obj[:3, :3])) < 5.0
+    assert adds(v.T_cam_obj, T_gt, pts) < 0.006
+    # a uniform model colour says nothing: the depth's choice stays
+    grey = np.full((len(cpts), 3), 128, np.uint8)
+    v1 = verify_pose([twin], depth, K, mask, pts, cfg, RefineConfig(enabled=True), rgb=rgb,
+                     colour_points=cpts, colours=grey)
+    assert not v1.by_colour

@@ -297,7 +297,9 @@ class VerifyConfig(_Config):
     cheap scoring; ``tie_margin``: scores this close to the best count as tied, and a tie goes
     to the candidate nearest in rotation to the first (the network's most confident);
     ``hold_margin``: the same with the pose kept in the previous frame as the reference, when
-    there is one (hysteresis: no flipping between symmetric twins);
+    there is one (hysteresis: no flipping between symmetric twins); ``colour``: for objects with
+    coloured models, pick among the twins that score within ``colour_margin`` of the kept pose
+    the one whose colours agree with the image best, if by at least ``colour_min_gain`` (NCC);
     ``max_observed`` / ``max_model_points``: even subsamples used for scoring (0 = all).
     """
     _PATH: typing.ClassVar[str] = "estimate.verify"
@@ -309,6 +311,9 @@ class VerifyConfig(_Config):
     refine_top: int = 3
     tie_margin: float = 0.02
     hold_margin: float = 0.05
+    colour: bool = True
+    colour_margin: float = 0.05
+    colour_min_gain: float = 0.05
     max_observed: int = 500
     max_model_points: int = 1000
 
@@ -317,6 +322,8 @@ class VerifyConfig(_Config):
         self._check(path, "refine_top", self.refine_top >= 1, "an integer >= 1")
         self._check(path, "tie_margin", 0.0 <= self.tie_margin < 1.0, "a number in [0, 1)")
         self._check(path, "hold_margin", 0.0 <= self.hold_margin < 1.0, "a number in [0, 1)")
+        self._check(path, "colour_margin", 0.0 <= self.colour_margin < 1.0, "a number in [0, 1)")
+        self._check(path, "colour_min_gain", 0.0 <= self.colour_min_gain < 2.0, "a number in [0, 2)")
         for n in ("max_observed", "max_model_points"):
             self._check(path, n, getattr(self, n) == 0 or getattr(self, n) >= 10, "0 (all) or an integer >= 10")
 

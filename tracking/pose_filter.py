@@ -303,9 +303,11 @@ class PoseFilter:
                 self.history[0].F = None
 
     # --- update -----------------------------------------------------------------------------
-    def innovation(self, Z_world_obj: np.ndarray, confidence: float = 1.0) -> Innovation:
-        """Innovation of a measurement (4, 4) against the current (predicted) state; no update."""
-        R = measurement_noise(self.config, confidence)
+    def innovation(self, Z_world_obj: np.ndarray, confidence: float = 1.0,
+                   R: Optional[np.ndarray] = None) -> Innovation:
+        """Innovation of a measurement (4, 4) against the current (predicted) state; no update.
+        ``R``: the measurement's own (6, 6) covariance instead of the configured noise."""
+        R = measurement_noise(self.config, confidence) if R is None else np.asarray(R, float)
         S = self._kf.P[:6, :6] + R
         S_inv = np.linalg.inv(S)
         Z = np.asarray(Z_world_obj, float)

@@ -66,12 +66,16 @@ class Detection:
 
     name: object class name. Exactly one of ``T_cam_obj`` / ``T_world_obj`` (4, 4), metres.
     confidence: estimator confidence (> 0; scales the measurement noise). stamp_ns: integer ns.
+    covariance: optional (6, 6) measurement covariance of the right perturbation [dtheta (rad),
+    dp (m)] (the order of ``TrackState.covariance``); symmetric positive definite, it replaces the
+    configured measurement noise for this detection.
     """
     name: str
     T_cam_obj: Optional[np.ndarray] = None
     confidence: float = 1.0
     stamp_ns: int = 0
     T_world_obj: Optional[np.ndarray] = None
+    covariance: Optional[np.ndarray] = None
 
     def __post_init__(self):
         if (self.T_cam_obj is None) == (self.T_world_obj is None):
@@ -83,6 +87,16 @@ class Detection:
         c = float(self.confidence)
         if not math.isfinite(c) or c < 0:
             raise DetectionError(f"detection {self.name!r}: confidence {self.confidence!r} must be finite and >= 0")
+        if self.covariance is not None:
+            R = np.asarray(self.covariance, float)
+            if R.shape != (6, 6) or not np.all(np.isfinite(R)) or not np.allclose(R, R.T, rtol=1e-6, atol=1e-12):
+                raise DetectionError(f"detection {self.name!r}: covariance must be a finite symmetric 6x6 matrix "
+                                     f"(got shape {R.shape})")
+            try:
+                np.linalg.cholesky(R)
+            except np.linalg.LinAlgError:
+                raise DetectionError(f"detection {self.name!r}: covariance is not positive definite") from None
+            object.__setattr__(self, "covariance", R)
 
     def in_world(self, T_world_cam: Optional[np.ndarray]) -> np.ndarray:
         """The detected pose T_world_obj (4, 4)."""
@@ -210,7 +224,7 @@ class Tracker:
         inns: dict[tuple[int, int], Innovation] = {}
         for a, t in enumerate(group):
             for b, i in enumerate(det_idx):
-                inn = t.filter.innovation(Z[i], detections[i].confidence)
+                inn = t.filter.innovation(Z[i], detections[i].confidence, detections[i].covariance)
                 if inn.d2 <= gate:
                     cost[a, b] = inn.d2
                     inns[a, b] = inn

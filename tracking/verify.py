@@ -36,7 +36,7 @@ from .lie import rotation_angle
 from .odometry import backproject
 from .refine import refine_pose
 
-__all__ = ["PoseScore", "point_spacing", "pose_score", "axis_flips", "recentred", "verify_pose", "VerifyResult"]
+__all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "coloured_points", "axis_flips", "recentred", "verify_pose", "VerifyResult"]
 
 
 @dataclass(frozen=True)
@@ -137,7 +137,8 @@ def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.
     """T_cam_obj with its translation moved onto the observed points (camera frame, m): a
     few translation-only steps, each by the median offset of the observed points from their
     nearest visible model point (unbiased by the different densities of pixels and model
-    points, which a centroid match is not); each step at most ``max_step`` (m)."""
+    points, which a centroid match is not: it moves a right pose by centimetres); each step at
+    most ``max_step`` (m)."""
     pts = np.asarray(model_points, float)
     T = np.array(T_cam_obj, float)
     for _ in range(iterations):
@@ -152,27 +153,112 @@ def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.
     return T
 
 
+def colour_agreement(T_cam_obj: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                     colour_points: np.ndarray, colours: np.ndarray, tau: float = 0.01,
+                     spacing: Optional[float] = None, min_points: int = 30) -> float:
+    """Normalised cross-correlation in [-1, 1] between the model's colours and the image at
+    the model points seen at the pose (visible, in the mask, depth within ``tau``): each
+    colour channel mean-removed, the three pooled, so gain and offset of the camera do not
+    matter. colour_points (N, 3) model frame (m) with colours (N, 3) uint8; rgb (H, W, 3)
+    uint8. NaN with fewer than ``min_points`` such points or a uniform side."""
+    pts = np.asarray(colour_points, float)
+    spacing = point_spacing(pts) if spacing is None else spacing
+    p = _posed(pts, T_cam_obj)
+    vis = _visible(p, K, spacing, 0.5 * tau)
+    p, c = p[vis], np.asarray(colours, np.float64)[vis]
+    H, W = depth_m.shape
+    z = np.maximum(p[:, 2], 1e-6)
+    u = np.rint(K[0, 0] * p[:, 0] / z + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * p[:, 1] / z + K[1, 2]).astype(np.int64)
+    ok = (p[:, 2] > 1e-3) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    u, v, p, c = u[ok], v[ok], p[ok], c[ok]
+    d = depth_m[v, u]
+    ok = mask[v, u] & (d > 0) & (np.abs(p[:, 2] - d) < tau)
+    if int(ok.sum()) < min_points:
+        return float("nan")
+    a = c[ok] - c[ok].mean(axis=0)
+    b = np.asarray(rgb, np.float64)[v[ok], u[ok]]
+    b = b - b.mean(axis=0)
+    den = float(np.sqrt((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum() / den) if den > 1e-9 else float("nan")
+
+
+def coloured_points(obj, max_points: int = 2000) -> Optional[tuple]:
+    """(points (N, 3) model frame m, colours (N, 3) uint8) from an object's coloured mesh
+    vertices (``mesh_vertices`` / ``mesh_colors`` of a catalogue entry), an even subsample of at
+    most ``max_points``; None when it has no colours or they are uniform (an untextured mesh)."""
+    V, C = getattr(obj, "mesh_vertices", None), getattr(obj, "mesh_colors", None)
+    if V is None or C is None or len(V) != len(C) or len(V) < 30:
+        return None
+    C = np.asarray(C, np.uint8)[:, :3]
+    if float(np.std(C.astype(np.float64), axis=0).max()) <= 4.0:
+        return None
+    idx = np.linspace(0, len(V) - 1, min(len(V), max_points)).astype(np.int64)
+    return np.asarray(V, float)[idx], C[idx]
+
+
+def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spacing, config, rgb, colour_points,
+                   colours, refine: Optional[RefineConfig] = None):
+    """Among the principal-axis twins of the kept pose T, the one whose colours match the image
+    best, if it beats T's colour agreement by ``colour_min_gain`` and, ICP-refined
+    (``refine``), the depth cannot tell it from T (score within ``colour_margin``); else T.
+    Twins are pre-selected before ICP with a loose margin (``3 * colour_margin``): a flip about
+    principal axes that are a few degrees off scores lower until ICP aligns it."""
+    c = np.asarray(pts_s, float).mean(axis=0)
+    cs = point_spacing(colour_points)
+    base = colour_agreement(T, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
+    if not np.isfinite(base):
+        return T, s, False
+    ranked = []
+    for R in axis_flips(pts_s)[1:]:
+        F = np.eye(4)
+        F[:3, :3] = R
+        F[:3, 3] = c - R @ c
+        Tk = recentred(T @ F, obs, pts_s, K, spacing)
+        if pose_score(Tk, obs, depth, K, mask, pts_s, config.tau, spacing).score < s.score - 3 * config.colour_margin:
+            continue
+        ncc = colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
+        if np.isfinite(ncc) and ncc >= base + config.colour_min_gain:
+            ranked.append((ncc, Tk))
+    for ncc, Tk in sorted(ranked, key=lambda x: -x[0])[:2]:
+        if refine is not None:
+            r = refine_pose(Tk, obs, pts_s, refine)
+            Tk = r.T_cam_obj if r.accepted else Tk
+        sk = pose_score(Tk, obs, depth, K, mask, pts_s, config.tau, spacing)
+        if sk.score >= s.score - config.colour_margin and \
+                colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs) >= base + config.colour_min_gain:
+            return Tk, sk, True
+    return T, s, False
+
+
 @dataclass(frozen=True)
 class VerifyResult:
     """T_cam_obj (4, 4) kept; index: which input candidate it came from (-1: a flip of the
-    first); score of it; n_scored: candidates scored; icp_accepted: whether ICP moved it."""
+    first); score of it; n_scored: candidates scored; icp_accepted: whether ICP moved it;
+    by_colour: whether the colours turned it into one of its depth-alike twins."""
     T_cam_obj: np.ndarray
     index: int
     score: PoseScore
     n_scored: int
     icp_accepted: bool
+    by_colour: bool = False
 
 
 def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
                 model_points: np.ndarray, config: VerifyConfig = VerifyConfig(),
                 refine: Optional[RefineConfig] = None, max_depth: float = 10.0,
-                previous: Optional[np.ndarray] = None) -> Optional[VerifyResult]:
+                previous: Optional[np.ndarray] = None, rgb: Optional[np.ndarray] = None,
+                colour_points: Optional[np.ndarray] = None,
+                colours: Optional[np.ndarray] = None) -> Optional[VerifyResult]:
     """The candidate (list of (4, 4) T_cam_obj, the most trusted first) that best explains the
     masked depth, after the flip search and ICP (``refine``; None: no ICP). None when the mask
     holds no depth. ``previous``: the pose kept for this object in the previous frame (camera
     frame); candidates within ``config.hold_margin`` of the best score then go to the one
     nearest to it in rotation, so that near-symmetric objects do not flip between twins from
-    frame to frame."""
+    frame to frame. ``rgb`` (H, W, 3) uint8 with ``colour_points`` (N, 3, model frame) and their
+    ``colours`` (N, 3) uint8 (a textured mesh's vertices): twins the depth cannot tell apart
+    (a box turned end over end) are told apart by their colours (:func:`colour_agreement`),
+    unless ``config.colour`` is off; colour decides after the hysteresis of ``previous``."""
     depth = np.asarray(depth_m, np.float32)
     mask = np.asarray(mask, bool)
     obs = backproject(depth, K, ~mask, 1e-6, max_depth)
@@ -218,4 +304,9 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
         ref, margin = np.asarray(previous, float)[:3, :3], config.hold_margin
     near = [f for f in final if f[0].score >= best - margin]
     s, i, T, accepted = min(near, key=lambda f: rotation_angle(ref.T @ f[2][:3, :3]))
-    return VerifyResult(T, i, s, len(scored), accepted)
+    by_colour = False
+    if (config.colour and rgb is not None and colour_points is not None
+            and colours is not None and len(colour_points) >= 30 and float(np.std(colours)) > 4.0):
+        T, s, by_colour = _colour_choice(T, s, obs, depth, K, mask, pts_s, spacing, config, rgb,
+                                         np.asarray(colour_points, float), colours, refine)
+    return VerifyResult(T, i, s, len(scored), accepted, by_colour)

@@ -56,6 +56,7 @@ class EstimateStage:
         self.refine_mode = cfg.track.mode == "refine" and self.kind != "oracle"
         self.last_seq = -1
         self._feedback = None
+        self._colour_cache: dict = {}
         self._kept: dict = {}       # name -> T_cam_obj kept in the previous frame (verification hysteresis)
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0}
 
@@ -139,7 +140,7 @@ class EstimateStage:
             self.counts["network"] += len(sel)
             results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), depth, K, sel) if sel else []
             if self.verify_cfg.enabled:
-                verified = self._search(results, depth, K, sel)
+                verified = self._search(results, depth, K, sel, np.asarray(p.arrays["rgb"]))
             else:
                 verified = {}
                 if self.estimator.hypotheses > 1:
@@ -175,7 +176,16 @@ class EstimateStage:
         cat = self.catalogue
         return cat.by_name(name).points if cat is not None and name in cat else None
 
-    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> dict:
+    def _colours(self, name: str) -> tuple:
+        """(points, colours) of the object's coloured mesh for the verification, or (None, None)."""
+        if name not in self._colour_cache:
+            from tracking.verify import coloured_points
+            cat = self.catalogue
+            cp = coloured_points(cat.by_name(name)) if cat is not None and name in cat else None
+            self._colour_cache[name] = cp if cp is not None else (None, None)
+        return self._colour_cache[name]
+
+    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict, rgb=None) -> dict:
         """The verification search (tracking.verify): per object, the network's hypotheses and
         the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
         (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
@@ -187,14 +197,16 @@ class EstimateStage:
             if pts is None:
                 continue
             cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
+            cp, cc = self._colours(r.name)
             v = verify_pose(cands, depth, K, masks[r.name], pts, self.verify_cfg, refine,
-                            previous=self._kept.get(r.name))
+                            previous=self._kept.get(r.name), rgb=rgb, colour_points=cp, colours=cc)
             if v is None:
                 continue
             r.T_cam_obj = v.T_cam_obj
             if v.index > 0:
                 r.confidence = r.alternatives[v.index - 1][1]
-            out[r.name] = {"score": round(float(v.score.score), 4), "index": int(v.index), "icp": bool(v.icp_accepted)}
+            out[r.name] = {"score": round(float(v.score.score), 4), "index": int(v.index), "icp": bool(v.icp_accepted),
+                           "by_colour": bool(v.by_colour)}
         return out
 
     def _keep(self, ests: list[dict]) -> None:

@@ -73,6 +73,12 @@ class SinkStage:
         self.t_start = time.perf_counter()
         self.t_first_write = self.t_last_write = 0.0
         self.track_resets: list[int] = []     # frames (seq) at which a restarted track stage began
+        self.scene = None
+        if cfg.sink.foxglove:
+            from ..foxglove_scene import SceneBuilder
+            self.scene = SceneBuilder(catalogue)
+        self.foxglove_ms: list[float] = []
+        self.write_ms: list[float] = []           # the sink's time per frame written (all topics)
         if estimator_label == "oracle":
             self.writer.write_metadata("csa6d.estimator", {
                 "estimator": "oracle",
@@ -124,6 +130,7 @@ class SinkStage:
             self.track_resets.append(int(p.seq))
             log.warning("sink: the track stage was restarted: track ids and filters start anew at frame %d", p.seq)
         now = time.perf_counter()
+        self._write_started = now
         self.t_first_write = self.t_first_write or now
         self.t_last_write = now
         w, s, fid = self.writer, p.stamp_ns, p.frame_id
@@ -140,6 +147,8 @@ class SinkStage:
                 tfs.append(_tf(s, fid, f"{tr['name']}_{tr.get('track_id', '')}", np.asarray(tr["T"]).reshape(4, 4)))
         if tfs:
             w.write(T.TF, M.TF_MESSAGE, {"transforms": tfs}, s)
+        if self.scene is not None:
+            self._write_foxglove(p, tracks)
         if self.cfg.sink.copy_input and "rgb" in p.arrays:
             K = np.asarray(p.meta["K"]).reshape(3, 3)
             rgb, depth = np.asarray(p.arrays["rgb"]), np.asarray(p.arrays["depth"], np.float32)
@@ -147,6 +156,7 @@ class SinkStage:
             w.write(T.DEPTH, M.IMAGE, M.image_msg(depth, "32FC1", s, fid), s)
             w.write(T.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(K, rgb.shape[1], rgb.shape[0], s, fid), s)
         self.frames += 1
+        self.write_ms.append((time.perf_counter() - self._write_started) * 1e3)
         self.first_stamp = s if self.first_stamp is None else self.first_stamp
         self.last_stamp = s
         for k, v in p.meta.get("stage_ms", {}).items():
@@ -154,6 +164,18 @@ class SinkStage:
         t_src = p.meta.get("t_source_ns")
         if t_src is not None:
             self.latency_ms.append((p.meta["t_sink_ns"] - t_src) / 1e6)
+
+    def _write_foxglove(self, p: Packet, tracks: list[dict]) -> None:
+        """The scene and image annotations of one frame (pipeline.foxglove_scene)."""
+        from ..foxglove_scene import ANNOTATIONS_TOPIC, SCENE_TOPIC
+        t0 = time.perf_counter()
+        s = p.stamp_ns
+        self.writer.write_protobuf(SCENE_TOPIC, self.scene.scene_update(s, tracks), s)
+        if "K" in p.meta and p.meta.get("width"):
+            ann = self.scene.annotations(s, p.frame_id, tracks, np.asarray(p.meta["K"], float), int(p.meta["width"]),
+                                         int(p.meta["height"]))
+            self.writer.write_protobuf(ANNOTATIONS_TOPIC, ann, s)
+        self.foxglove_ms.append((time.perf_counter() - t0) * 1e3)
 
     def summary(self) -> dict:
         def stats(v):
@@ -168,6 +190,9 @@ class SinkStage:
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
                "mode": "live" if self.realtime else "offline", "complete": self.done,
                "sink_wall_s": wall, "stream_fps": self._stream_fps(), "track_resets_at": list(self.track_resets)}
+        out["sink_write_ms"] = stats(self.write_ms)
+        if self.foxglove_ms:
+            out["foxglove_ms"] = stats(self.foxglove_ms)      # part of sink_write_ms
         if (self.eos_meta or {}).get("estimate_counts"):
             out["estimates_by"] = dict(self.eos_meta["estimate_counts"])   # refine mode: network / refined objects
         return out

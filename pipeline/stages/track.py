@@ -157,8 +157,13 @@ class TrackStage:
         dets, used = [], []
         for e in ests:
             try:
+                cov = None
+                if e.get("cov") is not None:          # ROS order [x y z rx ry rz] -> the filter's [rot, trans]
+                    idx = [3, 4, 5, 0, 1, 2]
+                    cov = np.asarray(e["cov"], float).reshape(6, 6)[np.ix_(idx, idx)]
                 dets.append(Detection(e["name"], T_cam_obj=np.asarray(e["T"], float).reshape(4, 4),
-                                      confidence=max(float(e.get("confidence", 1.0)), 1e-6), stamp_ns=p.stamp_ns))
+                                      confidence=max(float(e.get("confidence", 1.0)), 1e-6), stamp_ns=p.stamp_ns,
+                                      covariance=cov))
                 used.append(e)
             except (DetectionError, ValueError, TypeError) as err:     # NaN, not a rotation, bad confidence
                 self.rejected += 1

@@ -127,6 +127,19 @@ def texture_lookup(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return texture[rows, cols].astype(np.float32) * np.float32(1 / 255)
 
 
+def textured_vertex_colours(folder: str, mesh) -> Optional[np.ndarray]:
+    """(V, 3) uint8 colours of the mesh's vertices from the texture of a YCB-Video object
+    folder (``texture_map.png`` or the .mtl's map_Kd), or None without texture or UVs."""
+    uv = getattr(mesh.visual, "uv", None)
+    if uv is None or len(uv) != len(mesh.vertices):
+        return None
+    tex_file = _texture_file(folder)
+    texture = _load_texture(tex_file) if tex_file else None
+    if texture is None:
+        return None
+    return np.round(255 * texture_lookup(texture, np.asarray(uv, np.float64))).astype(np.uint8)
+
+
 def _grey_albedo(p, n, mat):
     return np.full((len(p), 3), 0.6, np.float32)
 

@@ -1,0 +1,220 @@
+"""What Foxglove draws of the results: a ``foxglove.SceneUpdate`` with the object models on the
+tracks' TF frames, and ``foxglove.ImageAnnotations`` with each track's projected outline and 3D
+box on the colour image (protobuf, foxglove-schemas-protobuf).
+
+:class:`SceneBuilder` turns one frame's tracks into those messages:
+
+* scene (``/csa6d/scene``): a track that appears gets entity ``track/<id>`` frame-locked to its
+  TF frame ``<name>_<id>`` (the child frame the sink writes on ``/tf``) with the object's mesh as
+  an embedded GLB model (a box of the object's extent when the catalogue has no mesh, with a
+  warning), in the track's colour; it is sent once, ``/tf`` moves it. Entity ``label/<id>`` (a
+  billboard text "name #id score") is sent every frame. Tracks that end are deleted (both
+  entities).
+* annotations (``/csa6d/annotations``, on the colour image's frame and stamp): per confirmed
+  track the convex outline of its projected model points (LINE_LOOP), its projected 3D bounding
+  box (LINE_LIST, 12 edges) and its name, in the track's colour.
+
+Colours: one per track id from a fixed palette (alpha 1; estimates, when drawn, 0.4).
+"""
+from __future__ import annotations
+
+import io
+import logging
+from typing import Optional
+
+import numpy as np
+
+__all__ = ["SceneBuilder", "track_colour", "SCENE_TOPIC", "ANNOTATIONS_TOPIC", "glb_of"]
+
+log = logging.getLogger(__name__)
+
+SCENE_TOPIC = "/csa6d/scene"
+ANNOTATIONS_TOPIC = "/csa6d/annotations"
+
+_PALETTE = np.array([[0.90, 0.10, 0.29], [0.24, 0.71, 0.29], [0.26, 0.39, 0.85], [1.00, 0.88, 0.10],
+                     [0.96, 0.51, 0.19], [0.57, 0.12, 0.71], [0.27, 0.94, 0.94], [0.94, 0.20, 0.90],
+                     [0.74, 0.96, 0.05], [0.98, 0.75, 0.83], [0.00, 0.50, 0.50], [0.67, 0.43, 0.16]])
+_BOX_EDGES = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+
+
+def track_colour(track_id: int, alpha: float = 1.0) -> tuple:
+    """(r, g, b, a) in [0, 1] for a track id (a fixed palette, cycled)."""
+    r, g, b = _PALETTE[int(track_id) % len(_PALETTE)]
+    return float(r), float(g), float(b), float(alpha)
+
+
+def glb_of(vertices: np.ndarray, faces: np.ndarray, colours: Optional[np.ndarray] = None) -> bytes:
+    """A binary glTF (GLB) of a mesh (metres, model frame), vertex colours if given."""
+    import trimesh
+    m = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False,
+                        vertex_colors=None if colours is None else np.asarray(colours, np.uint8))
+    return m.export(file_type="glb")
+
+
+def _ts(stamp_ns: int):
+    from google.protobuf.timestamp_pb2 import Timestamp
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return Timestamp(seconds=sec, nanos=nsec)
+
+
+class SceneBuilder:
+    """Per-frame Foxglove messages of the tracks (see the module docstring); ``catalogue``:
+    recordings.catalogue.Catalogue (meshes, evaluation points)."""
+
+    def __init__(self, catalogue, max_outline_points: int = 400):
+        self.catalogue = catalogue
+        self.live: dict[int, str] = {}          # track id -> entity frame id
+        self._glb: dict[str, Optional[bytes]] = {}
+        self._corners: dict[str, np.ndarray] = {}
+        self._outline: dict[str, np.ndarray] = {}
+        self._warned: set[str] = set()
+        self.max_outline_points = max_outline_points
+        self.meshes_sent = 0
+
+    # --- per object ------------------------------------------------------------------------
+    def _object(self, name: str):
+        cat = self.catalogue
+        return cat.by_name(name) if cat is not None and name in cat else None
+
+    def _points(self, name: str) -> np.ndarray:
+        o = self._object(name)
+        for a in (getattr(o, "points", None), getattr(o, "mesh_vertices", None)):
+            if a is not None and len(a):
+                return np.asarray(a, float)
+        return np.zeros((1, 3))
+
+    def corners(self, name: str) -> np.ndarray:
+        """(8, 3) corners of the object's axis-aligned box in its model frame (m)."""
+        if name not in self._corners:
+            p = self._points(name)
+            lo, hi = p.min(axis=0), p.max(axis=0)
+            self._corners[name] = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                                            for z in (lo[2], hi[2])])
+        return self._corners[name]
+
+    def _outline_points(self, name: str) -> np.ndarray:
+        if name not in self._outline:
+            p = self._points(name)
+            self._outline[name] = p[np.linspace(0, len(p) - 1, min(len(p), self.max_outline_points)).astype(int)]
+        return self._outline[name]
+
+    def glb(self, name: str) -> Optional[bytes]:
+        """The object's mesh as GLB, or None (no mesh in the catalogue: a box is drawn, with a warning)."""
+        if name not in self._glb:
+            o = self._object(name)
+            V, F = getattr(o, "mesh_vertices", None), getattr(o, "mesh_faces", None)
+            if V is None or F is None or len(F) == 0:
+                self._glb[name] = None
+                if name not in self._warned:
+                    self._warned.add(name)
+                    log.warning("foxglove scene: %s has no mesh in the catalogue; drawn as a box of its extent", name)
+            else:
+                self._glb[name] = glb_of(V, F, getattr(o, "mesh_colors", None))
+        return self._glb[name]
+
+    # --- messages --------------------------------------------------------------------------
+    def _entity(self, stamp_ns: int, t: dict):
+        from foxglove_schemas_protobuf.Color_pb2 import Color
+        from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+        from foxglove_schemas_protobuf.ModelPrimitive_pb2 import ModelPrimitive
+        from foxglove_schemas_protobuf.Pose_pb2 import Pose
+        from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+        from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+        from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+        name, tid = t["name"], int(t["track_id"])
+        r, g, b, a = track_colour(tid)
+        e = SceneEntity(timestamp=_ts(stamp_ns), frame_id=f"{name}_{tid}", id=f"track/{tid}", frame_locked=True)
+        e.metadata.add(key="object", value=name)
+        identity = Pose(position=Vector3(x=0, y=0, z=0), orientation=Quaternion(x=0, y=0, z=0, w=1))
+        data = self.glb(name)
+        if data is not None:
+            e.models.append(ModelPrimitive(pose=identity, scale=Vector3(x=1, y=1, z=1), color=Color(r=r, g=g, b=b, a=a),
+                                           override_color=False, media_type="model/gltf-binary", data=data))
+            self.meshes_sent += 1
+        else:
+            c = self.corners(name)
+            lo, hi = c.min(axis=0), c.max(axis=0)
+            mid = (lo + hi) / 2
+            e.cubes.append(CubePrimitive(pose=Pose(position=Vector3(x=mid[0], y=mid[1], z=mid[2]),
+                                                   orientation=Quaternion(x=0, y=0, z=0, w=1)),
+                                         size=Vector3(x=hi[0] - lo[0], y=hi[1] - lo[1], z=hi[2] - lo[2]),
+                                         color=Color(r=r, g=g, b=b, a=0.6)))
+        return e
+
+    def _label(self, stamp_ns: int, t: dict):
+        from foxglove_schemas_protobuf.Color_pb2 import Color
+        from foxglove_schemas_protobuf.Pose_pb2 import Pose
+        from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+        from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+        from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+        from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+        name, tid = t["name"], int(t["track_id"])
+        r, g, b, a = track_colour(tid)
+        top = float(self.corners(name)[:, 2].max()) + 0.02
+        e = SceneEntity(timestamp=_ts(stamp_ns), frame_id=f"{name}_{tid}", id=f"label/{tid}", frame_locked=True)
+        e.texts.append(TextPrimitive(pose=Pose(position=Vector3(x=0, y=0, z=top), orientation=Quaternion(w=1)),
+                                     billboard=True, font_size=14, scale_invariant=True, color=Color(r=r, g=g, b=b, a=a),
+                                     text=f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}"))
+        return e
+
+    def scene_update(self, stamp_ns: int, tracks: list[dict]):
+        """The SceneUpdate of one frame: new tracks' models, every track's label, deletions."""
+        from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
+        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+        now = {int(t["track_id"]): t for t in tracks if t.get("status", "confirmed") == "confirmed"}
+        u = SceneUpdate()
+        for tid in sorted(set(self.live) - set(now)):
+            for kind in ("track", "label"):
+                u.deletions.append(SceneEntityDeletion(timestamp=_ts(stamp_ns), type=SceneEntityDeletion.MATCHING_ID,
+                                                       id=f"{kind}/{tid}"))
+            del self.live[tid]
+        for tid, t in sorted(now.items()):
+            if tid not in self.live:
+                u.entities.append(self._entity(stamp_ns, t))
+                self.live[tid] = t["name"]
+            u.entities.append(self._label(stamp_ns, t))
+        return u
+
+    def annotations(self, stamp_ns: int, frame_id: str, tracks: list[dict], K: np.ndarray,
+                    width: int, height: int):
+        """ImageAnnotations of one frame on the colour image (pixels; points behind the camera
+        are left out)."""
+        import cv2
+        from foxglove_schemas_protobuf.Color_pb2 import Color
+        from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+        from foxglove_schemas_protobuf.Point2_pb2 import Point2
+        from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+        from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+        K = np.asarray(K, float).reshape(3, 3)
+        ann = ImageAnnotations()
+        ts = _ts(stamp_ns)
+        for t in tracks:
+            if t.get("status", "confirmed") != "confirmed":
+                continue
+            T = np.asarray(t["T"], float).reshape(4, 4)
+            col = Color(**dict(zip("rgba", track_colour(int(t["track_id"])))))
+
+            def project(p):
+                q = p @ T[:3, :3].T + T[:3, 3]
+                ok = q[:, 2] > 1e-3
+                uv = np.stack([K[0, 0] * q[:, 0] / np.where(ok, q[:, 2], 1) + K[0, 2],
+                               K[1, 1] * q[:, 1] / np.where(ok, q[:, 2], 1) + K[1, 2]], axis=1)
+                return uv, ok
+            uv, ok = project(self._outline_points(t["name"]))
+            if ok.sum() >= 3:
+                hull = cv2.convexHull(uv[ok].astype(np.float32)).reshape(-1, 2)
+                hull = np.clip(hull, [0, 0], [width - 1, height - 1])
+                ann.points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LOOP,
+                                                   points=[Point2(x=float(x), y=float(y)) for x, y in hull],
+                                                   outline_color=col, thickness=2))
+            cuv, cok = project(self.corners(t["name"]))
+            if cok.all():
+                pts = [Point2(x=float(cuv[i, 0]), y=float(cuv[i, 1])) for e in _BOX_EDGES for i in e]
+                ann.points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LIST, points=pts,
+                                                   outline_color=col, thickness=1))
+            if ok.any():
+                x0, y0 = np.clip(uv[ok].min(axis=0), 0, [width - 1, height - 1])
+                ann.texts.append(TextAnnotation(timestamp=ts, position=Point2(x=float(x0), y=float(y0)),
+                                                text=f"{t['name']} #{int(t['track_id'])}", font_size=12,
+                                                text_color=col, background_color=Color(r=0, g=0, b=0, a=0.5)))
+        return ann
