@@ -127,6 +127,9 @@ class TrackConfig:
 class SinkConfig:
     copy_input: bool = False
     foxglove: bool = True            # also /csa6d/scene (foxglove.SceneUpdate) and /csa6d/annotations (ImageAnnotations)
+    live_view: str = ""              # HOST:PORT: a live Foxglove WebSocket server in the sink (csa6d run --foxglove); "" = none
+    live_image_hz: float = 10.0      # live view: colour frames sent per second at most
+    live_image_width: int = 640      # live view: colour frames resized to at most this width (pixels)
     compression: Literal["lz4", "zstd", "none"] = "lz4"
 
 

@@ -15,6 +15,8 @@ def register(sub) -> None:
     p.add_argument("--realtime", nargs="?", const=1.0, type=float, default=None, metavar="RATE",
                    help="live mode: replay at the recorded rate (or RATE x)")
     p.add_argument("--copy-input", action="store_true", help="copy the input camera topics into the output")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default=None, metavar="HOST:PORT",
+                   help="serve a live Foxglove view while it runs (default 127.0.0.1:8765; docs/viewing.md)")
     p.add_argument("--in-process", action="store_true",
                    help="call the stages in one loop in this process (no Zenoh); for comparison and debugging")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
@@ -30,6 +32,8 @@ def overrides_from_args(args) -> list[str]:
         sets.append(f"segment.segmenter={args.segmenter}")
     if getattr(args, "copy_input", False):
         sets.append("sink.copy_input=true")
+    if getattr(args, "foxglove", None):
+        sets.append(f'sink.live_view="{args.foxglove}"')
     return sets
 
 
@@ -67,6 +71,9 @@ def run(args) -> int:
     from recordings.streams import StreamConfig
     s = cfg.source   # pre-flight: a file without an RGB-D stream is refused before any stage starts
     open_recording(args.input, StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic, s.sync_tolerance_ms))
+    if cfg.sink.live_view:          # a port in use is refused before any stage starts
+        from pipeline.live_view import check_port_free, parse_endpoint
+        check_port_free(*parse_endpoint(cfg.sink.live_view))
     realtime = args.realtime is not None or cfg.source.realtime
     rate = args.realtime if args.realtime is not None else cfg.source.rate
     if args.in_process:

@@ -158,8 +158,8 @@ class EstimateStage:
             self._keep(ests)
         self.frames += 1
         self.last_seq = p.seq
-        if not self.cfg.sink.copy_input:
-            p.arrays.pop("rgb", None)         # nothing downstream needs colour unless the sink copies it
+        if not (self.cfg.sink.copy_input or self.cfg.sink.live_view):
+            p.arrays.pop("rgb", None)         # nothing downstream needs colour unless the sink copies or serves it
         p.meta["estimates"] = ests
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3

@@ -78,6 +78,12 @@ class SinkStage:
             from ..foxglove_scene import SceneBuilder
             self.scene = SceneBuilder(catalogue)
         self.foxglove_ms: list[float] = []
+        self.live = None
+        self.live_errors = 0
+        if cfg.sink.live_view:
+            from ..live_view import LiveView
+            self.live = LiveView(cfg.sink.live_view, catalogue, cfg.sink.live_image_hz, cfg.sink.live_image_width)
+        self.live_ms: list[float] = []
         self.write_ms: list[float] = []           # the sink's time per frame written (all topics)
         if estimator_label == "oracle":
             self.writer.write_metadata("csa6d.estimator", {
@@ -149,6 +155,15 @@ class SinkStage:
             w.write(T.TF, M.TF_MESSAGE, {"transforms": tfs}, s)
         if self.scene is not None:
             self._write_foxglove(p, tracks)
+        if self.live is not None:
+            t_live = time.perf_counter()
+            try:
+                self.live.publish(p, tracks)
+            except Exception as e:          # a viewer problem never costs the run its output
+                self.live_errors += 1
+                if self.live_errors == 1:
+                    log.warning("sink: live view: %s (further errors are counted)", e)
+            self.live_ms.append((time.perf_counter() - t_live) * 1e3)
         if self.cfg.sink.copy_input and "rgb" in p.arrays:
             K = np.asarray(p.meta["K"]).reshape(3, 3)
             rgb, depth = np.asarray(p.arrays["rgb"]), np.asarray(p.arrays["depth"], np.float32)
@@ -193,6 +208,10 @@ class SinkStage:
         out["sink_write_ms"] = stats(self.write_ms)
         if self.foxglove_ms:
             out["foxglove_ms"] = stats(self.foxglove_ms)      # part of sink_write_ms
+        if self.live is not None:
+            out["live_view"] = {"endpoint": f"{self.live.host}:{self.live.port}", "errors": self.live_errors,
+                                "frames": self.live.frames, "images_sent": self.live.images_sent,
+                                "images_skipped": self.live.images_skipped, **stats(self.live_ms)}
         if (self.eos_meta or {}).get("estimate_counts"):
             out["estimates_by"] = dict(self.eos_meta["estimate_counts"])   # refine mode: network / refined objects
         return out
@@ -228,6 +247,8 @@ class SinkStage:
         finally:
             self.writer.close()
             os.replace(self.part_path, self.output_path)
+            if self.live is not None:
+                self.live.close()
 
 
 def _tf(stamp: int, parent: str, child: str, Tm: np.ndarray) -> dict:
