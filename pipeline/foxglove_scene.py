@@ -51,17 +51,35 @@ def glb_of(vertices: np.ndarray, faces: np.ndarray, colours: Optional[np.ndarray
     return m.export(file_type="glb")
 
 
+class _Pb:
+    """The protobuf message classes, imported once on first use."""
+    _done = False
+
+    @classmethod
+    def load(cls) -> "type[_Pb]":
+        if not cls._done:
+            from google.protobuf.timestamp_pb2 import Timestamp
+            from foxglove_schemas_protobuf.Color_pb2 import Color
+            from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+            from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+            from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+            from foxglove_schemas_protobuf.Point2_pb2 import Point2
+            cls.Timestamp, cls.Color, cls.ImageAnnotations = Timestamp, Color, ImageAnnotations
+            cls.PointsAnnotation, cls.TextAnnotation, cls.Point2 = PointsAnnotation, TextAnnotation, Point2
+            cls._done = True
+        return cls
+
+
 def _ts(stamp_ns: int):
-    from google.protobuf.timestamp_pb2 import Timestamp
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    return Timestamp(seconds=sec, nanos=nsec)
+    return _Pb.load().Timestamp(seconds=sec, nanos=nsec)
 
 
 class SceneBuilder:
     """Per-frame Foxglove messages of the tracks (see the module docstring); ``catalogue``:
     recordings.catalogue.Catalogue (meshes, evaluation points)."""
 
-    def __init__(self, catalogue, max_outline_points: int = 400):
+    def __init__(self, catalogue, max_outline_points: int = 200):
         self.catalogue = catalogue
         self.live: dict[int, str] = {}          # track id -> entity frame id
         self._glb: dict[str, Optional[bytes]] = {}
@@ -180,41 +198,37 @@ class SceneBuilder:
         """ImageAnnotations of one frame on the colour image (pixels; points behind the camera
         are left out)."""
         import cv2
-        from foxglove_schemas_protobuf.Color_pb2 import Color
-        from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
-        from foxglove_schemas_protobuf.Point2_pb2 import Point2
-        from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
-        from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+        pb = _Pb.load()
         K = np.asarray(K, float).reshape(3, 3)
-        ann = ImageAnnotations()
+        ann = pb.ImageAnnotations()
         ts = _ts(stamp_ns)
+        lim = np.array([width - 1, height - 1], float)
         for t in tracks:
             if t.get("status", "confirmed") != "confirmed":
                 continue
             T = np.asarray(t["T"], float).reshape(4, 4)
-            col = Color(**dict(zip("rgba", track_colour(int(t["track_id"])))))
-
-            def project(p):
-                q = p @ T[:3, :3].T + T[:3, 3]
-                ok = q[:, 2] > 1e-3
-                uv = np.stack([K[0, 0] * q[:, 0] / np.where(ok, q[:, 2], 1) + K[0, 2],
-                               K[1, 1] * q[:, 1] / np.where(ok, q[:, 2], 1) + K[1, 2]], axis=1)
-                return uv, ok
-            uv, ok = project(self._outline_points(t["name"]))
-            if ok.sum() >= 3:
-                hull = cv2.convexHull(uv[ok].astype(np.float32)).reshape(-1, 2)
-                hull = np.clip(hull, [0, 0], [width - 1, height - 1])
-                ann.points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LOOP,
-                                                   points=[Point2(x=float(x), y=float(y)) for x, y in hull],
-                                                   outline_color=col, thickness=2))
-            cuv, cok = project(self.corners(t["name"]))
-            if cok.all():
-                pts = [Point2(x=float(cuv[i, 0]), y=float(cuv[i, 1])) for e in _BOX_EDGES for i in e]
-                ann.points.append(PointsAnnotation(timestamp=ts, type=PointsAnnotation.LINE_LIST, points=pts,
-                                                   outline_color=col, thickness=1))
-            if ok.any():
-                x0, y0 = np.clip(uv[ok].min(axis=0), 0, [width - 1, height - 1])
-                ann.texts.append(TextAnnotation(timestamp=ts, position=Point2(x=float(x0), y=float(y0)),
-                                                text=f"{t['name']} #{int(t['track_id'])}", font_size=12,
-                                                text_color=col, background_color=Color(r=0, g=0, b=0, a=0.5)))
+            col = pb.Color(**dict(zip("rgba", track_colour(int(t["track_id"])))))
+            name = t["name"]
+            q = np.vstack([self._outline_points(name), self.corners(name)]) @ T[:3, :3].T + T[:3, 3]
+            ok = q[:, 2] > 1e-3
+            z = np.where(ok, q[:, 2], 1.0)
+            uv = np.stack([K[0, 0] * q[:, 0] / z + K[0, 2], K[1, 1] * q[:, 1] / z + K[1, 2]], axis=1)
+            n_out = len(q) - 8
+            o_uv, o_ok = uv[:n_out], ok[:n_out]
+            if o_ok.sum() >= 3:
+                hull = np.clip(cv2.convexHull(o_uv[o_ok].astype(np.float32)).reshape(-1, 2), 0, lim)
+                a = ann.points.add(timestamp=ts, type=pb.PointsAnnotation.LINE_LOOP, outline_color=col, thickness=2)
+                for x, y in hull.tolist():
+                    a.points.add(x=x, y=y)
+            if ok[n_out:].all():
+                c = uv[n_out:]
+                a = ann.points.add(timestamp=ts, type=pb.PointsAnnotation.LINE_LIST, outline_color=col, thickness=1)
+                for i, j in _BOX_EDGES:
+                    a.points.add(x=float(c[i, 0]), y=float(c[i, 1]))
+                    a.points.add(x=float(c[j, 0]), y=float(c[j, 1]))
+            if o_ok.any():
+                x0, y0 = np.clip(o_uv[o_ok].min(axis=0), 0, lim)
+                ann.texts.add(timestamp=ts, position=pb.Point2(x=float(x0), y=float(y0)),
+                              text=f"{name} #{int(t['track_id'])}", font_size=12, text_color=col,
+                              background_color=pb.Color(r=0, g=0, b=0, a=0.5))
         return ann

@@ -155,3 +155,19 @@ def test_colours_tell_apart_twins_the_depth_cannot(scene):
     v1 = verify_pose([twin], depth, K, mask, pts, cfg, RefineConfig(enabled=True), rgb=rgb,
                      colour_points=cpts, colours=grey)
     assert not v1.by_colour
+
+
+def test_near_symmetric_flips_of_a_box_are_its_three_half_turns():
+    from tracking.symmetry import near_symmetric_flips, with_near_symmetries
+    pts = box_surface(3000, seed=5)
+    assert len(near_symmetric_flips(pts, 0.002)) == 0     # a random sampling is ~3 mm from its own flip
+    F = near_symmetric_flips(pts, 0.006)
+    assert len(F) == 3
+    for f in F:
+        assert np.degrees(rotation_angle(f[:3, :3])) == pytest.approx(180.0, abs=5.0)
+    rng = np.random.default_rng(0)
+    blob = rng.normal(0, 1, (1500, 3)) * [0.03, 0.05, 0.09] + [0.02, 0, 0]
+    blob[:200] += [0.06, 0.04, 0.1]                       # a lump: no turn maps it onto itself
+    assert len(near_symmetric_flips(blob, 0.006)) == 0
+    sym = with_near_symmetries({"kind": "continuous", "axis": [0, 0, 1]}, pts, 0.006)
+    assert sym.axis is not None and len(sym.transforms) == 3

@@ -126,6 +126,39 @@ class ObjectSymmetry:
         return best
 
 
+def near_symmetric_flips(model_points: np.ndarray, tol_m: float) -> np.ndarray:
+    """(K, 4, 4) transforms T_obj_obj' among the 24 principal-axis flips of the model (about its
+    centroid, :func:`tracking.verify.axis_flips`) that map the model points onto themselves
+    within ``tol_m`` (mean nearest-point distance, metres): the turns under which a box, or a
+    can turned upside down, looks the same in depth. Identity excluded."""
+    from scipy.spatial import cKDTree
+    from .verify import axis_flips
+    pts = np.asarray(model_points, float).reshape(-1, 3)
+    if len(pts) > 2000:
+        pts = pts[np.linspace(0, len(pts) - 1, 2000).astype(np.int64)]
+    c = pts.mean(axis=0)
+    tree = cKDTree(pts)
+    out = []
+    for R in axis_flips(pts)[1:]:
+        q = (pts - c) @ R.T + c
+        if float(tree.query(q)[0].mean()) <= tol_m:
+            F = np.eye(4)
+            F[:3, :3] = R
+            F[:3, 3] = c - R @ c
+            out.append(F)
+    return np.asarray(out, float).reshape(-1, 4, 4)
+
+
+def with_near_symmetries(sym, model_points: np.ndarray, tol_m: float) -> ObjectSymmetry:
+    """``sym`` (anything :func:`as_symmetry` takes) with the near-symmetric flips of the model
+    added to its discrete transforms (its continuous axis, if any, kept)."""
+    base = as_symmetry(sym)
+    flips = near_symmetric_flips(model_points, tol_m) if tol_m > 0 else np.zeros((0, 4, 4))
+    if not len(flips):
+        return base
+    return ObjectSymmetry(np.concatenate([base.transforms, flips]), base.axis, base.offset)
+
+
 def as_symmetry(s) -> ObjectSymmetry:
     """Accept an :class:`ObjectSymmetry`, (K, 4, 4) transforms, a dict (catalogue JSON) or None."""
     if s is None:

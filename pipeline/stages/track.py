@@ -84,7 +84,11 @@ class TrackStage:
         self.cfg = cfg.track
         syms = {}
         if catalogue is not None:
-            syms = {o.name: o.symmetry.to_json() for o in catalogue}
+            from tracking.symmetry import with_near_symmetries
+            tol = self.cfg.near_symmetry_m
+            syms = {o.name: (with_near_symmetries(o.symmetry.to_json(), o.points, min(tol, 0.03 * o.diameter))
+                             if tol > 0 and o.points is not None and len(o.points) >= 10 else o.symmetry.to_json())
+                    for o in catalogue}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
         if "keep_history" not in self.cfg.tracker:     # the stage never smooths: flat memory on long runs
             tcfg = dataclasses.replace(tcfg, keep_history=False)
