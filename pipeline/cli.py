@@ -41,6 +41,8 @@ def _user_error_types() -> tuple[type, ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from . import interrupt
+    interrupt.install()            # first: a Ctrl-C during set-up is never lost (pipeline/interrupt.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * min(args.verbose, 2),

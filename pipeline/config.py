@@ -172,6 +172,12 @@ class PipelineConfig:
     run: RunConfig = field(default_factory=RunConfig)
     base_dir: str = PROJECT_ROOT
 
+    @property
+    def refine_tracking(self) -> bool:
+        """Tracking by refinement in effect: ``track.mode = "refine"`` with the network estimator
+        and tracking on (with the oracle, or without tracks, every frame is estimated)."""
+        return self.track.mode == "refine" and self.estimate.estimator == "csa6d" and self.track.enabled
+
     def resolve(self, path: str) -> str:
         """A config path, relative to the config file's folder unless absolute."""
         return path if not path or os.path.isabs(path) else os.path.normpath(os.path.join(self.base_dir, path))
@@ -207,9 +213,7 @@ def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig
     cfg = from_dict(PipelineConfig, data, "")
     cfg = dataclasses.replace(cfg, base_dir=base_dir)
     _validate_track(cfg.track, cfg.estimate.icp_refine, cfg.source, cfg.estimate.verify)
-    if cfg.track.mode == "refine" and (cfg.estimate.estimator != "csa6d" or not cfg.track.enabled):
-        raise ConfigError("track.mode = \"refine\": needs estimate.estimator = \"csa6d\" and track.enabled = true "
-                          f"(got estimator {cfg.estimate.estimator!r}, track.enabled = {cfg.track.enabled})")
+
     return cfg
 
 

@@ -57,6 +57,19 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
     ``kill_after = (stage, n)``: for fault tests, SIGKILL that stage once n frames reached the sink.
     """
     import zenoh
+    # Ctrl-C is remembered as well as raised (pipeline.interrupt): a KeyboardInterrupt swallowed
+    # inside a library still stops the run, the loops below check the flag
+    from . import interrupt
+    before = interrupt.install()
+    try:
+        return _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after,
+                             interrupt.interrupted)
+    finally:
+        interrupt.restore(before)
+
+
+def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after, interrupted) -> RunResult:
+    import zenoh
     keys = Keys(cfg.run.run_id)
     z = cfg.zenoh
     hub = list(z.listen) or [free_tcp_endpoint()]
@@ -117,6 +130,8 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
         deadline = time.monotonic() + cfg.run.start_timeout_s
         failure = None
         while set(STAGES) - alive:
+            if interrupted():
+                raise KeyboardInterrupt
             failure = _check(procs, status_q, summary_sink=None)
             if failure or time.monotonic() > deadline:
                 break
@@ -135,6 +150,8 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
         last_progress, last_count = time.monotonic(), 0
         killed = False
         while True:
+            if interrupted():
+                raise KeyboardInterrupt
             st = _check(procs, status_q, summary_sink=summary)
             if summary.get("_done"):
                 finalised = True

@@ -233,10 +233,10 @@ class StageRunner:
             ack_pub = s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK) \
                 if self.name == "sink" else None
             self.feedback_pub = None
-            if self.cfg.track.mode == "refine" and self.name == "track":
+            if self.cfg.refine_tracking and self.name == "track":
                 self.feedback_pub = s.declare_publisher(self.keys.feedback, congestion_control=cc,
                                                         reliability=zenoh.Reliability.RELIABLE)
-            if self.cfg.track.mode == "refine" and self.name == "estimate":
+            if self.cfg.refine_tracking and self.name == "estimate":
                 self._fb: dict[int, dict] = {}
                 self._fb_cv = threading.Condition()
                 subs.append(s.declare_subscriber(self.keys.feedback, self._on_feedback))
@@ -407,7 +407,7 @@ class StageRunner:
                     if not q.is_eos and self.name == "track" and self.cfg.track.publish_poses:
                         self._publish_poses(q)
                 continue
-            if self.name == "estimate" and self.cfg.track.mode == "refine":
+            if self.name == "estimate" and self.cfg.refine_tracking:
                 self._await_feedback(obj)
             for q in obj.step(p):
                 pub.put(encode_packet(q))

@@ -94,8 +94,10 @@ def test_feedback_for_a_passed_frame_is_dropped_and_counted(moving):
 
 
 def test_refine_mode_config_errors():
-    with pytest.raises(ConfigError, match="track.mode"):
-        load_config(overrides=["track.mode=refine", "estimate.estimator=oracle"])
+    # with the oracle (or without tracking) refine mode has no effect: every frame is estimated
+    assert not load_config(overrides=["track.mode=refine", "estimate.estimator=oracle"]).refine_tracking
+    assert not load_config(overrides=["track.mode=refine", "track.enabled=false"]).refine_tracking
+    assert load_config(overrides=["track.mode=refine"]).refine_tracking
     with pytest.raises(ConfigError, match="track.reinit_every"):
         load_config(overrides=["track.reinit_every=-1"])
     with pytest.raises(ConfigError, match="track.refine_min_score"):

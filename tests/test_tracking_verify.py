@@ -8,6 +8,7 @@ from tracking.errors import ConfigError
 from tracking.lie import rotation_angle, se3_exp
 from tracking.verify import axis_flips, pose_score, verify_pose
 from tracking.odometry import backproject
+from tests.test_tracking_refine import box_points
 
 pytest.importorskip("kiss_icp")
 
@@ -16,12 +17,8 @@ K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
 
 
 def box_surface(n, seed=0):
-    rng = np.random.default_rng(seed)
-    s = np.array(SIZE) / 2
-    p = rng.uniform(-1, 1, (n, 3)) * s
-    face = rng.integers(0, 3, n)
-    p[np.arange(n), face] = np.sign(rng.uniform(-1, 1, n)) * s[face]
-    return p
+    """Points on the surface of the SIZE box (model frame, metres)."""
+    return box_points(n, SIZE, seed)
 
 
 def render_depth(T, shape=(120, 160)):

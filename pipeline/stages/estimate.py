@@ -53,7 +53,7 @@ class EstimateStage:
         self.catalogue = catalogue
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
         # tracking by refinement (track.mode = "refine"): poses predicted by the track stage
-        self.refine_mode = cfg.track.mode == "refine" and self.kind != "oracle"
+        self.refine_mode = cfg.refine_tracking
         self.last_seq = -1
         self._feedback = None
         self._colour_cache: dict = {}

@@ -110,7 +110,7 @@ class TrackStage:
         self._warned = False
         self.last_seq = -1
         self.copy_input = cfg.sink.copy_input
-        self.refine_mode = self.cfg.mode == "refine"
+        self.refine_mode = cfg.refine_tracking
         self.feedback = None        # refine mode: the predicted poses for the next frame, see feedback_message
         self._last_stamp = None
 

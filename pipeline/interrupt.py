@@ -1,0 +1,44 @@
+"""Ctrl-C that cannot be lost: SIGINT raises KeyboardInterrupt as usual and also sets a flag.
+
+A KeyboardInterrupt raised while a library runs Python code it guards (a finaliser, a native
+extension checking signals and discarding the error) is swallowed there; the flag is not, and
+the orchestrator's loops check it. ``install()`` is called first thing by the CLI and by
+``run_pipeline``; it only acts in the main thread.
+"""
+from __future__ import annotations
+
+import signal
+import threading
+
+__all__ = ["install", "restore", "interrupted", "clear"]
+
+_flag = threading.Event()
+
+
+def _handler(signum, frame):
+    _flag.set()
+    raise KeyboardInterrupt
+
+
+def install():
+    """Install the handler (main thread only); returns the previous one, or None if nothing changed."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    before = signal.getsignal(signal.SIGINT)
+    if before is _handler or before == signal.SIG_IGN:
+        return None
+    signal.signal(signal.SIGINT, _handler)
+    return before
+
+
+def restore(before) -> None:
+    if before is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, before)
+
+
+def interrupted() -> bool:
+    return _flag.is_set()
+
+
+def clear() -> None:
+    _flag.clear()
