@@ -25,9 +25,10 @@ HELD=(); for s in 20001 20002 20003 20004 20005 20006; do HELD+=(--recording out
 export CSA6D_THREADS=1 OMP_NUM_THREADS=1
 run() {  # name, args...
   local name=$1; shift
-  local seg=models/ycbv/seg-ycbv.pt
-  if [ "${*: -2:1}" = "--seg-override" ]; then seg=${*: -1}; set -- "${@:1:$(($#-2))}"; fi
-  $BIN/csa6d holdout --checkpoint models/ycbv/csa6d-ycbv.pt --seg $seg --icp \
+  local seg=(--seg models/ycbv/seg-ycbv.pt)
+  if [ "${*: -2:1}" = "--seg-override" ]; then seg=(--seg "${*: -1}"); set -- "${@:1:$(($#-2))}"; fi
+  if [ "${*: -1}" = "--no-seg" ]; then seg=(); set -- "${@:1:$(($#-1))}"; fi
+  $BIN/csa6d holdout --checkpoint models/ycbv/csa6d-ycbv.pt "${seg[@]}" --icp \
     --json models/ycbv/report-$name.json "$@" > models/ycbv/report-$name.md
   echo "wrote models/ycbv/report-$name.md"
 }
@@ -40,7 +41,7 @@ SEG_RGBD=models/ycbv/seg-ycbv-rgbd.pt
 
 run heldout "${HELD[@]}" --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER"
 run heldout-default "${HELD[@]}" --refine-iterations 0 --hypotheses 8 --verify \
-  --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER"
+  --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER" --no-seg
 # time per frame, 5 objects at 640x480, one core
 taskset -c 0 $BIN/csa6d holdout --checkpoint models/ycbv/csa6d-ycbv.pt --seg models/ycbv/seg-ycbv.pt --icp \
   --recording out/eval/heldout-20005.mcap --json models/ycbv/report-timing.json > models/ycbv/report-timing.md
