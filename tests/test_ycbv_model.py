@@ -8,6 +8,7 @@ from helpers import YCBV
 
 ROOT = Path(__file__).resolve().parents[1]
 POSE, SEG = ROOT / "models" / "ycbv" / "csa6d-ycbv.pt", ROOT / "models" / "ycbv" / "seg-ycbv.pt"
+SEG_RGBD = ROOT / "models" / "ycbv" / "seg-ycbv-rgbd.pt"
 pytestmark = pytest.mark.skipif(not YCBV.is_dir(), reason="../shared/data/ycbv-sample missing")
 
 
@@ -32,6 +33,25 @@ def test_shipped_pose_model_estimates_a_real_frame(frame):
     assert np.median(d) < 0.05, d                     # real frame, network alone (ADD-S, metres)
     for e in out:                                     # boxes in the frame's own 640x480 pixels
         assert e.box.bottom <= 480 and e.box.right <= 640 and e.n_points > 1000
+
+
+def test_shipped_rgbd_segmentation_uses_depth_on_a_real_frame(frame):
+    """The default YCB segmentation (manifest.toml) sees colour and depth."""
+    from csa6d.errors import InputError
+    from csa6d.segmentation import Segmenter
+    cat, f = frame
+    seg = Segmenter.from_checkpoint(SEG_RGBD)
+    assert seg.uses_depth and seg.names == cat.names
+    with pytest.raises(InputError, match="depth"):
+        seg.predict(f.rgb, f.K)
+    pred = seg.predict(f.rgb, f.K, np.asarray(f.depth, np.float32))
+    assert pred.shape == (480, 640)
+    ious = []
+    for o in f.gt.objects:
+        k = cat.by_name(o.name).index
+        gt = f.gt.label == k
+        ious.append(np.sum((pred == k) & gt) / np.sum((pred == k) | gt))
+    assert max(ious) > 0.05, ious
 
 
 def test_shipped_segmentation_finds_objects_of_a_real_frame(frame):
