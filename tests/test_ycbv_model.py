@@ -35,6 +35,16 @@ def test_shipped_pose_model_estimates_a_real_frame(frame):
         assert e.box.bottom <= 480 and e.box.right <= 640 and e.n_points > 1000
 
 
+def object_ious(cat, f, pred):
+    """IoU of the predicted label with each ground-truth object of the frame."""
+    out = []
+    for o in f.gt.objects:
+        k = cat.by_name(o.name).index
+        gt = f.gt.label == k
+        out.append(np.sum((pred == k) & gt) / np.sum((pred == k) | gt))
+    return out
+
+
 def test_shipped_rgbd_segmentation_uses_depth_on_a_real_frame(frame):
     """The default YCB segmentation (manifest.toml) sees colour and depth."""
     from csa6d.errors import InputError
@@ -46,11 +56,7 @@ def test_shipped_rgbd_segmentation_uses_depth_on_a_real_frame(frame):
         seg.predict(f.rgb, f.K)
     pred = seg.predict(f.rgb, f.K, np.asarray(f.depth, np.float32))
     assert pred.shape == (480, 640)
-    ious = []
-    for o in f.gt.objects:
-        k = cat.by_name(o.name).index
-        gt = f.gt.label == k
-        ious.append(np.sum((pred == k) & gt) / np.sum((pred == k) | gt))
+    ious = object_ious(cat, f, pred)
     assert max(ious) > 0.05, ious
 
 
@@ -63,11 +69,7 @@ def test_shipped_segmentation_finds_objects_of_a_real_frame(frame):
     assert pred.shape == (480, 640) and pred.max() <= len(cat)
     # trained on renders only, it is weak on real frames (models/ycbv/README.md: mean IoU 0.04 over
     # ycbv-sample); what it must do: find some of this frame's objects where they are
-    ious = []
-    for o in f.gt.objects:
-        k = cat.by_name(o.name).index
-        gt = f.gt.label == k
-        ious.append(np.sum((pred == k) & gt) / np.sum((pred == k) | gt))
+    ious = object_ious(cat, f, pred)
     assert max(ious) > 0.05, ious
 
 
