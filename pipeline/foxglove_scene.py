@@ -193,6 +193,13 @@ class SceneBuilder:
             u.entities.append(self._label(stamp_ns, t))
         return u
 
+    def frame_annotations(self, p, tracks: list[dict]):
+        """:meth:`annotations` of a pipeline packet (its K and image size), None without them."""
+        if "K" not in p.meta or not p.meta.get("width"):
+            return None
+        return self.annotations(p.stamp_ns, p.frame_id, tracks, np.asarray(p.meta["K"], float),
+                                int(p.meta["width"]), int(p.meta["height"]))
+
     def annotations(self, stamp_ns: int, frame_id: str, tracks: list[dict], K: np.ndarray,
                     width: int, height: int):
         """ImageAnnotations of one frame on the colour image (pixels; points behind the camera

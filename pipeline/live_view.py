@@ -117,17 +117,17 @@ class LiveView:
             raise PipelineError(f"--foxglove {self.host}:{self.port}: the viewer server did not start ({e})") from None
         log.warning("live view: Foxglove WebSocket server on ws://%s:%d", self.host, self.server.port)
 
-    def publish(self, p, tracks: list[dict]) -> None:
-        """One frame: image (rate-limited), scene, annotations, /tf. Never blocks on viewers."""
+    def publish(self, p, tracks: list[dict], annotations=None) -> None:
+        """One frame: image (rate-limited), scene, annotations, /tf. Never blocks on viewers.
+        ``annotations``: the frame's ImageAnnotations if already built (the sink's, for the file)."""
         s = int(p.stamp_ns)
         self.frames += 1
         if self._resend.is_set():
             self._resend.clear()
             self.scene.live.clear()          # every live track's model is sent again (same entity ids)
         self.channels[SCENE_TOPIC].log(self.scene.scene_update(s, tracks).SerializeToString(), log_time=s)
-        if "K" in p.meta and p.meta.get("width"):
-            ann = self.scene.annotations(s, p.frame_id, tracks, np.asarray(p.meta["K"], float),
-                                         int(p.meta["width"]), int(p.meta["height"]))
+        ann = annotations if annotations is not None else self.scene.frame_annotations(p, tracks)
+        if ann is not None:
             self.channels[ANNOTATIONS_TOPIC].log(ann.SerializeToString(), log_time=s)
         self.channels[TF_TOPIC].log(self._tf(p, tracks).SerializeToString(), log_time=s)
         rgb = p.arrays.get("rgb")

@@ -33,7 +33,7 @@ from .odometry import backproject
 from .pose_filter import check_pose
 
 __all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting",
-           "keep_best_fitting"]
+           "keep_best_fitting", "masked_points"]
 
 log = logging.getLogger(__name__)
 
@@ -141,16 +141,25 @@ def refine_from_depth(T_cam_obj: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
     return refine_pose(T_cam_obj, obs, model_points, config)
 
 
+def masked_points(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, max_observed: int = 0,
+                  max_depth: float = 10.0) -> np.ndarray:
+    """The depth (H, W, metres) inside ``mask`` (H, W) bool back-projected to camera-frame
+    points (M, 3), non-finite ones dropped, an even subsample of at most ``max_observed``
+    (0 = all): the observed object points of :func:`best_fitting` and :mod:`tracking.verify`."""
+    obs = backproject(depth_m, K, ~np.asarray(mask, bool), 1e-6, max_depth)
+    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    if max_observed and len(obs) > max_observed:
+        obs = obs[np.linspace(0, len(obs) - 1, max_observed).astype(np.int64)]
+    return obs
+
+
 def best_fitting(candidates, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, model_points: np.ndarray,
                  hpr_exponent: float = 2.5, max_observed: int = 500, max_depth: float = 10.0) -> tuple[int, list]:
     """Index of the pose among ``candidates`` (list of (4, 4) T_cam_obj) whose visible model
     points fit the masked depth best (median nearest distance, metres), and all the fits."""
-    obs = backproject(depth_m, K, ~np.asarray(mask, bool), 1e-6, max_depth)
-    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    obs = masked_points(depth_m, K, mask, max_observed, max_depth)
     if len(obs) == 0:
         return 0, [float("nan")] * len(candidates)
-    if max_observed and len(obs) > max_observed:
-        obs = obs[np.linspace(0, len(obs) - 1, max_observed).astype(np.int64)]
     model = np.asarray(model_points, float).reshape(-1, 3)
     fits = []
     for T in candidates:

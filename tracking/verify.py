@@ -33,8 +33,7 @@ from scipy.spatial import cKDTree
 
 from .config import RefineConfig, VerifyConfig
 from .lie import rotation_angle
-from .odometry import backproject
-from .refine import refine_pose
+from .refine import masked_points, refine_pose
 
 __all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "coloured_points", "axis_flips", "recentred", "verify_pose", "VerifyResult"]
 
@@ -261,12 +260,9 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     unless ``config.colour`` is off; colour decides after the hysteresis of ``previous``."""
     depth = np.asarray(depth_m, np.float32)
     mask = np.asarray(mask, bool)
-    obs = backproject(depth, K, ~mask, 1e-6, max_depth)
-    obs = obs[np.all(np.isfinite(obs), axis=1)]
+    obs = masked_points(depth, K, mask, config.max_observed, max_depth)
     if len(obs) < 3:
         return None
-    if config.max_observed and len(obs) > config.max_observed:
-        obs = obs[np.linspace(0, len(obs) - 1, config.max_observed).astype(np.int64)]
     pts = np.asarray(model_points, float)
     if config.max_model_points and len(pts) > config.max_model_points:
         pts_s = pts[np.linspace(0, len(pts) - 1, config.max_model_points).astype(np.int64)]

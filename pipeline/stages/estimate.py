@@ -89,19 +89,15 @@ class EstimateStage:
 
     def _refined(self, name: str, T_pred: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray):
         """ICP from the predicted pose; the entry if its fit scores at least track.refine_min_score."""
-        from tracking.refine import refine_pose
-        from tracking.odometry import backproject
+        from tracking.refine import masked_points, refine_pose
         from tracking.verify import pose_score
         pts = self._points(name)
         if pts is None:
             return None
-        obs = backproject(depth, K, ~mask, 1e-6, 10.0)
-        obs = obs[np.all(np.isfinite(obs), axis=1)]
+        vc = self.verify_cfg
+        obs = masked_points(depth, K, mask, vc.max_observed)
         if len(obs) < self.refine_cfg.min_points:
             return None
-        vc = self.verify_cfg
-        if vc.max_observed and len(obs) > vc.max_observed:
-            obs = obs[np.linspace(0, len(obs) - 1, vc.max_observed).astype(np.int64)]
         r = refine_pose(T_pred, obs, pts, self.refine_cfg)
         s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau)
         if s.score < self.cfg.track.refine_min_score:
@@ -168,9 +164,7 @@ class EstimateStage:
     def _verify(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> None:
         """Keep, per object, the network hypothesis whose visible model points fit the depth best."""
         from tracking.refine import keep_best_fitting
-        cat = self.catalogue
-        keep_best_fitting(results, depth, K, masks,
-                          lambda n: cat.by_name(n).points if cat is not None and n in cat else None)
+        keep_best_fitting(results, depth, K, masks, self._points)
 
     def _points(self, name: str):
         cat = self.catalogue

@@ -153,12 +153,11 @@ class SinkStage:
                 tfs.append(_tf(s, fid, f"{tr['name']}_{tr.get('track_id', '')}", np.asarray(tr["T"]).reshape(4, 4)))
         if tfs:
             w.write(T.TF, M.TF_MESSAGE, {"transforms": tfs}, s)
-        if self.scene is not None:
-            self._write_foxglove(p, tracks)
+        ann = self._write_foxglove(p, tracks) if self.scene is not None else None
         if self.live is not None:
             t_live = time.perf_counter()
             try:
-                self.live.publish(p, tracks)
+                self.live.publish(p, tracks, ann)          # the annotations are the same: built once
             except Exception as e:          # a viewer problem never costs the run its output
                 self.live_errors += 1
                 if self.live_errors == 1:
@@ -180,17 +179,18 @@ class SinkStage:
         if t_src is not None:
             self.latency_ms.append((p.meta["t_sink_ns"] - t_src) / 1e6)
 
-    def _write_foxglove(self, p: Packet, tracks: list[dict]) -> None:
-        """The scene and image annotations of one frame (pipeline.foxglove_scene)."""
+    def _write_foxglove(self, p: Packet, tracks: list[dict]):
+        """Write the scene and image annotations of one frame (pipeline.foxglove_scene); returns
+        the annotations (None without K and image size)."""
         from ..foxglove_scene import ANNOTATIONS_TOPIC, SCENE_TOPIC
         t0 = time.perf_counter()
         s = p.stamp_ns
         self.writer.write_protobuf(SCENE_TOPIC, self.scene.scene_update(s, tracks), s)
-        if "K" in p.meta and p.meta.get("width"):
-            ann = self.scene.annotations(s, p.frame_id, tracks, np.asarray(p.meta["K"], float), int(p.meta["width"]),
-                                         int(p.meta["height"]))
+        ann = self.scene.frame_annotations(p, tracks)
+        if ann is not None:
             self.writer.write_protobuf(ANNOTATIONS_TOPIC, ann, s)
         self.foxglove_ms.append((time.perf_counter() - t0) * 1e3)
+        return ann
 
     def summary(self) -> dict:
         def stats(v):
