@@ -1,9 +1,11 @@
-"""Pipeline throughput and latency: `python -m benchmarks pipeline [--frames N] [--network CKPT]`.
+"""Pipeline throughput and latency: `python -m benchmarks pipeline [--frames N] [--network CKPT] [--replicas N]`.
 
 Offline: frames/s of the Zenoh pipeline (one process per stage) against the same stage
 objects called in one loop in one process, with the oracle estimator and with the CSA6D
 network (the demo checkpoint; without one, a randomly initialised small model, which
-times the same computation). Stream time is from the source's start signal to the sink's
+times the same computation); with the network also the Zenoh pipeline with ``--replicas``
+estimate replicas against one (frame-independent estimation for all of these runs:
+track.mode = "estimate", estimate.verify.hold_margin = 0, as replicas need). Stream time is from the source's start signal to the sink's
 last write (process start-up is reported separately). Live mode: end-to-end latency
 (source publish to sink receive) median and p95 at the recorded rate.
 """
@@ -43,6 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--network", default=None, help="CSA6D checkpoint (default: the demo checkpoint)")
     ap.add_argument("--skip-network", action="store_true")
+    ap.add_argument("--replicas", type=int, default=2, help="estimate replicas to compare with one (network)")
     args = ap.parse_args(argv)
     from pipeline.config import load_config
     from pipeline.inprocess import run_inprocess
@@ -50,13 +53,15 @@ def main(argv=None) -> int:
     tmp = tempfile.mkdtemp(prefix="csa6d-bench-")
     rec = _recording(os.path.join(tmp, "bench.mcap"), args.frames, args.width, args.height)
     rows = []
+    replica_gain = None
     variants = [("oracle", ["estimate.estimator=oracle"])]
     if not args.skip_network:
         ck = args.network or load_config().resolve(load_config().estimate.csa6d.checkpoint)
         note = "demo checkpoint"
         if not os.path.isfile(ck):
             ck, note = _random_checkpoint(os.path.join(tmp, "random.pt")), "untrained small model"
-        variants.append((f"csa6d ({note})", ["estimate.estimator=csa6d", f'estimate.csa6d.checkpoint="{ck}"']))
+        variants.append((f"csa6d ({note})", ["estimate.estimator=csa6d", f'estimate.csa6d.checkpoint="{ck}"',
+                                             "track.mode=estimate", "estimate.verify.hold_margin=0"]))
     for label, sets in variants:
         cfg = load_config(overrides=sets)
         t = time.perf_counter()
@@ -70,13 +75,25 @@ def main(argv=None) -> int:
         fps_z = res.summary["frames"] / res.summary["stream_s"]
         est = s_in["stage_time"].get("estimate", {}).get("median_ms", float("nan"))
         rows.append((label, fps_in, fps_z, fps_z / fps_in, res.summary["wall_s"] - res.summary["stream_s"], est))
+        if label.startswith("csa6d") and args.replicas > 1:
+            rcfg = load_config(overrides=sets + [f"estimate.replicas={args.replicas}"])
+            rr = run_pipeline(rec, os.path.join(tmp, "zr.mcap"), rcfg, progress=False)
+            if rr.exit_code:
+                print(f"{label}: zenoh run with {args.replicas} replicas failed: {rr.error}")
+                return 1
+            fps_r = rr.summary["frames"] / rr.summary["stream_s"]
+            rows.append((f"{label}, {args.replicas} estimate replicas", fps_in, fps_r, fps_r / fps_in,
+                         rr.summary["wall_s"] - rr.summary["stream_s"], est))
+            replica_gain = (args.replicas, fps_r / fps_z)
     live_cfg = load_config(overrides=["estimate.estimator=oracle"])
     live = run_pipeline(rec, os.path.join(tmp, "live.mcap"), live_cfg, realtime=True, progress=False).summary
     print(f"recording: {args.frames} frames {args.width}x{args.height}, {os.cpu_count()} CPU cores\n")
     print("| estimator | in-process frames/s | zenoh frames/s | ratio | start+stop s | estimate ms/frame |")
     print("|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r[0]} | {r[1]:.1f} | {r[2]:.1f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.1f} |")
+        print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.1f} |")
+    if replica_gain is not None:
+        print(f"\n{replica_gain[0]} estimate replicas: {replica_gain[1]:.2f}x the frames/s of one (Zenoh pipeline)")
     lat = live.get("latency", {})
     print(f"\nlive mode (oracle, 1x): {live.get('frames')} frames written, drops {live.get('drops')}, "
           f"end-to-end latency median {lat.get('median_ms', float('nan')):.1f} ms, p95 {lat.get('p95_ms', float('nan')):.1f} ms")

@@ -36,14 +36,20 @@ __all__ = ["evaluate_recording", "table_rows", "format_report", "main"]
 def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
                        refine_iterations: Optional[int] = None, min_pixels: int = 50, device: str = "cpu",
                        seed: int = 0, progress: bool = True, icp: Optional[dict] = None,
-                       groups: Optional[dict] = None, hypotheses: int = 1, verify: Optional[dict] = None) -> dict:
+                       groups: Optional[dict] = None, hypotheses: int = 1, verify: Optional[dict] = None,
+                       regions: Optional[dict] = None, known_objects: bool = False) -> dict:
     """Run the evaluation over one recording or a list of them (pooled); returns a JSON-able
     dict (see :func:`format_report`). ``icp``:
     tracking.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
     given, every table is also computed after ICP refinement against the masked depth.
     ``verify``: tracking.config.VerifyConfig keys (as ``estimate.verify``); when given (with
     ``icp``), the ICP tables come from the verification search over the network's hypotheses
-    and the principal-axis flips (:func:`tracking.verify.verify_pose`) instead."""
+    and the principal-axis flips (:func:`tracking.verify.verify_pose`) instead. ``regions``:
+    :class:`csa6d.regions.RegionConfig` keys; when given (and enabled), the predicted masks are
+    depth regions classified by the network (:func:`csa6d.regions.region_labels`), as the
+    segment stage's ``segment.regions``. ``known_objects``: the predicted masks may only name
+    the objects of the frame's ground truth (BOP's localisation of known instances; the
+    pipeline's ``segment.objects``)."""
     refine = vcfg = None
     if icp is not None:
         from tracking.config import RefineConfig, VerifyConfig
@@ -78,10 +84,14 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
         from tracking.refine import keep_best_fitting
         keep_best_fitting(results, np.asarray(f.depth, np.float32), f.K, masks, points.get)
         return results
-    seg = None
+    seg = regcfg = None
     if seg_checkpoint:
         from .segmentation import Segmenter
         seg = Segmenter.from_checkpoint(seg_checkpoint, device=device)
+        if regions is not None:
+            from .regions import RegionConfig
+            regcfg = RegionConfig(**regions)
+            regcfg = regcfg if regcfg.enabled else None
     points = {o.name: np.asarray(o.points, np.float64) for o in est.catalogue}
     colour_of: dict = {}        # name -> coloured model points of the recording's catalogue (verification)
     colour_cats: set = set()
@@ -136,7 +146,19 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
             times["icp_ms"].append((time.perf_counter() - t) * 1e3)
         if seg is not None:
             t = time.perf_counter()
-            pred = seg.predict(f.rgb, f.K, np.asarray(f.depth, np.float32) if seg.uses_depth else None)
+            depth = np.asarray(f.depth, np.float32)
+            allowed = [k for k, n in enumerate(seg.names, start=1) if n in cat
+                       and (not known_objects or n in {o.name for o in f.gt.objects})]
+            if regcfg is not None:
+                from .regions import model_extents, region_labels
+                pred = region_labels(seg.probabilities(f.rgb, f.K, depth if seg.uses_depth else None), depth, f.K,
+                                     model_extents(seg.names, cat), allowed, regcfg)
+            elif known_objects:
+                prob = seg.logits(f.rgb, f.K, depth if seg.uses_depth else None).cpu().numpy()
+                keep = np.array([0] + allowed)
+                pred = keep[np.argmax(prob[keep], axis=0)].astype(np.uint8)
+            else:
+                pred = seg.predict(f.rgb, f.K, depth if seg.uses_depth else None)
             times["segment_ms"].append((time.perf_counter() - t) * 1e3)
             lut = np.zeros(256, np.uint8)
             for k, n in enumerate(seg.names, start=1):
@@ -158,7 +180,8 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                 if refine is not None:
                     T = refine(res.get(n), f, masks[n], n) if n in masks else None
                     rows["seg_icp"].append(_row(f.index, n, T, T_gt, points, symmetric))
-    out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint, "recording": ", ".join(map(str, paths)),
+    out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint,
+           "regions": dict(regions) if regcfg is not None else None, "known_objects": bool(known_objects), "recording": ", ".join(map(str, paths)),
            "hypotheses": hypotheses, "verify": dict(verify) if verify is not None else None,
            "frames": n_frames,
            "groups": dict(groups or {}),
@@ -213,7 +236,8 @@ def format_report(res: dict) -> str:
     """Markdown tables in the layout of the paper's Table 1."""
     lines = [f"held-out recording {res['recording']}: {res['frames']} frames, checkpoint {res['checkpoint']}"
              f" (refine iterations {res['refine_iterations']}, hypotheses {res.get('hypotheses', 1)})", ""]
-    seg_title = f"predicted masks ({res.get('seg_checkpoint')})"
+    how = [w for w, on in (("depth regions", res.get("regions")), ("known objects", res.get("known_objects"))) if on]
+    seg_title = f"predicted masks ({res.get('seg_checkpoint')}{''.join(', ' + w for w in how)})"
     for key, title in (("gt", "ground-truth masks"), ("gt_icp", "ground-truth masks + ICP"), ("seg", seg_title),
                        ("seg_icp", seg_title + " + ICP")):
         if key not in res:

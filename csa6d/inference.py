@@ -87,6 +87,7 @@ class Estimator:
         if int(hypotheses) < 1:
             raise InputError(f"hypotheses must be >= 1, got {hypotheses}")
         self.hypotheses = int(hypotheses)
+        self.seed = seed
         self.rng = np.random.default_rng(seed)
 
     @classmethod
@@ -103,12 +104,16 @@ class Estimator:
                             rng=self.rng, name=name)
 
     def estimate(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
-                 masks: Mapping[str, np.ndarray]) -> list[Estimate]:
+                 masks: Mapping[str, np.ndarray], frame: Optional[int] = None) -> list[Estimate]:
         """Poses of the masked objects of one frame.
 
         rgb: (H, W, 3) uint8; depth: (H, W) float metres (0 / NaN = invalid); K: 3x3;
         masks: name -> (H, W) bool. Returns one :class:`Estimate` per mask, in order.
+        ``frame``: the frame's number; the point sampling is then seeded by (seed, frame), so
+        the result does not depend on which frames this estimator saw before (estimate replicas).
         """
+        if frame is not None:
+            self.rng = np.random.default_rng((self.seed, int(frame)))
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise InputError(f"rgb must be (H, W, 3), got {rgb.shape}")

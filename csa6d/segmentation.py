@@ -234,6 +234,12 @@ class Segmenter:
                 out = F.interpolate(out[None], size=(h, w), mode="bilinear", align_corners=False)[0]
         return out
 
+    def probabilities(self, rgb: np.ndarray, K: Optional[np.ndarray] = None,
+                      depth: Optional[np.ndarray] = None) -> np.ndarray:
+        """(n_classes, H, W) float32 class probabilities (softmax; class 0 background)."""
+        import torch
+        return torch.softmax(self.logits(rgb, K, depth), dim=0).cpu().numpy()
+
     def predict(self, rgb: np.ndarray, K: Optional[np.ndarray] = None,
                 depth: Optional[np.ndarray] = None) -> np.ndarray:
         """(H, W, 3) uint8 RGB (+ depth, metres, for a network that uses it) -> (H, W) uint8:

@@ -15,6 +15,8 @@ import tomllib
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
+from csa6d.regions import RegionConfig
+
 from .config_loader import apply_override, from_dict, to_dict
 from .errors import ConfigError
 
@@ -66,6 +68,8 @@ class SegmentConfig:
     min_pixels: int = 50
     device: str = "cpu"
     precision: Literal["fp32", "bf16"] = "fp32"
+    objects: tuple[str, ...] = ()   # network: the objects known to be in the scene (empty: any of the catalogue)
+    regions: RegionConfig = field(default_factory=RegionConfig)   # network: depth regions classified by it
 
 
 @dataclass(frozen=True)
@@ -105,6 +109,11 @@ class EstimateConfig:
     verify: dict = field(default_factory=dict)       # tracking.config.VerifyConfig keys; enabled = false by default
     csa6d: Csa6dEstimatorConfig = field(default_factory=Csa6dEstimatorConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
+    replicas: int = 1               # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
+
+    def __post_init__(self):
+        if self.replicas < 1:
+            raise ValueError(f"replicas must be >= 1, got {self.replicas}")
 
 
 @dataclass(frozen=True)
@@ -207,12 +216,29 @@ def _validate_track(track: TrackConfig, refine: dict, source: SourceConfig, veri
         raise ConfigError(str(e)) from None
 
 
+def _validate_replicas(cfg: PipelineConfig) -> None:
+    """Replicas each see every N-th frame, so the estimate stage must not carry state from one
+    frame to the next: no tracking by refinement, no frame-to-frame hysteresis in the verification."""
+    if cfg.estimate.replicas == 1:
+        return
+    n = cfg.estimate.replicas
+    if cfg.refine_tracking:
+        raise ConfigError(f"estimate.replicas = {n} needs track.mode = \"estimate\": tracking by refinement "
+                          f"estimates each frame from the previous one, which another replica has")
+    from tracking.config import VerifyConfig
+    verify = VerifyConfig.from_dict(cfg.estimate.verify, "estimate.verify")
+    if cfg.estimate.estimator == "csa6d" and verify.enabled and verify.hold_margin != 0:
+        raise ConfigError(f"estimate.replicas = {n} needs estimate.verify.hold_margin = 0: the verification's "
+                          f"hysteresis holds each object to the previous frame's pose, which another replica has")
+
+
 def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig:
     data = dict(data)
     data.pop("base_dir", None)
     cfg = from_dict(PipelineConfig, data, "")
     cfg = dataclasses.replace(cfg, base_dir=base_dir)
     _validate_track(cfg.track, cfg.estimate.icp_refine, cfg.source, cfg.estimate.verify)
+    _validate_replicas(cfg)
 
     return cfg
 

@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 from .config import PipelineConfig, config_to_dict
-from .errors import StageFailure
+from .errors import PipelineError, StageFailure
 from .runner import StageSpec, stage_main
 from .stages.sink import partial_path
-from .transport import STAGES, Keys, free_tcp_endpoint, open_session
+from .transport import Keys, free_tcp_endpoint, open_session, stage_kind, stage_names
 
 __all__ = ["RunResult", "run_pipeline"]
 
@@ -68,8 +68,18 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
         interrupt.restore(before)
 
 
+def check_replicas(n: int) -> None:
+    """More estimate replicas than cores cannot run side by side: refused before anything starts."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if n > cores:
+        raise PipelineError(f"estimate.replicas = {n}: this machine gives the run {cores} core(s); run at most "
+                            f"{cores} here and start the others on other machines (csa6d stage estimate --replica K/N)")
+
+
 def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after, interrupted) -> RunResult:
     import zenoh
+    check_replicas(cfg.estimate.replicas)
+    STAGES = stage_names(cfg.estimate.replicas)
     keys = Keys(cfg.run.run_id)
     z = cfg.zenoh
     hub = list(z.listen) or [free_tcp_endpoint()]
@@ -159,7 +169,7 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
                 break
             if st:
                 name, why = st
-                if cfg.run.on_stage_failure == "restart" and name not in ("source", "sink") \
+                if cfg.run.on_stage_failure == "restart" and stage_kind(name) not in ("source", "sink") \
                         and restarts.get(name, 0) < cfg.run.max_restarts:
                     restarts[name] = restarts.get(name, 0) + 1
                     log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, restarts[name],

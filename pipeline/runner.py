@@ -23,7 +23,7 @@ from typing import Optional
 from .config import PipelineConfig, config_from_dict
 from .errors import PipelineError
 from .packets import catalogue_to_packet, packet_to_catalogue
-from .transport import STAGE_INPUT, STAGE_OUTPUT, STAGES, Keys, open_session
+from .transport import STAGE_INPUT, STAGE_OUTPUT, STAGES, Keys, open_session, stage_kind, stage_names
 from .wire import decode_packet, encode_packet
 
 __all__ = ["StageSpec", "StageRunner", "stage_main", "fetch_catalogue"]
@@ -107,13 +107,36 @@ def fetch_catalogue(session, keys: Keys, timeout_s: float = 60.0):
     raise PipelineError(f"no source answered on {keys.catalogue} within {timeout_s:.0f} s")
 
 
+class _Output:
+    """A stage's publishers: frames to ``pubs[seq % len(pubs)]`` (one per estimate replica for
+    the segment stage, else one), the end marker to every ``eos`` publisher (blocking)."""
+
+    def __init__(self, pubs: list, eos: list):
+        self.pubs, self.eos = pubs, eos
+
+    def put(self, q) -> None:
+        data = encode_packet(q)
+        if q.is_eos:
+            for e in self.eos:
+                e.put(data)
+        else:
+            self.pubs[q.seq % len(self.pubs)].put(data)
+
+
 class StageRunner:
     def __init__(self, spec: StageSpec):
-        if spec.name not in STAGES:
-            raise PipelineError(f"unknown stage {spec.name!r}; stages: {', '.join(STAGES)}")
         self.spec = spec
-        self.name = spec.name
+        self.name = spec.name                   # process name: "estimate-2" for replica 2
+        self.kind = stage_kind(spec.name)       # the stage it runs
+        if self.kind not in STAGES:
+            raise PipelineError(f"unknown stage {spec.name!r}; stages: {', '.join(STAGES)}")
         self.cfg: PipelineConfig = config_from_dict(spec.config, spec.base_dir)
+        self.replicas = self.cfg.estimate.replicas
+        if spec.name not in stage_names(self.replicas):
+            raise PipelineError(f"stage {spec.name!r} with estimate.replicas = {self.replicas}: the estimate "
+                                f"processes are {', '.join(n for n in stage_names(self.replicas) if n.startswith('estimate'))}"
+                                f" (use the same estimate.replicas on every stage)")
+        self.replica = int(spec.name.split("-")[1]) if "-" in spec.name else 1
         self.keys = Keys(spec.run_id)
         self.control: "queue.Queue[dict]" = queue.Queue()
         self.acked = -1
@@ -208,7 +231,7 @@ class StageRunner:
             subs.append(s.declare_subscriber(self.keys.control, self._on_control))
             live = spec.realtime
             cc = zenoh.CongestionControl.DROP if live else zenoh.CongestionControl.BLOCK
-            if self.name == "source":
+            if self.kind == "source":
                 from .stages.source import SourceStage
                 obj = SourceStage(self.cfg, spec.input_path)
                 cat_payload = encode_packet(catalogue_to_packet(obj.catalogue))
@@ -217,26 +240,31 @@ class StageRunner:
             else:
                 catalogue = fetch_catalogue(s, self.keys, self.cfg.run.start_timeout_s)
                 obj = self._build(catalogue)
-            out_pub = None
-            if self.name in STAGE_OUTPUT:
-                out_pub = s.declare_publisher(self.keys.data(STAGE_OUTPUT[self.name]), congestion_control=cc,
-                                              reliability=zenoh.Reliability.RELIABLE)
-            eos_pub = None
-            if out_pub is not None:
-                key = self.keys.data(STAGE_OUTPUT[self.name])
-                eos_pub = out_pub if not live else _BlockingPut(s, key)
+            out_pub = eos_pub = None
+            if self.kind in STAGE_OUTPUT:
+                n = self.replicas if self.kind == "segment" else 1
+                keys = [self.keys.masks(k, n) for k in range(1, n + 1)] if self.kind == "segment" \
+                    else [self.keys.data(STAGE_OUTPUT[self.kind])]
+                pubs = [s.declare_publisher(k, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE)
+                        for k in keys]
+                eos = pubs if not live else [_BlockingPut(s, k) for k in keys]
+                if self.kind == "source":           # raw bytes: it keeps them to send again
+                    out_pub, eos_pub = pubs[0], eos[0]
+                else:
+                    out_pub = eos_pub = _Output(pubs, eos)
             inbox = None
-            if self.name in STAGE_INPUT:
-                inbox = _Inbox(latest_only=live and self.name != "sink")
-                subs.append(s.declare_subscriber(self.keys.data(STAGE_INPUT[self.name]),
-                                                 lambda smp: inbox.put(smp.payload.to_bytes())))
+            if self.kind in STAGE_INPUT:
+                inbox = _Inbox(latest_only=live and self.kind != "sink")
+                key = self.keys.masks(self.replica, self.replicas) if self.kind == "estimate" \
+                    else self.keys.data(STAGE_INPUT[self.kind])
+                subs.append(s.declare_subscriber(key, lambda smp: inbox.put(smp.payload.to_bytes())))
             ack_pub = s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK) \
-                if self.name == "sink" else None
+                if self.kind == "sink" else None
             self.feedback_pub = None
-            if self.cfg.refine_tracking and self.name == "track":
+            if self.cfg.refine_tracking and self.kind == "track":
                 self.feedback_pub = s.declare_publisher(self.keys.feedback, congestion_control=cc,
                                                         reliability=zenoh.Reliability.RELIABLE)
-            if self.cfg.refine_tracking and self.name == "estimate":
+            if self.cfg.refine_tracking and self.kind == "estimate":
                 self._fb: dict[int, dict] = {}
                 self._fb_cv = threading.Condition()
                 subs.append(s.declare_subscriber(self.keys.feedback, self._on_feedback))
@@ -244,7 +272,7 @@ class StageRunner:
                 subs += self._standalone_watch()
             token = s.liveliness().declare_token(self.keys.alive(self.name))
             self._status("ready")
-            if self.name == "source":
+            if self.kind == "source":
                 self._run_source(obj, out_pub, eos_pub)
             else:
                 self._run_stage(obj, inbox, out_pub, eos_pub, ack_pub)
@@ -260,7 +288,7 @@ class StageRunner:
                 pass
             return 1
         finally:
-            if obj is not None and self.name == "sink" and not obj.closed:
+            if obj is not None and self.kind == "sink" and not obj.closed:
                 try:
                     summ = obj.close({"aborted": True})
                     self._status("finalised", summary=summ)
@@ -281,12 +309,12 @@ class StageRunner:
         every stage stops when the sink reports that it is done."""
         import zenoh
         alive: set[str] = set()
-        others = set(STAGES) - {"source"}
+        others = set(stage_names(self.replicas)) - {"source"}
 
         def on_alive(smp):
             name = str(smp.key_expr).rsplit("/", 1)[-1]
             (alive.add if smp.kind == zenoh.SampleKind.PUT else alive.discard)(name)
-            if self.name == "source" and others <= alive:
+            if self.kind == "source" and others <= alive:
                 self.started.set()
 
         def on_status(smp):
@@ -301,19 +329,19 @@ class StageRunner:
                 log.error("stage %s failed: %s", st.get("stage"), st.get("error"))
 
         subs = [self.session.declare_subscriber(self.keys.status(), on_status)]
-        if self.name == "source":
+        if self.kind == "source":
             subs.append(self.session.liveliness().declare_subscriber(self.keys.alive(), on_alive, history=True))
         return subs
 
     def _build(self, catalogue):
         spec, cfg = self.spec, self.cfg
-        if self.name == "segment":
+        if self.kind == "segment":
             from .stages.segment import SegmentStage
             return SegmentStage(cfg, catalogue)
-        if self.name == "estimate":
+        if self.kind == "estimate":
             from .stages.estimate import EstimateStage
             return EstimateStage(cfg, catalogue, realtime=self.spec.realtime)
-        if self.name == "track":
+        if self.kind == "track":
             from .stages.track import TrackStage
             return TrackStage(cfg, catalogue, realtime=self.spec.realtime,
                               restarted=bool(self.spec.extra.get("restarted")))
@@ -382,9 +410,13 @@ class StageRunner:
                         del unacked[seq]
                 service_resend()
 
-    def _run_stage(self, obj, inbox, pub, eos_pub, ack_pub) -> None:
-        is_sink = self.name == "sink"
+    def _run_stage(self, obj, inbox, out: Optional[_Output], _eos, ack_pub) -> None:
+        is_sink = self.kind == "sink"
         finished = False
+        merge = None
+        if self.kind == "track" and self.replicas > 1:
+            from .replicas import ReplicaMerge
+            merge = ReplicaMerge(self.replicas, live=self.spec.realtime)
         while not (self.stop.is_set() or self.abort.is_set()):
             data = inbox.get(timeout=0.2)
             if data is None:
@@ -400,22 +432,30 @@ class StageRunner:
                     if self.spec.extra.get("standalone"):
                         self.stop.set()
                 continue
-            if p.is_eos:
-                p.meta.setdefault("drops", {})[self.name] = inbox.dropped
-                for q in obj.step(p):           # frames a stage held back come out before the end marker
-                    (eos_pub if q.is_eos else pub).put(encode_packet(q))
-                    if not q.is_eos and self.name == "track" and self.cfg.track.publish_poses:
-                        self._publish_poses(q)
-                continue
-            if self.name == "estimate" and self.cfg.refine_tracking:
-                self._await_feedback(obj)
-            for q in obj.step(p):
-                pub.put(encode_packet(q))
-                if self.name == "track" and self.cfg.track.publish_poses:
+            if self.kind == "estimate" and self.replicas > 1:
+                p.meta["replica"] = self.replica
+            for r in (merge.push(p) if merge is not None else [p]):
+                if r.is_eos:
+                    r.meta.setdefault("drops", {})[self.name] = inbox.dropped + (merge.dropped if merge else 0)
+                self._step(obj, r, out)
+
+    def _step(self, obj, p, out: _Output) -> None:
+        """One input packet through the stage object; its outputs published."""
+        if p.is_eos:
+            for q in obj.step(p):           # frames a stage held back come out before the end marker
+                out.put(q)
+                if not q.is_eos and self.kind == "track" and self.cfg.track.publish_poses:
                     self._publish_poses(q)
-            if self.feedback_pub is not None and obj.feedback is not None:
-                self.feedback_pub.put(json.dumps(obj.feedback).encode())
-                obj.feedback = None
+            return
+        if self.kind == "estimate" and self.cfg.refine_tracking:
+            self._await_feedback(obj)
+        for q in obj.step(p):
+            out.put(q)
+            if self.kind == "track" and self.cfg.track.publish_poses:
+                self._publish_poses(q)
+        if self.feedback_pub is not None and obj.feedback is not None:
+            self.feedback_pub.put(json.dumps(obj.feedback).encode())
+            obj.feedback = None
 
     def _publish_poses(self, p) -> None:
         from .stages.track import pose_messages

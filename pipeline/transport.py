@@ -2,7 +2,7 @@
 
 Keys (``<run>`` is the run id):
     csa6d/<run>/frames          source  -> segment   (wire packets)
-    csa6d/<run>/masks           segment -> estimate
+    csa6d/<run>/masks           segment -> estimate  (masks/<k> for replica k of N when estimate.replicas > 1)
     csa6d/<run>/estimates       estimate -> track
     csa6d/<run>/tracks          track   -> sink
     csa6d/<run>/ack             sink    -> source    (JSON {"seq": n}: offline-mode credits)
@@ -21,11 +21,41 @@ from typing import Iterable, Optional
 from .config import ZenohConfig
 from .errors import PipelineError
 
-__all__ = ["Keys", "open_session", "free_tcp_endpoint", "STAGES", "STAGE_INPUT", "STAGE_OUTPUT"]
+__all__ = ["Keys", "open_session", "free_tcp_endpoint", "STAGES", "STAGE_INPUT", "STAGE_OUTPUT", "stage_names",
+           "replica_name", "parse_replica", "stage_kind"]
 
 STAGES = ("source", "segment", "estimate", "track", "sink")
 STAGE_INPUT = {"segment": "frames", "estimate": "masks", "track": "estimates", "sink": "tracks"}
 STAGE_OUTPUT = {"source": "frames", "segment": "masks", "estimate": "estimates", "track": "tracks"}
+
+
+def replica_name(k: int, n: int) -> str:
+    """Process name of estimate replica k of n (1-based): "estimate" when n == 1, else "estimate-k"."""
+    return "estimate" if n == 1 else f"estimate-{k}"
+
+
+def stage_names(replicas: int = 1) -> list[str]:
+    """Every process of a run, in pipeline order (the estimate stage once per replica)."""
+    out = []
+    for s in STAGES:
+        out += [replica_name(k, replicas) for k in range(1, replicas + 1)] if s == "estimate" else [s]
+    return out
+
+
+def stage_kind(name: str) -> str:
+    """The stage a process name runs ("estimate-2" -> "estimate")."""
+    return name.split("-", 1)[0]
+
+
+def parse_replica(text: str) -> tuple[int, int]:
+    """"K/N" (1 <= K <= N) -> (K, N), else PipelineError naming the expected form."""
+    try:
+        k, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise PipelineError(f"--replica {text!r}: expected K/N, e.g. 1/2") from None
+    if not 1 <= k <= n:
+        raise PipelineError(f"--replica {text!r}: K must be within 1..N")
+    return k, n
 
 
 class Keys:
@@ -37,6 +67,10 @@ class Keys:
 
     def data(self, name: str) -> str:
         return f"{self.base}/{name}"
+
+    def masks(self, k: int, n: int) -> str:
+        """Input key of estimate replica k of n (1-based): frames with seq % n == k - 1."""
+        return self.data("masks") if n == 1 else f"{self.base}/masks/{k}"
 
     @property
     def ack(self) -> str:

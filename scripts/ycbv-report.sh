@@ -38,6 +38,15 @@ run real-hypotheses "${REAL[@]}" --refine-iterations 0 --hypotheses 8   # hypoth
 run real-default "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify   # what config.toml runs: + flip search
 SEG_RGBD=models/ycbv/seg-ycbv-rgbd.pt
 [ -f $SEG_RGBD ] && run real-seg-rgbd "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify --seg-override $SEG_RGBD
+# the segment stage's default: depth regions classified by the network (+ the objects known to be there)
+run real-seg-regions "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify --regions --seg-override $SEG_RGBD
+run real-seg-regions-known "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify --regions --known-objects \
+  --seg-override $SEG_RGBD
+for how in pixels regions; do   # held-out renders: per-pixel labels against depth regions (network alone)
+  flag=(); [ $how = regions ] && flag=(--regions)
+  $BIN/csa6d holdout --checkpoint models/ycbv/csa6d-ycbv.pt --seg $SEG_RGBD --refine-iterations 0 "${flag[@]}" \
+    "${HELD[@]}" --json models/ycbv/report-heldout-seg-$how.json > models/ycbv/report-heldout-seg-$how.md
+done
 
 run heldout "${HELD[@]}" --group "ycbv-sample objects=$SAMPLE" --group "other objects=$OTHER"
 run heldout-default "${HELD[@]}" --refine-iterations 0 --hypotheses 8 --verify \

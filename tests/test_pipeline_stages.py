@@ -109,3 +109,29 @@ def test_network_estimates_are_icp_refined_by_default_and_the_demo_model_is_chos
     oracle = EstimateStage(load_config(overrides=["estimate.estimator=oracle"]), src.catalogue)
     q = oracle.step(seg.step(next(iter(SourceStage(cfg, recording).packets())))[0])[0]
     assert q.meta["estimates"] and all("icp" not in e for e in q.meta["estimates"])
+
+
+def test_network_segmenter_gives_depth_regions_and_only_the_known_objects(recording):
+    """segment.segmenter = network: the masks are depth regions classified by the network
+    (segment.regions, on by default); segment.objects keeps only the named objects; a name that
+    neither the catalogue nor the network knows is refused with the key named."""
+    from pipeline.errors import PipelineError
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    src = SourceStage(load_config(), recording)
+    packets = list(src.packets())[:3]
+    cat = src.catalogue
+    truth = [np.asarray(p.arrays["gt_label"]) for p in packets]
+
+    def run(*overrides):
+        st = SegmentStage(load_config(overrides=["segment.segmenter=network", *overrides]), cat)
+        import copy
+        return [st.step(copy.deepcopy(p))[0] for p in packets]
+    for q, gt in zip(run(), truth):
+        mask = q.arrays["mask"]
+        assert q.meta["masks"] and np.mean((mask > 0) == (gt > 0)) > 0.9       # objects where objects are
+    keep = cat.names[0]
+    for q in run(f'segment.objects=["{keep}"]'):
+        assert {m["name"] for m in q.meta["masks"]} <= {keep}
+    with pytest.raises(PipelineError, match="segment.objects: nonesuch"):
+        run('segment.objects=["nonesuch"]')

@@ -297,7 +297,8 @@ class VerifyConfig(_Config):
     cheap scoring; ``tie_margin``: scores this close to the best count as tied, and a tie goes
     to the candidate nearest in rotation to the first (the network's most confident);
     ``hold_margin``: the same with the pose kept in the previous frame as the reference, when
-    there is one (hysteresis: no flipping between symmetric twins); ``colour``: for objects with
+    there is one (hysteresis: no flipping between symmetric twins; 0 = none, each frame on its
+    own, as estimate replicas need); ``colour``: for objects with
     coloured models, pick among the twins that score within ``colour_margin`` of the kept pose
     the one whose colours agree with the image best, if by at least ``colour_min_gain`` (NCC);
     ``max_observed`` / ``max_model_points``: even subsamples used for scoring (0 = all).

@@ -296,7 +296,7 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
         final.append((s, i, T, accepted))
     best = max(f[0].score for f in final)
     ref, margin = np.asarray(candidates[0], float)[:3, :3], config.tie_margin
-    if previous is not None:
+    if previous is not None and config.hold_margin > 0:
         ref, margin = np.asarray(previous, float)[:3, :3], config.hold_margin
     near = [f for f in final if f[0].score >= best - margin]
     s, i, T, accepted = min(near, key=lambda f: rotation_angle(ref.T @ f[2][:3, :3]))

@@ -1,4 +1,4 @@
-"""csa6d stage NAME --config FILE [--connect EP] [--listen EP] — one stage by hand."""
+"""csa6d stage NAME --config FILE [--connect EP] [--listen EP] [--replica K/N] — one stage by hand."""
 from __future__ import annotations
 
 import logging
@@ -18,6 +18,9 @@ def register(sub) -> None:
     p.add_argument("--realtime", nargs="?", const=1.0, type=float, default=None, metavar="RATE")
     p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
     p.add_argument("--segmenter", choices=("label", "network"), default=None)
+    p.add_argument("--replica", default=None, metavar="K/N",
+                   help="estimate stage: be replica K of N (frames with seq %% N == K - 1); every stage of the "
+                        "run needs estimate.replicas = N (set here from N for this stage)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.set_defaults(func=run)
 
@@ -27,8 +30,17 @@ def run(args) -> int:
     from pipeline.config import config_to_dict, load_config
     from pipeline.errors import PipelineError
     from pipeline.runner import StageRunner, StageSpec
+    from pipeline.transport import parse_replica, replica_name
     args.copy_input = False
-    cfg = load_config(args.config, overrides_from_args(args))
+    overrides = overrides_from_args(args)
+    name = args.name
+    if args.replica:
+        if args.name != "estimate":
+            raise PipelineError(f"--replica is for the estimate stage, not {args.name}")
+        k, n = parse_replica(args.replica)
+        overrides = [*overrides, f"estimate.replicas={n}"]
+        name = replica_name(k, n)
+    cfg = load_config(args.config, overrides)
     if args.name == "source" and not args.input:
         raise PipelineError("stage source needs --input FILE.mcap")
     if args.name == "sink" and not args.output:
@@ -37,7 +49,7 @@ def run(args) -> int:
     d.pop("base_dir", None)
     realtime = args.realtime is not None or cfg.source.realtime
     est = "oracle" if cfg.estimate.estimator == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
-    spec = StageSpec(args.name, d, cfg.base_dir, args.run or cfg.run.run_id, args.input, args.output,
+    spec = StageSpec(name, d, cfg.base_dir, args.run or cfg.run.run_id, args.input, args.output,
                      listen=args.listen, connect=args.connect, realtime=realtime,
                      rate=args.realtime if args.realtime is not None else cfg.source.rate,
                      log_level=logging.getLogger().getEffectiveLevel() if logging.getLogger().level else logging.INFO,

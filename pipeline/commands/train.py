@@ -50,6 +50,10 @@ def register(sub) -> None:
                                                              "(as estimate.csa6d.hypotheses)")
     h.add_argument("--verify", action="store_true", help="with --icp: the verification search of the config's "
                                                         "[estimate.verify] (network hypotheses + principal-axis flips)")
+    h.add_argument("--regions", action="store_true", help="with --seg: the predicted masks are depth regions "
+                   "classified by the network (the config's [segment.regions], as the segment stage runs it)")
+    h.add_argument("--known-objects", action="store_true", help="with --seg: masks only for the objects the frame's "
+                   "ground truth lists (as segment.objects; BOP's localisation of known instances)")
     h.add_argument("--group", action="append", default=[], metavar="LABEL=A,B",
                    help="also pool these objects into one row (repeatable)")
     h.set_defaults(func=run_holdout)
@@ -112,15 +116,19 @@ def _groups(specs) -> dict:
 
 def run_holdout(args) -> int:
     from csa6d.holdout import evaluate_recording, format_report
-    icp = verify = None
-    if args.icp or args.verify:
+    icp = verify = regions = None
+    if args.icp or args.verify or args.regions:
+        import dataclasses
         from pipeline.config import load_config
-        est = load_config(args.config).estimate
-        icp = dict(est.icp_refine)
+        cfg = load_config(args.config)
+        est = cfg.estimate
+        icp = dict(est.icp_refine) if args.icp or args.verify else None
         verify = dict(est.verify) if args.verify else None
+        regions = dataclasses.asdict(cfg.segment.regions) if args.regions else None
     res = evaluate_recording(args.checkpoint, args.recording, seg_checkpoint=args.seg, max_frames=args.max_frames,
                              refine_iterations=args.refine_iterations, icp=icp, groups=_groups(args.group),
-                             hypotheses=args.hypotheses, verify=verify)
+                             hypotheses=args.hypotheses, verify=verify,
+                             regions=regions, known_objects=args.known_objects)
     print(format_report(res))
     if args.json:
         import json

@@ -134,7 +134,7 @@ class EstimateStage:
                         self.counts["refine_failed"] += 1
             self.counts["refined"] += len(refined)
             self.counts["network"] += len(sel)
-            results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), depth, K, sel) if sel else []
+            results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), depth, K, sel, frame=p.seq) if sel else []
             if self.verify_cfg.enabled:
                 verified = self._search(results, depth, K, sel, np.asarray(p.arrays["rgb"]))
             else:

@@ -57,6 +57,15 @@ class SegmentStage:
             for name in self.network.names:
                 if name in catalogue:
                     self._index_of[name] = catalogue.by_name(name).index
+            unknown = [n for n in self.cfg.objects if n not in self._index_of]
+            if unknown:
+                raise PipelineError(f"segment.objects: {', '.join(unknown)} not among the objects that both the "
+                                    f"recording's catalogue and the segmentation network {path} know "
+                                    f"({', '.join(self._index_of) or 'none'})")
+            known = set(self.cfg.objects) or set(self._index_of)
+            self._allowed = [k for k, n in enumerate(self.network.names, start=1) if n in known]
+            from csa6d.regions import model_extents
+            self._extents = model_extents(self.network.names, catalogue)
 
     def step(self, p: Packet) -> list[Packet]:
         if p.is_eos:
@@ -64,8 +73,18 @@ class SegmentStage:
         t0 = time.perf_counter()
         if self.network is not None:
             K = np.asarray(p.meta["K"], float).reshape(3, 3) if "K" in p.meta else None
-            depth = np.asarray(p.arrays["depth"], np.float32) if self.network.uses_depth else None
-            pred = self.network.predict(np.asarray(p.arrays["rgb"]), K, depth)   # (H, W) index into network.names (1-based)
+            depth = np.asarray(p.arrays["depth"], np.float32)
+            net_depth = depth if self.network.uses_depth else None
+            if self.cfg.regions.enabled and K is not None:       # (H, W): index into network.names (1-based)
+                from csa6d.regions import region_labels
+                pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth), depth, K,
+                                     self._extents, self._allowed, self.cfg.regions)
+            elif self.cfg.objects:
+                prob = self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth)
+                keep = np.array([0] + self._allowed)
+                pred = keep[np.argmax(prob[keep], axis=0)]
+            else:
+                pred = self.network.predict(np.asarray(p.arrays["rgb"]), K, net_depth)
             label = np.zeros(pred.shape, np.uint8)
             for k, name in enumerate(self.network.names, start=1):
                 if name in self._index_of:

@@ -1,0 +1,252 @@
+"""Object regions from depth, classified by the segmentation network and by size (numpy, cv2).
+
+A network trained on renders labels real pixels poorly: on the real YCB-Video frames it marks
+half of the table and the floor as objects. Geometry does that part better, so the network's
+per-pixel labels are replaced by whole regions:
+
+1. :func:`support_plane`: the dominant plane of the depth (the table), by RANSAC;
+2. foreground: pixels standing ``min_height_m`` .. ``max_height_m`` above it;
+3. :func:`depth_regions`: the foreground split into connected regions at depth discontinuities
+   (a jump of more than ``jump_m`` or ``jump_rel`` x depth between neighbours);
+4. :func:`classify_regions`: each region gets the object whose mean network probability over
+   the region, times a size prior (:func:`size_prior`: the region's extents against the
+   model's), is highest, or stays background when no object scores ``min_score``;
+   ``allowed``: only the objects known to be in the scene (as BOP's task of localising known
+   instances).
+
+Without a plane (fewer than ``min_plane_fraction`` of the depth points on one), the
+network's per-pixel labels are kept. Camera frame, metres throughout.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+__all__ = ["RegionConfig", "support_plane", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
+           "model_extents", "region_labels"]
+
+
+@dataclass(frozen=True)
+class RegionConfig:
+    """Settings of the region segmentation (``segment.regions`` of the pipeline config)."""
+    enabled: bool = True
+    plane_inlier_m: float = 0.01        # RANSAC inlier distance to the support plane
+    plane_iterations: int = 200
+    min_plane_fraction: float = 0.15    # fewer depth points on the plane: no plane, per-pixel labels
+    min_height_m: float = 0.012         # foreground: at least this high above the plane ...
+    max_height_m: float = 0.5           # ... and at most this
+    jump_m: float = 0.015               # depth discontinuity between neighbouring pixels: > max(jump_m, jump_rel * z)
+    jump_rel: float = 0.03
+    min_fraction: float = 0.001         # regions smaller than this fraction of the image (and 20 px) are dropped
+    min_score: float = 0.02             # a region whose best object scores less stays background
+    seed: int = 0                       # RANSAC sampling (deterministic)
+
+    def __post_init__(self):
+        for k in ("plane_inlier_m", "min_height_m", "max_height_m", "jump_m"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
+        if self.max_height_m <= self.min_height_m:
+            raise ValueError(f"max_height_m ({self.max_height_m}) must be > min_height_m ({self.min_height_m})")
+        if self.plane_iterations < 1:
+            raise ValueError(f"plane_iterations must be >= 1, got {self.plane_iterations}")
+        if not 0.0 <= self.min_fraction < 1.0:
+            raise ValueError(f"min_fraction must be within [0, 1), got {self.min_fraction}")
+        if not 0.0 <= self.min_plane_fraction <= 1.0:
+            raise ValueError(f"min_plane_fraction must be within [0, 1], got {self.min_plane_fraction}")
+
+
+def _backproject(depth_m: np.ndarray, K: np.ndarray, stride: int = 1) -> np.ndarray:
+    """(H/stride, W/stride, 3) camera-frame points (m) of the depth image; 0 depth gives (0, 0, 0)."""
+    d = np.asarray(depth_m, np.float64)[::stride, ::stride]
+    H, W = d.shape
+    v, u = np.mgrid[0:H, 0:W] * stride
+    return np.stack([(u - K[0, 2]) * d / K[0, 0], (v - K[1, 2]) * d / K[1, 1], d], axis=-1)
+
+
+def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = RegionConfig(),
+                  stride: int = 4) -> Optional[tuple[np.ndarray, float]]:
+    """The dominant plane of the depth: (unit normal n pointing towards the camera, offset c) with
+    n·x + c = height of x above the plane (m, camera frame); None when fewer than
+    ``min_plane_fraction`` of the (stride-subsampled) depth points lie on it."""
+    pts = _backproject(np.nan_to_num(np.asarray(depth_m, np.float64)), np.asarray(K, float), stride).reshape(-1, 3)
+    pts = pts[pts[:, 2] > 0.05]
+    if len(pts) < 50:
+        return None
+    rng = np.random.default_rng(config.seed)
+    best, best_n = None, 0
+    tri = rng.integers(0, len(pts), size=(config.plane_iterations, 3))
+    for a, b, c in pts[tri]:
+        nrm = np.cross(b - a, c - a)
+        s = float(np.linalg.norm(nrm))
+        if s < 1e-12:
+            continue
+        nrm /= s
+        k = int((np.abs((pts - a) @ nrm) < config.plane_inlier_m).sum())
+        if k > best_n:
+            best_n, best = k, (nrm, a)
+    if best is None or best_n < config.min_plane_fraction * len(pts):
+        return None
+    nrm, a = best
+    inl = pts[np.abs((pts - a) @ nrm) < config.plane_inlier_m]
+    c = inl.mean(axis=0)
+    nrm = np.linalg.svd(inl - c, full_matrices=False)[2][2]         # least-squares refit
+    if nrm @ c > 0:                                                  # towards the camera (at the origin)
+        nrm = -nrm
+    return nrm, float(-nrm @ c)
+
+
+def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionConfig = RegionConfig()
+                  ) -> tuple[np.ndarray, int]:
+    """Connected regions of the foreground (H, W bool) split at depth discontinuities:
+    ((H, W) int32 region ids, 0 = none; number of regions). Regions under ``min_fraction`` are
+    dropped; foreground pixels on the discontinuities join the nearest region (within 2.5 % of
+    the image width)."""
+    import cv2
+    d = np.nan_to_num(np.asarray(depth_m, np.float32))
+    thr = np.maximum(config.jump_m, config.jump_rel * d)
+    edge = np.zeros(d.shape, bool)
+    H, W = d.shape
+    dx = np.abs(np.diff(d, axis=1)) > thr[:, 1:]
+    dy = np.abs(np.diff(d, axis=0)) > thr[1:, :]
+    edge[:, 1:] |= dx
+    edge[:, :-1] |= dx
+    edge[1:, :] |= dy
+    edge[:-1, :] |= dy
+    m = cv2.morphologyEx((foreground & ~edge).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=4)
+    keep = np.zeros(n, np.int32)
+    min_px = max(20, int(config.min_fraction * H * W))
+    big = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px]
+    keep[big] = np.arange(1, len(big) + 1)
+    out = keep[lab]
+    if big:
+        miss = foreground & (out == 0)
+        if miss.any():
+            dist, idx = cv2.distanceTransformWithLabels((out == 0).astype(np.uint8), cv2.DIST_L2, 5,
+                                                        labelType=cv2.DIST_LABEL_PIXEL)
+            ys, xs = np.nonzero(out)
+            lut = np.zeros(int(idx.max()) + 1, np.int32)
+            lut[idx[ys, xs]] = out[ys, xs]
+            fill = miss & (dist < max(2.0, 0.025 * W))
+            out[fill] = lut[idx[fill]]
+    return out, len(big)
+
+
+def extents(points: np.ndarray, percentile: float = 2.0) -> np.ndarray:
+    """(3,) extents (m) of a point set along its principal axes, largest first, each the
+    ``percentile`` .. 100 - ``percentile`` range (robust to stray depth)."""
+    p = np.asarray(points, float)
+    if len(p) < 4:
+        return np.zeros(3)
+    c = p - np.median(p, axis=0)
+    axes = np.linalg.svd(c[:: max(1, len(c) // 5000)], full_matrices=False)[2]
+    q = c @ axes.T
+    e = np.percentile(q, 100 - percentile, axis=0) - np.percentile(q, percentile, axis=0)
+    return np.sort(e)[::-1]
+
+
+def size_prior(observed: np.ndarray, model_extents: np.ndarray, over_m: float = 0.015,
+               under: float = 0.5) -> np.ndarray:
+    """(N,) in (0, 1]: how well a region of ``observed`` extents (3,) fits each of N models of
+    ``model_extents`` (N, 3), both largest first. A region larger than a model in its two
+    largest extents (beyond 10 % + 5 mm) cannot be it (Gaussian fall-off of ``over_m``); one
+    much smaller may be the model occluded, so that costs less (exp(-shortfall / ``under``) of
+    the largest extent's fraction)."""
+    e = np.asarray(observed, float)
+    M = np.asarray(model_extents, float)
+    over = np.maximum(0.0, e[None, :2] - 1.1 * M[:, :2] - 0.005).sum(axis=1)
+    short = np.maximum(0.0, M[:, 0] - e[0]) / np.maximum(M[:, 0], 1e-6)
+    return np.exp(-(over / over_m) ** 2) * np.exp(-short / under)
+
+
+def height_prior(top_m: float, model_extents: np.ndarray, tol_m: float = 0.01) -> np.ndarray:
+    """(N,) in (0, 1]: how well a region whose top stands ``top_m`` above the support fits each
+    of N models resting on it: a model cannot stand lower than 0.8 x its smallest extent nor
+    higher than its largest (+ ``tol_m``); exponential fall-off of ``tol_m`` outside."""
+    M = np.asarray(model_extents, float)
+    low = np.maximum(0.0, 0.8 * M[:, 2] - top_m)
+    high = np.maximum(0.0, top_m - M[:, 0] - tol_m)
+    return np.exp(-(low + high) / tol_m)
+
+
+def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, points: np.ndarray,
+                     model_extents: np.ndarray, allowed: Optional[Sequence[int]] = None,
+                     min_score: float = 0.02, heights: Optional[np.ndarray] = None) -> np.ndarray:
+    """(H, W) uint8 class per pixel (0 background, k: object k - 1 of the network) for the
+    regions. Each region scores every object: mean probability x :func:`size_prior` (x
+    :func:`height_prior` of its top with ``heights`` (H, W), m above the support). Objects are
+    assigned once, best score first; a region whose best object went to another region joins
+    it when the two touch and together still fit the object's size (one object split by a depth
+    edge, as a mug's rim and body), else takes its next object. prob (C, H, W) class probabilities (0 = background); points
+    (H, W, 3) camera frame; model_extents (C - 1, 3); ``allowed``: class ids that may be given
+    (None: all); the probabilities are then renormalised over them and the background."""
+    import cv2
+    out = np.zeros(regions.shape, np.uint8)
+    C = prob.shape[0]
+    gate = np.ones(C - 1)
+    if allowed is not None:
+        gate[:] = 0.0
+        gate[[k - 1 for k in allowed if 1 <= k < C]] = 1.0
+    S = np.zeros((n_regions + 1, C - 1))
+    for j in range(1, n_regions + 1):
+        m = regions == j
+        q = prob[1:, m].astype(np.float32)
+        if allowed is not None:                 # conditioned on the known objects (and background)
+            q = q * gate[:, None]
+            q = q / np.maximum(q.sum(axis=0) + prob[0, m], 1e-6)
+        s = q.mean(axis=1) * size_prior(extents(points[m]), model_extents) * gate
+        if heights is not None:
+            s = s * height_prior(float(np.percentile(heights[m], 98)), model_extents)
+        S[j] = s
+    owner: dict = {}
+    pairs = sorted(((S[j, k], j, k) for j in range(1, n_regions + 1) for k in range(C - 1) if S[j, k] >= min_score),
+                   reverse=True)
+    done: set = set()
+    for s, j, k in pairs:
+        if j in done:
+            continue
+        if k not in owner:
+            owner[k] = [j]
+        elif k == int(np.argmax(S[j])):
+            own = np.isin(regions, owner[k])
+            grown = cv2.dilate(own.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+            if not (grown & (regions == j)).any():
+                continue
+            alone = size_prior(extents(points[own]), model_extents[k:k + 1])[0]
+            joined = size_prior(extents(points[own | (regions == j)]), model_extents[k:k + 1])[0]
+            if joined < 0.8 * alone:            # together too large for the object: two objects
+                continue
+            owner[k].append(j)
+        else:
+            continue
+        done.add(j)
+        out[regions == j] = k + 1
+    return out
+
+
+def model_extents(names, catalogue) -> np.ndarray:
+    """(len(names), 3) principal extents (m, largest first) of the named objects' evaluation
+    points in ``catalogue`` (zeros for a name it lacks: such a class is never given)."""
+    return np.stack([extents(np.asarray(catalogue.by_name(n).points, float), 0.0) if n in catalogue
+                     else np.zeros(3) for n in names])
+
+
+def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_extents: np.ndarray,
+                  allowed: Optional[Sequence[int]] = None, config: RegionConfig = RegionConfig()) -> np.ndarray:
+    """The whole method (module docstring): (C, H, W) class probabilities of the segmentation
+    network and (H, W) depth (m, 0 = none) -> (H, W) uint8 labels (0 background, k = class k).
+    Without a support plane: the per-pixel argmax (restricted to ``allowed``)."""
+    prob = np.asarray(prob)
+    d = np.nan_to_num(np.asarray(depth_m, np.float32))
+    K = np.asarray(K, float)
+    plane = support_plane(d, K, config)
+    if plane is None:
+        keep = np.arange(prob.shape[0]) if allowed is None else np.array([0] + [int(k) for k in allowed])
+        return keep[np.argmax(prob[keep], axis=0)].astype(np.uint8)
+    pts = _backproject(d, K)
+    h = pts @ plane[0] + plane[1]
+    fg = (d > 0) & (h > config.min_height_m) & (h < config.max_height_m)
+    regions, n = depth_regions(d, fg, config)
+    return classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h)

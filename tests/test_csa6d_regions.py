@@ -1,0 +1,132 @@
+"""Object regions from depth (csa6d.regions): support plane, depth regions, classification."""
+import numpy as np
+import pytest
+
+from csa6d.regions import (RegionConfig, classify_regions, depth_regions, extents, height_prior, region_labels,
+                           size_prior, support_plane)
+
+K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+H, W = 240, 320
+
+
+def _ray(u, v):
+    return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
+
+
+def table_scene():
+    """A table (plane through (0, 0.1, 0.8) tilted 30 deg towards the camera) with two boxes
+    standing on it: box A 8 x 8 cm wide, 12 cm high; box B 16 x 5 cm, 4 cm high. Returns the
+    depth (m), the class per pixel (1 = A, 2 = B) and the plane (n, c)."""
+    a = np.deg2rad(30.0)
+    n = np.array([0.0, -np.cos(a), -np.sin(a)])          # table normal, towards the camera
+    p0 = np.array([0.0, 0.1, 0.8])
+    v, u = np.mgrid[0:H, 0:W].astype(float)
+    r = _ray(u, v)
+    t = (p0 @ n) / (r @ n)
+    depth = np.where(t > 0, t, 0.0) * 1.0
+    label = np.zeros((H, W), np.uint8)
+    # boxes: axis-aligned in the table frame (e1 along x, e2 along the table, n up)
+    e1 = np.array([1.0, 0, 0])
+    e2 = np.cross(n, e1)
+    for k, (centre, half, height) in enumerate(((p0 + 0.1 * e1, (0.04, 0.04), 0.12),
+                                                (p0 - 0.1 * e1, (0.08, 0.025), 0.04)), start=1):
+        # ray-box intersection (slabs) in the table frame
+        B = np.stack([e1, e2, n])
+        o = -(B @ centre)                                   # camera origin in the box frame
+        dirs = r @ B.T
+        lo = np.array([-half[0], -half[1], 0.0]) - o
+        hi = np.array([half[0], half[1], height]) - o
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = lo / dirs, hi / dirs
+        tn = np.nanmax(np.minimum(t1, t2), axis=-1)
+        tf = np.nanmin(np.maximum(t1, t2), axis=-1)
+        hit = (tn < tf) & (tn > 0)
+        closer = hit & ((depth == 0) | (tn * r[..., 2] < depth))
+        depth[closer] = (tn * r[..., 2])[closer]
+        label[closer] = k
+    return depth.astype(np.float32), label, (n, float(-n @ p0))
+
+
+MODELS = np.array([[0.12, 0.08, 0.08],      # class 1: tall box A (largest first)
+                   [0.16, 0.05, 0.04],      # class 2: flat box B
+                   [0.40, 0.30, 0.20]])     # class 3: something big
+
+
+def test_support_plane_and_depth_regions_find_the_boxes():
+    depth, label, (n, c) = table_scene()
+    plane = support_plane(depth, K)
+    assert plane is not None
+    assert abs(plane[0] @ n) > 0.999 and plane[1] == pytest.approx(c, abs=0.003)
+    assert support_plane(np.zeros((H, W), np.float32), K) is None
+    from csa6d.regions import _backproject
+    h = _backproject(depth, K) @ plane[0] + plane[1]
+    fg = (depth > 0) & (h > 0.012) & (h < 0.5)
+    regions, k = depth_regions(depth, fg, RegionConfig())
+    assert k == 2
+    for cls in (1, 2):
+        ids = np.bincount(regions[label == cls], minlength=3)
+        j = int(np.argmax(ids[1:])) + 1
+        iou = np.sum((regions == j) & (label == cls)) / np.sum((regions == j) | (label == cls))
+        assert iou > 0.8, (cls, iou)
+
+
+def test_size_and_height_priors_rule_out_what_cannot_fit():
+    tall = np.array([0.12, 0.085, 0.0])            # a box face seen: 12 x 8.5 cm
+    p = size_prior(tall, MODELS)
+    assert p[0] > 0.8 and p[1] < 0.05              # B is 3 cm too narrow for it
+    assert p[2] < p[0]                             # the big object could be it occluded, less likely
+    h = height_prior(0.155, MODELS)
+    assert h[1] > 0.9 and h[0] < 0.1               # B on its end is 16 cm high, A never above 13 cm
+    assert height_prior(0.02, MODELS)[2] < 1e-3    # a 2 cm high top is no 20 cm thick object
+    assert np.allclose(extents(np.random.default_rng(0).uniform([-0.1, -0.03, -0.01], [0.1, 0.03, 0.01],
+                                                                (5000, 3)), 0.0), [0.2, 0.06, 0.02], atol=0.003)
+
+
+def test_region_labels_classify_by_network_and_size_with_known_objects():
+    depth, label, _ = table_scene()
+    C = 4
+    # a confused network: every pixel says "class 1" most, background and the others a little
+    prob = np.full((C, H, W), 0.1, np.float32)
+    prob[1] = 0.6
+    cfg = RegionConfig()
+    pred = region_labels(prob, depth, K, MODELS, None, cfg)
+    # the tall box gets class 1; the flat box cannot be class 1 (too low, too long), so class 2
+    for cls in (1, 2):
+        assert np.mean(pred[label == cls] == cls) > 0.8, cls
+    assert np.mean(pred[label == 0] == 0) > 0.99       # the table stays background
+    only2 = region_labels(prob, depth, K, MODELS, [2], cfg)
+    assert set(np.unique(only2)) <= {0, 2} and np.mean(only2[label == 2] == 2) > 0.8
+    # each object once: two regions claiming the same class, the better one keeps it
+    regions = np.zeros((H, W), np.int32)
+    regions[10:50, 10:50] = 1
+    regions[100:140, 200:240] = 2
+    pts = np.zeros((H, W, 3))
+    pts[..., 2] = 1.0
+    pts[..., 0], pts[..., 1] = np.meshgrid(np.arange(W) * 0.003, np.arange(H) * 0.003)   # 3 mm per pixel
+    p2 = np.zeros((C, H, W), np.float32)
+    p2[1, 10:50, 10:50], p2[2, 10:50, 10:50] = 0.9, 0.1
+    p2[1, 100:140, 200:240], p2[2, 100:140, 200:240] = 0.6, 0.4
+    ext = np.array([[0.13, 0.13, 0.1], [0.13, 0.13, 0.1], [0.13, 0.13, 0.1]])
+    out = classify_regions(p2, regions, 2, pts, ext)
+    assert out[20, 20] == 1 and out[120, 220] == 2
+
+
+def test_without_a_plane_the_network_labels_stay():
+    rng = np.random.default_rng(1)
+    depth = rng.uniform(0.5, 3.0, (H, W)).astype(np.float32)       # no plane in it
+    prob = rng.random((3, H, W)).astype(np.float32)
+    pred = region_labels(prob, depth, K, MODELS[:2], None, RegionConfig())
+    assert np.array_equal(pred, prob.argmax(0))
+    pred = region_labels(prob, depth, K, MODELS[:2], [2], RegionConfig())
+    assert set(np.unique(pred)) <= {0, 2}
+
+
+def test_region_config_is_checked_at_load():
+    from pipeline.config import load_config
+    from pipeline.errors import ConfigError
+    cfg = load_config(overrides=["segment.regions.jump_m=0.02", 'segment.objects=["a"]'])
+    assert cfg.segment.regions.jump_m == 0.02 and cfg.segment.objects == ("a",)
+    with pytest.raises(ConfigError, match="segment.regions"):
+        load_config(overrides=["segment.regions.max_height_m=0.001"])
+    with pytest.raises(ConfigError, match="segment.regions.plane_inliers"):
+        load_config(overrides=["segment.regions.plane_inliers=3"])

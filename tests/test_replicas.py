@@ -1,0 +1,93 @@
+"""Estimate replicas (estimate.replicas, csa6d stage estimate --replica K/N): frames shared
+among N estimate processes, results merged back in order, output identical to one replica."""
+import os
+
+import pytest
+
+from pipeline.config import load_config
+from pipeline.errors import ConfigError, PipelineError
+from pipeline.replicas import ReplicaMerge, replica_of
+from pipeline.wire import Packet
+from tests.helpers import write_synth_recording
+
+# frame-independent estimation, as replicas need it
+INDEPENDENT = ["track.mode=estimate", "estimate.verify.hold_margin=0"]
+
+
+def _p(seq, k, eos=False, drops=None):
+    return Packet("eos" if eos else "frame", seq, meta={"replica": k, **({"drops": drops} if drops else {})})
+
+
+def test_merge_releases_in_order_drops_duplicates_and_waits_for_every_end_marker():
+    assert [replica_of(s, 3) for s in range(6)] == [1, 2, 3, 1, 2, 3]
+    m = ReplicaMerge(2)
+    out = []
+    out += m.push(_p(1, 2))            # replica 1 has sent nothing yet: frame 0 may still come
+    assert out == []
+    out += m.push(_p(0, 1))
+    assert [p.seq for p in out] == [0, 1]
+    out += m.push(_p(3, 2)) + m.push(_p(1, 2))       # a frame sent again after a restart: dropped
+    out += m.push(_p(2, 1)) + m.push(_p(4, 1))
+    assert [p.seq for p in out] == [0, 1, 2, 3, 4]      # each the next in line
+    # after a gap (frame 6 lost with a replica being restarted): 7 waits until no replica can
+    # still send something smaller
+    out += m.push(_p(7, 2))
+    assert [p.seq for p in out][-1] == 4
+    out += m.push(_p(9, 2, eos=True, drops={"source": 0, "segment": 1, "estimate-2": 2}))
+    assert [p.seq for p in out][-1] == 4
+    out += m.push(_p(8, 1))
+    assert [p.seq for p in out][-2:] == [7, 8]
+    out += m.push(_p(9, 1, eos=True, drops={"source": 0, "segment": 1, "estimate-1": 3}))
+    assert out[-1].is_eos and out[-1].seq == 9
+    assert out[-1].meta["drops"] == {"source": 0, "segment": 1, "estimate-1": 3, "estimate-2": 2}
+    assert m.dropped == 1
+    live = ReplicaMerge(2, live=True)
+    assert [p.seq for p in live.push(_p(1, 2)) + live.push(_p(0, 1)) + live.push(_p(2, 1))] == [1, 2]
+    assert live.dropped == 1                           # frame 0 came after frame 1: too late
+
+
+def test_replica_config_errors():
+    with pytest.raises(ConfigError, match="estimate.replicas"):
+        load_config(overrides=["estimate.replicas=0"])
+    with pytest.raises(ConfigError, match='track.mode = "estimate"'):
+        load_config(overrides=["estimate.replicas=2", "track.mode=refine"])
+    with pytest.raises(ConfigError, match="hold_margin = 0"):
+        load_config(overrides=["estimate.replicas=2", "track.mode=estimate"])
+    assert load_config(overrides=["estimate.replicas=2", *INDEPENDENT]).estimate.replicas == 2
+    from pipeline.orchestrator import check_replicas
+    with pytest.raises(PipelineError, match="estimate.replicas = 999"):
+        check_replicas(999)
+    from pipeline.transport import parse_replica, stage_names
+    assert stage_names(2) == ["source", "segment", "estimate-1", "estimate-2", "track", "sink"]
+    assert parse_replica("2/3") == (2, 3)
+    for bad in ("3/2", "x", "0/1"):
+        with pytest.raises(PipelineError, match="--replica"):
+            parse_replica(bad)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="two replicas need two cores")
+def test_two_replicas_give_the_output_of_one_and_survive_a_killed_replica(tmp_path):
+    from pipeline.orchestrator import run_pipeline
+    from recordings.results import read_detections
+    from tests.test_pipeline_e2e import same_results
+    rec = write_synth_recording(tmp_path / "s.mcap", 8, 5, 160, 120)
+    base = ["source.max_in_flight=3", *INDEPENDENT]
+    one = run_pipeline(rec, str(tmp_path / "one.mcap"), load_config(overrides=base), progress=False)
+    assert one.exit_code == 0, one.error
+    two = run_pipeline(rec, str(tmp_path / "two.mcap"), load_config(overrides=base + ["estimate.replicas=2"]),
+                       progress=False)
+    assert two.exit_code == 0, two.error
+    assert two.summary["frames"] == 8
+    same_results(str(tmp_path / "one.mcap"), str(tmp_path / "two.mcap"))
+    assert len(read_detections(tmp_path / "two.mcap", "/csa6d/estimates")) == 8
+    # a replica killed mid-run, restart policy: its frames are estimated again, the output the same
+    cfg = load_config(overrides=base + ["estimate.replicas=2", "run.on_stage_failure=restart"])
+    res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, kill_after=("estimate-2", 3))
+    assert res.exit_code == 0, res.error
+    same_results(str(tmp_path / "one.mcap"), str(tmp_path / "k.mcap"))
+    # without the restart policy the run stops cleanly and names the replica
+    cfg = load_config(overrides=base + ["estimate.replicas=2"])
+    res = run_pipeline(rec, str(tmp_path / "f.mcap"), cfg, progress=False, kill_after=("estimate-1", 2))
+    assert res.exit_code == 1 and "estimate-1" in res.error
+    assert 2 <= len(read_detections(tmp_path / "f.mcap", "/csa6d/estimates")) < 8     # finalised, readable
