@@ -56,7 +56,11 @@ def main(argv=None) -> int:
     replica_gain = None
     variants = [("oracle", ["estimate.estimator=oracle"])]
     if not args.skip_network:
-        ck = args.network or load_config().resolve(load_config().estimate.csa6d.checkpoint)
+        from pipeline.model_choice import resolve_checkpoint
+        from recordings.reader import open_recording
+        c0 = load_config()
+        ck = args.network or resolve_checkpoint(c0.estimate.csa6d.checkpoint, "pose", c0.base_dir,
+                                                open_recording(rec).catalogue.names)
         note = "demo checkpoint"
         if not os.path.isfile(ck):
             ck, note = _random_checkpoint(os.path.join(tmp, "random.pt")), "untrained small model"

@@ -38,7 +38,7 @@ class SourceConfig:
     depth_topic: str = ""
     camera_info_topic: str = ""
     sync_tolerance_ms: float = 10.0
-    max_in_flight: int = 4          # offline mode: frames between source and sink (credits)
+    max_in_flight: int = 4          # offline mode: frames between source and sink (credits; x estimate.replicas)
     realtime: bool = False          # live mode: replay at the recorded rate, stages take the newest frame
     rate: float = 1.0               # live-mode replay speed factor
     max_frames: int = 0             # 0 = all
@@ -161,11 +161,12 @@ class RunConfig:
     max_restarts: int = 2
     start_timeout_s: float = 120.0
     stall_timeout_s: float = 300.0
+    resend_after_s: float = 5.0     # offline: a frame missing this long while later ones wait is asked for again
 
     def __post_init__(self):
         if self.max_restarts < 0:
             raise ValueError(f"max_restarts must be >= 0, got {self.max_restarts}")
-        for name in ("start_timeout_s", "stall_timeout_s"):
+        for name in ("start_timeout_s", "stall_timeout_s", "resend_after_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0 seconds, got {getattr(self, name)}")
 

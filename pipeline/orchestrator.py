@@ -51,10 +51,12 @@ def _frame_estimate(path: str) -> Optional[int]:
 
 
 def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, realtime: bool = False,
-                 rate: float = 1.0, progress: bool = True, kill_after: Optional[tuple[str, int]] = None) -> RunResult:
+                 rate: float = 1.0, progress: bool = True, kill_after: Optional[tuple[str, int]] = None,
+                 drop_once: Optional[tuple[str, int]] = None) -> RunResult:
     """Run all stages as processes; returns when the stream is done, a stage failed, or on Ctrl-C.
 
-    ``kill_after = (stage, n)``: for fault tests, SIGKILL that stage once n frames reached the sink.
+    Fault tests: ``kill_after = (stage, n)`` SIGKILLs that stage once n frames reached the sink;
+    ``drop_once = (stage, seq)`` makes that stage lose frame ``seq`` once (as if lost on the way).
     """
     import zenoh
     # Ctrl-C is remembered as well as raised (pipeline.interrupt): a KeyboardInterrupt swallowed
@@ -63,7 +65,7 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
     before = interrupt.install()
     try:
         return _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after,
-                             interrupt.interrupted)
+                             interrupt.interrupted, drop_once)
     finally:
         interrupt.restore(before)
 
@@ -76,7 +78,8 @@ def check_replicas(n: int) -> None:
                             f"{cores} here and start the others on other machines (csa6d stage estimate --replica K/N)")
 
 
-def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after, interrupted) -> RunResult:
+def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after, interrupted,
+                  drop_once=None) -> RunResult:
     import zenoh
     check_replicas(cfg.estimate.replicas)
     STAGES = stage_names(cfg.estimate.replicas)
@@ -119,7 +122,10 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
         listen = [] if via_router else [free_tcp_endpoint()]
         return StageSpec(name=name, config=cfg_dict, base_dir=cfg.base_dir, run_id=keys.run, input_path=input_path,
                          output_path=output_path, listen=listen, connect=connect, realtime=realtime, rate=rate,
-                         ignore_sigint=True, log_level=level, extra={"estimator": estimator, "restarted": restarted})
+                         ignore_sigint=True, log_level=level,
+                         extra={"estimator": estimator, "restarted": restarted,
+                                "drop_once": drop_once[1] if drop_once and drop_once[0] == name and not restarted
+                                else None})
 
     procs: dict[str, mp.Process] = {}
 

@@ -2,14 +2,15 @@
 
 * Routing (segment stage): frame ``seq`` goes to replica ``seq % N + 1`` on its own key
   (``csa6d/<run>/masks/<k>``); the end-of-stream marker goes to every replica.
-* Merging (track stage): each replica's results arrive in its own order, increasing in
-  ``seq``. :class:`ReplicaMerge` releases them in global ``seq`` order: the next frame in line
-  (last released + 1) at once, another (after a gap: frames lost with a stage that is being
-  restarted) once every replica has something buffered, so nothing smaller can still come; duplicates and frames already released (sent again after a stage restart) are
-  dropped, and one end marker, with the replicas' drop counts merged, goes out when every
-  replica has sent its own (upstream stages' drop counts, the same in every copy, once; each
-  replica's own). Live runs do not wait: a frame older than the newest one
-  released is dropped and counted.
+* Merging (track stage, also with one estimate process): results arrive per replica, each in
+  increasing ``seq``. :class:`ReplicaMerge` lets them on in global ``seq`` order, strictly: the
+  next frame in line (last one let on + 1) goes at once, later ones wait for it (a frame lost
+  on the way is asked for again and arrives later: :attr:`ReplicaMerge.waiting`). Duplicates
+  and frames already let on (sent again) are dropped and counted. A restarted track stage
+  starts with the smallest frame once every replica has sent something. One end marker goes
+  on when every replica has sent its own (upstream stages' drop counts, the same in every
+  copy, once; each replica's own). Live runs do not wait: a frame older than the newest one
+  let on is dropped and counted.
 """
 from __future__ import annotations
 
@@ -31,14 +32,27 @@ class ReplicaMerge:
 
     Packets name their replica in ``meta["replica"]`` (1-based)."""
 
-    def __init__(self, n: int, live: bool = False):
+    def __init__(self, n: int, live: bool = False, resume: bool = False):
         self.n = int(n)
         self.live = live
+        self.resume = resume                # a restarted stage: the stream starts where it finds it
         self.heaps: dict[int, list] = {k: [] for k in range(1, self.n + 1)}
         self.seen: set[int] = set()         # buffered seqs (duplicates are dropped)
         self.eos: dict[int, Packet] = {}
-        self.last = -1                      # seq released last
-        self.dropped = 0                    # duplicates, already released, or (live) too late
+        self.last = -1                      # seq let on last
+        self.dropped = 0                    # duplicates, already let on, or (live) too late
+
+    @property
+    def waiting(self) -> bool:
+        """Offline: frames (or the end marker) wait for an earlier one that has not come (lost on the way)."""
+        return not self.live and (any(self.heaps.values()) or
+                                  (len(self.eos) == self.n and not self._eos_due(False)))
+
+    def _eos_due(self, live: bool) -> bool:
+        """Every replica has ended and (offline) every frame before the end marker has gone on."""
+        if len(self.eos) < self.n or any(self.heaps.values()):
+            return False
+        return live or self.last + 1 >= min(p.seq for p in self.eos.values())
 
     def push(self, p: Packet) -> list[Packet]:
         """Add one replica's packet; returns the packets now due, in order."""
@@ -62,16 +76,15 @@ class ReplicaMerge:
             best = min(self.heaps, key=lambda k: self.heaps[k][0][0] if self.heaps[k] else float("inf"))
             if not self.heaps[best]:
                 break
-            # the next frame in line goes at once; any other only when no replica can still send a
-            # smaller one (each has something buffered or has ended)
-            if self.heaps[best][0][0] != self.last + 1 and \
-                    any(not h and k not in self.eos for k, h in self.heaps.items()):
+            seq = self.heaps[best][0][0]
+            start = self.resume and self.last < 0 and all(h or k in self.eos for k, h in self.heaps.items())
+            if seq != self.last + 1 and not start:
                 break
-            seq, _, p = heapq.heappop(self.heaps[best])
+            _, _, p = heapq.heappop(self.heaps[best])
             self.seen.discard(seq)
             self.last = seq
             out.append(p)
-        if len(self.eos) == self.n and not any(self.heaps.values()):
+        if self._eos_due(self.live):
             out.append(self._merged_eos())
             self.eos = {}
         return out

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import signal
 import sys
@@ -146,6 +147,7 @@ class StageRunner:
         self.stop = threading.Event()
         self.resend = threading.Event()
         self.feedback_pub = None
+        self.resend_requests = 0            # lost frames asked for again (sink, track)
 
     # --- control -----------------------------------------------------------------------------
     def _on_control(self, sample) -> None:
@@ -239,6 +241,10 @@ class StageRunner:
                 subs.append(s.declare_subscriber(self.keys.ack, self._on_ack))
             else:
                 catalogue = fetch_catalogue(s, self.keys, self.cfg.run.start_timeout_s)
+                if self.kind == "estimate" and self.replicas > 1 and not spec.extra.get("standalone"):
+                    import torch        # replicas on one machine share its cores
+                    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+                    torch.set_num_threads(max(1, cores // self.replicas))
                 obj = self._build(catalogue)
             out_pub = eos_pub = None
             if self.kind in STAGE_OUTPUT:
@@ -358,7 +364,7 @@ class StageRunner:
         self.started.wait()
         if self.abort.is_set() or self.stop.is_set():
             return
-        max_in_flight = self.cfg.source.max_in_flight
+        max_in_flight = self.cfg.source.max_in_flight * self.replicas     # credits for every replica
         unacked: dict[int, bytes] = {}
         t0_wall = stamp0 = None
 
@@ -413,15 +419,25 @@ class StageRunner:
     def _run_stage(self, obj, inbox, out: Optional[_Output], _eos, ack_pub) -> None:
         is_sink = self.kind == "sink"
         finished = False
+        missing_since = None                # sink: since when frame obj.next_seq has been lost
+        drop_once = self.spec.extra.get("drop_once")     # fault tests: lose this frame once here
         merge = None
-        if self.kind == "track" and self.replicas > 1:
+        if self.kind == "track":          # the estimates in frame order, from any number of replicas
             from .replicas import ReplicaMerge
-            merge = ReplicaMerge(self.replicas, live=self.spec.realtime)
+            merge = ReplicaMerge(self.replicas, live=self.spec.realtime, resume=bool(self.spec.extra.get("restarted")))
         while not (self.stop.is_set() or self.abort.is_set()):
             data = inbox.get(timeout=0.2)
+            if is_sink and not finished:
+                missing_since = self._ask_again(obj.missing, missing_since, obj)
+            elif merge is not None and not self.spec.realtime:
+                missing_since = self._ask_again(merge.waiting, missing_since)
             if data is None:
                 continue
             p = decode_packet(data)
+            if drop_once is not None and p.seq == drop_once and not p.is_eos:
+                drop_once = None
+                log.warning("%s: frame %d dropped (fault test)", self.name, p.seq)
+                continue
             if is_sink:
                 for seq in obj.step(p):
                     ack_pub.put(json.dumps({"seq": seq}).encode())
@@ -436,8 +452,30 @@ class StageRunner:
                 p.meta["replica"] = self.replica
             for r in (merge.push(p) if merge is not None else [p]):
                 if r.is_eos:
-                    r.meta.setdefault("drops", {})[self.name] = inbox.dropped + (merge.dropped if merge else 0)
+                    late = merge.dropped if merge is not None and self.spec.realtime else 0
+                    r.meta.setdefault("drops", {})[self.name] = inbox.dropped + late
+                    if self.resend_requests:
+                        r.meta.setdefault("resend_requests", {})[self.name] = self.resend_requests
                 self._step(obj, r, out)
+
+    def _ask_again(self, missing: bool, since: Optional[float], sink=None) -> Optional[float]:
+        """Offline sink or track stage: a frame lost on the way (a later one is here) is asked for
+        again after ``run.resend_after_s``, and again every that long: the source sends every
+        unacknowledged frame once more and the stages drop what they already passed."""
+        if not missing:
+            return None
+        now = time.monotonic()
+        if since is None:
+            return now
+        if now - since < self.cfg.run.resend_after_s:
+            return since
+        self.resend_requests += 1
+        if sink is not None:
+            sink.resend_requests = self.resend_requests
+        log.warning("%s: a frame has not arrived while later ones did; asking for it again (%d)", self.name,
+                    self.resend_requests)
+        self.session.put(self.keys.control, json.dumps({"cmd": "resend", "from": self.name}).encode())
+        return now
 
     def _step(self, obj, p, out: _Output) -> None:
         """One input packet through the stage object; its outputs published."""

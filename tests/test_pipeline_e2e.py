@@ -239,3 +239,19 @@ def test_a_restarted_track_stage_is_said_in_the_output(recording, tmp_path):
     assert res.summary["frames"] == 16
     s = json.loads(read_metadata(out, "csa6d.run")["summary_json"])
     assert len(s["track_resets_at"]) == 1 and 5 <= s["track_resets_at"][0] < 16
+
+
+@pytest.mark.parametrize("where", ["estimate", "track"])
+def test_a_frame_lost_on_the_way_is_asked_for_again(recording, tmp_path, where):
+    """Offline: a frame lost between stages is noticed where later frames wait for it (the
+    track stage's merge, the sink), asked for again after run.resend_after_s and the output is
+    complete and the same as without the loss."""
+    cfg = load_config(overrides=ORACLE + ["run.resend_after_s=0.5"])
+    t = time.monotonic()
+    res = run_pipeline(recording, str(tmp_path / "l.mcap"), cfg, progress=False, drop_once=(where, 6))
+    assert res.exit_code == 0, res.error
+    assert time.monotonic() - t < cfg.run.stall_timeout_s / 4        # no stall
+    assert res.summary["frames"] == 16 and res.summary["complete"]
+    assert res.summary["resend_requests"] >= 1
+    run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
+    same_results(str(tmp_path / "l.mcap"), str(tmp_path / "p.mcap"))

@@ -29,17 +29,18 @@ def test_merge_releases_in_order_drops_duplicates_and_waits_for_every_end_marker
     out += m.push(_p(3, 2)) + m.push(_p(1, 2))       # a frame sent again after a restart: dropped
     out += m.push(_p(2, 1)) + m.push(_p(4, 1))
     assert [p.seq for p in out] == [0, 1, 2, 3, 4]      # each the next in line
-    # after a gap (frame 6 lost with a replica being restarted): 7 waits until no replica can
-    # still send something smaller
-    out += m.push(_p(7, 2))
-    assert [p.seq for p in out][-1] == 4
+    # frames 5 and 6 lost on the way: the later ones wait, strictly in order, until they come again
+    out += m.push(_p(7, 2)) + m.push(_p(8, 1))
+    assert [p.seq for p in out][-1] == 4 and m.waiting
     out += m.push(_p(9, 2, eos=True, drops={"source": 0, "segment": 1, "estimate-2": 2}))
-    assert [p.seq for p in out][-1] == 4
-    out += m.push(_p(8, 1))
-    assert [p.seq for p in out][-2:] == [7, 8]
     out += m.push(_p(9, 1, eos=True, drops={"source": 0, "segment": 1, "estimate-1": 3}))
-    assert out[-1].is_eos and out[-1].seq == 9
+    assert [p.seq for p in out][-1] == 4 and m.waiting          # the end marker waits too
+    out += m.push(_p(5, 2)) + m.push(_p(6, 1))                  # sent again
+    assert [p.seq for p in out][5:] == [5, 6, 7, 8, 9] and out[-1].is_eos and not m.waiting
     assert out[-1].meta["drops"] == {"source": 0, "segment": 1, "estimate-1": 3, "estimate-2": 2}
+    # a restarted track stage starts with the smallest frame once every replica sent something
+    r = ReplicaMerge(2, resume=True)
+    assert r.push(_p(11, 2)) == [] and [p.seq for p in r.push(_p(10, 1))] == [10, 11]
     assert m.dropped == 1
     live = ReplicaMerge(2, live=True)
     assert [p.seq for p in live.push(_p(1, 2)) + live.push(_p(0, 1)) + live.push(_p(2, 1))] == [1, 2]

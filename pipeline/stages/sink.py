@@ -63,6 +63,7 @@ class SinkStage:
         self.pending: dict[int, Packet] = {}
         self.frames = 0
         self.duplicates = 0
+        self.resend_requests = 0            # lost frames asked for again (the runner counts them here)
         self.eos_meta: Optional[dict] = None
         self.stage_ms: dict[str, list[float]] = {}
         self.latency_ms: list[float] = []
@@ -95,7 +96,17 @@ class SinkStage:
 
     @property
     def done(self) -> bool:
-        return self.eos_meta is not None and not self.pending
+        return self.eos_meta is not None and not self.pending and not self.missing
+
+    @property
+    def missing(self) -> bool:
+        """Offline: frame ``next_seq`` is lost -- a later one (or the end marker, counting the
+        frames) arrived and it did not, although frames travel in order."""
+        if self.realtime or self.closed:
+            return False
+        if self.pending and self.next_seq not in self.pending:
+            return True
+        return self.eos_meta is not None and self.next_seq < int(self.eos_meta.get("frames", 0) or 0)
 
     def step(self, p: Packet) -> list[int]:
         """Take one packet; returns the seqs written now (for acknowledgements)."""
@@ -199,7 +210,7 @@ class SinkStage:
                     "mean_ms": float(a.mean())} if a.size else {}
         wall = time.perf_counter() - self.t_start
         out = {"frames": self.frames, "expected_frames": (self.eos_meta or {}).get("frames"),
-               "duplicates": self.duplicates, "tracks": len(self.track_ids - {"", "None"}),
+               "duplicates": self.duplicates, "resend_requests": self.resend_requests + sum((self.eos_meta or {}).get("resend_requests", {}).values()), "tracks": len(self.track_ids - {"", "None"}),
                "drops": self.drops, "transport_drops": self._transport_drops(),
                "input_dropped": (self.eos_meta or {}).get("input_dropped", {}), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
