@@ -1,4 +1,4 @@
-"""Fault campaign: ``python -m benchmarks faults [--runs 20] [--frames 24] [--seed 0]``.
+"""Fault campaign: ``python -m benchmarks faults [--runs 20] [--frames 24] [--seed 0] [--replicas N]``.
 
 Each run SIGKILLs one random stage once a random number of frames reached the sink, with
 ``run.on_stage_failure = "restart"``, and classifies the result:
@@ -11,7 +11,8 @@ Each run SIGKILLs one random stage once a random number of frames reached the si
 * ``bad`` — anything else: a silent loss, an unreadable output, a hang.
 
 Prints the counts per stage and outcome; exit 1 when any run is ``bad``. Oracle estimator
-(fast stages), a small synthetic recording. Not in CI: about 10 s a run.
+(fast stages), a small synthetic recording; ``--replicas N``: N estimate processes (any of them
+may be the one killed). Not in CI: about 10 s a run.
 """
 from __future__ import annotations
 
@@ -22,7 +23,6 @@ import tempfile
 
 import numpy as np
 
-STAGES = ("source", "segment", "estimate", "track", "sink")
 
 
 def _same(a: str, b: str) -> bool:
@@ -44,7 +44,10 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--frames", type=int, default=24)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--replicas", type=int, default=1, help="estimate processes")
     args = ap.parse_args(argv)
+    from pipeline.transport import stage_names
+    STAGES = stage_names(args.replicas)
     from pipeline.config import load_config
     from pipeline.inprocess import run_inprocess
     from pipeline.orchestrator import run_pipeline
@@ -53,7 +56,8 @@ def main(argv=None) -> int:
     tmp = tempfile.mkdtemp(prefix="csa6d-faults-")
     rec = write_synth_recording(os.path.join(tmp, "in.mcap"), args.frames, 3, 128, 96)
     cfg = load_config(overrides=["estimate.estimator=oracle", "estimate.oracle.outlier_rate=0.1",
-                                 "run.on_stage_failure=restart", "run.stall_timeout_s=60"])
+                                 "run.on_stage_failure=restart", "run.stall_timeout_s=60",
+                                 f"estimate.replicas={args.replicas}", "track.mode=estimate"])
     clean = os.path.join(tmp, "clean.mcap")
     run_inprocess(rec, clean, cfg)
     rng = random.Random(args.seed)
@@ -76,13 +80,14 @@ def main(argv=None) -> int:
         notes.append(f"run {k:2d}: kill {stage:<8} after {n:2d} frames -> {outcome}"
                      + (f" ({res.error})" if res.exit_code else ""))
         print(notes[-1], flush=True)
-    print(f"\nFault campaign: {args.runs} runs, {args.frames} frames each, restart policy")
+    print(f"\nFault campaign: {args.runs} runs, {args.frames} frames each, restart policy, "
+          f"{args.replicas} estimate process(es)")
     outcomes = ("identical", "differs", "failed loudly", "bad")
-    print(f"{'stage':<9}" + "".join(f"{o:>15}" for o in outcomes))
+    print(f"{'stage':<11}" + "".join(f"{o:>15}" for o in outcomes))
     for s in STAGES:
-        print(f"{s:<9}" + "".join(f"{counts.get((s, o), 0):>15}" for o in outcomes))
+        print(f"{s:<11}" + "".join(f"{counts.get((s, o), 0):>15}" for o in outcomes))
     total = {o: sum(v for (s, oo), v in counts.items() if oo == o) for o in outcomes}
-    print(f"{'all':<9}" + "".join(f"{total[o]:>15}" for o in outcomes))
+    print(f"{'all':<11}" + "".join(f"{total[o]:>15}" for o in outcomes))
     return 1 if total["bad"] else 0
 
 
