@@ -96,10 +96,13 @@ class Csa6dEstimatorConfig:
     refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
     precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
     hypotheses: int = 1             # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
+    threads: int = 0                # torch threads per estimate process; 0: its share of the cores (cores / replicas)
 
     def __post_init__(self):
         if self.hypotheses < 1:
             raise ValueError(f"hypotheses must be >= 1, got {self.hypotheses}")
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0 (0 = the process's share of the cores), got {self.threads}")
 
 
 @dataclass(frozen=True)

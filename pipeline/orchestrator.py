@@ -117,13 +117,14 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
     ctx = mp.get_context("spawn")
     level = logging.getLogger().getEffectiveLevel()
 
-    def make_spec(name: str, restarted: bool = False) -> StageSpec:
+    def make_spec(name: str, restarted: bool = False, replayed: bool = False) -> StageSpec:
         connect = list(z.connect) if via_router else hub
         listen = [] if via_router else [free_tcp_endpoint()]
         return StageSpec(name=name, config=cfg_dict, base_dir=cfg.base_dir, run_id=keys.run, input_path=input_path,
                          output_path=output_path, listen=listen, connect=connect, realtime=realtime, rate=rate,
                          ignore_sigint=True, log_level=level,
-                         extra={"estimator": estimator, "restarted": restarted,
+                         extra={"estimator": estimator, "restarted": restarted and not replayed,
+                                "replayed": replayed,
                                 "drop_once": drop_once[1] if drop_once and drop_once[0] == name and not restarted
                                 else None})
 
@@ -180,17 +181,21 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
                     restarts[name] = restarts.get(name, 0) + 1
                     log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, restarts[name],
                                 cfg.run.max_restarts)
-                    procs[name] = ctx.Process(target=stage_main, args=(make_spec(name, restarted=True),),
+                    # a restarted track stage rebuilds its filters from the stream replayed from
+                    # frame 0 (offline), so its output is the same; other stages get the
+                    # unacknowledged frames again
+                    replay = stage_kind(name) == "track" and not realtime
+                    procs[name] = ctx.Process(target=stage_main, args=(make_spec(name, True, replay),),
                                               name=f"csa6d-{name}")
                     procs[name].start()
-                    resend_due[name] = time.monotonic()
+                    resend_due[name] = (time.monotonic(), "replay" if replay else "resend")
                     continue
                 result = RunResult(1, failed_stage=name, error=why)
                 break
-            for name, t in list(resend_due.items()):
+            for name, (t, cmd) in list(resend_due.items()):
                 # once the restarted stage is alive again, the source re-sends unacknowledged frames
                 if (name in alive and alive_since.get(name, 0) > t) or time.monotonic() - t > 60:
-                    send("resend")
+                    send(cmd)
                     del resend_due[name]
                     last_progress = time.monotonic()
             if bar is not None and acked[0] != bar.n:

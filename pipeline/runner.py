@@ -146,6 +146,8 @@ class StageRunner:
         self.abort = threading.Event()
         self.stop = threading.Event()
         self.resend = threading.Event()
+        self.replay = threading.Event()     # source: send the stream again from its first frame
+        self.dup_acked = -1                 # source: frames the sink received again (replay credits)
         self.feedback_pub = None
         self.resend_requests = 0            # lost frames asked for again (sink, track)
 
@@ -165,16 +167,20 @@ class StageRunner:
             self.started.set()
         elif cmd == "resend":
             self.resend.set()
+        elif cmd == "replay":
+            self.replay.set()
         with self.ack_cv:
             self.ack_cv.notify_all()
 
     def _on_ack(self, sample) -> None:
         try:
-            seq = int(json.loads(sample.payload.to_bytes())["seq"])
-        except (ValueError, KeyError):
+            msg = json.loads(sample.payload.to_bytes())
+            seq, dup = int(msg.get("seq", -1)), int(msg.get("dup", -1))
+        except (ValueError, TypeError, AttributeError):
             return
         with self.ack_cv:
             self.acked = max(self.acked, seq)
+            self.dup_acked = max(self.dup_acked, dup)
             self.ack_cv.notify_all()
 
     def _on_feedback(self, sample) -> None:
@@ -187,10 +193,11 @@ class StageRunner:
             self._fb[seq] = fb
             self._fb_cv.notify_all()
 
-    def _await_feedback(self, obj) -> None:
-        """Refine mode, before the estimate stage takes a frame: hand it the track stage's
-        predicted poses. Offline: wait for those of the frame it processed last (deterministic:
-        the same input gives the same output); live: the newest that arrived, never waiting."""
+    def _await_feedback(self, obj, seq: int) -> None:
+        """Refine mode, before the estimate stage takes frame ``seq``: hand it the track stage's
+        predicted poses. Offline: wait for those of frame ``seq - 1`` (deterministic: the same
+        input gives the same output, also when the stream is replayed); live: the newest that
+        arrived, never waiting."""
         with self._fb_cv:
             if self.spec.realtime:
                 if self._fb:
@@ -199,8 +206,8 @@ class StageRunner:
                     obj.counts["feedback_stale"] += len(self._fb)
                     self._fb.clear()
                 return
-            want = obj.last_seq
-            if want < 0:
+            want = seq - 1
+            if want < 0 or obj.last_seq < 0:      # the first frame (of this process): nothing to wait for
                 return
             deadline = time.monotonic() + self.cfg.track.feedback_timeout_s
             while want not in self._fb:
@@ -214,7 +221,7 @@ class StageRunner:
             for k in [k for k in self._fb if k < want]:     # older ones: passed, dropped and counted
                 del self._fb[k]
                 obj.counts["feedback_stale"] += 1
-            obj.feedback(self._fb.pop(want))
+            obj.feedback(self._fb.pop(want), replace=True)
 
     def _status(self, state: str, **kw) -> None:
         self.status_pub.put(json.dumps({"stage": self.name, "state": state, **kw}).encode())
@@ -241,10 +248,11 @@ class StageRunner:
                 subs.append(s.declare_subscriber(self.keys.ack, self._on_ack))
             else:
                 catalogue = fetch_catalogue(s, self.keys, self.cfg.run.start_timeout_s)
-                if self.kind == "estimate" and self.replicas > 1 and not spec.extra.get("standalone"):
+                threads = self.cfg.estimate.csa6d.threads
+                if self.kind == "estimate" and (threads or (self.replicas > 1 and not spec.extra.get("standalone"))):
                     import torch        # replicas on one machine share its cores
                     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-                    torch.set_num_threads(max(1, cores // self.replicas))
+                    torch.set_num_threads(threads or max(1, cores // self.replicas))
                 obj = self._build(catalogue)
             out_pub = eos_pub = None
             if self.kind in STAGE_OUTPUT:
@@ -357,9 +365,29 @@ class StageRunner:
                          estimator_label=estimator_label(spec.extra.get("estimator", ""), cfg, catalogue),
                          realtime=spec.realtime)
 
+    def _replay(self, pub, eos_pub, last_sent: int, unacked: dict, max_in_flight: int) -> None:
+        """Send frames 0 .. ``last_sent`` again from the file (a restarted track stage rebuilds
+        its filters from them), paced by the sink's receipts of frames it already had, then the
+        end marker if it was sent."""
+        from .stages.source import SourceStage
+        log.warning("source: sending frames 0-%d again for the restarted track stage", last_sent)
+        again = SourceStage(self.cfg, self.spec.input_path)
+        for q in again.packets():
+            if q.is_eos or q.seq > last_sent or self.abort.is_set() or self.stop.is_set():
+                break
+            with self.ack_cv:
+                while q.seq - max(self.acked, self.dup_acked) > max_in_flight and not self.abort.is_set():
+                    self.ack_cv.wait(0.2)
+            q.meta["t_source_ns"] = time.time_ns()
+            pub.put(unacked.get(q.seq) or encode_packet(q))
+        eos = [d for s, d in unacked.items() if s > last_sent]
+        for d in eos:
+            eos_pub.put(d)
+
     def _run_source(self, src, pub, eos_pub) -> None:
         """Offline: at most ``max_in_flight`` unacknowledged frames; they are kept and sent
-        again on a ``resend`` command (after a stage restart). Live: paced by the stamps."""
+        again on a ``resend`` command (after a stage restart or a lost frame), and the whole
+        stream so far on ``replay`` (a restarted track stage). Live: paced by the stamps."""
         spec = self.spec
         self.started.wait()
         if self.abort.is_set() or self.stop.is_set():
@@ -367,8 +395,14 @@ class StageRunner:
         max_in_flight = self.cfg.source.max_in_flight * self.replicas     # credits for every replica
         unacked: dict[int, bytes] = {}
         t0_wall = stamp0 = None
+        last_sent = [-1]
 
         def service_resend():
+            if self.replay.is_set():
+                self.replay.clear()
+                self.resend.clear()
+                self._replay(pub, eos_pub, last_sent[0], unacked, max_in_flight)
+                return
             if self.resend.is_set():
                 self.resend.clear()
                 with self.ack_cv:
@@ -396,7 +430,7 @@ class StageRunner:
                 with self.ack_cv:
                     while p.seq - self.acked > max_in_flight and not self.abort.is_set():
                         self.ack_cv.wait(0.2)
-                        if self.resend.is_set():
+                        if self.resend.is_set() or self.replay.is_set():
                             break
                 service_resend()
                 with self.ack_cv:
@@ -407,6 +441,7 @@ class StageRunner:
             if not spec.realtime:
                 unacked[p.seq] = data
             pub.put(data)
+            last_sent[0] = p.seq
         self._status("sent", frames=src.count)
         while not (self.stop.is_set() or self.abort.is_set()):
             self.stop.wait(0.2)
@@ -439,8 +474,11 @@ class StageRunner:
                 log.warning("%s: frame %d dropped (fault test)", self.name, p.seq)
                 continue
             if is_sink:
+                dups = obj.duplicates
                 for seq in obj.step(p):
                     ack_pub.put(json.dumps({"seq": seq}).encode())
+                if obj.duplicates > dups:       # a frame it had (a replay): credit for the source
+                    ack_pub.put(json.dumps({"dup": p.seq}).encode())
                 if obj.done and not finished:
                     finished = True
                     summ = obj.close()
@@ -486,7 +524,7 @@ class StageRunner:
                     self._publish_poses(q)
             return
         if self.kind == "estimate" and self.cfg.refine_tracking:
-            self._await_feedback(obj)
+            self._await_feedback(obj, p.seq)
         for q in obj.step(p):
             out.put(q)
             if self.kind == "track" and self.cfg.track.publish_poses:

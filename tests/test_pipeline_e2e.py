@@ -229,16 +229,19 @@ def test_ctrl_c_while_the_stages_start(recording, tmp_path, twice):
         read_detections(out, "/csa6d/estimates")
 
 
-def test_a_restarted_track_stage_is_said_in_the_output(recording, tmp_path):
-    """Killing the track stage under the restart policy: the run completes, and the output's
-    summary says from which frame on track ids and filters started anew."""
+def test_a_restarted_track_stage_rebuilds_its_filters_from_a_replay(recording, tmp_path):
+    """Killing the track stage under the restart policy (offline): the source sends the stream
+    again from frame 0, the new track stage rebuilds its filters from it, and the output is the
+    same as without the fault (no track ids start anew)."""
     cfg = load_config(overrides=ORACLE + ["run.on_stage_failure=restart"])
     out = tmp_path / "t.mcap"
     res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("track", 5))
     assert res.exit_code == 0, res.error
     assert res.summary["frames"] == 16
     s = json.loads(read_metadata(out, "csa6d.run")["summary_json"])
-    assert len(s["track_resets_at"]) == 1 and 5 <= s["track_resets_at"][0] < 16
+    assert s["track_resets_at"] == [] and s["duplicates"] >= 5        # frames it had, sent again
+    run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
+    same_results(str(out), str(tmp_path / "p.mcap"))
 
 
 @pytest.mark.parametrize("where", ["estimate", "track"])

@@ -10,8 +10,9 @@ from pipeline.replicas import ReplicaMerge, replica_of
 from pipeline.wire import Packet
 from tests.helpers import write_synth_recording
 
-# frame-independent estimation, as replicas need it
-INDEPENDENT = ["track.mode=estimate", "estimate.verify.hold_margin=0"]
+# frame-independent estimation, as replicas need it (and the same torch threads: float sums
+# depend on how the network's reductions are split)
+INDEPENDENT = ["track.mode=estimate", "estimate.verify.hold_margin=0", "estimate.csa6d.threads=1"]
 
 
 def _p(seq, k, eos=False, drops=None):

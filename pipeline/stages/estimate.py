@@ -57,16 +57,18 @@ class EstimateStage:
         self.last_seq = -1
         self._feedback = None
         self._colour_cache: dict = {}
-        self._kept: dict = {}       # name -> T_cam_obj kept in the previous frame (verification hysteresis)
+        self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
+        self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0}
 
-    def feedback(self, fb: dict) -> None:
+    def feedback(self, fb: dict, replace: bool = False) -> None:
         """Refine mode: the track stage's predicted poses after frame ``fb["seq"]`` (see
-        TrackStage._feedback). Used for the next frame only if they belong to the frame this
-        stage processed last (live: to any earlier frame); anything else is dropped and
-        counted, never applied to the wrong frame."""
+        TrackStage._feedback). Used for frame ``seq + 1`` only (live: for any later frame);
+        anything else is dropped and counted, never applied to the wrong frame. ``replace``:
+        offline, the runner hands over exactly the poses the next frame needs (also when the
+        stream is replayed from its start)."""
         seq = int(fb.get("seq", -1))
-        if self._feedback is not None and seq <= int(self._feedback["seq"]):
+        if not replace and self._feedback is not None and seq <= int(self._feedback["seq"]):
             self.counts["feedback_stale"] += 1
             return
         self._feedback = fb
@@ -77,9 +79,9 @@ class EstimateStage:
         if not self.refine_mode or fb is None:
             return {}
         every = self.cfg.track.reinit_every
-        if every and self.frames % every == 0:
+        if every and p.seq % every == 0:
             return {}
-        if int(fb["seq"]) != self.last_seq and not (self.cfg_realtime and int(fb["seq"]) < p.seq):
+        if int(fb["seq"]) != p.seq - 1 and not (self.cfg_realtime and int(fb["seq"]) < p.seq):
             self.counts["feedback_stale"] += 1
             return {}
         out = {}
@@ -136,7 +138,7 @@ class EstimateStage:
             self.counts["network"] += len(sel)
             results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), depth, K, sel, frame=p.seq) if sel else []
             if self.verify_cfg.enabled:
-                verified = self._search(results, depth, K, sel, np.asarray(p.arrays["rgb"]))
+                verified = self._search(results, depth, K, sel, np.asarray(p.arrays["rgb"]), p.seq)
             else:
                 verified = {}
                 if self.estimator.hypotheses > 1:
@@ -151,7 +153,7 @@ class EstimateStage:
         if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
             self._refine(p, [e for e in ests if "verify" not in e and "refined" not in e])
         if self.kind != "oracle":
-            self._keep(ests)
+            self._keep(ests, p.seq)
         self.frames += 1
         self.last_seq = p.seq
         if not (self.cfg.sink.copy_input or self.cfg.sink.live_view):
@@ -179,7 +181,7 @@ class EstimateStage:
             self._colour_cache[name] = cp if cp is not None else (None, None)
         return self._colour_cache[name]
 
-    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict, rgb=None) -> dict:
+    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict, rgb=None, seq: int = 0) -> dict:
         """The verification search (tracking.verify): per object, the network's hypotheses and
         the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
         (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
@@ -193,7 +195,8 @@ class EstimateStage:
             cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
             cp, cc = self._colours(r.name)
             v = verify_pose(cands, depth, K, masks[r.name], pts, self.verify_cfg, refine,
-                            previous=self._kept.get(r.name), rgb=rgb, colour_points=cp, colours=cc)
+                            previous=self._kept.get(r.name) if self._kept_seq == seq - 1 else None,
+                            rgb=rgb, colour_points=cp, colours=cc)
             if v is None:
                 continue
             r.T_cam_obj = v.T_cam_obj
@@ -203,10 +206,11 @@ class EstimateStage:
                            "by_colour": bool(v.by_colour)}
         return out
 
-    def _keep(self, ests: list[dict]) -> None:
-        """Remember this frame's poses: the verification's reference in the next frame (an
-        object not seen in this frame has none)."""
+    def _keep(self, ests: list[dict], seq: int) -> None:
+        """Remember this frame's poses: the verification's reference in frame ``seq + 1`` only
+        (an object not seen in this frame has none; a frame sent again starts afresh)."""
         self._kept = {e["name"]: np.asarray(e["T"], float).reshape(4, 4) for e in ests}
+        self._kept_seq = seq
 
     def _refine(self, p: Packet, ests: list[dict]) -> None:
         """ICP refinement of each estimate against the depth inside its mask; kept only if it improves the fit."""
