@@ -72,7 +72,8 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
 
 def check_replicas(n: int) -> None:
     """More estimate replicas than cores cannot run side by side: refused before anything starts."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    from .replicas import usable_cores
+    cores = usable_cores()
     if n > cores:
         raise PipelineError(f"estimate.replicas = {n}: this machine gives the run {cores} core(s); run at most "
                             f"{cores} here and start the others on other machines (csa6d stage estimate --replica K/N)")

@@ -15,11 +15,17 @@
 from __future__ import annotations
 
 import heapq
+import os
 from typing import Optional
 
 from .wire import Packet
 
-__all__ = ["replica_of", "ReplicaMerge"]
+__all__ = ["replica_of", "usable_cores", "ReplicaMerge"]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def replica_of(seq: int, n: int) -> int:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import queue
 import signal
 import sys
@@ -24,6 +23,7 @@ from typing import Optional
 from .config import PipelineConfig, config_from_dict
 from .errors import PipelineError
 from .packets import catalogue_to_packet, packet_to_catalogue
+from .replicas import replica_of
 from .transport import STAGE_INPUT, STAGE_OUTPUT, STAGES, Keys, open_session, stage_kind, stage_names
 from .wire import decode_packet, encode_packet
 
@@ -121,7 +121,7 @@ class _Output:
             for e in self.eos:
                 e.put(data)
         else:
-            self.pubs[q.seq % len(self.pubs)].put(data)
+            self.pubs[replica_of(q.seq, len(self.pubs)) - 1].put(data)
 
 
 class StageRunner:
@@ -251,8 +251,8 @@ class StageRunner:
                 threads = self.cfg.estimate.csa6d.threads
                 if self.kind == "estimate" and (threads or (self.replicas > 1 and not spec.extra.get("standalone"))):
                     import torch        # replicas on one machine share its cores
-                    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-                    torch.set_num_threads(threads or max(1, cores // self.replicas))
+                    from .replicas import usable_cores
+                    torch.set_num_threads(threads or max(1, usable_cores() // self.replicas))
                 obj = self._build(catalogue)
             out_pub = eos_pub = None
             if self.kind in STAGE_OUTPUT:
