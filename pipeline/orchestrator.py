@@ -9,6 +9,7 @@ the stage is not the source or the sink). Ctrl-C does the same and returns 130.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import multiprocessing as mp
@@ -68,6 +69,30 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
                              interrupt.interrupted, drop_once)
     finally:
         interrupt.restore(before)
+
+
+@contextlib.contextmanager
+def _thread_limits(name: str, cfg: PipelineConfig):
+    """While an estimate process is started (spawn copies the environment): its OpenMP / BLAS
+    thread pools sized like its torch threads, so replicas do not oversubscribe the cores
+    (measured: 2 replicas 1.56x one with the default pools, 2.16x with these)."""
+    threads = cfg.estimate.csa6d.threads
+    if stage_kind(name) != "estimate" or not (threads or cfg.estimate.replicas > 1):
+        yield
+        return
+    from .replicas import usable_cores
+    n = str(threads or max(1, usable_cores() // cfg.estimate.replicas))
+    keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    before = {k: os.environ.get(k) for k in keys}
+    os.environ.update({k: n for k in keys})
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def check_replicas(n: int) -> None:
@@ -143,7 +168,8 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
         for name in reversed(STAGES):      # sink first: it must be listening before anything flows
             procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}",
                                       daemon=False)
-            procs[name].start()
+            with _thread_limits(name, cfg):
+                procs[name].start()
         # --- wait for every stage ----------------------------------------------------------
         deadline = time.monotonic() + cfg.run.start_timeout_s
         failure = None
@@ -188,7 +214,8 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
                     replay = stage_kind(name) == "track" and not realtime
                     procs[name] = ctx.Process(target=stage_main, args=(make_spec(name, True, replay),),
                                               name=f"csa6d-{name}")
-                    procs[name].start()
+                    with _thread_limits(name, cfg):
+                        procs[name].start()
                     resend_due[name] = (time.monotonic(), "replay" if replay else "resend")
                     continue
                 result = RunResult(1, failed_stage=name, error=why)
