@@ -75,7 +75,7 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
 def _thread_limits(name: str, cfg: PipelineConfig):
     """While an estimate process is started (spawn copies the environment): its OpenMP / BLAS
     thread pools sized like its torch threads, so replicas do not oversubscribe the cores
-    (measured: 2 replicas 1.56x one with the default pools, 2.16x with these)."""
+    (python -m benchmarks pipeline: 2 replicas 1.56x one with the default pools, 1.78x with these)."""
     threads = cfg.estimate.csa6d.threads
     if stage_kind(name) != "estimate" or not (threads or cfg.estimate.replicas > 1):
         yield
