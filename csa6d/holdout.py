@@ -154,9 +154,8 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                 pred = region_labels(seg.probabilities(f.rgb, f.K, depth if seg.uses_depth else None), depth, f.K,
                                      model_extents(seg.names, cat), allowed, regcfg)
             elif known_objects:
-                prob = seg.logits(f.rgb, f.K, depth if seg.uses_depth else None).cpu().numpy()
-                keep = np.array([0] + allowed)
-                pred = keep[np.argmax(prob[keep], axis=0)].astype(np.uint8)
+                from .regions import restricted_argmax
+                pred = restricted_argmax(seg.probabilities(f.rgb, f.K, depth if seg.uses_depth else None), allowed)
             else:
                 pred = seg.predict(f.rgb, f.K, depth if seg.uses_depth else None)
             times["segment_ms"].append((time.perf_counter() - t) * 1e3)

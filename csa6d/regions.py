@@ -25,7 +25,8 @@ from typing import Optional, Sequence
 import numpy as np
 
 __all__ = ["RegionConfig", "support_plane", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
-           "model_extents", "region_labels"]
+           "model_extents", "region_labels",
+           "restricted_argmax"]
 
 
 @dataclass(frozen=True)
@@ -233,6 +234,13 @@ def model_extents(names, catalogue) -> np.ndarray:
                      else np.zeros(3) for n in names])
 
 
+def restricted_argmax(prob: np.ndarray, allowed: Optional[Sequence[int]] = None) -> np.ndarray:
+    """(H, W) uint8: per pixel the most probable of background and the ``allowed`` classes
+    (None: all) of the (C, H, W) class scores."""
+    keep = np.arange(prob.shape[0]) if allowed is None else np.array([0] + [int(k) for k in allowed])
+    return keep[np.argmax(np.asarray(prob)[keep], axis=0)].astype(np.uint8)
+
+
 def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_extents: np.ndarray,
                   allowed: Optional[Sequence[int]] = None, config: RegionConfig = RegionConfig()) -> np.ndarray:
     """The whole method (module docstring): (C, H, W) class probabilities of the segmentation
@@ -243,8 +251,7 @@ def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_ex
     K = np.asarray(K, float)
     plane = support_plane(d, K, config)
     if plane is None:
-        keep = np.arange(prob.shape[0]) if allowed is None else np.array([0] + [int(k) for k in allowed])
-        return keep[np.argmax(prob[keep], axis=0)].astype(np.uint8)
+        return restricted_argmax(prob, allowed)
     pts = _backproject(d, K)
     h = pts @ plane[0] + plane[1]
     fg = (d > 0) & (h > config.min_height_m) & (h < config.max_height_m)

@@ -131,7 +131,7 @@ def test_network_segmenter_gives_depth_regions_and_only_the_known_objects(record
         mask = q.arrays["mask"]
         assert q.meta["masks"] and np.mean((mask > 0) == (gt > 0)) > 0.9       # objects where objects are
     keep = cat.names[0]
-    for q in run(f'segment.objects=["{keep}"]'):
+    for q in run(f'segment.objects=["{keep}"]') + run(f'segment.objects=["{keep}"]', "segment.regions.enabled=false"):
         assert {m["name"] for m in q.meta["masks"]} <= {keep}
     with pytest.raises(PipelineError, match="segment.objects: nonesuch"):
         run('segment.objects=["nonesuch"]')

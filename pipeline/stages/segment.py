@@ -80,9 +80,9 @@ class SegmentStage:
                 pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth), depth, K,
                                      self._extents, self._allowed, self.cfg.regions)
             elif self.cfg.objects:
-                prob = self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth)
-                keep = np.array([0] + self._allowed)
-                pred = keep[np.argmax(prob[keep], axis=0)]
+                from csa6d.regions import restricted_argmax
+                pred = restricted_argmax(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth),
+                                         self._allowed)
             else:
                 pred = self.network.predict(np.asarray(p.arrays["rgb"]), K, net_depth)
             label = np.zeros(pred.shape, np.uint8)
