@@ -499,7 +499,7 @@ class StageRunner:
     def _ask_again(self, missing: bool, since: Optional[float], sink=None) -> Optional[float]:
         """Offline sink or track stage: a frame lost on the way (a later one is here) is asked for
         again after ``run.resend_after_s``, and again every that long: the source sends every
-        unacknowledged frame once more and the stages drop what they already passed."""
+        unacknowledged frame once more; the track stage and the sink drop what they already passed."""
         if not missing:
             return None
         now = time.monotonic()
