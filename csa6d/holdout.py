@@ -95,6 +95,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     points = {o.name: np.asarray(o.points, np.float64) for o in est.catalogue}
     colour_of: dict = {}        # name -> coloured model points of the recording's catalogue (verification)
     colour_cats: set = set()
+    extents_of: dict = {}       # id(catalogue) -> principal extents of the segmentation's classes (depth regions)
     symmetric = {o.name: o.symmetry.symmetric for o in est.catalogue}
     rows = {"gt": [], "seg": [], "gt_icp": [], "seg_icp": []}
     n_seg = len(seg.names) + 1 if seg else 0
@@ -151,8 +152,10 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                        and (not known_objects or n in {o.name for o in f.gt.objects})]
             if regcfg is not None:
                 from .regions import model_extents, region_labels
+                if id(cat) not in extents_of:           # each recording's catalogue: its models' extents
+                    extents_of[id(cat)] = model_extents(seg.names, cat)
                 pred = region_labels(seg.probabilities(f.rgb, f.K, depth if seg.uses_depth else None), depth, f.K,
-                                     model_extents(seg.names, cat), allowed, regcfg)
+                                     extents_of[id(cat)], allowed, regcfg)
             elif known_objects:
                 from .regions import restricted_argmax
                 pred = restricted_argmax(seg.probabilities(f.rgb, f.K, depth if seg.uses_depth else None), allowed)

@@ -60,10 +60,10 @@ class RegionConfig:
 
 def _backproject(depth_m: np.ndarray, K: np.ndarray, stride: int = 1) -> np.ndarray:
     """(H/stride, W/stride, 3) camera-frame points (m) of the depth image; 0 depth gives (0, 0, 0)."""
-    d = np.asarray(depth_m, np.float64)[::stride, ::stride]
-    H, W = d.shape
-    v, u = np.mgrid[0:H, 0:W] * stride
-    return np.stack([(u - K[0, 2]) * d / K[0, 0], (v - K[1, 2]) * d / K[1, 1], d], axis=-1)
+    from .crops import backproject
+    H, W = np.shape(depth_m)
+    rows, cols = np.mgrid[0:H:stride, 0:W:stride]
+    return backproject(depth_m, K, rows.ravel(), cols.ravel()).reshape(rows.shape + (3,))
 
 
 def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = RegionConfig(),

@@ -80,8 +80,8 @@ def _thread_limits(name: str, cfg: PipelineConfig):
     if stage_kind(name) != "estimate" or not (threads or cfg.estimate.replicas > 1):
         yield
         return
-    from .replicas import usable_cores
-    n = str(threads or max(1, usable_cores() // cfg.estimate.replicas))
+    from .replicas import estimate_threads
+    n = str(estimate_threads(threads, cfg.estimate.replicas))
     keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
     before = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: n for k in keys})

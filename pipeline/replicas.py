@@ -20,12 +20,18 @@ from typing import Optional
 
 from .wire import Packet
 
-__all__ = ["replica_of", "usable_cores", "ReplicaMerge"]
+__all__ = ["replica_of", "usable_cores", "estimate_threads", "ReplicaMerge"]
 
 
 def usable_cores() -> int:
     """The cores this process may run on (its CPU affinity where the OS tells it)."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def estimate_threads(threads: int, replicas: int) -> int:
+    """Threads (torch, OpenMP, BLAS) of one estimate process: ``estimate.csa6d.threads`` when
+    set, else its share of this machine's cores."""
+    return threads or max(1, usable_cores() // replicas)
 
 
 def replica_of(seq: int, n: int) -> int:

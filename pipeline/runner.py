@@ -251,8 +251,8 @@ class StageRunner:
                 threads = self.cfg.estimate.csa6d.threads
                 if self.kind == "estimate" and (threads or (self.replicas > 1 and not spec.extra.get("standalone"))):
                     import torch        # replicas on one machine share its cores
-                    from .replicas import usable_cores
-                    torch.set_num_threads(threads or max(1, usable_cores() // self.replicas))
+                    from .replicas import estimate_threads
+                    torch.set_num_threads(estimate_threads(threads, self.replicas))
                 obj = self._build(catalogue)
             out_pub = eos_pub = None
             if self.kind in STAGE_OUTPUT:
