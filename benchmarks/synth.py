@@ -3,8 +3,9 @@
 Generates N frames (default 30) at 640x480 and prints frames/s and ms/frame. Run it on one
 core for the reference number: ``OMP_NUM_THREADS=1 taskset -c 0 python -m benchmarks synth``
 (the generator is pure numpy/OpenCV; single-threaded BLAS/OpenCV are requested here too).
-``--models DIR`` renders real meshes instead (default objects: the five textured YCB-Video
-objects 003, 004, 005, 006 and 010 when DIR is a YCB-Video models folder).
+``--models DIR`` renders real meshes instead (default objects when DIR is a YCB-Video models
+folder: the three whose texture fits their mesh, 003, 011 and 037, and 004 and 006, whose
+textures do not and that render with a randomised appearance, also per pixel).
 """
 from __future__ import annotations
 
@@ -33,8 +34,7 @@ def main(argv=None) -> int:
 
     objects = tuple(args.objects.split(",")) if args.objects else None
     if args.models and objects is None and os.path.isdir(os.path.join(args.models, "003_cracker_box")):
-        objects = ("003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
-                   "010_potted_meat_can")
+        objects = ("003_cracker_box", "011_banana", "037_scissors", "004_sugar_box", "006_mustard_bottle")
     cfg = SynthConfig(frames=args.frames, seed=args.seed, camera=args.camera, motion=args.motion,
                       width=args.width, height=args.height, models=args.models, objects=objects)
     t0 = time.perf_counter()

@@ -35,6 +35,7 @@ _PALETTE = np.array([[0.90, 0.10, 0.29], [0.24, 0.71, 0.29], [0.26, 0.39, 0.85],
                      [0.96, 0.51, 0.19], [0.57, 0.12, 0.71], [0.27, 0.94, 0.94], [0.94, 0.20, 0.90],
                      [0.74, 0.96, 0.05], [0.98, 0.75, 0.83], [0.00, 0.50, 0.50], [0.67, 0.43, 0.16]])
 _BOX_EDGES = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+_BOX_EDGE_INDEX = np.array(_BOX_EDGES).ravel()     # LINE_LIST: the corners of each edge in turn
 
 
 def track_colour(track_id: int, alpha: float = 1.0) -> tuple:
@@ -66,8 +67,50 @@ class _Pb:
             from foxglove_schemas_protobuf.Point2_pb2 import Point2
             cls.Timestamp, cls.Color, cls.ImageAnnotations = Timestamp, Color, ImageAnnotations
             cls.PointsAnnotation, cls.TextAnnotation, cls.Point2 = PointsAnnotation, TextAnnotation, Point2
+            cls.point_field = None
             cls._done = True
         return cls
+
+
+def _point2_field(field_number: int, x_number: int, y_number: int) -> tuple:
+    """(numpy dtype, header bytes) of a repeated ``Point2`` field entry in protobuf wire form:
+    tag, length 18, then x and y as 64-bit doubles with their tags."""
+    dt = np.dtype([("tag", "u1"), ("len", "u1"), ("xt", "u1"), ("x", "<f8"), ("yt", "u1"), ("y", "<f8")])
+    return dt, (field_number << 3 | 2, 18, x_number << 3 | 1, y_number << 3 | 1)
+
+
+def points_bytes(uv: np.ndarray) -> bytes:
+    """The ``points`` field of a ``foxglove.PointsAnnotation`` holding the pixels ``uv`` (N, 2),
+    in protobuf wire form, for ``MergeFromString``: one buffer instead of N Python calls (the
+    annotations cost 2.5 ms per frame for 4 tracks point by point)."""
+    pb = _Pb.load()
+    if pb.point_field is None:
+        f = pb.PointsAnnotation.DESCRIPTOR.fields_by_name["points"].number
+        xs = pb.Point2.DESCRIPTOR.fields_by_name
+        pb.point_field = _point2_field(f, xs["x"].number, xs["y"].number)
+    dt, (tag, n, xt, yt) = pb.point_field
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    a = np.empty(len(uv), dt)
+    a["tag"], a["len"], a["xt"], a["yt"] = tag, n, xt, yt
+    a["x"], a["y"] = uv[:, 0], uv[:, 1]
+    return a.tobytes()
+
+
+_IA_POINTS, _IA_TEXTS = 2, 3           # foxglove.ImageAnnotations field numbers (checked by the tests)
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def _field(number: int, body: bytes) -> bytes:
+    """A length-delimited protobuf field (an embedded message) in wire form."""
+    return _varint(number << 3 | 2) + _varint(len(body)) + body
 
 
 def _ts(stamp_ns: int):
@@ -85,6 +128,7 @@ class SceneBuilder:
         self._glb: dict[str, Optional[bytes]] = {}
         self._corners: dict[str, np.ndarray] = {}
         self._outline: dict[str, np.ndarray] = {}
+        self._parts: dict[int, tuple] = {}     # track id -> serialised constant fields (annotations)
         self._warned: set[str] = set()
         self.max_outline_points = max_outline_points
         self.meshes_sent = 0
@@ -110,10 +154,13 @@ class SceneBuilder:
                                             for z in (lo[2], hi[2])])
         return self._corners[name]
 
-    def _outline_points(self, name: str) -> np.ndarray:
+    def _annotated_points(self, name: str) -> np.ndarray:
+        """(N + 8, 3) model frame: an even subsample of the model points (their projection's
+        convex hull is the outline), then the 8 box corners."""
         if name not in self._outline:
             p = self._points(name)
-            self._outline[name] = p[np.linspace(0, len(p) - 1, min(len(p), self.max_outline_points)).astype(int)]
+            sub = p[np.linspace(0, len(p) - 1, min(len(p), self.max_outline_points)).astype(int)]
+            self._outline[name] = np.vstack([sub, self.corners(name)])
         return self._outline[name]
 
     def glb(self, name: str) -> Optional[bytes]:
@@ -200,23 +247,37 @@ class SceneBuilder:
         return self.annotations(p.stamp_ns, p.frame_id, tracks, np.asarray(p.meta["K"], float),
                                 int(p.meta["width"]), int(p.meta["height"]))
 
+    def _static_parts(self, tid: int, name: str) -> tuple:
+        """Per track, the serialised fields that do not change from frame to frame: outline
+        and box (type, colour, thickness) and the label (text, size, colours)."""
+        if tid not in self._parts:
+            pb = _Pb.load()
+            col = pb.Color(**dict(zip("rgba", track_colour(tid))))
+            self._parts[tid] = (
+                pb.PointsAnnotation(type=pb.PointsAnnotation.LINE_LOOP, outline_color=col, thickness=2).SerializeToString(),
+                pb.PointsAnnotation(type=pb.PointsAnnotation.LINE_LIST, outline_color=col, thickness=1).SerializeToString(),
+                pb.TextAnnotation(text=f"{name} #{tid}", font_size=12, text_color=col,
+                                  background_color=pb.Color(r=0, g=0, b=0, a=0.5)).SerializeToString())
+        return self._parts[tid]
+
     def annotations(self, stamp_ns: int, frame_id: str, tracks: list[dict], K: np.ndarray,
                     width: int, height: int):
         """ImageAnnotations of one frame on the colour image (pixels; points behind the camera
-        are left out)."""
+        are left out). Composed from serialised parts (a protobuf message is the concatenation
+        of its fields): the per-track constants once, this frame's points in one buffer each."""
         import cv2
         pb = _Pb.load()
         K = np.asarray(K, float).reshape(3, 3)
-        ann = pb.ImageAnnotations()
-        ts = _ts(stamp_ns)
+        ts = pb.PointsAnnotation(timestamp=_ts(stamp_ns)).SerializeToString()   # field 1 in both kinds
+        points, texts = bytearray(), bytearray()
         lim = np.array([width - 1, height - 1], float)
         for t in tracks:
             if t.get("status", "confirmed") != "confirmed":
                 continue
             T = np.asarray(t["T"], float).reshape(4, 4)
-            col = pb.Color(**dict(zip("rgba", track_colour(int(t["track_id"])))))
-            name = t["name"]
-            q = np.vstack([self._outline_points(name), self.corners(name)]) @ T[:3, :3].T + T[:3, 3]
+            name, tid = t["name"], int(t["track_id"])
+            loop, box, label = self._static_parts(tid, name)
+            q = self._annotated_points(name) @ T[:3, :3].T + T[:3, 3]
             ok = q[:, 2] > 1e-3
             z = np.where(ok, q[:, 2], 1.0)
             uv = np.stack([K[0, 0] * q[:, 0] / z + K[0, 2], K[1, 1] * q[:, 1] / z + K[1, 2]], axis=1)
@@ -224,18 +285,11 @@ class SceneBuilder:
             o_uv, o_ok = uv[:n_out], ok[:n_out]
             if o_ok.sum() >= 3:
                 hull = np.clip(cv2.convexHull(o_uv[o_ok].astype(np.float32)).reshape(-1, 2), 0, lim)
-                a = ann.points.add(timestamp=ts, type=pb.PointsAnnotation.LINE_LOOP, outline_color=col, thickness=2)
-                for x, y in hull.tolist():
-                    a.points.add(x=x, y=y)
+                points += _field(_IA_POINTS, ts + loop + points_bytes(hull))
             if ok[n_out:].all():
-                c = uv[n_out:]
-                a = ann.points.add(timestamp=ts, type=pb.PointsAnnotation.LINE_LIST, outline_color=col, thickness=1)
-                for i, j in _BOX_EDGES:
-                    a.points.add(x=float(c[i, 0]), y=float(c[i, 1]))
-                    a.points.add(x=float(c[j, 0]), y=float(c[j, 1]))
+                points += _field(_IA_POINTS, ts + box + points_bytes(uv[n_out:][_BOX_EDGE_INDEX]))
             if o_ok.any():
                 x0, y0 = np.clip(o_uv[o_ok].min(axis=0), 0, lim)
-                ann.texts.add(timestamp=ts, position=pb.Point2(x=float(x0), y=float(y0)),
-                              text=f"{name} #{int(t['track_id'])}", font_size=12, text_color=col,
-                              background_color=pb.Color(r=0, g=0, b=0, a=0.5))
-        return ann
+                pos = pb.TextAnnotation(position=pb.Point2(x=float(x0), y=float(y0))).SerializeToString()
+                texts += _field(_IA_TEXTS, ts + pos + label)
+        return pb.ImageAnnotations.FromString(bytes(points + texts))

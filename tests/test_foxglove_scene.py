@@ -103,3 +103,15 @@ def test_scene_can_be_switched_off(tmp_path, result):
     rec = result[0]
     run_inprocess(rec, str(tmp_path / "o.mcap"), load_config(overrides=ORACLE + ["sink.foxglove=false"]))
     assert messages(str(tmp_path / "o.mcap"), "/csa6d/scene") == []
+
+
+def test_annotations_composed_from_wire_parts_decode_as_the_schema_says():
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+    from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+    from pipeline.foxglove_scene import _IA_POINTS, _IA_TEXTS, points_bytes
+    f = ImageAnnotations.DESCRIPTOR.fields_by_name
+    assert (f["points"].number, f["texts"].number) == (_IA_POINTS, _IA_TEXTS)
+    uv = np.array([[0.0, 479.0], [12.25, -3.5], [639.0, 0.0]])
+    a = PointsAnnotation(thickness=2)
+    a.MergeFromString(points_bytes(uv))
+    assert [(p.x, p.y) for p in a.points] == [tuple(r) for r in uv.tolist()] and a.thickness == 2

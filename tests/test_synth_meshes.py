@@ -9,14 +9,15 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from recordings.synth import SynthConfig, generate
-from recordings.synth.meshes import MeshError, load_mesh_set
+from recordings.synth.meshes import MAX_FACES_OFF_ATLAS, MeshError, faces_off_atlas, load_mesh_set
 from recordings.transforms import invert_T, transform_points
 
 from helpers import YCBV
 
 pytestmark = pytest.mark.skipif(not YCBV.is_dir(), reason="../shared/data/ycbv-sample missing")
 
-TEXTURED, PLAIN = "004_sugar_box", "025_mug"     # one with texture_map.png, one without
+TEXTURED, PLAIN = "003_cracker_box", "025_mug"   # one with a texture_map.png that fits its UVs, one without
+MISFIT = "004_sugar_box"                          # its texture_map.png is an atlas of another UV unwrap
 
 
 def _ycb_folder(tmp_path, names=(TEXTURED, PLAIN), name="models"):
@@ -129,6 +130,31 @@ def test_bad_mesh_folders_name_the_file(tmp_path, caplog):
     assert ms.untextured == (TEXTURED, PLAIN)
     with pytest.raises(MeshError, match="not a folder"):
         load_mesh_set(str(tmp_path / "missing"))
+
+
+def test_faces_off_atlas_counts_faces_on_the_empty_background():
+    tex = np.zeros((100, 100, 3), np.uint8)
+    tex[:50] = 200                                   # the upper half of the image is painted: v in (0.5, 1]
+    uv = np.array([[0.2, 0.9], [0.3, 0.9], [0.25, 0.8], [0.2, 0.1], [0.3, 0.1], [0.25, 0.2]])
+    faces = np.array([[0, 1, 2], [3, 4, 5], [0, 1, 2], [0, 1, 2]])
+    assert faces_off_atlas(tex, uv, faces) == 0.25
+    assert faces_off_atlas(np.full_like(tex, 90), uv, faces) == 0.0
+
+
+def test_a_texture_of_another_unwrap_is_refused_with_a_warning(tmp_path, caplog):
+    models = _ycb_folder(tmp_path, names=(TEXTURED, MISFIT))
+    with caplog.at_level(logging.WARNING):
+        ms = load_mesh_set(str(models))
+    assert ms.untextured == (MISFIT,) and ms.model(MISFIT).texture is None
+    assert f"{MISFIT}/texture_map.png" in caplog.text and "does not fit this mesh's UVs" in caplog.text
+    assert "counts as untextured" in caplog.text
+    from recordings.convert_ycbv import _load_obj
+    assert _load_obj(str(models / MISFIT / "textured_simple.obj"))[2] is None       # no colours in catalogues
+    assert _load_obj(str(models / TEXTURED / "textured_simple.obj"))[2] is not None
+    import cv2
+    tex = cv2.imread(str(models / TEXTURED / "texture_map.png"))
+    m = trimesh.load(str(models / TEXTURED / "textured_simple.obj"), force="mesh", process=False)
+    assert faces_off_atlas(tex, np.asarray(m.visual.uv), m.faces) < MAX_FACES_OFF_ATLAS
 
 
 def test_bop_models_folder(tmp_path):

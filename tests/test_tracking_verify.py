@@ -168,3 +168,23 @@ def test_near_symmetric_flips_of_a_box_are_its_three_half_turns():
     assert len(near_symmetric_flips(blob, 0.006)) == 0
     sym = with_near_symmetries({"kind": "continuous", "axis": [0, 0, 1]}, pts, 0.006)
     assert sym.axis is not None and len(sym.transforms) == 3
+
+
+def test_a_second_round_of_flips_about_the_refined_pose_gets_closer(scene):
+    """A twin turned a further 40 degrees: the first round's flips are all 40 degrees off and
+    ICP stops short; the flips of its result, aligned by that ICP, hold a nearer start."""
+    T_gt, depth, mask, pts = scene
+    wrong = flip(flip(T_gt, (0, 0, 1), 180), (1, 0, 0), 40)
+    icp = RefineConfig(enabled=True)
+    one = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, refine_top=2), icp)
+    two = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, refine_top=2, rounds=2), icp)
+    assert (one.n_scored, two.n_scored) == (24, 24 + 23)
+    assert two.score.score >= one.score.score
+    assert adds(two.T_cam_obj, T_gt, pts) < adds(one.T_cam_obj, T_gt, pts) - 0.004
+
+
+def test_verify_config_checks_rounds_and_coarse_tau():
+    with pytest.raises(ConfigError, match="estimate.verify.rounds"):
+        VerifyConfig.from_dict({"rounds": 0}, "estimate.verify")
+    with pytest.raises(ConfigError, match="estimate.verify.coarse_tau"):
+        VerifyConfig.from_dict({"coarse_tau": -0.01}, "estimate.verify")

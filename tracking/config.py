@@ -300,8 +300,13 @@ class VerifyConfig(_Config):
     there is one (hysteresis: no flipping between symmetric twins; 0 = none, each frame on its
     own, as estimate replicas need); ``colour``: for objects with
     coloured models, pick among the twins that score within ``colour_margin`` of the kept pose
-    the one whose colours agree with the image best, if by at least ``colour_min_gain`` (NCC);
-    ``max_observed`` / ``max_model_points``: even subsamples used for scoring (0 = all).
+    the one whose colours agree with the image best, if by at least ``colour_min_gain`` (NCC;
+    the margin widens by ``colour_weight`` times the NCC gain);
+    ``max_observed`` / ``max_model_points``: even subsamples used for scoring (0 = all);
+    ``coarse_tau`` (m, 0 = off): when fewer than ``refine_top`` candidates fit at ``tau`` before
+    ICP (all a few tens of degrees off, which ICP would align), the rest are ranked for ICP by
+    their score at this looser distance instead of in arbitrary order;
+    ``rounds``: flip searches, each further one about the best pose of the one before.
     """
     _PATH: typing.ClassVar[str] = "estimate.verify"
 
@@ -315,16 +320,22 @@ class VerifyConfig(_Config):
     colour: bool = True
     colour_margin: float = 0.05
     colour_min_gain: float = 0.05
+    colour_weight: float = 0.0
     max_observed: int = 500
     max_model_points: int = 1000
+    coarse_tau: float = 0.0
+    rounds: int = 1
 
     def _validate(self, path: str) -> None:
         self._check(path, "tau", self.tau > 0, "a number > 0 (metres)")
+        self._check(path, "coarse_tau", self.coarse_tau >= 0, "a number >= 0 (metres; 0 = off)")
+        self._check(path, "rounds", self.rounds >= 1, "an integer >= 1")
         self._check(path, "refine_top", self.refine_top >= 1, "an integer >= 1")
         self._check(path, "tie_margin", 0.0 <= self.tie_margin < 1.0, "a number in [0, 1)")
         self._check(path, "hold_margin", 0.0 <= self.hold_margin < 1.0, "a number in [0, 1)")
         self._check(path, "colour_margin", 0.0 <= self.colour_margin < 1.0, "a number in [0, 1)")
         self._check(path, "colour_min_gain", 0.0 <= self.colour_min_gain < 2.0, "a number in [0, 2)")
+        self._check(path, "colour_weight", self.colour_weight >= 0.0, "a number >= 0")
         for n in ("max_observed", "max_model_points"):
             self._check(path, n, getattr(self, n) == 0 or getattr(self, n) >= 10, "0 (all) or an integer >= 10")
 

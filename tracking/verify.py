@@ -131,6 +131,21 @@ def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
     return out
 
 
+_NO_FIT = 0.05        # a pre-selection score at most this: the candidate does not fit at tau
+
+
+def _flipped(T_cam_obj: np.ndarray, model_points: np.ndarray) -> list[np.ndarray]:
+    """T_cam_obj turned by each of the 23 non-identity :func:`axis_flips` about the model centroid."""
+    c = np.asarray(model_points, float).mean(axis=0)
+    out = []
+    for R in axis_flips(model_points)[1:]:
+        F = np.eye(4)
+        F[:3, :3] = R
+        F[:3, 3] = c - R @ c
+        out.append(np.asarray(T_cam_obj, float) @ F)
+    return out
+
+
 def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.ndarray, K: np.ndarray,
               spacing: float, iterations: int = 3, max_step: float = 0.05) -> np.ndarray:
     """T_cam_obj with its translation moved onto the observed points (camera frame, m): a
@@ -200,21 +215,22 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
                    colours, refine: Optional[RefineConfig] = None):
     """Among the principal-axis twins of the kept pose T, the one whose colours match the image
     best, if it beats T's colour agreement by ``colour_min_gain`` and, ICP-refined
-    (``refine``), the depth cannot tell it from T (score within ``colour_margin``); else T.
-    Twins are pre-selected before ICP with a loose margin (``3 * colour_margin``): a flip about
-    principal axes that are a few degrees off scores lower until ICP aligns it."""
-    c = np.asarray(pts_s, float).mean(axis=0)
+    (``refine``), the depth cannot tell it from T (score within ``colour_margin``, widened by
+    ``colour_weight`` times the colour gain: a model a little off the real object separates
+    depth-alike twins by 0.1-0.2 in score, a clear colour match outweighs that); else T.
+    Twins are pre-selected before ICP with a loose margin (``3 * colour_margin``) and at the
+    looser ``coarse_tau`` when set: a flip about principal axes that are a few degrees off
+    scores lower until ICP aligns it."""
     cs = point_spacing(colour_points)
     base = colour_agreement(T, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
     if not np.isfinite(base):
         return T, s, False
     ranked = []
-    for R in axis_flips(pts_s)[1:]:
-        F = np.eye(4)
-        F[:3, :3] = R
-        F[:3, 3] = c - R @ c
-        Tk = recentred(T @ F, obs, pts_s, K, spacing)
-        if pose_score(Tk, obs, depth, K, mask, pts_s, config.tau, spacing).score < s.score - 3 * config.colour_margin:
+    pre_tau = max(config.coarse_tau, config.tau)       # a twin a few degrees off scores low at tau until ICP
+    pre = s.score if pre_tau == config.tau else pose_score(T, obs, depth, K, mask, pts_s, pre_tau, spacing).score
+    for Tk in _flipped(T, pts_s):
+        Tk = recentred(Tk, obs, pts_s, K, spacing)
+        if pose_score(Tk, obs, depth, K, mask, pts_s, pre_tau, spacing).score < pre - 3 * config.colour_margin:
             continue
         ncc = colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
         if np.isfinite(ncc) and ncc >= base + config.colour_min_gain:
@@ -224,8 +240,8 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
             r = refine_pose(Tk, obs, pts_s, refine)
             Tk = r.T_cam_obj if r.accepted else Tk
         sk = pose_score(Tk, obs, depth, K, mask, pts_s, config.tau, spacing)
-        if sk.score >= s.score - config.colour_margin and \
-                colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs) >= base + config.colour_min_gain:
+        gain = colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs) - base
+        if gain >= config.colour_min_gain and sk.score >= s.score - config.colour_margin - config.colour_weight * gain:
             return Tk, sk, True
     return T, s, False
 
@@ -270,30 +286,36 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
         pts_s = pts
     cands = [(i, np.asarray(T, float)) for i, T in enumerate(candidates)]
     if config.axis_flips:
-        c = pts.mean(axis=0)
-        T0 = cands[0][1]
-        for R in axis_flips(pts)[1:]:
-            F = np.eye(4)
-            F[:3, :3] = R
-            F[:3, 3] = c - R @ c
-            cands.append((-1, T0 @ F))
+        cands += [(-1, T) for T in _flipped(cands[0][1], pts)]
     spacing = point_spacing(pts_s)
-    scored = []
-    for i, T in cands:
-        if config.recentre:
-            T = recentred(T, obs, pts_s, K, spacing)
-        scored.append((pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing), i, T))
-    order = sorted(range(len(scored)), key=lambda k: -scored[k][0].score)
-    top = [scored[k] for k in order[:max(1, config.refine_top)]]
-    final = []
-    for s, i, T in top:
-        accepted = False
-        if refine is not None:
-            r = refine_pose(T, obs, pts_s, refine)
-            if r.accepted:
-                T, accepted = r.T_cam_obj, True
+    coarse = config.coarse_tau
+    final, n_scored = [], 0
+    for k in range(config.rounds):
+        if k > 0:                           # about the best pose so far: its twins, now aligned by ICP
+            if not config.axis_flips:
+                break
+            cands = [(-1, T) for T in _flipped(max(final, key=lambda f: f[0].score)[2], pts)]
+        scored = []
+        for i, T in cands:
+            if config.recentre:
+                T = recentred(T, obs, pts_s, K, spacing)
+            scored.append((pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing), i, T))
+        n_scored += len(scored)
+        key = [sc[0].score for sc in scored]
+        if coarse > config.tau and sum(k > _NO_FIT for k in key) < config.refine_top:
+            # too few fit at tau (all a few tens of degrees off): the coarse score ranks the rest
+            key = [k if k > _NO_FIT else _NO_FIT * pose_score(T, obs, depth, K, mask, pts_s, coarse, spacing).score
+                   for k, (_, _, T) in zip(key, scored)]
+        order = sorted(range(len(scored)), key=lambda j: -key[j])
+        for s, i, T in [scored[j] for j in order[:max(1, config.refine_top)]]:
+            accepted = False
+            if refine is not None:
+                r = refine_pose(T, obs, pts_s, refine)
+                if r.accepted:
+                    T, accepted = r.T_cam_obj, True
+            if accepted:
                 s = pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing)
-        final.append((s, i, T, accepted))
+            final.append((s, i, T, accepted))
     best = max(f[0].score for f in final)
     ref, margin = np.asarray(candidates[0], float)[:3, :3], config.tie_margin
     if previous is not None and config.hold_margin > 0:
@@ -305,4 +327,4 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
             and colours is not None and len(colour_points) >= 30 and float(np.std(colours)) > 4.0):
         T, s, by_colour = _colour_choice(T, s, obs, depth, K, mask, pts_s, spacing, config, rgb,
                                          np.asarray(colour_points, float), colours, refine)
-    return VerifyResult(T, i, s, len(scored), accepted, by_colour)
+    return VerifyResult(T, i, s, n_scored, accepted, by_colour)

@@ -96,18 +96,44 @@ def _texture_file(folder: str) -> Optional[str]:
     return next((c for c in cand if os.path.isfile(c)), None)
 
 
-def _load_texture(path: str) -> Optional[np.ndarray]:
+MAX_FACES_OFF_ATLAS = 0.05     # a texture whose atlas background gets more of the faces does not fit
+
+
+def _load_texture(path: str, uv: Optional[np.ndarray] = None, faces: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
+    """RGB uint8 atlas (background padded, :func:`_pad_atlas`), or None with a warning when it
+    cannot be loaded or, given the mesh's ``uv`` (V, 2) and ``faces`` (F, 3), does not fit them
+    (:func:`faces_off_atlas` above :data:`MAX_FACES_OFF_ATLAS`: an atlas of another UV unwrap)."""
     img = cv2.imread(path, cv2.IMREAD_COLOR)
     if img is None or img.size == 0:
         log.warning("%s: texture cannot be loaded; the object renders untextured", path)
         return None
-    return _pad_atlas(np.ascontiguousarray(img[:, :, ::-1]))   # RGB uint8
+    rgb = np.ascontiguousarray(img[:, :, ::-1])
+    if uv is not None and faces is not None:
+        off = faces_off_atlas(rgb, uv, faces)
+        if off > MAX_FACES_OFF_ATLAS:
+            log.warning("%s: %.0f%% of the mesh's faces map onto the atlas' empty background (at most %.0f%% "
+                        "expected): the texture does not fit this mesh's UVs (an atlas of another unwrap); the "
+                        "object counts as untextured (a randomised appearance in renders, no colours in catalogues)",
+                        path, 100 * off, 100 * MAX_FACES_OFF_ATLAS)
+            return None
+    return _pad_atlas(rgb)
+
+
+def faces_off_atlas(texture: np.ndarray, uv: np.ndarray, faces: np.ndarray, black: int = 6) -> float:
+    """Fraction of the faces whose UV centroid (OBJ convention) lands on the atlas' empty
+    (black) background: ~0 for a texture made for these UVs, about the background's share of
+    the atlas for one of another unwrap (5 of the 8 ycbv-sample textures: 16-48 %)."""
+    c = np.mod(np.asarray(uv, np.float64)[np.asarray(faces)].mean(axis=1), 1.0)
+    h, w = texture.shape[:2]
+    rows = np.minimum(((1.0 - c[:, 1]) * h).astype(np.int64), h - 1)
+    cols = np.minimum((c[:, 0] * w).astype(np.int64), w - 1)
+    return float(np.mean(texture[rows, cols].max(axis=-1) <= black)) if len(c) else 0.0
 
 
 def _pad_atlas(texture: np.ndarray, black: int = 6) -> np.ndarray:
     """Fill the atlas' unused black background with the median used colour, so UVs that land
-    outside their island (decimated meshes, atlases converted from other releases: 17-23 %
-    of the gelatin box's and mustard bottle's vertices here) do not render black."""
+    outside their island (a decimated mesh's faces at island borders, at most
+    :data:`MAX_FACES_OFF_ATLAS` of them) do not render black."""
     empty = texture.max(axis=2) <= black
     if not empty.any() or empty.all():
         return texture
@@ -134,7 +160,7 @@ def textured_vertex_colours(folder: str, mesh) -> Optional[np.ndarray]:
     if uv is None or len(uv) != len(mesh.vertices):
         return None
     tex_file = _texture_file(folder)
-    texture = _load_texture(tex_file) if tex_file else None
+    texture = _load_texture(tex_file, np.asarray(uv, np.float64), mesh.faces) if tex_file else None
     if texture is None:
         return None
     return np.round(255 * texture_lookup(texture, np.asarray(uv, np.float64))).astype(np.uint8)
@@ -244,7 +270,7 @@ def load_mesh_set(models_dir: str) -> MeshSet:
             uv = getattr(mesh.visual, "uv", None)
             uv = None if uv is None or len(uv) != len(mesh.vertices) else np.asarray(uv, np.float64)
             tex_file = _texture_file(folder) if uv is not None else None
-            texture = _load_texture(tex_file) if tex_file else None
+            texture = _load_texture(tex_file, uv, mesh.faces) if tex_file else None
             if texture is None:
                 untextured.append(name)
             models.append(_model(i, name, mesh, points, _ycb_symmetry(name, points), uv, texture, None))
