@@ -183,8 +183,10 @@ def test_a_second_round_of_flips_about_the_refined_pose_gets_closer(scene):
     assert adds(two.T_cam_obj, T_gt, pts) < adds(one.T_cam_obj, T_gt, pts) - 0.004
 
 
-def test_verify_config_checks_rounds_and_coarse_tau():
+def test_verify_config_checks_rounds_coarse_tau_and_colour_weight():
     with pytest.raises(ConfigError, match="estimate.verify.rounds"):
         VerifyConfig.from_dict({"rounds": 0}, "estimate.verify")
     with pytest.raises(ConfigError, match="estimate.verify.coarse_tau"):
         VerifyConfig.from_dict({"coarse_tau": -0.01}, "estimate.verify")
+    with pytest.raises(ConfigError, match="estimate.verify.colour_weight"):
+        VerifyConfig.from_dict({"colour_weight": -1}, "estimate.verify")
