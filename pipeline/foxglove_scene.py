@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import io
 import logging
+import struct
 from typing import Optional
 
 import numpy as np
@@ -87,13 +88,22 @@ def points_bytes(uv: np.ndarray) -> bytes:
     if pb.point_field is None:
         f = pb.PointsAnnotation.DESCRIPTOR.fields_by_name["points"].number
         xs = pb.Point2.DESCRIPTOR.fields_by_name
-        pb.point_field = _point2_field(f, xs["x"].number, xs["y"].number)
-    dt, (tag, n, xt, yt) = pb.point_field
-    uv = np.asarray(uv, np.float64).reshape(-1, 2)
-    a = np.empty(len(uv), dt)
-    a["tag"], a["len"], a["xt"], a["yt"] = tag, n, xt, yt
+        dt, (tag, n, xt, yt) = _point2_field(f, xs["x"].number, xs["y"].number)
+        template = np.zeros(256, dt)
+        template["tag"], template["len"], template["xt"], template["yt"] = tag, n, xt, yt
+        pb.point_field = template
+    uv = np.asarray(uv).reshape(-1, 2)
+    t = pb.point_field
+    if len(uv) > len(t):
+        t = pb.point_field = np.resize(t, 2 * len(uv))       # the headers repeat
+    a = t[:len(uv)].copy()
     a["x"], a["y"] = uv[:, 0], uv[:, 1]
     return a.tobytes()
+
+
+def _text_position(x: float, y: float) -> bytes:
+    """The ``position`` field (2) of a ``foxglove.TextAnnotation``: a Point2 (x: 1, y: 2, doubles)."""
+    return struct.pack("<BBBdBd", 2 << 3 | 2, 18, 1 << 3 | 1, x, 2 << 3 | 1, y)
 
 
 _IA_POINTS, _IA_TEXTS = 2, 3           # foxglove.ImageAnnotations field numbers (checked by the tests)
@@ -271,25 +281,31 @@ class SceneBuilder:
         ts = pb.PointsAnnotation(timestamp=_ts(stamp_ns)).SerializeToString()   # field 1 in both kinds
         points, texts = bytearray(), bytearray()
         lim = np.array([width - 1, height - 1], float)
-        for t in tracks:
-            if t.get("status", "confirmed") != "confirmed":
-                continue
-            T = np.asarray(t["T"], float).reshape(4, 4)
+        live = [t for t in tracks if t.get("status", "confirmed") == "confirmed"]
+        if not live:
+            return pb.ImageAnnotations()
+        # all tracks' points projected at once: (n, N + 8, 3), padded by repeating a track's last
+        # outline point (a repeated point changes neither the hull nor the minimum)
+        P = [self._annotated_points(t["name"]) for t in live]
+        m = max(len(p) for p in P)
+        Q = np.stack([p if len(p) == m else np.vstack([p[:-8], np.repeat(p[-9:-8], m - len(p), 0), p[-8:]])
+                      for p in P])
+        T = np.asarray([t["T"] for t in live], float).reshape(-1, 4, 4)
+        KR = K @ T[:, :3, :3]                                     # pixels: K (R p + t)
+        h = Q @ KR.transpose(0, 2, 1) + (K @ T[:, :3, 3:])[:, None, :, 0]
+        ok = h[..., 2] > 1e-3
+        uv = (h[..., :2] / np.where(ok, h[..., 2], 1.0)[..., None]).astype(np.float32)
+        n_out = m - 8
+        for k, t in enumerate(live):
             name, tid = t["name"], int(t["track_id"])
             loop, box, label = self._static_parts(tid, name)
-            q = self._annotated_points(name) @ T[:3, :3].T + T[:3, 3]
-            ok = q[:, 2] > 1e-3
-            z = np.where(ok, q[:, 2], 1.0)
-            uv = np.stack([K[0, 0] * q[:, 0] / z + K[0, 2], K[1, 1] * q[:, 1] / z + K[1, 2]], axis=1)
-            n_out = len(q) - 8
-            o_uv, o_ok = uv[:n_out], ok[:n_out]
-            if o_ok.sum() >= 3:
-                hull = np.clip(cv2.convexHull(o_uv[o_ok].astype(np.float32)).reshape(-1, 2), 0, lim)
+            o_ok = ok[k, :n_out]
+            seen = uv[k, :n_out] if o_ok.all() else uv[k, :n_out][o_ok]
+            if len(seen) >= 3:
+                hull = np.clip(cv2.convexHull(seen).reshape(-1, 2), 0, lim)
                 points += _field(_IA_POINTS, ts + loop + points_bytes(hull))
-            if ok[n_out:].all():
-                points += _field(_IA_POINTS, ts + box + points_bytes(uv[n_out:][_BOX_EDGE_INDEX]))
-            if o_ok.any():
-                x0, y0 = np.clip(o_uv[o_ok].min(axis=0), 0, lim)
-                pos = pb.TextAnnotation(position=pb.Point2(x=float(x0), y=float(y0))).SerializeToString()
-                texts += _field(_IA_TEXTS, ts + pos + label)
+                x0, y0 = hull.min(axis=0).tolist()
+                texts += _field(_IA_TEXTS, ts + _text_position(x0, y0) + label)
+            if ok[k, n_out:].all():
+                points += _field(_IA_POINTS, ts + box + points_bytes(uv[k, n_out:][_BOX_EDGE_INDEX]))
         return pb.ImageAnnotations.FromString(bytes(points + texts))
