@@ -104,3 +104,23 @@ def test_a_bad_pose_is_rejected_and_the_track_survives(caplog):
     assert [t["status"] for t in out[-2].meta["tracks"]] == ["confirmed"]
     assert any(t["name"] == "a" and t["status"] in ("confirmed", "coasting") for t in out[-1].meta["tracks"])
     assert "rejected" in out[3].meta["estimates"][1]
+
+
+def test_an_object_declared_symmetric_gets_its_flips_within_the_full_tolerance():
+    """The foam brick of YCB-Video: declared symmetric (ADD-S), its best flip moves its points
+    5 mm, more than 3 % of its 10 cm diameter: without its flips the track broke at a twin."""
+    from pipeline.stages.track import TrackStage
+    from recordings.catalogue import Catalogue, ObjectInfo, Symmetry
+    from tracking.symmetry import near_symmetric_flips
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-0.5, 0.5, (1500, 3)) * [0.05, 0.075, 0.05]
+    pts[:60] += [0.012, 0.0, 0.0]                        # a few points off: the flips are a few mm off
+    d = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    tol = 0.01
+    n_capped, n_full = len(near_symmetric_flips(pts, 0.03 * d)), len(near_symmetric_flips(pts, tol))
+    assert n_full > n_capped
+    cat = Catalogue([ObjectInfo(1, "brick", d, Symmetry("discrete", ()), points=pts),
+                     ObjectInfo(2, "block", d, Symmetry("none"), points=pts)])
+    st = TrackStage(load_config(overrides=[f"track.near_symmetry_m={tol}"]), cat)
+    assert len(st.tracker.symmetries["brick"].transforms) == n_full
+    assert len(st.tracker.symmetries["block"].transforms) == n_capped

@@ -86,7 +86,10 @@ class TrackStage:
         if catalogue is not None:
             from tracking.symmetry import with_near_symmetries
             tol = self.cfg.near_symmetry_m
-            syms = {o.name: (with_near_symmetries(o.symmetry.to_json(), o.points, min(tol, 0.03 * o.diameter))
+            # an object declared symmetric (ADD-S) gets its flips within tol; others within 3 % of
+            # their diameter too (the foam brick's best flip moves its points 5 mm: 3 % is 3 mm)
+            syms = {o.name: (with_near_symmetries(o.symmetry.to_json(), o.points,
+                                                  tol if o.symmetry.symmetric else min(tol, 0.03 * o.diameter))
                              if tol > 0 and o.points is not None and len(o.points) >= 10 else o.symmetry.to_json())
                     for o in catalogue}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
