@@ -138,7 +138,8 @@ class SceneBuilder:
         self._glb: dict[str, Optional[bytes]] = {}
         self._corners: dict[str, np.ndarray] = {}
         self._outline: dict[str, np.ndarray] = {}
-        self._parts: dict[int, tuple] = {}     # track id -> serialised constant fields (annotations)
+        self._parts: dict[int, tuple] = {}
+        self._label_cache: dict[int, tuple] = {}     # track id -> serialised constant fields (annotations)
         self._warned: set[str] = set()
         self.max_outline_points = max_outline_points
         self.meshes_sent = 0
@@ -216,21 +217,35 @@ class SceneBuilder:
                                          color=Color(r=r, g=g, b=b, a=0.6)))
         return e
 
-    def _label(self, stamp_ns: int, t: dict):
-        from foxglove_schemas_protobuf.Color_pb2 import Color
-        from foxglove_schemas_protobuf.Pose_pb2 import Pose
-        from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
-        from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
-        from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
-        from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    def _label_parts(self, name: str, tid: int) -> tuple:
+        """Per track, the label entity's serialised constant fields and those of its text
+        primitive, and the field numbers of the timestamp, the texts and the text."""
+        if tid not in self._label_cache:
+            from foxglove_schemas_protobuf.Color_pb2 import Color
+            from foxglove_schemas_protobuf.Pose_pb2 import Pose
+            from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+            from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+            from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+            from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+            r, g, b, a = track_colour(tid)
+            top = float(self.corners(name)[:, 2].max()) + 0.02
+            entity = SceneEntity(frame_id=f"{name}_{tid}", id=f"label/{tid}", frame_locked=True).SerializeToString()
+            text = TextPrimitive(pose=Pose(position=Vector3(x=0, y=0, z=top), orientation=Quaternion(w=1)),
+                                 billboard=True, font_size=14, scale_invariant=True,
+                                 color=Color(r=r, g=g, b=b, a=a)).SerializeToString()
+            f = SceneEntity.DESCRIPTOR.fields_by_name
+            self._label_cache[tid] = (entity, text, f["timestamp"].number, f["texts"].number,
+                                      TextPrimitive.DESCRIPTOR.fields_by_name["text"].number)
+        return self._label_cache[tid]
+
+    def _label(self, stamp_ns: int, t: dict) -> bytes:
+        """The serialised ``label/<id>`` SceneEntity of a track: a billboard "name #id score"
+        above the object (constant fields cached, this frame's stamp and score appended)."""
         name, tid = t["name"], int(t["track_id"])
-        r, g, b, a = track_colour(tid)
-        top = float(self.corners(name)[:, 2].max()) + 0.02
-        e = SceneEntity(timestamp=_ts(stamp_ns), frame_id=f"{name}_{tid}", id=f"label/{tid}", frame_locked=True)
-        e.texts.append(TextPrimitive(pose=Pose(position=Vector3(x=0, y=0, z=top), orientation=Quaternion(w=1)),
-                                     billboard=True, font_size=14, scale_invariant=True, color=Color(r=r, g=g, b=b, a=a),
-                                     text=f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}"))
-        return e
+        entity, text, ts_no, texts_no, text_no = self._label_parts(name, tid)
+        label = f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}".encode()
+        return (entity + _field(ts_no, _ts(stamp_ns).SerializeToString())
+                + _field(texts_no, text + _field(text_no, label)))
 
     def scene_update(self, stamp_ns: int, tracks: list[dict]):
         """The SceneUpdate of one frame: new tracks' models, every track's label, deletions."""
@@ -247,7 +262,7 @@ class SceneBuilder:
             if tid not in self.live:
                 u.entities.append(self._entity(stamp_ns, t))
                 self.live[tid] = t["name"]
-            u.entities.append(self._label(stamp_ns, t))
+            u.entities.add().MergeFromString(self._label(stamp_ns, t))
         return u
 
     def frame_annotations(self, p, tracks: list[dict]):

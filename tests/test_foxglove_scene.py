@@ -92,8 +92,13 @@ def test_an_object_without_mesh_gets_a_box_with_a_warning(caplog):
     b = SceneBuilder(Catalogue([ObjectInfo(1, "thing", 0.17, points=pts)]))
     T = np.eye(4)
     T[2, 3] = 0.6
-    u = b.scene_update(0, [{"track_id": 4, "name": "thing", "T": T.ravel().tolist(), "status": "confirmed"}])
+    u = b.scene_update(2_500_000_001, [{"track_id": 4, "name": "thing", "T": T.ravel().tolist(),
+                                        "status": "confirmed", "confidence": 0.876}])
     ent = {e.id: e for e in u.entities}
+    label = ent["label/4"]                                  # composed from serialised parts
+    assert (label.timestamp.seconds, label.timestamp.nanos) == (2, 500_000_001)
+    assert label.frame_id == "thing_4" and label.frame_locked and label.texts[0].text == "thing #4 0.88"
+    assert label.texts[0].billboard and label.texts[0].pose.position.z == pytest.approx(pts[:, 2].max() + 0.02)
     assert ent["track/4"].cubes and not ent["track/4"].models and "no mesh" in caplog.text
     u2 = b.scene_update(1, [])
     assert sorted(d.id for d in u2.deletions) == ["label/4", "track/4"]
