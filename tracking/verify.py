@@ -8,7 +8,11 @@ model's principal axes onto themselves (signed permutations, about the model cen
 re-centres every candidate on the observed points, scores all of them cheaply, ICP-refines
 the best few and keeps the one that scores best (ties, within ``tie_margin``, go to the
 candidate closest to the first one, the network's; given the pose kept in the previous frame,
-ties within ``hold_margin`` go to the candidate closest to that one).
+ties within ``hold_margin`` go to the candidate closest to that one). With ``rounds`` > 1 the
+flips of the best ICP-refined pose are searched again (the network's rotation is often a twin
+plus a few tens of degrees: the first flips are all that far off, ICP aligns one of them and
+its own flips hold the right one); when fewer than ``refine_top`` candidates fit at ``tau``
+before ICP, they are ranked for it at the looser ``coarse_tau``.
 
 Score (:func:`pose_score`) of a pose, all in the camera frame, metres:
 
@@ -249,8 +253,9 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
 @dataclass(frozen=True)
 class VerifyResult:
     """T_cam_obj (4, 4) kept; index: which input candidate it came from (-1: a flip of the
-    first); score of it; n_scored: candidates scored; icp_accepted: whether ICP moved it;
-    by_colour: whether the colours turned it into one of its depth-alike twins."""
+    first, or of the best in a later round); score of it; n_scored: candidates scored;
+    icp_accepted: whether ICP moved it; by_colour: whether the colours turned it into one of
+    its depth-alike twins."""
     T_cam_obj: np.ndarray
     index: int
     score: PoseScore
@@ -290,8 +295,8 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     spacing = point_spacing(pts_s)
     coarse = config.coarse_tau
     final, n_scored = [], 0
-    for k in range(config.rounds):
-        if k > 0:                           # about the best pose so far: its twins, now aligned by ICP
+    for round_no in range(config.rounds):
+        if round_no > 0:                    # about the best pose so far: its twins, now aligned by ICP
             if not config.axis_flips:
                 break
             cands = [(-1, T) for T in _flipped(max(final, key=lambda f: f[0].score)[2], pts)]
@@ -302,10 +307,10 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
             scored.append((pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing), i, T))
         n_scored += len(scored)
         key = [sc[0].score for sc in scored]
-        if coarse > config.tau and sum(k > _NO_FIT for k in key) < config.refine_top:
+        if coarse > config.tau and sum(v > _NO_FIT for v in key) < config.refine_top:
             # too few fit at tau (all a few tens of degrees off): the coarse score ranks the rest
-            key = [k if k > _NO_FIT else _NO_FIT * pose_score(T, obs, depth, K, mask, pts_s, coarse, spacing).score
-                   for k, (_, _, T) in zip(key, scored)]
+            key = [v if v > _NO_FIT else _NO_FIT * pose_score(T, obs, depth, K, mask, pts_s, coarse, spacing).score
+                   for v, (_, _, T) in zip(key, scored)]
         order = sorted(range(len(scored)), key=lambda j: -key[j])
         for s, i, T in [scored[j] for j in order[:max(1, config.refine_top)]]:
             accepted = False
