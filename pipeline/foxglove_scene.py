@@ -73,11 +73,13 @@ class _Pb:
         return cls
 
 
-def _point2_field(field_number: int, x_number: int, y_number: int) -> tuple:
-    """(numpy dtype, header bytes) of a repeated ``Point2`` field entry in protobuf wire form:
-    tag, length 18, then x and y as 64-bit doubles with their tags."""
+def _point2_template(field_number: int, x_number: int, y_number: int, n: int = 256) -> np.ndarray:
+    """``n`` entries of a repeated ``Point2`` field in protobuf wire form as a numpy record
+    array (tag, length 18, x and y as 64-bit doubles with their tags), x and y to be filled."""
     dt = np.dtype([("tag", "u1"), ("len", "u1"), ("xt", "u1"), ("x", "<f8"), ("yt", "u1"), ("y", "<f8")])
-    return dt, (field_number << 3 | 2, 18, x_number << 3 | 1, y_number << 3 | 1)
+    t = np.zeros(n, dt)
+    t["tag"], t["len"], t["xt"], t["yt"] = field_number << 3 | 2, 18, x_number << 3 | 1, y_number << 3 | 1
+    return t
 
 
 def points_bytes(uv: np.ndarray) -> bytes:
@@ -86,12 +88,9 @@ def points_bytes(uv: np.ndarray) -> bytes:
     annotations cost 2.5 ms per frame for 4 tracks point by point)."""
     pb = _Pb.load()
     if pb.point_field is None:
-        f = pb.PointsAnnotation.DESCRIPTOR.fields_by_name["points"].number
         xs = pb.Point2.DESCRIPTOR.fields_by_name
-        dt, (tag, n, xt, yt) = _point2_field(f, xs["x"].number, xs["y"].number)
-        template = np.zeros(256, dt)
-        template["tag"], template["len"], template["xt"], template["yt"] = tag, n, xt, yt
-        pb.point_field = template
+        pb.point_field = _point2_template(pb.PointsAnnotation.DESCRIPTOR.fields_by_name["points"].number,
+                                          xs["x"].number, xs["y"].number)
     uv = np.asarray(uv).reshape(-1, 2)
     t = pb.point_field
     if len(uv) > len(t):
@@ -138,8 +137,8 @@ class SceneBuilder:
         self._glb: dict[str, Optional[bytes]] = {}
         self._corners: dict[str, np.ndarray] = {}
         self._outline: dict[str, np.ndarray] = {}
-        self._parts: dict[int, tuple] = {}
-        self._label_cache: dict[int, tuple] = {}     # track id -> serialised constant fields (annotations)
+        self._parts: dict[int, tuple] = {}           # track id -> serialised constant fields: annotations
+        self._label_cache: dict[int, tuple] = {}     # track id -> the same for its scene label
         self._warned: set[str] = set()
         self.max_outline_points = max_outline_points
         self.meshes_sent = 0

@@ -132,20 +132,12 @@ def near_symmetric_flips(model_points: np.ndarray, tol_m: float) -> np.ndarray:
     within ``tol_m`` (mean nearest-point distance, metres): the turns under which a box, or a
     can turned upside down, looks the same in depth. Identity excluded."""
     from scipy.spatial import cKDTree
-    from .verify import axis_flips
+    from .verify import flip_transforms
     pts = np.asarray(model_points, float).reshape(-1, 3)
     if len(pts) > 2000:
         pts = pts[np.linspace(0, len(pts) - 1, 2000).astype(np.int64)]
-    c = pts.mean(axis=0)
     tree = cKDTree(pts)
-    out = []
-    for R in axis_flips(pts)[1:]:
-        q = (pts - c) @ R.T + c
-        if float(tree.query(q)[0].mean()) <= tol_m:
-            F = np.eye(4)
-            F[:3, :3] = R
-            F[:3, 3] = c - R @ c
-            out.append(F)
+    out = [F for F in flip_transforms(pts) if float(tree.query(pts @ F[:3, :3].T + F[:3, 3])[0].mean()) <= tol_m]
     return np.asarray(out, float).reshape(-1, 4, 4)
 
 

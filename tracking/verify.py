@@ -39,7 +39,8 @@ from .config import RefineConfig, VerifyConfig
 from .lie import rotation_angle
 from .refine import masked_points, refine_pose
 
-__all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "coloured_points", "axis_flips", "recentred", "verify_pose", "VerifyResult"]
+__all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "coloured_points", "axis_flips",
+           "flip_transforms", "recentred", "verify_pose", "VerifyResult"]
 
 
 @dataclass(frozen=True)
@@ -138,16 +139,23 @@ def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
 _NO_FIT = 0.05        # a pre-selection score at most this: the candidate does not fit at tau
 
 
-def _flipped(T_cam_obj: np.ndarray, model_points: np.ndarray) -> list[np.ndarray]:
-    """T_cam_obj turned by each of the 23 non-identity :func:`axis_flips` about the model centroid."""
+def flip_transforms(model_points: np.ndarray) -> list[np.ndarray]:
+    """The 23 non-identity :func:`axis_flips` as (4, 4) transforms T_obj_obj' about the model
+    points' centroid."""
     c = np.asarray(model_points, float).mean(axis=0)
     out = []
     for R in axis_flips(model_points)[1:]:
         F = np.eye(4)
         F[:3, :3] = R
         F[:3, 3] = c - R @ c
-        out.append(np.asarray(T_cam_obj, float) @ F)
+        out.append(F)
     return out
+
+
+def _flipped(T_cam_obj: np.ndarray, model_points: np.ndarray) -> list[np.ndarray]:
+    """T_cam_obj turned by each of the :func:`flip_transforms`."""
+    T = np.asarray(T_cam_obj, float)
+    return [T @ F for F in flip_transforms(model_points)]
 
 
 def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.ndarray, K: np.ndarray,

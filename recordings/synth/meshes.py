@@ -97,6 +97,7 @@ def _texture_file(folder: str) -> Optional[str]:
 
 
 MAX_FACES_OFF_ATLAS = 0.05     # a texture whose atlas background gets more of the faces does not fit
+_EMPTY_TEXEL = 6               # an atlas texel this dark in every channel is unused background
 
 
 def _load_texture(path: str, uv: Optional[np.ndarray] = None, faces: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
@@ -119,18 +120,17 @@ def _load_texture(path: str, uv: Optional[np.ndarray] = None, faces: Optional[np
     return _pad_atlas(rgb)
 
 
-def faces_off_atlas(texture: np.ndarray, uv: np.ndarray, faces: np.ndarray, black: int = 6) -> float:
+def faces_off_atlas(texture: np.ndarray, uv: np.ndarray, faces: np.ndarray, black: int = _EMPTY_TEXEL) -> float:
     """Fraction of the faces whose UV centroid (OBJ convention) lands on the atlas' empty
     (black) background: ~0 for a texture made for these UVs, about the background's share of
     the atlas for one of another unwrap (5 of the 8 ycbv-sample textures: 16-48 %)."""
-    c = np.mod(np.asarray(uv, np.float64)[np.asarray(faces)].mean(axis=1), 1.0)
-    h, w = texture.shape[:2]
-    rows = np.minimum(((1.0 - c[:, 1]) * h).astype(np.int64), h - 1)
-    cols = np.minimum((c[:, 0] * w).astype(np.int64), w - 1)
-    return float(np.mean(texture[rows, cols].max(axis=-1) <= black)) if len(c) else 0.0
+    if len(faces) == 0:
+        return 0.0
+    rows, cols = _texels(texture.shape, np.asarray(uv, np.float64)[np.asarray(faces)].mean(axis=1))
+    return float(np.mean(texture[rows, cols].max(axis=-1) <= black))
 
 
-def _pad_atlas(texture: np.ndarray, black: int = 6) -> np.ndarray:
+def _pad_atlas(texture: np.ndarray, black: int = _EMPTY_TEXEL) -> np.ndarray:
     """Fill the atlas' unused black background with the median used colour, so UVs that land
     outside their island (a decimated mesh's faces at island borders, at most
     :data:`MAX_FACES_OFF_ATLAS` of them) do not render black."""
@@ -142,14 +142,19 @@ def _pad_atlas(texture: np.ndarray, black: int = 6) -> np.ndarray:
     return out
 
 
+def _texels(shape: tuple, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the nearest texels of texture coordinates ``uv`` (N, 2) in an atlas of
+    ``shape`` (OBJ convention: row = (1 - v) * height; wrapped)."""
+    h, w = shape[:2]
+    u = np.mod(uv[:, 0], 1.0)
+    v = np.mod(uv[:, 1], 1.0)
+    return np.minimum(((1.0 - v) * h).astype(np.int64), h - 1), np.minimum((u * w).astype(np.int64), w - 1)
+
+
 def texture_lookup(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Albedo (N, 3) float32 in [0, 1] at texture coordinates ``uv`` (N, 2) (OBJ convention,
     wrapped), nearest texel."""
-    h, w = texture.shape[:2]
-    u = np.mod(uv[:, 0], 1.0)
-    v = np.mod(uv[:, 1], 1.0)
-    cols = np.minimum((u * w).astype(np.int64), w - 1)
-    rows = np.minimum(((1.0 - v) * h).astype(np.int64), h - 1)
+    rows, cols = _texels(texture.shape, uv)
     return texture[rows, cols].astype(np.float32) * np.float32(1 / 255)
 
 
@@ -159,11 +164,12 @@ def textured_vertex_colours(folder: str, mesh) -> Optional[np.ndarray]:
     uv = getattr(mesh.visual, "uv", None)
     if uv is None or len(uv) != len(mesh.vertices):
         return None
+    uv = np.asarray(uv, np.float64)
     tex_file = _texture_file(folder)
-    texture = _load_texture(tex_file, np.asarray(uv, np.float64), mesh.faces) if tex_file else None
+    texture = _load_texture(tex_file, uv, mesh.faces) if tex_file else None
     if texture is None:
         return None
-    return np.round(255 * texture_lookup(texture, np.asarray(uv, np.float64))).astype(np.uint8)
+    return np.round(255 * texture_lookup(texture, uv)).astype(np.uint8)
 
 
 def _grey_albedo(p, n, mat):
