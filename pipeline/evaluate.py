@@ -116,37 +116,69 @@ def _match(gts, dets) -> list[Optional[np.ndarray]]:
     return out
 
 
-def _smoothed(result_path: str, est, cams, catalogue: Catalogue) -> list:
-    """Re-run the tracker (config from the result's metadata) and its RTS smoother over the estimates."""
+def _smooth_revised(history: list, hold: int):
+    """RTS-smoothed track (segments apart at re-seeds) whose ``hold`` steps before each re-seed
+    take the re-seeded pose, as the track stage revises the frames it holds back."""
+    from tracking.pose_filter import smooth_track
+    sm = smooth_track(history)
+    for r in [k for k, h in enumerate(history) if k > 0 and h.F is None]:
+        sm.T_world_obj[max(0, r - hold):r] = sm.T_world_obj[r]
+    return sm
+
+
+def _smoothed(result_path: str, est, tracks, cams, catalogue: Catalogue) -> list:
+    """RTS-smoothed trajectories of the result's tracks: each track's filter re-run (config
+    from the result's metadata) over the estimates the track stage gave it (their ids), a
+    superseding estimate its filter's gate rejects re-seeding it (a new smoothing segment; the
+    frames the track stage held back before it revised likewise), then smoothed; poses at the
+    stamps where the track was written."""
     from recordings.results import Detection
     from tracking.config import FilterConfig, TrackerConfig
-    from tracking.tracker import Detection as TDet, Tracker
+    from tracking.pose_filter import PoseFilter
+    from tracking.symmetry import as_symmetry
+    from .stages.track import track_symmetries
     md = read_metadata(result_path, "csa6d.config")
-    track_cfg = json.loads(md["toml_json"]).get("track", {}) if md else {}
-    tracker = Tracker(TrackerConfig.from_dict({**track_cfg.get("tracker", {}), "keep_history": True}, "track.tracker"),
-                      FilterConfig.from_dict(track_cfg.get("filter", {}), "track.filter"),
-                      symmetries={o.name: o.symmetry.to_json() for o in catalogue})
-    names: dict[int, str] = {}
+    cfg = json.loads(md["toml_json"]) if md else {}
+    track_cfg = cfg.get("track", {})
+    fcfg = FilterConfig.from_dict(track_cfg.get("filter", {}), "track.filter")
+    offline = track_cfg.get("backfill", False) and not cfg.get("source", {}).get("realtime", False)
+    hold = int(track_cfg.get("tracker", {}).get("n_init", TrackerConfig().n_init)) - 1 if offline else 0
+    syms = {k: as_symmetry(v) for k, v in track_symmetries(catalogue, float(track_cfg.get("near_symmetry_m", 0.0))).items()}
+    written = {}                                   # track id -> stamps it was written at
+    for stamp, dets in tracks:
+        for d in dets:
+            written.setdefault(d.id, set()).add(stamp)
+    last = {tid: max(st) for tid, st in written.items()}
+    filters: dict[str, PoseFilter] = {}
+    names: dict[str, str] = {}
     for stamp, dets in est:
-        tracker.step([TDet(d.name, T_cam_obj=d.T_cam_obj, confidence=max(d.score, 1e-6), stamp_ns=stamp) for d in dets],
-                     stamp, cams.get(stamp))
-        for d, m in zip(dets, tracker.last_matches):
-            if m is not None:
-                names[int(m[0])] = d.name
+        Twc = cams.get(stamp)
+        for f in filters.values():
+            f.predict(stamp)
+        for d in dets:
+            if d.id not in written:
+                continue
+            Z = d.T_cam_obj if Twc is None else Twc @ d.T_cam_obj
+            conf = max(d.score, 1e-6)
+            f = filters.get(d.id)
+            if f is None:
+                filters[d.id], names[d.id] = PoseFilter(fcfg, Z, stamp, conf, syms.get(d.name), record=True), d.name
+            elif not f.update(Z, conf)[0]:
+                f.restart(Z, stamp, conf)
+        for tid in [t for t in filters if last[t] <= stamp]:
+            written[tid] = (written[tid], _smooth_revised(filters.pop(tid).history, hold))
     out: dict[int, list] = {s: [] for s, _ in est}
-    for tid in tracker.track_ids:
-        try:
-            sm = tracker.smooth(tid)
-        except Exception as e:  # e.g. a track too short to smooth
-            log.debug("track %s not smoothed: %s", tid, e)
+    for tid, st in written.items():
+        if not isinstance(st, tuple):
             continue
+        stamps, sm = st
         for k, stamp in enumerate(sm.stamps_ns):
             stamp = int(stamp)
-            if stamp not in out:
+            if stamp not in stamps or stamp not in out:
                 continue
             Twc = cams.get(stamp)
             Tc = np.linalg.inv(Twc) @ sm.T_world_obj[k] if Twc is not None else sm.T_world_obj[k]
-            out[stamp].append(Detection(names.get(int(tid), ""), Tc, 1.0, str(tid), np.zeros((6, 6))))
+            out[stamp].append(Detection(names[tid], Tc, 1.0, tid, np.zeros((6, 6))))
     return sorted(out.items())
 
 
@@ -157,7 +189,7 @@ def collect(gt_path: str, result_path: str, symmetry: str = "posecnn", keyframes
     data = EvalData(cat, symmetric_names(cat, symmetry))
     results = {"estimates": read_detections(result_path, T.ESTIMATES), "tracks": read_detections(result_path, T.TRACKS)}
     if smooth:
-        results["smoothed"] = _smoothed(result_path, results["estimates"], cams, cat)
+        results["smoothed"] = _smoothed(result_path, results["estimates"], results["tracks"], cams, cat)
     gt_stamps = [s for s, _ in gt]
     for src, res in results.items():
         by_stamp = dict(res)

@@ -124,3 +124,36 @@ def test_an_object_declared_symmetric_gets_its_flips_within_the_full_tolerance()
     st = TrackStage(load_config(overrides=[f"track.near_symmetry_m={tol}"]), cat)
     assert len(st.tracker.symmetries["brick"].transforms) == n_full
     assert len(st.tracker.symmetries["block"].transforms) == n_capped
+
+
+def test_a_superseding_estimate_reseeds_the_track_and_revises_the_held_frames():
+    """A box estimated as its end-over-end twin in its first two frames, then (the verification
+    having weighed it against the previous pose) the right way up: one track, and the frames
+    still held back take the corrected pose too; without the mark, a second track."""
+    from pipeline.stages.track import TrackStage
+    from pipeline.wire import Packet
+    right = np.eye(4)
+    right[2, 3] = 0.8
+    twin = right.copy()
+    twin[:3, :3] = np.diag([1.0, -1.0, -1.0])
+
+    def run(mark: bool):
+        stage = TrackStage(load_config(overrides=["track.ego_motion=none"]), None)
+        out = []
+        for k in range(6):
+            e = {"name": "box", "T": list((twin if k < 2 else right).ravel()), "confidence": 0.9}
+            if k == 2:
+                e["verify"] = {"supersedes": mark}
+            out += stage.step(Packet("frame", k, stamp_ns=k * 33_333_333, meta={"estimates": [e]}))
+        return out + stage.step(Packet("eos", 6))
+
+    out = run(True)
+    frames = [q for q in out if not q.is_eos]
+    assert len(frames) == 6
+    assert [len(q.meta["tracks"]) for q in frames] == [1] * 6
+    assert len({t["track_id"] for q in frames for t in q.meta["tracks"]}) == 1
+    for q in frames:                                       # the twin frames revised: the right pose everywhere
+        np.testing.assert_allclose(np.reshape(q.meta["tracks"][0]["T"], (4, 4)), right, atol=1e-6)
+    assert [q.meta["tracks"][0].get("revised", False) for q in frames[:2]] == [True, True]
+    plain = [q for q in run(False) if not q.is_eos]
+    assert [len(q.meta["tracks"]) for q in plain] == [0, 0, 1, 1, 1, 1]     # the twin's track never confirmed

@@ -221,3 +221,58 @@ def test_five_objects_keep_their_tracks_over_sixty_frames():
         states = tr.step(dets, k * NS)
     assert sorted(s.name for s in states) == [f"o{i}" for i in range(5)]
     assert len(tr.track_ids) == 5 and all(s.status.value == "confirmed" for s in states)
+
+
+def _turned(T, deg, axis=(0, 0, 1)):
+    R = T.copy()
+    R[:3, :3] = T[:3, :3] @ so3_exp(math.radians(deg) * np.asarray(axis, float))
+    return R
+
+
+def test_a_superseding_detection_reseeds_its_track_and_an_ordinary_one_does_not():
+    rng = np.random.default_rng(5)
+    tr = Tracker(TrackerConfig(n_init=3, reseed_distance_m=0.03))
+    T = pose(0, 0, 0.6)
+    for k in range(8):
+        tr.step([Detection("box", noisy(T, rng), 1.0, k * NS)], k * NS)
+    main = tr.states()[0].track_id
+    twin = _turned(T, 180)
+    # an ordinary estimate turned end over end is an outlier: a tentative track, the track coasts
+    tr.step([Detection("box", twin, 1.0, 8 * NS)], 8 * NS)
+    assert tr.last_matches[0][1] == MatchKind.NEW
+    live = tr.states()
+    assert [s.track_id for s in live] == [main] and live[0].status == TrackStatus.COASTING
+    # the estimator weighed it against the track's pose: the track takes it (same id), no second track
+    s = tr.step([Detection("box", twin, 1.0, 9 * NS, supersedes=True)], 9 * NS)
+    assert tr.last_matches[0] == (main, MatchKind.RESEEDED)
+    assert [x.track_id for x in s] == [main] and s[0].status == TrackStatus.CONFIRMED
+    assert np.allclose(s[0].T_world_obj, twin) and np.allclose(s[0].velocity, 0)
+    # then it follows the new pose
+    for k in range(10, 14):
+        s = tr.step([Detection("box", noisy(twin, rng), 1.0, k * NS)], k * NS)
+        assert tr.last_matches[0] == (main, MatchKind.UPDATED)
+    # the history goes on through the re-seed; the smoother treats it as a new segment
+    sm = tr.smooth(main)
+    assert len(sm.stamps_ns) == 14
+    R_err = [math.degrees(np.arccos(np.clip((np.trace(A[:3, :3].T @ B[:3, :3]) - 1) / 2, -1, 1)))
+             for A, B in zip(sm.T_world_obj, [T] * 9 + [twin] * 5)]
+    assert max(R_err[:8]) < 5 and max(R_err[9:]) < 5
+
+
+def test_a_superseding_detection_far_from_every_track_starts_a_new_one():
+    rng = np.random.default_rng(6)
+    tr = Tracker(TrackerConfig(n_init=3, reseed_distance_m=0.03))
+    T = pose(0, 0, 0.6)
+    for k in range(5):
+        tr.step([Detection("box", noisy(T, rng), 1.0, k * NS)], k * NS)
+    far = _turned(T, 180)
+    far[:3, 3] += [0.05, 0, 0]
+    tr.step([Detection("box", far, 1.0, 5 * NS, supersedes=True)], 5 * NS)
+    assert tr.last_matches[0][1] == MatchKind.NEW
+    off = Tracker(TrackerConfig(n_init=3, reseed_distance_m=0.0))
+    for k in range(5):
+        off.step([Detection("box", noisy(T, rng), 1.0, k * NS)], k * NS)
+    off.step([Detection("box", _turned(T, 180), 1.0, 5 * NS, supersedes=True)], 5 * NS)
+    assert off.last_matches[0][1] == MatchKind.NEW
+    with pytest.raises(ConfigError, match="reseed_distance_m"):
+        TrackerConfig.from_dict({"reseed_distance_m": -1}, "track.tracker")

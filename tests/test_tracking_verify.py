@@ -190,3 +190,18 @@ def test_verify_config_checks_rounds_coarse_tau_and_colour_weight():
         VerifyConfig.from_dict({"coarse_tau": -0.01}, "estimate.verify")
     with pytest.raises(ConfigError, match="estimate.verify.colour_weight"):
         VerifyConfig.from_dict({"colour_weight": -1}, "estimate.verify")
+
+
+def test_the_previous_frame_s_pose_is_a_candidate_when_the_network_is_lost(scene):
+    """The network's candidate a wrong basin without flips to rescue it: the previous frame's
+    pose (a little off, as after a small motion) is scored too and kept (index -2); with
+    hold_margin 0 the previous pose is ignored (frames stay independent, as replicas need)."""
+    T_gt, depth, mask, pts = scene
+    lost = flip(T_gt, (1, 0, 0), 90) @ se3_exp(np.array([0.3, 0.2, -0.2, 0.02, 0.0, 0.0]))
+    prev = T_gt @ se3_exp(np.array([0.03, -0.02, 0.02, 0.003, -0.002, 0.0]))
+    cfg = VerifyConfig(enabled=True, axis_flips=False)
+    v = verify_pose([lost], depth, K, mask, pts, cfg, RefineConfig(enabled=True), previous=prev)
+    assert v.index == -2 and adds(v.T_cam_obj, T_gt, pts) < 0.006
+    v0 = verify_pose([lost], depth, K, mask, pts, VerifyConfig(enabled=True, axis_flips=False, hold_margin=0.0),
+                     RefineConfig(enabled=True), previous=prev)
+    assert v0.index == 0 and np.degrees(rotation_angle(T_gt[:3, :3].T @ v0.T_cam_obj[:3, :3])) > 45

@@ -186,6 +186,9 @@ class TrackerConfig(_Config):
     squared Mahalanobis distance (Hungarian), gated by ``gate_chi2``; confirmed/coasting tracks
     are matched before tentative ones. With ``confirm_confidence`` > 0 a first detection at
     least that confident confirms its track at once (live use, where no frame can wait).
+    A detection marked ``supersedes`` that the gate keeps from every track re-seeds the nearest
+    confirmed or coasting track of its class within ``reseed_distance_m`` (same id, the filter
+    restarted at it) instead of starting a second track of the same object.
     """
     _PATH: typing.ClassVar[str] = "track.tracker"
 
@@ -195,6 +198,7 @@ class TrackerConfig(_Config):
     gate_chi2: float = 16.81
     report_tentative: bool = False     # include tentative tracks in step() outputs
     confirm_confidence: float = 0.0    # > 0: a new track whose first detection has at least this confidence is confirmed at once
+    reseed_distance_m: float = 0.03    # m: a superseding detection the gate rejects re-seeds the nearest track of its class within this (0: never)
     keep_history: bool = True          # record filter steps per track (for smoothing)
     max_history: int = 100000          # records kept per track (oldest dropped)
 
@@ -203,6 +207,7 @@ class TrackerConfig(_Config):
         self._check(path, "max_misses", self.max_misses >= 1, "an integer >= 1")
         self._check(path, "tentative_max_misses", self.tentative_max_misses >= 1, "an integer >= 1")
         self._check(path, "gate_chi2", self.gate_chi2 > 0, "a number > 0")
+        self._check(path, "reseed_distance_m", self.reseed_distance_m >= 0, "a number >= 0 (metres)")
         self._check(path, "max_history", self.max_history >= 2, "an integer >= 2")
         self._check(path, "confirm_confidence", 0.0 <= self.confirm_confidence <= 1.0, "a number in [0, 1]")
 
@@ -297,8 +302,8 @@ class VerifyConfig(_Config):
     cheap scoring; ``tie_margin``: scores this close to the best count as tied, and a tie goes
     to the candidate nearest in rotation to the first (the network's most confident);
     ``hold_margin``: the same with the pose kept in the previous frame as the reference, when
-    there is one (hysteresis: no flipping between symmetric twins; 0 = none, each frame on its
-    own, as estimate replicas need); ``colour``: for objects with
+    there is one, which is also a candidate itself (hysteresis: no flipping between symmetric
+    twins; 0 = none, each frame on its own, as estimate replicas need); ``colour``: for objects with
     coloured models, pick among the twins that score within ``colour_margin`` of the kept pose
     the one whose colours agree with the image best, if by at least ``colour_min_gain`` (NCC;
     the margin widens by ``colour_weight`` times the NCC gain);

@@ -177,6 +177,17 @@ class PoseFilter:
                  max_history: int = 100000):
         self.config = config
         self.symmetry: ObjectSymmetry = as_symmetry(symmetry)
+        self._q_cache: tuple[float, np.ndarray] = (-1.0, np.zeros((12, 12)))
+        self.record = record
+        self.max_history = max_history
+        self.history: list[FilterRecord] = []
+        self.restart(T_world_obj, stamp_ns, confidence)
+
+    def restart(self, T_world_obj: np.ndarray, stamp_ns: int, confidence: float = 1.0) -> None:
+        """Start again at a measured pose (velocity zero, covariance as at creation). The
+        history goes on (a record predicted for this stamp is replaced); the restart record has
+        no transition, so :func:`smooth_track` smooths before and after it apart."""
+        config = self.config
         self._T = check_pose(T_world_obj, "initial pose").copy()
         self._xi = np.zeros(6)
         self._stamp = _as_stamp(stamp_ns)
@@ -191,11 +202,9 @@ class PoseFilter:
         P0[9:, 9:] = np.eye(3) * config.init_sigma_v ** 2
         kf.P = P0
         self._kf = kf
-        self._q_cache: tuple[float, np.ndarray] = (-1.0, np.zeros((12, 12)))
-        self.record = record
-        self.max_history = max_history
-        self.history: list[FilterRecord] = []
-        if record:
+        if self.record:
+            while self.history and self.history[-1].stamp_ns >= self._stamp:
+                self.history.pop()
             self.history.append(FilterRecord(self._stamp, self._T.copy(), self._xi.copy(), P0.copy(), None,
                                              self._T.copy(), self._xi.copy(), P0.copy(), True, 0.0))
 
@@ -376,16 +385,22 @@ class SmoothedTrack:
 
 
 def smooth_track(history: Sequence[FilterRecord]) -> SmoothedTrack:
-    """Rauch-Tung-Striebel smoothing of a recorded filter history (see the module docstring)."""
+    """Rauch-Tung-Striebel smoothing of a recorded filter history (see the module docstring).
+
+    A record without a transition (``F`` None: the filter was started or re-seeded there)
+    begins a new segment; segments are smoothed apart."""
     n = len(history)
     if n == 0:
         raise ValueError("smooth_track: empty history")
     T_s = np.empty((n, 4, 4))
     xi_s = np.empty((n, 6))
     P_s = np.empty((n, 12, 12))
-    T_s[-1], xi_s[-1], P_s[-1] = history[-1].post_T, history[-1].post_xi, history[-1].post_P
-    for k in range(n - 2, -1, -1):
-        cur, nxt = history[k], history[k + 1]
+    for k in range(n - 1, -1, -1):
+        cur = history[k]
+        nxt = history[k + 1] if k + 1 < n else None
+        if nxt is None or nxt.F is None:            # the last record of a segment: its posterior
+            T_s[k], xi_s[k], P_s[k] = cur.post_T, cur.post_xi, cur.post_P
+            continue
         F, P_pred = nxt.F, nxt.prior_P
         # C = P_k F^T P_pred^-1  (P_pred symmetric)
         C = np.linalg.solve(P_pred, F @ cur.post_P).T

@@ -11,6 +11,10 @@ Life cycle (per track)::
   within ``max_misses`` frames re-acquires it under the **same id**.
 * After deletion a later detection of the object starts a **new** tentative track with a new id
   (ids are never reused).
+* A detection marked ``supersedes`` (the estimator weighed it against the object's previous
+  pose and turned away from it, e.g. to a box's other twin) that the gate keeps out **re-seeds**
+  the nearest track of its class within ``reseed_distance_m``: same id, the filter restarted at
+  it, instead of a second track of one object next to the first coasting on.
 
 Association per class name: squared Mahalanobis distance ``y^T S^-1 y`` of each detection to each
 track's prediction (symmetry-aligned), gated by ``gate_chi2``, solved with the Hungarian method
@@ -58,6 +62,7 @@ class MatchKind(str, enum.Enum):
     """What one detection did in the last :meth:`Tracker.step`."""
     UPDATED = "updated"   # associated to an existing track and accepted by its filter
     NEW = "new"           # started a new tentative track (not associated, or gated out)
+    RESEEDED = "reseeded"  # a superseding detection restarted the filter of the track it replaces
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,10 @@ class Detection:
     covariance: optional (6, 6) measurement covariance of the right perturbation [dtheta (rad),
     dp (m)] (the order of ``TrackState.covariance``); symmetric positive definite, it replaces the
     configured measurement noise for this detection.
+    supersedes: the estimator weighed this pose against the object's pose of the previous frame
+    and chose it (e.g. the verification turned a box to its other, better-fitting twin): if the
+    gate rejects it, it re-seeds the nearest track of its class within
+    ``TrackerConfig.reseed_distance_m`` instead of starting a second track of the same object.
     """
     name: str
     T_cam_obj: Optional[np.ndarray] = None
@@ -76,6 +85,7 @@ class Detection:
     stamp_ns: int = 0
     T_world_obj: Optional[np.ndarray] = None
     covariance: Optional[np.ndarray] = None
+    supersedes: bool = False
 
     def __post_init__(self):
         if (self.T_cam_obj is None) == (self.T_world_obj is None):
@@ -207,6 +217,14 @@ class Tracker:
                 if not group or not remaining:
                     continue
                 remaining = self._associate(group, remaining, detections, Z, matches)
+                # a superseding detection the gate kept out re-seeds a track of this group (the
+                # confirmed ones before any tentative duplicate)
+                for i in [i for i in remaining if detections[i].supersedes]:
+                    t = self._reseed_target(group, Z[i])
+                    if t is not None:
+                        self._reseed(t, detections[i], Z[i], stamp_ns)
+                        matches[i] = (t.track_id, MatchKind.RESEEDED)
+                        remaining.remove(i)
         new_tracks = []
         for i, d in enumerate(detections):
             if matches[i] is None:
@@ -250,6 +268,27 @@ class Tracker:
             matches[i] = (t.track_id, MatchKind.UPDATED)
             used.add(i)
         return [i for i in det_idx if i not in used]
+
+    def _reseed_target(self, group: list[_Track], Z: np.ndarray) -> Optional[_Track]:
+        """The track of ``group`` (one class) not updated this step whose predicted position is
+        nearest to the detected pose Z, if within ``reseed_distance_m``."""
+        best, best_d = None, self.config.reseed_distance_m
+        for t in group:
+            if t.updated:
+                continue
+            dist = float(np.linalg.norm(t.filter.T[:3, 3] - Z[:3, 3]))
+            if dist <= best_d:
+                best, best_d = t, dist
+        return best
+
+    def _reseed(self, t: _Track, d: Detection, Z: np.ndarray, stamp_ns: int) -> None:
+        """Restart ``t``'s filter at the detection (same id, a hit; the smoother starts a new segment)."""
+        t.filter.restart(Z, stamp_ns, d.confidence)
+        t.updated, t.misses, t.confidence = True, 0, float(d.confidence)
+        t.hits += 1
+        if t.status == TrackStatus.COASTING or (t.status == TrackStatus.TENTATIVE and t.hits >= self.config.n_init):
+            t.status = TrackStatus.CONFIRMED
+        log.debug("track %d (%s) re-seeded by a superseding detection", t.track_id, t.name)
 
     def _new_track(self, d: Detection, Z: np.ndarray, stamp_ns: int) -> _Track:
         f = PoseFilter(self.filter_config, Z, stamp_ns, d.confidence, self.symmetries.get(d.name),

@@ -261,7 +261,7 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
 @dataclass(frozen=True)
 class VerifyResult:
     """T_cam_obj (4, 4) kept; index: which input candidate it came from (-1: a flip of the
-    first, or of the best in a later round); score of it; n_scored: candidates scored;
+    first, or of the best in a later round; -2: the previous frame's pose); score of it; n_scored: candidates scored;
     icp_accepted: whether ICP moved it; by_colour: whether the colours turned it into one of
     its depth-alike twins."""
     T_cam_obj: np.ndarray
@@ -281,9 +281,9 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     """The candidate (list of (4, 4) T_cam_obj, the most trusted first) that best explains the
     masked depth, after the flip search and ICP (``refine``; None: no ICP). None when the mask
     holds no depth. ``previous``: the pose kept for this object in the previous frame (camera
-    frame); candidates within ``config.hold_margin`` of the best score then go to the one
-    nearest to it in rotation, so that near-symmetric objects do not flip between twins from
-    frame to frame. ``rgb`` (H, W, 3) uint8 with ``colour_points`` (N, 3, model frame) and their
+    frame); it is a candidate itself (index -2), and candidates within ``config.hold_margin``
+    of the best score go to the one nearest to it in rotation, so that near-symmetric objects
+    do not flip between twins from frame to frame (``hold_margin`` 0: ``previous`` is ignored). ``rgb`` (H, W, 3) uint8 with ``colour_points`` (N, 3, model frame) and their
     ``colours`` (N, 3) uint8 (a textured mesh's vertices): twins the depth cannot tell apart
     (a box turned end over end) are told apart by their colours (:func:`colour_agreement`),
     unless ``config.colour`` is off; colour decides after the hysteresis of ``previous``."""
@@ -300,6 +300,9 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     cands = [(i, np.asarray(T, float)) for i, T in enumerate(candidates)]
     if config.axis_flips:
         cands += [(-1, T) for T in _flipped(cands[0][1], pts)]
+
+    if previous is not None and config.hold_margin > 0:
+        cands.append((-2, np.asarray(previous, float)))   # the object moved little since: a candidate too
     spacing = point_spacing(pts_s)
     coarse = config.coarse_tau
     final, n_scored = [], 0

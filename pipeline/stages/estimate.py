@@ -1,7 +1,10 @@
 """Estimate stage: per-frame 6D poses of the masked objects, by CSA6D (default) or the oracle.
 
 Output: the packet with ``meta["estimates"]`` = [{name, T (16 floats, T_cam_obj, metres),
-confidence, n_points}]; objects the network skipped appear in ``meta["skipped"]``.
+confidence, n_points}]; objects the network skipped appear in ``meta["skipped"]``. A verified
+estimate carries ``verify`` = {score, index, icp, by_colour, supersedes}: ``supersedes`` when
+the verification, weighing it against the object's pose of the previous frame, turned more than
+``SUPERSEDE_RAD`` away from that pose (the track stage then re-seeds the object's track with it).
 """
 from __future__ import annotations
 
@@ -18,7 +21,9 @@ from ..model_choice import resolve_checkpoint
 from ..oracle import OracleEstimator
 from ..wire import Packet
 
-__all__ = ["EstimateStage"]
+__all__ = ["EstimateStage", "SUPERSEDE_RAD"]
+
+SUPERSEDE_RAD = np.radians(20.0)   # the verification's hypotheses are at least 20 degrees apart
 
 
 class EstimateStage:
@@ -185,6 +190,7 @@ class EstimateStage:
         """The verification search (tracking.verify): per object, the network's hypotheses and
         the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
         (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
+        from tracking.lie import rotation_angle
         from tracking.verify import verify_pose
         refine = self.refine_cfg if self.refine_cfg.enabled else None
         out = {}
@@ -194,16 +200,21 @@ class EstimateStage:
                 continue
             cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
             cp, cc = self._colours(r.name)
+            previous = (self._kept.get(r.name) if self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0
+                        else None)
             v = verify_pose(cands, depth, K, masks[r.name], pts, self.verify_cfg, refine,
-                            previous=self._kept.get(r.name) if self._kept_seq == seq - 1 else None,
-                            rgb=rgb, colour_points=cp, colours=cc)
+                            previous=previous, rgb=rgb, colour_points=cp, colours=cc)
             if v is None:
                 continue
             r.T_cam_obj = v.T_cam_obj
             if v.index > 0:
                 r.confidence = r.alternatives[v.index - 1][1]
             out[r.name] = {"score": round(float(v.score.score), 4), "index": int(v.index), "icp": bool(v.icp_accepted),
-                           "by_colour": bool(v.by_colour)}
+                           "by_colour": bool(v.by_colour),
+                           # weighed against the previous frame's pose (hold_margin) and turned away
+                           # from it: the track stage lets it re-seed the object's track
+                           "supersedes": previous is not None and bool(
+                               rotation_angle(previous[:3, :3].T @ v.T_cam_obj[:3, :3]) > SUPERSEDE_RAD)}
         return out
 
     def _keep(self, ests: list[dict], seq: int) -> None:

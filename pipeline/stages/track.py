@@ -10,7 +10,9 @@ T_world (T_world_obj), cov (6x6, ROS order x y z rx ry rz), confidence}] and
 Track start (``track.backfill``, offline runs): a track is confirmed after ``n_init`` hits;
 the stage holds the last ``n_init - 1`` frames back (at most ``source.max_in_flight - 1``), and when a tentative track confirms, its
 tentative states in those frames become part of it (``"backfilled": true``), so a track's
-first frames are not lost; frames leave in order, tracks that never confirm leave nothing.
+first frames are not lost; frames leave in order, tracks that never confirm leave nothing. A
+track re-seeded by a superseding estimate (``tracking.Tracker``) takes its new pose in the held
+frames as well (``"revised": true``): the twin it turned away from was wrong there too.
 Live runs cannot wait: there a first detection with confidence of at least
 ``track.live_confirm_confidence`` confirms its track at once.
 """
@@ -29,7 +31,7 @@ from recordings.catalogue import Catalogue
 from ..config import PipelineConfig
 from ..wire import Packet
 
-__all__ = ["TrackStage", "ros_covariance", "pose_messages"]
+__all__ = ["TrackStage", "ros_covariance", "pose_messages", "track_symmetries"]
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +65,19 @@ def pose_messages(p: Packet, run_id: str) -> list[tuple[str, dict]]:
     return out
 
 
+def track_symmetries(catalogue: Catalogue, near_symmetry_m: float) -> dict:
+    """Per object name, the symmetries its track's association uses: the declared ones plus the
+    principal-axis turns moving the model points less than ``near_symmetry_m`` (metres) --
+    an object declared symmetric (ADD-S) gets those within the whole tolerance, others within
+    3 % of their diameter too (the foam brick's best flip moves its points 5 mm: 3 % is 3 mm)."""
+    from tracking.symmetry import with_near_symmetries
+    tol = near_symmetry_m
+    return {o.name: (with_near_symmetries(o.symmetry.to_json(), o.points,
+                                          tol if o.symmetry.symmetric else min(tol, 0.03 * o.diameter))
+                     if tol > 0 and o.points is not None and len(o.points) >= 10 else o.symmetry.to_json())
+            for o in catalogue}
+
+
 def _entry(s) -> dict:
     """The wire form of one tracking.TrackState."""
     T_cam = s.T_cam_obj if s.T_cam_obj is not None else s.T_world_obj
@@ -74,6 +89,16 @@ def _entry(s) -> dict:
             "updated": bool(s.updated)}
 
 
+def _move_to(entry: dict, T_world: list, T_world_cam) -> None:
+    """Give a track entry the world pose ``T_world`` (16 floats), seen from its frame's camera
+    (``T_world_cam``, 16 floats, None: world = camera)."""
+    Tw = np.asarray(T_world, float).reshape(4, 4)
+    Tc = Tw if T_world_cam is None else np.linalg.solve(np.asarray(T_world_cam, float).reshape(4, 4), Tw)
+    entry["T_world"] = [float(v) for v in Tw.ravel()]
+    entry["T"] = [float(v) for v in Tc.ravel()]
+    entry["revised"] = True
+
+
 class TrackStage:
     name = "track"
 
@@ -82,16 +107,7 @@ class TrackStage:
         from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
         from tracking.tracker import Tracker
         self.cfg = cfg.track
-        syms = {}
-        if catalogue is not None:
-            from tracking.symmetry import with_near_symmetries
-            tol = self.cfg.near_symmetry_m
-            # an object declared symmetric (ADD-S) gets its flips within tol; others within 3 % of
-            # their diameter too (the foam brick's best flip moves its points 5 mm: 3 % is 3 mm)
-            syms = {o.name: (with_near_symmetries(o.symmetry.to_json(), o.points,
-                                                  tol if o.symmetry.symmetric else min(tol, 0.03 * o.diameter))
-                             if tol > 0 and o.points is not None and len(o.points) >= 10 else o.symmetry.to_json())
-                    for o in catalogue}
+        syms = track_symmetries(catalogue, self.cfg.near_symmetry_m) if catalogue is not None else {}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
         if "keep_history" not in self.cfg.tracker:     # the stage never smooths: flat memory on long runs
             tcfg = dataclasses.replace(tcfg, keep_history=False)
@@ -155,7 +171,7 @@ class TrackStage:
         self.last_seq = p.seq
         t0 = time.perf_counter()
         from tracking.errors import DetectionError
-        from tracking.tracker import Detection
+        from tracking.tracker import Detection, MatchKind
         ests = p.meta.get("estimates", [])
         if not self.cfg.enabled:
             p.meta["tracks"] = []
@@ -170,7 +186,7 @@ class TrackStage:
                     cov = np.asarray(e["cov"], float).reshape(6, 6)[np.ix_(idx, idx)]
                 dets.append(Detection(e["name"], T_cam_obj=np.asarray(e["T"], float).reshape(4, 4),
                                       confidence=max(float(e.get("confidence", 1.0)), 1e-6), stamp_ns=p.stamp_ns,
-                                      covariance=cov))
+                                      covariance=cov, supersedes=bool(e.get("verify", {}).get("supersedes"))))
                 used.append(e)
             except (DetectionError, ValueError, TypeError) as err:     # NaN, not a rotation, bad confidence
                 self.rejected += 1
@@ -200,7 +216,8 @@ class TrackStage:
         p.meta.setdefault("stage_ms", {})["track"] = (time.perf_counter() - t0) * 1e3
         if not self.hold:
             return [p]
-        return self._release(p, tentative, {t["track_id"] for t in tracks})
+        reseeded = {int(m[0]) for m in self.tracker.last_matches if m is not None and m[1] == MatchKind.RESEEDED}
+        return self._release(p, tentative, {t["track_id"] for t in tracks}, reseeded)
 
     def _feedback(self, p: Packet, T_world_cam) -> dict:
         """Refine mode: each confirmed track's pose predicted one frame interval ahead (the last
@@ -211,9 +228,16 @@ class TrackStage:
         return {"seq": int(p.seq), "poses": [{"track_id": int(i), "name": n, "T": [float(v) for v in T.ravel()]}
                                              for i, n, T in self.tracker.predictions(dt, T_world_cam)]}
 
-    def _release(self, p: Packet, tentative: dict, live_ids: set) -> list[Packet]:
-        """Backfill held frames with the tentative states of tracks confirmed now; let out the
-        frames older than ``hold``."""
+    def _release(self, p: Packet, tentative: dict, live_ids: set, reseeded: set = frozenset()) -> list[Packet]:
+        """Backfill held frames with the tentative states of tracks confirmed now; a track
+        re-seeded now takes its new world pose in the held frames too (the pose it turned away
+        from was wrong there as well); let out the frames older than ``hold``."""
+        if reseeded:
+            now = {e["track_id"]: e for e in list(p.meta["tracks"]) + list(tentative.values()) if e["track_id"] in reseeded}
+            for q, tent in self._pending:
+                for e in list(q.meta["tracks"]) + list(tent.values()):
+                    if e["track_id"] in now:
+                        _move_to(e, now[e["track_id"]]["T_world"], q.meta.get("T_world_cam"))
         for q, tent in self._pending:
             for tid in [t for t in tent if t in live_ids]:
                 e = tent.pop(tid)
