@@ -1,7 +1,8 @@
 """Many recordings in one command: ``csa6d run A.mcap B.mcap DIR/ -o OUT_DIR [--jobs N]``.
 
 Each input runs as its own ``csa6d run`` process (a failure stays with its recording), at most
-``jobs`` at a time; the output of ``X.mcap`` is ``OUT_DIR/X.mcap``. An output that is already
+``jobs`` at a time, with the run id named after it (``run.run_id``, unless given: runs sharing
+a router keep their keys apart); the output of ``X.mcap`` is ``OUT_DIR/X.mcap``. An output that is already
 complete (its ``csa6d.run`` summary says so) is skipped, so a batch is resumable. Returns one
 row per input for the summary table; the exit code is non-zero when any input failed.
 """
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -18,7 +20,7 @@ from typing import Sequence
 
 from .errors import PipelineError
 
-__all__ = ["BatchRow", "expand_inputs", "run_batch", "format_batch", "is_complete"]
+__all__ = ["BatchRow", "expand_inputs", "run_batch", "format_batch", "is_complete", "run_id_for"]
 
 
 @dataclass
@@ -63,10 +65,18 @@ def is_complete(path: str) -> bool:
     return bool(s.get("complete")) and s.get("frames") == s.get("expected_frames")
 
 
+def run_id_for(path: str) -> str:
+    """A Zenoh-safe run id from a recording's file name (``0048.mcap`` -> ``0048``)."""
+    stem = os.path.splitext(os.path.basename(path))[0]
+    return re.sub(r"[^A-Za-z0-9_-]", "_", stem) or "run"
+
+
 def _one(inp: str, out: str, args: Sequence[str]) -> BatchRow:
     if is_complete(out):
         return BatchRow(inp, out, "skipped")
     t = time.perf_counter()
+    if not any(a.replace(" ", "").startswith("run.run_id=") for a in args):
+        args = [*args, "--set", f'run.run_id="{run_id_for(inp)}"']   # concurrent runs on one router stay apart
     cmd = [sys.executable, "-m", "pipeline", "run", inp, "-o", out, "--no-progress", *args]
     r = subprocess.run(cmd, capture_output=True, text=True)
     dt = time.perf_counter() - t

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from recordings import topics as T
-from recordings.catalogue import Catalogue, symmetry_transforms
+from recordings.catalogue import Catalogue, ObjectInfo, symmetry_transforms
 from recordings.errors import RecordingError
 from recordings.mcap_io import Decoders, iter_raw, scan_file
 from recordings.reader import message_stamp_ns
@@ -64,6 +64,7 @@ class Series:
     T_gt: np.ndarray
     T_est: np.ndarray
     T_world_cam: Optional[np.ndarray]
+    info: Optional[ObjectInfo] = None      # the object as its own recording's catalogue has it (pooled sets)
 
 
 @dataclass
@@ -74,9 +75,14 @@ class EvalData:
     series: dict = field(default_factory=lambda: {s: [] for s in SOURCES})
 
     def merge(self, other: "EvalData") -> "EvalData":
+        """Pool another recording's samples (its series keep their own objects)."""
         for s in SOURCES:
             self.series[s] += other.series[s]
+        self.symmetric |= other.symmetric
         return self
+
+    def object(self, s: Series) -> ObjectInfo:
+        return s.info if s.info is not None else self.catalogue.by_name(s.name)
 
 
 def _read_gt(path: str):
@@ -211,7 +217,7 @@ def collect(gt_path: str, result_path: str, symmetry: str = "posecnn", keyframes
         for key, d in inst.items():
             cam = np.asarray(d["cam"])
             data.series[src].append(Series(d["name"], np.asarray(d["stamps"]), np.asarray(d["gt"]), np.asarray(d["est"]),
-                                           None if np.isnan(cam).all() else cam))
+                                           None if np.isnan(cam).all() else cam, cat.by_name(d["name"])))
     return data
 
 
@@ -223,7 +229,7 @@ def evaluate(gt_path: str, result_path: str, symmetry: str = "posecnn", keyframe
 
 def _distances(data: EvalData, s: Series):
     from csa6d.metrics import add, adds
-    pts = data.catalogue.by_name(s.name).points
+    pts = data.object(s).points
     sym = s.name in data.symmetric
     d_add, d_adds = [], []
     for Te, Tg in zip(s.T_est, s.T_gt):
@@ -234,8 +240,8 @@ def _distances(data: EvalData, s: Series):
     return d_add, d_adds, (d_adds if sym else d_add)
 
 
-def _sym_transforms(data: EvalData, name: str) -> Optional[np.ndarray]:
-    sym = data.catalogue.by_name(name).symmetry
+def _sym_transforms(data: EvalData, s: Series) -> Optional[np.ndarray]:
+    sym = data.object(s).symmetry
     if not sym.symmetric:
         return None
     Ts = symmetry_transforms(sym, n_continuous=360)
@@ -247,11 +253,11 @@ def _stability(data: EvalData, group: list[Series]) -> dict:
                                     stationarity_spread, summarize)
     rot, tr, acc, lags, spread_t, spread_r = [], [], [], [], [], []
     for s in group:
-        syms = _sym_transforms(data, s.name)
+        syms = _sym_transforms(data, s)
         r, t = relative_pose_errors(s.T_est, s.T_gt, syms)
         rot.append(r)
         tr.append(t * 1000.0)
-        pts = data.catalogue.by_name(s.name).points
+        pts = data.object(s).points
         try:
             a = acceleration_error(s.T_est, s.T_gt, pts[::10])  # m/frame^2
             acc.append(np.atleast_1d(np.asarray(getattr(a, "values", a), float)))

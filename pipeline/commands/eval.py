@@ -1,4 +1,8 @@
-"""csa6d eval GT.mcap RESULT.mcap | csa6d eval ycbv DATASET_ROOT --videos 0048-0059"""
+"""csa6d eval GT.mcap RESULT.mcap | csa6d eval GT... RESULT_DIR | csa6d eval ycbv DATASET_ROOT --videos 0048-0059
+
+With several recordings (files and folders of ``*.mcap``) and a folder of results, each
+recording ``X.mcap`` is evaluated against ``RESULT_DIR/X.mcap`` (the names ``csa6d run A B -o
+RESULT_DIR`` writes), one row per recording, and the report pools them all."""
 from __future__ import annotations
 
 import json
@@ -11,8 +15,9 @@ import tempfile
 def register(sub) -> None:
     p = sub.add_parser("eval", help="accuracy and temporal stability of a result against ground truth "
                                     "(or: csa6d eval ycbv DATASET_ROOT ...)")
-    p.add_argument("ground_truth", help="recording with /ground_truth/objects, or the word ycbv")
-    p.add_argument("result", help="output of csa6d run, or (after ycbv) the YCB-Video dataset root")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="GT.mcap RESULT.mcap; or recordings (files, folders) then the folder of their results; "
+                        "or the word ycbv then the YCB-Video dataset root")
     p.add_argument("--json", default=None, metavar="OUT.json")
     p.add_argument("--plots", default=None, metavar="DIR")
     p.add_argument("--symmetry", choices=("posecnn", "bop"), default="posecnn")
@@ -58,12 +63,55 @@ def _emit(args, data, rep, title: str) -> None:
 
 
 def run(args) -> int:
+    from pipeline.errors import PipelineError
     from pipeline.evaluate import collect, report
-    if args.ground_truth != "ycbv":
-        data = collect(args.ground_truth, args.result, args.symmetry, smooth=not args.no_smooth)
-        _emit(args, data, report(data), f"{os.path.basename(args.result)} against {os.path.basename(args.ground_truth)}")
+    if len(args.paths) < 2:
+        raise PipelineError("csa6d eval: expected GT.mcap RESULT.mcap, recordings then a results folder, "
+                            "or ycbv DATASET_ROOT")
+    if args.paths[0] == "ycbv":
+        if len(args.paths) != 2:
+            raise PipelineError(f"csa6d eval ycbv: expected one dataset root, got {' '.join(args.paths[1:])}")
+        args.result = args.paths[1]
+        return run_ycbv(args)
+    *gts, result = args.paths
+    if len(gts) == 1 and not os.path.isdir(gts[0]) and not os.path.isdir(result):
+        data = collect(gts[0], result, args.symmetry, smooth=not args.no_smooth)
+        _emit(args, data, report(data), f"{os.path.basename(result)} against {os.path.basename(gts[0])}")
         return 0
-    return run_ycbv(args)
+    return run_set(args, gts, result)
+
+
+def run_set(args, gts: list[str], result_dir: str) -> int:
+    """Every recording against its result in ``result_dir``, one row each, the report pooled."""
+    from pipeline.batch import expand_inputs
+    from pipeline.errors import PipelineError
+    from pipeline.evaluate import collect, report
+    if not os.path.isdir(result_dir):
+        raise PipelineError(f"{result_dir}: with several recordings the last path must be the folder of their results")
+    pooled, missing = None, []
+    print("| recording | instances | estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) | missed (estimates / tracks) |")
+    print("|---|---|---|---|---|")
+    for gt in expand_inputs(gts):
+        res = os.path.join(result_dir, os.path.basename(gt))
+        if not os.path.isfile(res):
+            missing.append(res)
+            print(f"| {os.path.basename(gt)} | no result: {res} does not exist | | | |")
+            continue
+        data = collect(gt, res, args.symmetry, smooth=not args.no_smooth)
+        a = report(data)["all"]
+        e, t = a["estimates"], a["tracks"]
+        print(f"| {os.path.basename(gt)} | {e['instances']} | {e['adds_auc']:.1f} / {e['add_or_adds_auc']:.1f} | "
+              f"{t['adds_auc']:.1f} / {t['add_or_adds_auc']:.1f} | {e['missed']} / {t['missed']} |", flush=True)
+        pooled = data if pooled is None else pooled.merge(data)
+    print()
+    if pooled is None:
+        raise PipelineError(f"none of the recordings has a result in {result_dir}")
+    n = len(pooled.series["estimates"]) and sum(1 for _ in expand_inputs(gts)) - len(missing)
+    _emit(args, pooled, report(pooled), f"{n} recordings against their results in {result_dir}, pooled")
+    if missing:
+        print(f"csa6d eval: {len(missing)} recording(s) without a result: {', '.join(missing)}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def run_ycbv(args) -> int:
