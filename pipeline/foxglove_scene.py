@@ -18,6 +18,7 @@ Colours: one per track id from a fixed palette (alpha 1; estimates, when drawn, 
 """
 from __future__ import annotations
 
+import functools
 import io
 import logging
 import struct
@@ -108,6 +109,7 @@ def _text_position(x: float, y: float) -> bytes:
 _IA_POINTS, _IA_TEXTS = 2, 3           # foxglove.ImageAnnotations field numbers (checked by the tests)
 
 
+@functools.lru_cache(maxsize=8192)      # tags and lengths repeat from frame to frame
 def _varint(n: int) -> bytes:
     out = bytearray()
     while True:
@@ -137,6 +139,7 @@ class SceneBuilder:
         self._glb: dict[str, Optional[bytes]] = {}
         self._corners: dict[str, np.ndarray] = {}
         self._outline: dict[str, np.ndarray] = {}
+        self._stacks: dict[tuple, np.ndarray] = {}      # the last set of tracked objects: their stacked points
         self._parts: dict[int, tuple] = {}           # track id -> serialised constant fields: annotations
         self._label_cache: dict[int, tuple] = {}     # track id -> the same for its scene label
         self._warned: set[str] = set()
@@ -172,6 +175,16 @@ class SceneBuilder:
             sub = p[np.linspace(0, len(p) - 1, min(len(p), self.max_outline_points)).astype(int)]
             self._outline[name] = np.vstack([sub, self.corners(name)])
         return self._outline[name]
+
+    def _stacked(self, names: tuple) -> np.ndarray:
+        """(n, M, 3) the annotated points of these objects, the outlines padded to one length
+        by repeating their last point, the 8 box corners last (cached per set of names)."""
+        if names not in self._stacks:
+            P = [self._annotated_points(n) for n in names]
+            m = max(len(p) for p in P)
+            self._stacks = {names: np.stack([p if len(p) == m else np.vstack([p[:-8], np.repeat(p[-9:-8], m - len(p), 0),
+                                                                               p[-8:]]) for p in P])}
+        return self._stacks[names]
 
     def glb(self, name: str) -> Optional[bytes]:
         """The object's mesh as GLB, or None (no mesh in the catalogue: a box is drawn, with a warning)."""
@@ -300,26 +313,38 @@ class SceneBuilder:
             return pb.ImageAnnotations()
         # all tracks' points projected at once: (n, N + 8, 3), padded by repeating a track's last
         # outline point (a repeated point changes neither the hull nor the minimum)
-        P = [self._annotated_points(t["name"]) for t in live]
-        m = max(len(p) for p in P)
-        Q = np.stack([p if len(p) == m else np.vstack([p[:-8], np.repeat(p[-9:-8], m - len(p), 0), p[-8:]])
-                      for p in P])
+        Q = self._stacked(tuple(t["name"] for t in live))
+        m = Q.shape[1]
         T = np.asarray([t["T"] for t in live], float).reshape(-1, 4, 4)
         KR = K @ T[:, :3, :3]                                     # pixels: K (R p + t)
         h = Q @ KR.transpose(0, 2, 1) + (K @ T[:, :3, 3:])[:, None, :, 0]
         ok = h[..., 2] > 1e-3
-        uv = (h[..., :2] / np.where(ok, h[..., 2], 1.0)[..., None]).astype(np.float32)
+        uv = np.clip(h[..., :2] / np.where(ok, h[..., 2], 1.0)[..., None], 0, lim).astype(np.float32)
         n_out = m - 8
-        for k, t in enumerate(live):
-            name, tid = t["name"], int(t["track_id"])
-            loop, box, label = self._static_parts(tid, name)
+        # the hulls and boxes of all tracks in one wire buffer (every point has the same size)
+        groups, parts = [], []                  # (kind, track index, points)
+        for k in range(len(live)):
             o_ok = ok[k, :n_out]
             seen = uv[k, :n_out] if o_ok.all() else uv[k, :n_out][o_ok]
             if len(seen) >= 3:
-                hull = np.clip(cv2.convexHull(seen).reshape(-1, 2), 0, lim)
-                points += _field(_IA_POINTS, ts + loop + points_bytes(hull))
-                x0, y0 = hull.min(axis=0).tolist()
-                texts += _field(_IA_TEXTS, ts + _text_position(x0, y0) + label)
+                hull = cv2.convexHull(seen).reshape(-1, 2)
+                groups.append((0, k, len(hull)))
+                parts.append(hull)
             if ok[k, n_out:].all():
-                points += _field(_IA_POINTS, ts + box + points_bytes(uv[k, n_out:][_BOX_EDGE_INDEX]))
+                groups.append((1, k, len(_BOX_EDGE_INDEX)))
+                parts.append(uv[k, n_out:][_BOX_EDGE_INDEX])
+        if not parts:
+            return pb.ImageAnnotations()
+        allp = np.concatenate(parts)
+        wire = points_bytes(allp)
+        size = len(wire) // len(allp)
+        hull_min = np.minimum.reduceat(allp, np.cumsum([0] + [g[2] for g in groups[:-1]]), axis=0).tolist()
+        off = 0
+        for (kind, k, n), lo in zip(groups, hull_min):
+            t = live[k]
+            loop, box, label = self._static_parts(int(t["track_id"]), t["name"])
+            points += _field(_IA_POINTS, ts + (box if kind else loop) + wire[off:off + n * size])
+            off += n * size
+            if kind == 0:
+                texts += _field(_IA_TEXTS, ts + _text_position(lo[0], lo[1]) + label)
         return pb.ImageAnnotations.FromString(bytes(points + texts))
