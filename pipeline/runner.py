@@ -62,14 +62,15 @@ class _BlockingPut:
 
 
 class _Inbox:
-    """Input of a stage: FIFO (offline) or newest-only (live, counting drops)."""
+    """Input of a stage: FIFO (offline) or newest-only (live, counting drops). Live, the
+    end-of-stream marker never displaces the frame waiting beside it: that frame comes first."""
 
     def __init__(self, latest_only: bool):
         self.latest_only = latest_only
         self.q: "queue.Queue[bytes]" = queue.Queue()
         self.cv = threading.Condition()
-        self.slot: Optional[bytes] = None
-        self.slot_eos = False
+        self.slot: Optional[bytes] = None      # the newest frame not taken yet
+        self.eos: Optional[bytes] = None       # the end marker, given out after the slot
         self.dropped = 0
 
     def put(self, data: bytes) -> None:   # zenoh callback thread: never blocks long
@@ -77,11 +78,12 @@ class _Inbox:
             self.q.put(data)
             return
         with self.cv:
-            if self.slot is not None and not self.slot_eos:
-                self.dropped += 1
-            if not (self.slot_eos and self.slot is not None):
+            if b'"kind":"eos"' in data[:64]:
+                self.eos = data
+            else:
+                if self.slot is not None:
+                    self.dropped += 1
                 self.slot = data
-                self.slot_eos = b'"kind":"eos"' in data[:64]
             self.cv.notify()
 
     def get(self, timeout: float) -> Optional[bytes]:
@@ -91,9 +93,12 @@ class _Inbox:
             except queue.Empty:
                 return None
         with self.cv:
-            if self.slot is None:
+            if self.slot is None and self.eos is None:
                 self.cv.wait(timeout)
-            data, self.slot = self.slot, None
+            if self.slot is not None:
+                data, self.slot = self.slot, None
+            else:
+                data, self.eos = self.eos, None
             return data
 
 

@@ -135,3 +135,23 @@ def test_network_segmenter_gives_depth_regions_and_only_the_known_objects(record
         assert {m["name"] for m in q.meta["masks"]} <= {keep}
     with pytest.raises(PipelineError, match="segment.objects: nonesuch"):
         run('segment.objects=["nonesuch"]')
+
+
+def test_live_inbox_keeps_the_newest_frame_and_gives_the_end_marker_after_it():
+    """Live, a stage takes only the newest frame (older ones counted as dropped); the end
+    marker arriving beside a waiting frame does not displace it (the last frame of a live run
+    was lost that way)."""
+    from pipeline.runner import _Inbox
+    from pipeline.wire import Packet, encode_packet
+    box = _Inbox(latest_only=True)
+    f = [encode_packet(Packet("frame", k)) for k in range(3)]
+    eos = encode_packet(Packet("eos", 3))
+    for d in f:
+        box.put(d)
+    box.put(eos)
+    assert box.get(0.01) == f[2] and box.dropped == 2
+    assert box.get(0.01) == eos and box.get(0.01) is None
+    fifo = _Inbox(latest_only=False)
+    for d in f + [eos]:
+        fifo.put(d)
+    assert [fifo.get(0.01) for _ in range(4)] == f + [eos] and fifo.dropped == 0
