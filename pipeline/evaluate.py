@@ -142,6 +142,7 @@ def _smoothed(result_path: str, est, tracks, cams, catalogue: Catalogue) -> list
     from tracking.config import FilterConfig, TrackerConfig
     from tracking.pose_filter import PoseFilter
     from tracking.symmetry import as_symmetry
+    from .config import TrackConfig
     from .stages.track import track_symmetries
     md = read_metadata(result_path, "csa6d.config")
     cfg = json.loads(md["toml_json"]) if md else {}
@@ -149,13 +150,15 @@ def _smoothed(result_path: str, est, tracks, cams, catalogue: Catalogue) -> list
     fcfg = FilterConfig.from_dict(track_cfg.get("filter", {}), "track.filter")
     offline = track_cfg.get("backfill", False) and not cfg.get("source", {}).get("realtime", False)
     hold = int(track_cfg.get("tracker", {}).get("n_init", TrackerConfig().n_init)) - 1 if offline else 0
-    syms = {k: as_symmetry(v) for k, v in track_symmetries(catalogue, float(track_cfg.get("near_symmetry_m", 0.0))).items()}
-    written = {}                                   # track id -> stamps it was written at
+    tol = float(track_cfg.get("near_symmetry_m", TrackConfig().near_symmetry_m))
+    syms = {k: as_symmetry(v) for k, v in track_symmetries(catalogue, tol).items()}
+    written: dict[str, set] = {}                   # track id -> stamps it was written at
     for stamp, dets in tracks:
         for d in dets:
             written.setdefault(d.id, set()).add(stamp)
     last = {tid: max(st) for tid, st in written.items()}
     filters: dict[str, PoseFilter] = {}
+    smoothed: dict[str, object] = {}
     names: dict[str, str] = {}
     for stamp, dets in est:
         Twc = cams.get(stamp)
@@ -171,16 +174,13 @@ def _smoothed(result_path: str, est, tracks, cams, catalogue: Catalogue) -> list
                 filters[d.id], names[d.id] = PoseFilter(fcfg, Z, stamp, conf, syms.get(d.name), record=True), d.name
             elif not f.update(Z, conf)[0]:
                 f.restart(Z, stamp, conf)
-        for tid in [t for t in filters if last[t] <= stamp]:
-            written[tid] = (written[tid], _smooth_revised(filters.pop(tid).history, hold))
+        for tid in [t for t in filters if last[t] <= stamp]:       # the track's last written frame
+            smoothed[tid] = _smooth_revised(filters.pop(tid).history, hold)
     out: dict[int, list] = {s: [] for s, _ in est}
-    for tid, st in written.items():
-        if not isinstance(st, tuple):
-            continue
-        stamps, sm = st
+    for tid, sm in smoothed.items():
         for k, stamp in enumerate(sm.stamps_ns):
             stamp = int(stamp)
-            if stamp not in stamps or stamp not in out:
+            if stamp not in written[tid] or stamp not in out:
                 continue
             Twc = cams.get(stamp)
             Tc = np.linalg.inv(Twc) @ sm.T_world_obj[k] if Twc is not None else sm.T_world_obj[k]

@@ -259,15 +259,17 @@ class Tracker:
             ok, _ = t.filter.update(Z[i], detections[i].confidence, innovation=inns[a, b])
             if not ok:
                 continue          # the filter's own gate is tighter than the association gate
-            t.updated = True
-            t.hits += 1
-            t.misses = 0
-            t.confidence = float(detections[i].confidence)
-            if t.status == TrackStatus.COASTING or (t.status == TrackStatus.TENTATIVE and t.hits >= self.config.n_init):
-                t.status = TrackStatus.CONFIRMED
+            self._hit(t, detections[i].confidence)
             matches[i] = (t.track_id, MatchKind.UPDATED)
             used.add(i)
         return [i for i in det_idx if i not in used]
+
+    def _hit(self, t: _Track, confidence: float) -> None:
+        """A detection was taken by ``t``: a hit; coasting or (after n_init hits) tentative -> confirmed."""
+        t.updated, t.misses, t.confidence = True, 0, float(confidence)
+        t.hits += 1
+        if t.status == TrackStatus.COASTING or (t.status == TrackStatus.TENTATIVE and t.hits >= self.config.n_init):
+            t.status = TrackStatus.CONFIRMED
 
     def _reseed_target(self, group: list[_Track], Z: np.ndarray) -> Optional[_Track]:
         """The track of ``group`` (one class) not updated this step whose predicted position is
@@ -284,10 +286,7 @@ class Tracker:
     def _reseed(self, t: _Track, d: Detection, Z: np.ndarray, stamp_ns: int) -> None:
         """Restart ``t``'s filter at the detection (same id, a hit; the smoother starts a new segment)."""
         t.filter.restart(Z, stamp_ns, d.confidence)
-        t.updated, t.misses, t.confidence = True, 0, float(d.confidence)
-        t.hits += 1
-        if t.status == TrackStatus.COASTING or (t.status == TrackStatus.TENTATIVE and t.hits >= self.config.n_init):
-            t.status = TrackStatus.CONFIRMED
+        self._hit(t, d.confidence)
         log.debug("track %d (%s) re-seeded by a superseding detection", t.track_id, t.name)
 
     def _new_track(self, d: Detection, Z: np.ndarray, stamp_ns: int) -> _Track:
