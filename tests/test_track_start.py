@@ -157,3 +157,20 @@ def test_a_superseding_estimate_reseeds_the_track_and_revises_the_held_frames():
     assert [q.meta["tracks"][0].get("revised", False) for q in frames[:2]] == [True, True]
     plain = [q for q in run(False) if not q.is_eos]
     assert [len(q.meta["tracks"]) for q in plain] == [0, 0, 1, 1, 1, 1]     # the twin's track never confirmed
+
+
+def test_live_a_good_depth_fit_confirms_a_track_at_once():
+    """Live: the network's confidences are a few hundredths, so only the verification's depth fit
+    can pass track.live_confirm_confidence; offline the hits confirm as before."""
+    from pipeline.stages.track import TrackStage
+    from pipeline.wire import Packet
+    T = np.eye(4)
+    T[2, 3] = 0.8
+    e = lambda score: {"name": "mug", "T": list(T.ravel()), "confidence": 0.04, "verify": {"score": score}}
+    live = TrackStage(load_config(overrides=["track.ego_motion=none"]), None, realtime=True)
+    out = live.step(Packet("frame", 0, stamp_ns=0, meta={"estimates": [e(0.8)]}))
+    assert [t["status"] for t in out[0].meta["tracks"]] == ["confirmed"]
+    poor = TrackStage(load_config(overrides=["track.ego_motion=none"]), None, realtime=True)
+    assert poor.step(Packet("frame", 0, stamp_ns=0, meta={"estimates": [e(0.3)]}))[0].meta["tracks"] == []
+    offline = TrackStage(load_config(overrides=["track.ego_motion=none", "track.backfill=false"]), None)
+    assert offline.step(Packet("frame", 0, stamp_ns=0, meta={"estimates": [e(0.8)]}))[0].meta["tracks"] == []

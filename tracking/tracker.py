@@ -78,6 +78,8 @@ class Detection:
     and chose it (e.g. the verification turned a box to its other, better-fitting twin): if the
     gate rejects it, it re-seeds the nearest track of its class within
     ``TrackerConfig.reseed_distance_m`` instead of starting a second track of the same object.
+    confirms: the estimator vouches for this pose (e.g. its fit to the depth passed a threshold):
+    a new track it starts is confirmed at once (live use, where no frame can wait).
     """
     name: str
     T_cam_obj: Optional[np.ndarray] = None
@@ -86,6 +88,7 @@ class Detection:
     T_world_obj: Optional[np.ndarray] = None
     covariance: Optional[np.ndarray] = None
     supersedes: bool = False
+    confirms: bool = False
 
     def __post_init__(self):
         if (self.T_cam_obj is None) == (self.T_world_obj is None):
@@ -293,7 +296,7 @@ class Tracker:
         f = PoseFilter(self.filter_config, Z, stamp_ns, d.confidence, self.symmetries.get(d.name),
                        record=self.config.keep_history, max_history=self.config.max_history)
         cc = self.config.confirm_confidence
-        sure = cc > 0 and d.confidence >= cc
+        sure = d.confirms or (cc > 0 and d.confidence >= cc)
         status = TrackStatus.CONFIRMED if self.config.n_init <= 1 or sure else TrackStatus.TENTATIVE
         return _Track(next(self._ids), d.name, f, status, confidence=float(d.confidence))
 

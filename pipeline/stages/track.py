@@ -13,8 +13,8 @@ tentative states in those frames become part of it (``"backfilled": true``), so 
 first frames are not lost; frames leave in order, tracks that never confirm leave nothing. A
 track re-seeded by a superseding estimate (``tracking.Tracker``) takes its new pose in the held
 frames as well (``"revised": true``): the twin it turned away from was wrong there too.
-Live runs cannot wait: there a first detection with confidence of at least
-``track.live_confirm_confidence`` confirms its track at once.
+Live runs cannot wait: there a first detection with confidence, or depth fit (the verification's
+score), of at least ``track.live_confirm_confidence`` confirms its track at once.
 """
 from __future__ import annotations
 
@@ -114,6 +114,7 @@ class TrackStage:
         if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
             tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
         self.tracker = Tracker(tcfg, FilterConfig.from_dict(self.cfg.filter, "track.filter"), symmetries=syms)
+        self.realtime = realtime
         # offline track start: frames held back, each with the tentative track entries of that frame
         self.hold = tcfg.n_init - 1 if (self.cfg.backfill and not realtime and self.cfg.enabled) else 0
         if self.hold >= cfg.source.max_in_flight:     # held frames take credits: leave one for the sink
@@ -186,7 +187,8 @@ class TrackStage:
                     cov = np.asarray(e["cov"], float).reshape(6, 6)[np.ix_(idx, idx)]
                 dets.append(Detection(e["name"], T_cam_obj=np.asarray(e["T"], float).reshape(4, 4),
                                       confidence=max(float(e.get("confidence", 1.0)), 1e-6), stamp_ns=p.stamp_ns,
-                                      covariance=cov, supersedes=bool(e.get("verify", {}).get("supersedes"))))
+                                      covariance=cov, supersedes=bool(e.get("verify", {}).get("supersedes")),
+                                      confirms=self._vouched(e)))
                 used.append(e)
             except (DetectionError, ValueError, TypeError) as err:     # NaN, not a rotation, bad confidence
                 self.rejected += 1
@@ -218,6 +220,16 @@ class TrackStage:
             return [p]
         reseeded = {int(m[0]) for m in self.tracker.last_matches if m is not None and m[1] == MatchKind.RESEEDED}
         return self._release(p, tentative, {t["track_id"] for t in tracks}, reseeded)
+
+    def _vouched(self, e: dict) -> bool:
+        """Live: an estimate whose depth fit (the verification's or refinement's score, 0-1)
+        is at least ``track.live_confirm_confidence`` confirms its new track at once (the
+        network's own confidences are of another scale: a few hundredths for the demo and YCB
+        models, so they alone would never confirm one)."""
+        if not self.realtime or self.cfg.live_confirm_confidence <= 0:
+            return False
+        fit = (e.get("verify") or e.get("refined") or {}).get("score")
+        return fit is not None and float(fit) >= self.cfg.live_confirm_confidence
 
     def _feedback(self, p: Packet, T_world_cam) -> dict:
         """Refine mode: each confirmed track's pose predicted one frame interval ahead (the last
