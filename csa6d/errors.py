@@ -1,5 +1,7 @@
 """Exception root of the csa6d package; the CLI turns these into one line and an exit code."""
 
+import configuration
+
 __all__ = ["CSA6DError", "ConfigError", "CheckpointError", "TooFewPointsError", "UnknownObjectError",
            "InputError"]
 
@@ -8,7 +10,7 @@ class CSA6DError(Exception):
     """A user-facing problem with a network configuration, checkpoint or input."""
 
 
-class ConfigError(CSA6DError):
+class ConfigError(CSA6DError, configuration.ConfigError):
     """A model configuration has an unknown key or an invalid value (the message names it)."""
 
 

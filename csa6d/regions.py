@@ -19,43 +19,38 @@ network's per-pixel labels are kept. Camera frame, metres throughout.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
+from pydantic import Field
+
+from configuration import Section, section
+
+from .errors import ConfigError
 
 __all__ = ["RegionConfig", "support_plane", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
            "model_extents", "region_labels",
            "restricted_argmax"]
 
 
-@dataclass(frozen=True)
-class RegionConfig:
+@section("segment.regions", ConfigError)
+class RegionConfig(Section):
     """Settings of the region segmentation (``segment.regions`` of the pipeline config)."""
     enabled: bool = True
-    plane_inlier_m: float = 0.01        # RANSAC inlier distance to the support plane
-    plane_iterations: int = 200
-    min_plane_fraction: float = 0.15    # fewer depth points on the plane: no plane, per-pixel labels
-    min_height_m: float = 0.012         # foreground: at least this high above the plane ...
-    max_height_m: float = 0.5           # ... and at most this
-    jump_m: float = 0.015               # depth discontinuity between neighbouring pixels: > max(jump_m, jump_rel * z)
+    plane_inlier_m: float = Field(0.01, gt=0)        # RANSAC inlier distance to the support plane
+    plane_iterations: int = Field(200, ge=1)
+    min_plane_fraction: float = Field(0.15, ge=0, le=1)   # fewer depth points on the plane: no plane, per-pixel labels
+    min_height_m: float = Field(0.012, gt=0)         # foreground: at least this high above the plane ...
+    max_height_m: float = Field(0.5, gt=0)           # ... and at most this (> min_height_m)
+    jump_m: float = Field(0.015, gt=0)               # depth discontinuity between neighbouring pixels: > max(jump_m, jump_rel * z)
     jump_rel: float = 0.03
-    min_fraction: float = 0.001         # regions smaller than this fraction of the image (and 20 px) are dropped
-    min_score: float = 0.02             # a region whose best object scores less stays background
-    seed: int = 0                       # RANSAC sampling (deterministic)
+    min_fraction: float = Field(0.001, ge=0, lt=1)   # regions smaller than this fraction of the image (and 20 px) are dropped
+    min_score: float = 0.02                          # a region whose best object scores less stays background
+    seed: int = 0                                    # RANSAC sampling (deterministic)
 
     def __post_init__(self):
-        for k in ("plane_inlier_m", "min_height_m", "max_height_m", "jump_m"):
-            if not getattr(self, k) > 0:
-                raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
-        if self.max_height_m <= self.min_height_m:
-            raise ValueError(f"max_height_m ({self.max_height_m}) must be > min_height_m ({self.min_height_m})")
-        if self.plane_iterations < 1:
-            raise ValueError(f"plane_iterations must be >= 1, got {self.plane_iterations}")
-        if not 0.0 <= self.min_fraction < 1.0:
-            raise ValueError(f"min_fraction must be within [0, 1), got {self.min_fraction}")
-        if not 0.0 <= self.min_plane_fraction <= 1.0:
-            raise ValueError(f"min_plane_fraction must be within [0, 1], got {self.min_plane_fraction}")
+        self.check("max_height_m", self.max_height_m > self.min_height_m,
+                   f"a number > min_height_m ({self.min_height_m})")
 
 
 def _backproject(depth_m: np.ndarray, K: np.ndarray, stride: int = 1) -> np.ndarray:

@@ -1,23 +1,27 @@
-"""The pipeline configuration: one frozen dataclass per section of config.toml.
+"""The pipeline configuration: one section (:mod:`configuration`) per table of config.toml.
 
     cfg = load_config("config.toml", overrides=["estimate.estimator=oracle"])
 
-Sections: [source], [segment], [estimate] (with [estimate.oracle] and [estimate.csa6d]),
-[track] (its [track.filter], [track.tracker], [track.odometry] tables are validated by the
-tracking package's own configs), [sink], [zenoh], [run].
-Relative checkpoint paths are resolved against the folder of the config file.
+Sections: [source], [segment] (with [segment.regions]), [estimate] (with [estimate.oracle],
+[estimate.csa6d], and [estimate.icp_refine] / [estimate.verify], checked as the tracking
+package's RefineConfig / VerifyConfig), [track] (its [track.filter], [track.tracker],
+[track.odometry] tables checked as FilterConfig, TrackerConfig, OdometryConfig and kept as the
+dicts written), [sink], [zenoh], [run]. Relative checkpoint paths are resolved against the
+folder of the config file (:meth:`PipelineConfig.resolve`). ``csa6d config schema`` prints the
+JSON schema (committed as docs/config.schema.json).
 """
 from __future__ import annotations
 
-import dataclasses
 import os
-import tomllib
-from dataclasses import dataclass, field
 from typing import Literal, Optional
 
-from csa6d.regions import RegionConfig
+from pydantic import Field
+from pydantic.json_schema import SkipJsonSchema
 
-from .config_loader import apply_override, from_dict, to_dict
+from configuration import Invalid, Section, Table, load, read_toml, section, validate
+from csa6d.regions import RegionConfig
+from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
+
 from .errors import ConfigError
 
 __all__ = ["SourceConfig", "SegmentConfig", "OracleConfig", "Csa6dEstimatorConfig", "EstimateConfig",
@@ -31,37 +35,23 @@ def default_config_path() -> str:
     return os.path.join(PROJECT_ROOT, "config.toml")
 
 
-@dataclass(frozen=True)
-class SourceConfig:
+@section("source", ConfigError)
+class SourceConfig(Section):
     """Reading the input MCAP. Empty topics are found by type."""
     color_topic: str = ""
     depth_topic: str = ""
     camera_info_topic: str = ""
-    sync_tolerance_ms: float = 10.0
-    max_in_flight: int = 4          # offline mode: frames between source and sink (credits; x estimate.replicas)
-    realtime: bool = False          # live mode: replay at the recorded rate, stages take the newest frame
-    rate: float = 1.0               # live-mode replay speed factor
-    max_frames: int = 0             # 0 = all
-    max_bad_fraction: float = 0.5   # undecodable frames cost themselves; above this share the run fails
-    reorder_window_s: float = 0.5   # log order may differ from header-stamp order by this much
-
-    def __post_init__(self):
-        if self.max_in_flight < 1:
-            raise ValueError("max_in_flight must be >= 1")
-        if self.rate <= 0:
-            raise ValueError("rate must be > 0")
-        if self.sync_tolerance_ms < 0:
-            raise ValueError("sync_tolerance_ms must be >= 0")
-        if self.reorder_window_s < 0:
-            raise ValueError(f"reorder_window_s must be >= 0 seconds, got {self.reorder_window_s}")
-        if not 0.0 <= self.max_bad_fraction <= 1.0:
-            raise ValueError(f"max_bad_fraction must be within [0, 1], got {self.max_bad_fraction}")
-        if self.max_frames < 0:
-            raise ValueError(f"max_frames must be >= 0 (0 = all), got {self.max_frames}")
+    sync_tolerance_ms: float = Field(10.0, ge=0)
+    max_in_flight: int = Field(4, ge=1)              # offline mode: frames between source and sink (credits; x estimate.replicas)
+    realtime: bool = False                           # live mode: replay at the recorded rate, stages take the newest frame
+    rate: float = Field(1.0, gt=0)                   # live-mode replay speed factor
+    max_frames: int = Field(0, ge=0, description="0 = all")
+    max_bad_fraction: float = Field(0.5, ge=0, le=1)   # undecodable frames cost themselves; above this share the run fails
+    reorder_window_s: float = Field(0.5, ge=0, description="seconds")   # log order may differ from header-stamp order by this much
 
 
-@dataclass(frozen=True)
-class SegmentConfig:
+@section("segment", ConfigError)
+class SegmentConfig(Section):
     """Where object masks come from: the recording's label topic or the segmentation network."""
     segmenter: Literal["label", "network"] = "label"
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects
@@ -69,75 +59,59 @@ class SegmentConfig:
     device: str = "cpu"
     precision: Literal["fp32", "bf16"] = "fp32"
     objects: tuple[str, ...] = ()   # network: the objects known to be in the scene (empty: any of the catalogue)
-    regions: RegionConfig = field(default_factory=RegionConfig)   # network: depth regions classified by it
+    regions: RegionConfig = Field(default_factory=RegionConfig)   # network: depth regions classified by it
 
 
-@dataclass(frozen=True)
-class OracleConfig:
+@section("estimate.oracle", ConfigError)
+class OracleConfig(Section):
     """The oracle estimator (tests and tracker benchmarks only): ground truth plus noise."""
-    translation_sigma_m: float = 0.005
-    rotation_sigma_deg: float = 3.0
-    outlier_rate: float = 0.0
+    translation_sigma_m: float = Field(0.005, ge=0)
+    rotation_sigma_deg: float = Field(3.0, ge=0)
+    outlier_rate: float = Field(0.0, ge=0, le=1)
     outlier_translation_m: float = 0.05
     outlier_rotation_deg: float = 30.0
     seed: int = 0
 
-    def __post_init__(self):
-        if not 0.0 <= self.outlier_rate <= 1.0:
-            raise ValueError("oracle.outlier_rate must be within [0, 1]")
-        if self.translation_sigma_m < 0 or self.rotation_sigma_deg < 0:
-            raise ValueError("oracle noise sigmas must be >= 0")
 
-
-@dataclass(frozen=True)
-class Csa6dEstimatorConfig:
+@section("estimate.csa6d", ConfigError)
+class Csa6dEstimatorConfig(Section):
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects (pipeline.model_choice)
     device: str = "cpu"
     refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
     precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
-    hypotheses: int = 1             # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
-    threads: int = 0                # torch threads per estimate process; 0: its share of the cores (cores / replicas)
-
-    def __post_init__(self):
-        if self.hypotheses < 1:
-            raise ValueError(f"hypotheses must be >= 1, got {self.hypotheses}")
-        if self.threads < 0:
-            raise ValueError(f"threads must be >= 0 (0 = the process's share of the cores), got {self.threads}")
+    hypotheses: int = Field(1, ge=1)   # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
+    threads: int = Field(0, ge=0, description="0 = the process's share of the cores")   # torch threads per estimate process; 0: cores / replicas
 
 
-@dataclass(frozen=True)
-class EstimateConfig:
+@section("estimate", ConfigError)
+class EstimateConfig(Section):
     estimator: Literal["csa6d", "oracle"] = "csa6d"
-    icp_refine: dict = field(default_factory=dict)   # tracking.config.RefineConfig keys; enabled = false by default
-    verify: dict = field(default_factory=dict)       # tracking.config.VerifyConfig keys; enabled = false by default
-    csa6d: Csa6dEstimatorConfig = field(default_factory=Csa6dEstimatorConfig)
-    oracle: OracleConfig = field(default_factory=OracleConfig)
-    replicas: int = 1               # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
-
-    def __post_init__(self):
-        if self.replicas < 1:
-            raise ValueError(f"replicas must be >= 1, got {self.replicas}")
+    icp_refine: Table(RefineConfig) = Field(default_factory=dict)   # tracking.config.RefineConfig keys; enabled = false by default
+    verify: Table(VerifyConfig) = Field(default_factory=dict)       # tracking.config.VerifyConfig keys; enabled = false by default
+    csa6d: Csa6dEstimatorConfig = Field(default_factory=Csa6dEstimatorConfig)
+    oracle: OracleConfig = Field(default_factory=OracleConfig)
+    replicas: int = Field(1, ge=1)  # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
 
 
-@dataclass(frozen=True)
-class TrackConfig:
+@section("track", ConfigError)
+class TrackConfig(Section):
     enabled: bool = True
     publish_poses: bool = True      # live poses on csa6d/<run>/poses/<object> (JSON, see docs/zenoh.md)
     ego_motion: Literal["auto", "none", "odometry", "ground_truth"] = "auto"   # auto: recorded camera pose if any, else odometry
     backfill: bool = True           # offline: hold n_init - 1 frames back and write the hits that confirmed a track as part of it
-    live_confirm_confidence: float = 0.5   # live mode: a first detection this confident confirms its track at once (0 = never)
+    live_confirm_confidence: float = Field(0.5, ge=0, le=1)   # live mode: a first detection this confident confirms its track at once (0 = never)
     near_symmetry_m: float = 0.01   # principal-axis turns moving the model points less than this (and, unless the object is declared symmetric, 3 % of the diameter) count as symmetries in association (0 = off)
     mode: Literal["estimate", "refine"] = "estimate"   # refine: confirmed tracks are refined (ICP) from their predicted pose
-    reinit_every: int = 10          # refine mode: the network estimates every object on every N-th frame (0 = never)
-    refine_min_score: float = 0.5   # refine mode: a refined pose whose fit (tracking.verify score) is lower gets the network
-    feedback_timeout_s: float = 120.0   # refine mode, offline: how long the estimate stage waits for the track stage's poses
-    filter: dict = field(default_factory=dict)
-    tracker: dict = field(default_factory=dict)
-    odometry: dict = field(default_factory=dict)
+    reinit_every: int = Field(10, ge=0, description="0 = never")   # refine mode: the network estimates every object on every N-th frame
+    refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (tracking.verify score) is lower gets the network
+    feedback_timeout_s: float = Field(120.0, gt=0, description="seconds")   # refine mode, offline: how long the estimate stage waits for the track stage's poses
+    filter: Table(FilterConfig) = Field(default_factory=dict)
+    tracker: Table(TrackerConfig) = Field(default_factory=dict)
+    odometry: Table(OdometryConfig) = Field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class SinkConfig:
+@section("sink", ConfigError)
+class SinkConfig(Section):
     copy_input: bool = False
     foxglove: bool = True            # also /csa6d/scene (foxglove.SceneUpdate) and /csa6d/annotations (ImageAnnotations)
     live_view: str = ""              # HOST:PORT: a live Foxglove WebSocket server in the sink (csa6d run --foxglove); "" = none
@@ -146,8 +120,8 @@ class SinkConfig:
     compression: Literal["lz4", "zstd", "none"] = "lz4"
 
 
-@dataclass(frozen=True)
-class ZenohConfig:
+@section("zenoh", ConfigError)
+class ZenohConfig(Section):
     """Transport. Defaults: peer mode, loopback only, multicast scouting off."""
     mode: Literal["peer", "client", "router"] = "peer"
     connect: tuple[str, ...] = ()
@@ -157,33 +131,38 @@ class ZenohConfig:
     shared_memory: bool = True
 
 
-@dataclass(frozen=True)
-class RunConfig:
+@section("run", ConfigError)
+class RunConfig(Section):
     run_id: str = "default"
     on_stage_failure: Literal["stop", "restart"] = "stop"
-    max_restarts: int = 2
-    start_timeout_s: float = 120.0
-    stall_timeout_s: float = 300.0
-    resend_after_s: float = 5.0     # offline: a frame missing this long while later ones wait is asked for again
+    max_restarts: int = Field(2, ge=0)
+    start_timeout_s: float = Field(120.0, gt=0, description="seconds")
+    stall_timeout_s: float = Field(300.0, gt=0, description="seconds")
+    resend_after_s: float = Field(5.0, gt=0, description="seconds")   # offline: a frame missing this long while later ones wait is asked for again
+
+
+@section("", ConfigError)
+class PipelineConfig(Section):
+    source: SourceConfig = Field(default_factory=SourceConfig)
+    segment: SegmentConfig = Field(default_factory=SegmentConfig)
+    estimate: EstimateConfig = Field(default_factory=EstimateConfig)
+    track: TrackConfig = Field(default_factory=TrackConfig)
+    sink: SinkConfig = Field(default_factory=SinkConfig)
+    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
+    run: RunConfig = Field(default_factory=RunConfig)
+    base_dir: SkipJsonSchema[str] = Field(PROJECT_ROOT, exclude=True)   # the config file's folder (not a key of it)
 
     def __post_init__(self):
-        if self.max_restarts < 0:
-            raise ValueError(f"max_restarts must be >= 0, got {self.max_restarts}")
-        for name in ("start_timeout_s", "stall_timeout_s", "resend_after_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0 seconds, got {getattr(self, name)}")
-
-
-@dataclass(frozen=True)
-class PipelineConfig:
-    source: SourceConfig = field(default_factory=SourceConfig)
-    segment: SegmentConfig = field(default_factory=SegmentConfig)
-    estimate: EstimateConfig = field(default_factory=EstimateConfig)
-    track: TrackConfig = field(default_factory=TrackConfig)
-    sink: SinkConfig = field(default_factory=SinkConfig)
-    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
-    run: RunConfig = field(default_factory=RunConfig)
-    base_dir: str = PROJECT_ROOT
+        """Replicas each see every N-th frame, so the estimate stage must not carry state from one
+        frame to the next: no tracking by refinement, no frame-to-frame hysteresis in the verification."""
+        n = self.estimate.replicas
+        if n > 1 and self.refine_tracking:
+            raise Invalid("estimate.replicas", f'{n} needs track.mode = "estimate": tracking by refinement '
+                          f"estimates each frame from the previous one, which another replica has")
+        verify = VerifyConfig.from_dict(self.estimate.verify)
+        if n > 1 and self.estimate.estimator == "csa6d" and verify.enabled and verify.hold_margin != 0:
+            raise Invalid("estimate.replicas", f"{n} needs estimate.verify.hold_margin = 0: the verification's "
+                          f"hysteresis holds each object to the previous frame's pose, which another replica has")
 
     @property
     def refine_tracking(self) -> bool:
@@ -196,84 +175,16 @@ class PipelineConfig:
         return path if not path or os.path.isabs(path) else os.path.normpath(os.path.join(self.base_dir, path))
 
 
-def _validate_track(track: TrackConfig, refine: dict, source: SourceConfig, verify: Optional[dict] = None) -> None:
-    if track.reinit_every < 0:
-        raise ConfigError(f"track.reinit_every: {track.reinit_every!r} (expected an integer >= 0, 0 = never)")
-    if not 0.0 <= track.refine_min_score <= 1.0:
-        raise ConfigError(f"track.refine_min_score: {track.refine_min_score!r} (expected a number in [0, 1])")
-    if track.feedback_timeout_s <= 0:
-        raise ConfigError(f"track.feedback_timeout_s: {track.feedback_timeout_s!r} (expected a number > 0, seconds)")
-    if not 0.0 <= track.live_confirm_confidence <= 1.0:
-        raise ConfigError(f"track.live_confirm_confidence: {track.live_confirm_confidence!r} (expected a number in [0, 1])")
-    try:
-        from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
-    except ImportError:  # tracking not importable: nothing more to check
-        return
-    from tracking.errors import TrackingError
-    try:
-        FilterConfig.from_dict(track.filter, "track.filter")
-        TrackerConfig.from_dict(track.tracker, "track.tracker")
-        OdometryConfig.from_dict(track.odometry, "track.odometry")
-        RefineConfig.from_dict(refine, "estimate.icp_refine")
-        VerifyConfig.from_dict(verify or {}, "estimate.verify")
-    except TrackingError as e:
-        raise ConfigError(str(e)) from None
-
-
-def _validate_replicas(cfg: PipelineConfig) -> None:
-    """Replicas each see every N-th frame, so the estimate stage must not carry state from one
-    frame to the next: no tracking by refinement, no frame-to-frame hysteresis in the verification."""
-    if cfg.estimate.replicas == 1:
-        return
-    n = cfg.estimate.replicas
-    if cfg.refine_tracking:
-        raise ConfigError(f"estimate.replicas = {n} needs track.mode = \"estimate\": tracking by refinement "
-                          f"estimates each frame from the previous one, which another replica has")
-    from tracking.config import VerifyConfig
-    verify = VerifyConfig.from_dict(cfg.estimate.verify, "estimate.verify")
-    if cfg.estimate.estimator == "csa6d" and verify.enabled and verify.hold_margin != 0:
-        raise ConfigError(f"estimate.replicas = {n} needs estimate.verify.hold_margin = 0: the verification's "
-                          f"hysteresis holds each object to the previous frame's pose, which another replica has")
-
-
 def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig:
-    data = dict(data)
-    data.pop("base_dir", None)
-    cfg = from_dict(PipelineConfig, data, "")
-    cfg = dataclasses.replace(cfg, base_dir=base_dir)
-    _validate_track(cfg.track, cfg.estimate.icp_refine, cfg.source, cfg.estimate.verify)
-    _validate_replicas(cfg)
-
-    return cfg
+    return validate(PipelineConfig, {**data, "base_dir": base_dir})
 
 
 def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[str] = ()) -> PipelineConfig:
     """Load ``path`` (default: the project's config.toml), apply ``section.key=value`` overrides."""
     path = path or default_config_path()
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML ({e})") from None
-    base_dir = os.path.dirname(os.path.abspath(path))
-    try:
-        cfg = config_from_dict(data, base_dir)
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
-    if not overrides:
-        return cfg
-    for o in overrides:
-        try:
-            apply_override(data, o)
-        except ConfigError as e:
-            raise ConfigError(f"--set {o}: {e}") from None
-    try:
-        return config_from_dict(data, base_dir)
-    except ConfigError as e:            # the file alone was valid: an override is at fault
-        raise ConfigError(f"--set {' '.join(overrides)}: {e}") from None
+    doc = {**read_toml(path, ConfigError), "base_dir": os.path.dirname(os.path.abspath(path))}
+    return load(PipelineConfig, path, overrides, doc=doc)
 
 
 def config_to_dict(cfg: PipelineConfig) -> dict:
-    return to_dict(cfg)
+    return cfg.to_dict()

@@ -1,5 +1,7 @@
 """Exception root of the pipeline package."""
 
+import configuration
+
 __all__ = ["PipelineError", "ConfigError", "WireFormatError", "StageFailure"]
 
 
@@ -7,7 +9,7 @@ class PipelineError(Exception):
     """A user-facing pipeline problem (configuration, transport, a stage that failed)."""
 
 
-class ConfigError(PipelineError):
+class ConfigError(PipelineError, configuration.ConfigError):
     """A configuration key or value is wrong; the message names the key path."""
 
 

@@ -21,16 +21,16 @@ def test_overrides_apply_with_types():
 
 @pytest.mark.parametrize("override, fragment", [
     ("source.colour_topic=x", "source.colour_topic: unknown key"),
-    ("estimate.estimator=magic", "estimate.estimator: 'magic' is not one of"),
-    ("source.max_in_flight=0", "max_in_flight must be >= 1"),
+    ("estimate.estimator=magic", "estimate.estimator: expected 'csa6d' or 'oracle', got 'magic'"),
+    ("source.max_in_flight=0", "source.max_in_flight: expected an integer >= 1, got 0"),
     ("source.max_in_flight=two", "source.max_in_flight: expected an integer"),
     ("estimate.oracle.outlier_rate=2.0", "estimate.oracle"),
     ("nosuchsection.key=1", "nosuchsection: unknown key"),
     ("track.filter.sigma_foo=1.0", "track.filter"),
-    ("source.max_frames=-3", "source: max_frames must be >= 0"),
-    ("run.stall_timeout_s=0", "run: stall_timeout_s must be > 0"),
-    ("run.start_timeout_s=-1", "run: start_timeout_s must be > 0"),
-    ("run.max_restarts=-1", "run: max_restarts must be >= 0"),
+    ("source.max_frames=-3", "source.max_frames: expected an integer >= 0 (0 = all), got -3"),
+    ("run.stall_timeout_s=0", "run.stall_timeout_s: expected a number > 0 (seconds), got 0"),
+    ("run.start_timeout_s=-1", "run.start_timeout_s: expected a number > 0 (seconds), got -1"),
+    ("run.max_restarts=-1", "run.max_restarts: expected an integer >= 0, got -1"),
 ])
 def test_bad_keys_and_values_are_named(override, fragment):
     with pytest.raises(ConfigError) as e:
@@ -53,5 +53,5 @@ def test_set_errors_name_the_command_line_not_the_file(tmp_path):
     assert str(e.value).startswith("--set source.max_frames=-3: ") and "config.toml" not in str(e.value)
     bad = tmp_path / "c.toml"
     bad.write_text("[source]\nmax_frames = -1\n")
-    with pytest.raises(ConfigError, match=r"c.toml: source: max_frames must be >= 0"):
+    with pytest.raises(ConfigError, match=r"c.toml: source.max_frames: expected an integer >= 0"):
         load_config(str(bad), overrides=["source.rate=2.0"])

@@ -3,6 +3,8 @@
 Messages carry the values involved so one line is enough to act on.
 """
 
+import configuration
+
 __all__ = ["TrackingError", "ConfigError", "DetectionError", "StampError", "SymmetryError",
            "OdometryError", "RefineError", "MetricError"]
 
@@ -11,7 +13,7 @@ class TrackingError(Exception):
     """A user-facing problem in tracking, odometry, refinement or stability evaluation."""
 
 
-class ConfigError(TrackingError):
+class ConfigError(TrackingError, configuration.ConfigError):
     """A tracking configuration has an unknown key or an invalid value (message names the key path)."""
 
 

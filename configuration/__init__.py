@@ -1,0 +1,373 @@
+"""One configuration mechanism for every room: typed sections validated at load.
+
+A section is a frozen pydantic dataclass made by :func:`section` on a :class:`Section`
+subclass: fields with their types, defaults and ``Field(ge=..., gt=...)`` bounds, one comment
+per field with its unit; cross-field checks in ``__post_init__`` with :meth:`Section.check`
+(or ``raise Invalid(key, text)``). Every room builds, loads and prints its configuration with
+the same few calls::
+
+    cfg = load(PipelineConfig, "config.toml", ["track.mode=estimate"])   # file, then --set
+    FilterConfig.from_dict({"gate_chi2": 12.6})                          # a table on its own
+    print(to_toml(cfg.to_dict()))                                        # --print-config
+    json.dumps(schema(PipelineConfig))                                   # csa6d config schema
+
+Documents are validated strictly (an integer key refuses 2.5, true and "2"; a number key takes
+an integer; lists of tables are ``[[a.b]]``); every problem is one line of the one format
+``FILE: key.path: expected WHAT, got VALUE``, or ``FILE: key.path: unknown key; did you mean
+'KEY'?``, raised as the room's error class (a subclass of :class:`ConfigError`). Pure pydantic,
+tomllib and difflib: every package may import it.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import enum
+import functools
+import json
+import os
+import re
+import tomllib
+import typing
+from typing import Any, Annotated, Optional, Sequence
+
+import annotated_types as at
+from pydantic import AfterValidator, ConfigDict, TypeAdapter, ValidationError, ValidationInfo
+from pydantic.dataclasses import dataclass as _pydantic_dataclass
+from pydantic_core import core_schema
+
+__all__ = ["ConfigError", "Invalid", "Section", "section", "Table", "RelPath", "load", "read_toml", "apply_override",
+           "parse_value", "to_plain", "to_toml", "schema"]
+
+
+class ConfigError(ValueError):
+    """A configuration key or value is wrong; each line names the file (or ``--set``), the key path
+    and what was expected. The rooms' own ConfigError classes derive from it."""
+
+
+class Invalid(ValueError):
+    """Raised by a section's cross-field check: ``key`` (dotted, relative to the section) and the text."""
+
+    def __init__(self, key: str, text: str):
+        super().__init__(f"{key}: {text}")
+        self.key, self.text = key, text
+
+
+class Section:
+    """Base of every configuration section (see :func:`section`)."""
+    _path = ""                   # key path of the section when built on its own (messages)
+    _error: type = ConfigError   # the room's error class
+    _extra_keys: tuple = ()      # keys a before-validator consumes (shown in "known" lists)
+
+    @classmethod
+    def from_dict(cls, data: Optional[dict] = None, path: Optional[str] = None, *, context: Optional[dict] = None):
+        """Build from a plain mapping (a TOML table); ``path`` prefixes the keys in messages."""
+        return validate(cls, {} if data is None else data, cls._path if path is None else path, context=context)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (lists, enum values; None left out): TOML and JSON friendly."""
+        return to_plain(self)
+
+    def check(self, key: str, ok: bool, expected: str) -> None:
+        """Cross-field check: ``key`` is not ``expected`` unless ``ok``."""
+        if not ok:
+            raise Invalid(key, f"expected {expected}, got {getattr(self, key)!r}")
+
+
+def section(path: str = "", error: type = ConfigError, **config):
+    """Class decorator: a frozen, strict pydantic dataclass that refuses unknown keys; construction
+    errors are raised as ``error`` with the key path under ``path``."""
+    def wrap(cls):
+        cls = _pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", strict=True, allow_inf_nan=False,
+                                                                 **config))(cls)
+        cls._path, cls._error = path, error
+        init = cls.__init__
+
+        @functools.wraps(init)
+        def __init__(self, *args, **kwargs):
+            try:
+                init(self, *args, **kwargs)
+            except ValidationError as e:
+                raise error(format_problems(problems(e, cls, path))) from None
+        cls.__init__ = __init__
+        return cls
+    return wrap
+
+
+class _Checked:
+    """``Annotated[dict, _Checked(cls)]``: a table validated (and described in the schema) as
+    ``cls`` but kept as the dict written, so callers still see which keys were set."""
+
+    def __init__(self, cls):
+        self.cls = cls
+
+    def __get_pydantic_core_schema__(self, source, handler):
+        def keep(value, validate, info):
+            if info.mode == "python" and isinstance(value, dict):   # direct construction
+                _adapter(self.cls).validate_json(_json(value))
+            else:
+                validate(value)
+            return dict(value)
+        return core_schema.with_info_wrap_validator_function(keep, handler.generate_schema(self.cls))
+
+
+def Table(cls):
+    """Type of a field holding ``cls``'s keys as a plain dict, checked as ``cls``."""
+    return Annotated[dict, _Checked(cls)]
+
+
+def _relative(path: str, info: ValidationInfo) -> str:
+    base = (info.context or {}).get("base_dir")
+    return path if base is None or not path or os.path.isabs(path) else os.path.join(str(base), path)
+
+
+RelPath = Annotated[str, AfterValidator(_relative)]
+"""A path string, relative to ``context["base_dir"]`` (the config file's folder) unless absolute."""
+
+
+# --- validation and messages ---------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def _adapter(cls) -> TypeAdapter:
+    return TypeAdapter(cls)
+
+
+def _json(data: Any) -> str:
+    return json.dumps(data, default=lambda o: to_plain(o) if dataclasses.is_dataclass(o) else str(o))
+
+
+def validate(cls, data: Any, path: str = "", *, context: Optional[dict] = None, error: Optional[type] = None):
+    """``data`` (a parsed document) as ``cls``; problems raise ``error`` (default: the section's)."""
+    try:
+        return _adapter(cls).validate_json(_json(data), context=context)
+    except ValidationError as e:
+        raise (error or cls._error)(format_problems(problems(e, cls, path))) from None
+
+
+def _keypath(path: str, loc: Sequence) -> str:
+    out = path
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _inner(tp, metadata=(), index=None):
+    """The section class or element type behind an annotation."""
+    for m in metadata:
+        if isinstance(m, _Checked):
+            return m.cls
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is Annotated:
+        return _inner(args[0], args[1:], index)
+    if origin is typing.Union:
+        return _inner(next(a for a in args if a is not type(None)), metadata, index)
+    if origin is tuple and index is not None:
+        return args[0] if len(args) == 2 and args[1] is Ellipsis else args[min(index, len(args) - 1)]
+    return tp
+
+
+def _walk(cls, loc: Sequence):
+    """(type, FieldInfo or None) at ``loc`` below ``cls``."""
+    tp, info = cls, None
+    for part in loc:
+        fields = getattr(tp, "__pydantic_fields__", {})
+        if isinstance(part, str) and part in fields:
+            info = fields[part]
+            tp = _inner(info.annotation, info.metadata)
+        elif isinstance(part, int):
+            tp, info = _inner(tp, (), part), None
+        else:
+            return None, None
+    return tp, info
+
+
+def _bounds(constraints) -> str:
+    lo = hi = None
+    for c in constraints:
+        if isinstance(c, (at.Ge, at.Gt)):
+            lo = ("[", c.ge) if isinstance(c, at.Ge) else ("(", c.gt)
+        elif isinstance(c, (at.Le, at.Lt)):
+            hi = ("]", c.le) if isinstance(c, at.Le) else (")", c.lt)
+    if lo and hi:
+        return f"in {lo[0]}{lo[1]}, {hi[1]}{hi[0]}"
+    return f"{'>=' if lo[0] == '[' else '>'} {lo[1]}" if lo else f"{'<=' if hi[0] == ']' else '<'} {hi[1]}"
+
+
+_KINDS = {"int_type": "an integer", "int_parsing": "an integer", "int_from_float": "an integer",
+          "float_type": "a number", "float_parsing": "a number", "finite_number": "a finite number",
+          "bool_type": "true or false", "bool_parsing": "true or false", "string_type": "a string",
+          "tuple_type": "a list", "list_type": "a list", "dataclass_type": "a table",
+          "dataclass_exact_type": "a table", "dict_type": "a table", "model_type": "a table"}
+_BOUNDS = {"greater_than": at.Gt, "greater_than_equal": at.Ge, "less_than": at.Lt, "less_than_equal": at.Le}
+
+
+def _expected(err: dict, info) -> str:
+    kind, ctx = err["type"], err.get("ctx") or {}
+    if kind in _KINDS:
+        return _KINDS[kind]
+    if kind in ("literal_error", "enum"):
+        return ctx["expected"]
+    meta = info.metadata if info is not None else ()
+    if kind in _BOUNDS:
+        integer = (_inner(info.annotation) if info is not None else type(err["input"])) is int
+        found = [m for m in meta if isinstance(m, (at.Ge, at.Gt, at.Le, at.Lt))] or [_BOUNDS[kind](*ctx.values())]
+        text = f"{'an integer' if integer else 'a number'} {_bounds(found)}"
+        return f"{text} ({info.description})" if info is not None and info.description else text
+    if kind in ("too_short", "too_long"):
+        lo = next((m.min_length for m in meta if isinstance(m, at.MinLen)), ctx.get("min_length"))
+        hi = next((m.max_length for m in meta if isinstance(m, at.MaxLen)), ctx.get("max_length"))
+        return (f"a list of {lo} items" if lo == hi else f"a list of at least {lo} items" if hi is None
+                else f"a list of {lo} to {hi} items" if lo else f"a list of at most {hi} items")
+    return err["msg"][0].lower() + err["msg"][1:]
+
+
+def problems(e: ValidationError, cls, path: str = "") -> list[tuple[str, str]]:
+    """``(key path, text)`` of each error of ``e`` (pydantic's locations and types translated)."""
+    out = []
+    for err in e.errors():
+        loc, exc = tuple(err["loc"]), (err.get("ctx") or {}).get("error")
+        if isinstance(exc, Invalid):
+            loc, text = loc + tuple(exc.key.split(".")), exc.text
+        elif err["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
+            table, _ = _walk(cls, loc[:-1])
+            known = [n for n, f in getattr(table, "__pydantic_fields__", {}).items() if not f.exclude]
+            known += getattr(table, "_extra_keys", ())
+            close = difflib.get_close_matches(str(loc[-1]), known, 1)
+            text = f"unknown key; did you mean {close[0]!r}?" if close else f"unknown key (known: {', '.join(known)})"
+        elif isinstance(exc, Exception):
+            text = str(exc)
+        else:
+            text = f"expected {_expected(err, _walk(cls, loc)[1] if loc and isinstance(loc[-1], str) else None)}, " \
+                   f"got {err['input']!r}"
+        out.append((_keypath(path, loc), text))
+    return out
+
+
+def format_problems(found: list[tuple[str, str]], where=lambda key: "") -> str:
+    """One line per problem: ``WHERE: key: text`` (``where(key)`` gives the file or ``--set ...``)."""
+    return "\n".join(f"{where(k)}{k}: {t}" if k else f"{where(k)}{t}" for k, t in found)
+
+
+# --- documents: TOML files, --set overrides --------------------------------------------------------------
+
+def read_toml(path, error: type = ConfigError) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise error(f"{path}: cannot read ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{path}: invalid TOML ({e})") from None
+
+
+def parse_value(text: str) -> Any:
+    """A --set value: TOML syntax when it parses (numbers, true/false, "strings", [lists]), else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(doc: dict, assignment: str, error: type = ConfigError) -> str:
+    """Apply ``a.b.c=value`` to a parsed document in place (in a ``[[a.b]]`` list: its first table);
+    returns the key path."""
+    key, sep, raw = assignment.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if not sep or not all(parts):
+        raise error(f"--set {assignment!r}: expected section.key=value")
+    node = doc
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if isinstance(node, list):
+            node = node[0] if node else (node.append({}) or node[0])
+        if not isinstance(node, dict):
+            raise error(f"--set {assignment}: {p} is not a table")
+    node[parts[-1]] = parse_value(raw.strip())
+    return key
+
+
+def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[dict] = None,
+         doc: Optional[dict] = None, path: str = ""):
+    """``cls`` from the TOML file ``source`` (or the parsed ``doc``; neither: defaults) with ``--set``
+    overrides. The file is checked on its own first, so each problem names the file or the
+    override at fault."""
+    error = cls._error
+    doc = doc if doc is not None else read_toml(source, error) if source is not None else {}
+
+    def build(where):
+        try:
+            return _adapter(cls).validate_json(_json(doc), context=context)
+        except ValidationError as e:
+            raise error(format_problems(problems(e, cls, path), where)) from None
+    cfg = build(lambda key: f"{source}: " if source is not None else "")
+    if not overrides:
+        return cfg
+    doc = copy.deepcopy(doc)
+    keys = [apply_override(doc, o, error) for o in overrides]
+
+    def culprit(key: str) -> str:
+        hit = [o for o, k in zip(overrides, keys) if key == k or key.startswith(k + ".") or k.startswith(key + ".")]
+        return f"--set {' '.join(hit or overrides)}: "
+    return build(culprit)
+
+
+# --- output: plain dicts, TOML, JSON schema ------------------------------------------------------------
+
+def to_plain(obj: Any) -> Any:
+    """Sections as dicts (fields marked ``exclude`` and None values left out), tuples as lists, enums as values."""
+    if dataclasses.is_dataclass(obj):
+        excluded = {n for n, f in getattr(obj, "__pydantic_fields__", {}).items() if f.exclude}
+        return {f.name: to_plain(v) for f in dataclasses.fields(obj)
+                if f.name not in excluded and (v := getattr(obj, f.name)) is not None}
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    return obj.value if isinstance(obj, enum.Enum) else obj
+
+
+def _toml_key(k: str) -> str:
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float) and v != v:
+        return "nan"
+    if isinstance(v, float) and v in (float("inf"), float("-inf")):
+        return "inf" if v > 0 else "-inf"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def to_toml(d: dict, prefix: str = "") -> str:
+    """A plain nested dict as TOML text (tables, ``[[arrays of tables]]``); ``tomllib`` reads it back equal."""
+    lines, tables = [], []
+    for k, v in d.items():
+        if isinstance(v, dict) or (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
+            tables.append((f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k), v))
+        elif v is not None:
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for name, v in tables:
+        for item in ([v] if isinstance(v, dict) else v):
+            out += f"\n{'[' if isinstance(v, dict) else '[['}{name}{']' if isinstance(v, dict) else ']]'}\n"
+            out += to_toml(item, name).lstrip("\n") if item else ""
+    return out
+
+
+def schema(cls, title: str = "") -> dict:
+    """The JSON schema of ``cls`` (editors: taplo / Even Better TOML complete and check with it)."""
+    out = {"$schema": "https://json-schema.org/draft/2020-12/schema", **_adapter(cls).json_schema()}
+    if title:
+        out["title"] = title
+    return out
