@@ -11,8 +11,8 @@ the same few calls::
     print(to_toml(cfg.to_dict()))                                        # --print-config
     json.dumps(schema(PipelineConfig))                                   # csa6d config schema
 
-Documents are validated strictly (an integer key refuses 2.5, true and "2"; a number key takes
-an integer; lists of tables are ``[[a.b]]``); every problem is one line of the one format
+Values are checked strictly (an integer key refuses 2.5, true and "2"; a number key takes an
+integer; a list key takes a TOML array; a table a table); every problem is one line of the one format
 ``FILE: key.path: expected WHAT, got VALUE``, or ``FILE: key.path: unknown key; did you mean
 'KEY'?``, raised as the room's error class (a subclass of :class:`ConfigError`). Pure pydantic,
 tomllib and difflib: every package may import it.
@@ -32,7 +32,7 @@ import typing
 from typing import Any, Annotated, Optional, Sequence
 
 import annotated_types as at
-from pydantic import AfterValidator, ConfigDict, TypeAdapter, ValidationError, ValidationInfo
+from pydantic import AfterValidator, ConfigDict, Strict, TypeAdapter, ValidationError, ValidationInfo
 from pydantic.dataclasses import dataclass as _pydantic_dataclass
 from pydantic_core import core_schema
 
@@ -74,12 +74,26 @@ class Section:
             raise Invalid(key, f"expected {expected}, got {getattr(self, key)!r}")
 
 
+_STRICT = {t: Annotated[t, Strict()] for t in (int, float, bool, str)}
+
+
+def _strict(tp):
+    """``tp`` with its int, float, bool and str parts strict (lists still make tuples, tables sections)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is Annotated:
+        return Annotated[(_strict(args[0]), *tp.__metadata__)]
+    if origin in (typing.Union, tuple) and args:
+        return origin[tuple(a if a is Ellipsis else _strict(a) for a in args)]
+    return _STRICT.get(tp, tp) if isinstance(tp, type) else tp
+
+
 def section(path: str = "", error: type = ConfigError, **config):
-    """Class decorator: a frozen, strict pydantic dataclass that refuses unknown keys; construction
-    errors are raised as ``error`` with the key path under ``path``."""
+    """Class decorator: a frozen pydantic dataclass with strict scalars that refuses unknown keys;
+    construction errors are raised as ``error`` with the key path under ``path``."""
     def wrap(cls):
-        cls = _pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", strict=True, allow_inf_nan=False,
-                                                                 **config))(cls)
+        hints = typing.get_type_hints(cls, include_extras=True)
+        cls.__annotations__ = {k: _strict(hints[k]) for k in cls.__dict__.get("__annotations__", {})}
+        cls = _pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", allow_inf_nan=False, **config))(cls)
         cls._path, cls._error = path, error
         init = cls.__init__
 
@@ -102,13 +116,10 @@ class _Checked:
         self.cls = cls
 
     def __get_pydantic_core_schema__(self, source, handler):
-        def keep(value, validate, info):
-            if info.mode == "python" and isinstance(value, dict):   # direct construction
-                _adapter(self.cls).validate_json(_json(value))
-            else:
-                validate(value)
+        def keep(value, validate):
+            validate(value)
             return dict(value)
-        return core_schema.with_info_wrap_validator_function(keep, handler.generate_schema(self.cls))
+        return core_schema.no_info_wrap_validator_function(keep, handler.generate_schema(self.cls))
 
 
 def Table(cls):
@@ -132,14 +143,10 @@ def _adapter(cls) -> TypeAdapter:
     return TypeAdapter(cls)
 
 
-def _json(data: Any) -> str:
-    return json.dumps(data, default=lambda o: to_plain(o) if dataclasses.is_dataclass(o) else str(o))
-
-
 def validate(cls, data: Any, path: str = "", *, context: Optional[dict] = None, error: Optional[type] = None):
     """``data`` (a parsed document) as ``cls``; problems raise ``error`` (default: the section's)."""
     try:
-        return _adapter(cls).validate_json(_json(data), context=context)
+        return _adapter(cls).validate_python(data, context=context)
     except ValidationError as e:
         raise (error or cls._error)(format_problems(problems(e, cls, path))) from None
 
@@ -223,9 +230,12 @@ def _expected(err: dict, info) -> str:
 
 def problems(e: ValidationError, cls, path: str = "") -> list[tuple[str, str]]:
     """``(key path, text)`` of each error of ``e`` (pydantic's locations and types translated)."""
-    out = []
-    for err in e.errors():
+    out, errors = [], e.errors()
+    for err in errors:
         loc, exc = tuple(err["loc"]), (err.get("ctx") or {}).get("error")
+        if err["type"] in ("too_short", "too_long") and any(tuple(o["loc"])[:len(loc)] == loc != tuple(o["loc"])
+                                                            for o in errors):
+            continue            # pydantic counts only the valid items: the item's own error says it
         if isinstance(exc, Invalid):
             loc, text = loc + tuple(exc.key.split(".")), exc.text
         elif err["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
@@ -297,7 +307,7 @@ def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[d
 
     def build(where):
         try:
-            return _adapter(cls).validate_json(_json(doc), context=context)
+            return _adapter(cls).validate_python(doc, context=context)
         except ValidationError as e:
             raise error(format_problems(problems(e, cls, path), where)) from None
     cfg = build(lambda key: f"{source}: " if source is not None else "")

@@ -60,12 +60,12 @@ class FilterConfig(Section):
     screw) or ``decoupled`` (body angular velocity, world-frame linear velocity).
     """
 
-    motion_model: MotionModel = Field(MotionModel.BODY_TWIST, strict=False)
+    motion_model: MotionModel = MotionModel.BODY_TWIST
     sigma_acc_rot: float = Field(1.0, ge=0)          # rad/s^2/sqrt(Hz)
     sigma_acc_trans: float = Field(0.2, ge=0)        # m/s^2/sqrt(Hz)
     meas_sigma_t: float = Field(0.005, gt=0)         # m
     meas_sigma_rot: float = Field(0.05, gt=0)        # rad (~2.9 deg)
-    noise_model: NoiseModel = Field(NoiseModel.INVERSE, strict=False)
+    noise_model: NoiseModel = NoiseModel.INVERSE
     confidence_ref: float = Field(1.0, gt=0)         # confidence that gives the base noise
     noise_scale_min: float = Field(0.5, gt=0)
     noise_scale_max: float = 10.0                    # >= noise_scale_min
@@ -114,7 +114,7 @@ class OdometryConfig(Section):
     ``seed``).
     """
 
-    source: EgoMotionSource = Field(EgoMotionSource.NONE, strict=False)
+    source: EgoMotionSource = EgoMotionSource.NONE
     max_range: float = 2.0                           # > min_range
     min_range: float = Field(0.2, ge=0)
     voxel_size: float = Field(0.02, gt=0)

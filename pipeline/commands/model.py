@@ -43,7 +43,7 @@ def _config(args):
         overrides["channel_attention"] = False
     if args.no_attention or args.no_spatial:
         overrides["spatial_attention"] = False
-    return ModelConfig.from_dict(overrides, _base=base)
+    return ModelConfig.from_dict(overrides, base=base)
 
 
 def summary(args) -> int:
