@@ -26,6 +26,7 @@ import enum
 import functools
 import json
 import os
+import pathlib
 import re
 import tomllib
 import typing
@@ -129,7 +130,7 @@ def Table(cls):
 
 def _relative(path: str, info: ValidationInfo) -> str:
     base = (info.context or {}).get("base_dir")
-    return path if base is None or not path or os.path.isabs(path) else os.path.join(str(base), path)
+    return path if base is None or not path or os.path.isabs(path) else str(pathlib.Path(base) / path)
 
 
 RelPath = Annotated[str, AfterValidator(_relative)]
@@ -210,16 +211,16 @@ _BOUNDS = {"greater_than": at.Gt, "greater_than_equal": at.Ge, "less_than": at.L
 
 def _expected(err: dict, info) -> str:
     kind, ctx = err["type"], err.get("ctx") or {}
+    meta = info.metadata if info is not None else ()
+    found = [m for m in meta if isinstance(m, (at.Ge, at.Gt, at.Le, at.Lt))]
     if kind in _KINDS:
-        return _KINDS[kind]
+        number = kind.startswith(("int", "float", "finite"))
+        return f"{_KINDS[kind]} {_bounds(found)}" if number and found else _KINDS[kind]
     if kind in ("literal_error", "enum"):
         return ctx["expected"]
-    meta = info.metadata if info is not None else ()
     if kind in _BOUNDS:
         integer = (_inner(info.annotation) if info is not None else type(err["input"])) is int
-        found = [m for m in meta if isinstance(m, (at.Ge, at.Gt, at.Le, at.Lt))] or [_BOUNDS[kind](*ctx.values())]
-        text = f"{'an integer' if integer else 'a number'} {_bounds(found)}"
-        return f"{text} ({info.description})" if info is not None and info.description else text
+        return f"{'an integer' if integer else 'a number'} {_bounds(found or [_BOUNDS[kind](*ctx.values())])}"
     if kind in ("too_short", "too_long"):
         lo = next((m.min_length for m in meta if isinstance(m, at.MinLen)), ctx.get("min_length"))
         hi = next((m.max_length for m in meta if isinstance(m, at.MaxLen)), ctx.get("max_length"))
@@ -237,7 +238,7 @@ def problems(e: ValidationError, cls, path: str = "") -> list[tuple[str, str]]:
                                                             for o in errors):
             continue            # pydantic counts only the valid items: the item's own error says it
         if isinstance(exc, Invalid):
-            loc, text = loc + tuple(exc.key.split(".")), exc.text
+            loc, text = loc + tuple(exc.key.split(".") if exc.key else ()), exc.text
         elif err["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
             table, _ = _walk(cls, loc[:-1])
             known = [n for n, f in getattr(table, "__pydantic_fields__", {}).items() if not f.exclude]
@@ -247,8 +248,9 @@ def problems(e: ValidationError, cls, path: str = "") -> list[tuple[str, str]]:
         elif isinstance(exc, Exception):
             text = str(exc)
         else:
-            text = f"expected {_expected(err, _walk(cls, loc)[1] if loc and isinstance(loc[-1], str) else None)}, " \
-                   f"got {err['input']!r}"
+            info = _walk(cls, loc)[1] if loc and isinstance(loc[-1], str) else None
+            note = f" ({info.description})" if info is not None and info.description else ""
+            text = f"expected {_expected(err, info)}{note}, got {err['input']!r}"
         out.append((_keypath(path, loc), text))
     return out
 
@@ -372,7 +374,7 @@ def to_toml(d: dict, prefix: str = "") -> str:
         for item in ([v] if isinstance(v, dict) else v):
             out += f"\n{'[' if isinstance(v, dict) else '[['}{name}{']' if isinstance(v, dict) else ']]'}\n"
             out += to_toml(item, name).lstrip("\n") if item else ""
-    return out
+    return out if prefix else out.lstrip("\n")
 
 
 def schema(cls, title: str = "") -> dict:

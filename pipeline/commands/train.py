@@ -97,8 +97,11 @@ def run_train_seg(args) -> int:
 
 def run_render(args) -> int:
     from csa6d.datasets.shards import render_shards
-    from csa6d.training_config import _seeds
-    seeds = _seeds(args.seeds, "--seeds")
+    from csa6d.training_config import TrainConfigError, parse_seeds
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as e:
+        raise TrainConfigError(f"--seeds: {e}") from None
     paths = render_shards(args.out_dir, seeds, args.frames, args.width, args.height, models=args.models)
     print(f"{len(paths)} shards in {args.out_dir}")
     return 0

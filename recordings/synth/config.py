@@ -1,10 +1,11 @@
-"""The synthetic-scene configuration and its validation."""
+"""The synthetic-scene configuration (a :mod:`configuration` section) and its validation."""
 from __future__ import annotations
 
-import math
-import numbers
-from dataclasses import dataclass, fields
-from typing import Any, Mapping, Optional
+from typing import Any, Literal, Optional
+
+from pydantic import Field, field_validator
+
+from configuration import ConfigError, Invalid, Section, section
 
 from ..errors import RecordingError
 
@@ -15,12 +16,12 @@ MOTIONS = ("static", "moving")
 KNOWN_OBJECTS = ("box", "can", "mug", "bowl", "block", "drill")   # same order as objects.OBJECT_NAMES
 
 
-class SynthConfigError(RecordingError):
+class SynthConfigError(RecordingError, ConfigError):
     """A synthetic-scene configuration value is invalid."""
 
 
-@dataclass(frozen=True)
-class SynthConfig:
+@section("SynthConfig", SynthConfigError)
+class SynthConfig(Section):
     """One synthetic sequence.
 
     frames: number of frames; seed: scene, path and noise seed (non-negative integer);
@@ -34,74 +35,30 @@ class SynthConfig:
     procedural scenes, 0-3 by seed for mesh scenes); depth_noise: False gives the exact
     rendered depth (for checks).
     """
-    frames: int = 100
-    seed: int = 0
-    objects: Optional[tuple[str, ...]] = None
-    camera: str = "handheld"
-    motion: str = "static"
-    width: int = 640
-    height: int = 480
-    fps: float = 30.0
-    start_stamp_ns: int = 1_700_000_000_000_000_000
-    models: Optional[str] = None
-    distractors: Optional[int] = None
+    frames: int = Field(100, ge=1)
+    seed: int = Field(0, ge=0)
+    objects: Optional[tuple[str, ...]] = None        # None or a non-empty list of names, each once
+    camera: Literal[CAMERA_PATHS] = "handheld"
+    motion: Literal[MOTIONS] = "static"
+    width: int = Field(640, ge=8, le=8192)           # pixels
+    height: int = Field(480, ge=8, le=8192)          # pixels
+    fps: float = Field(30.0, gt=0)
+    start_stamp_ns: int = Field(1_700_000_000_000_000_000, ge=0)
+    models: Optional[str] = None                     # the path of a models folder
+    distractors: Optional[int] = Field(None, ge=0, le=20)
     depth_noise: bool = True
 
-    def __post_init__(self):
-        if self.objects is not None and not isinstance(self.objects, str):
-            try:
-                object.__setattr__(self, "objects", tuple(self.objects))
-            except TypeError:
-                pass
-        self.validate()
+    @field_validator("objects", mode="before")
+    @classmethod
+    def _names(cls, v: Any) -> Any:
+        return tuple(v) if isinstance(v, (list, set, frozenset)) else v
 
-    def validate(self) -> None:
-        """Raise :class:`SynthConfigError` naming the first invalid field."""
-        _int_field("frames", self.frames, 1)
-        _int_field("seed", self.seed, 0)
-        _int_field("width", self.width, 8, 8192)
-        _int_field("height", self.height, 8, 8192)
-        _int_field("start_stamp_ns", self.start_stamp_ns, 0)
-        if isinstance(self.fps, bool) or not isinstance(self.fps, numbers.Real) or not math.isfinite(self.fps) \
-                or self.fps <= 0:
-            raise SynthConfigError(f"SynthConfig.fps={self.fps!r}: expected a finite number > 0")
-        _choice_field("camera", self.camera, CAMERA_PATHS)
-        _choice_field("motion", self.motion, MOTIONS)
-        if self.models is not None and (not isinstance(self.models, str) or not self.models):
-            raise SynthConfigError(f"SynthConfig.models={self.models!r}: expected the path of a models folder")
-        if self.distractors is not None:
-            _int_field("distractors", self.distractors, 0, 20)
-        if not isinstance(self.depth_noise, bool):
-            raise SynthConfigError(f"SynthConfig.depth_noise={self.depth_noise!r}: expected true or false")
+    def __post_init__(self):
+        self.check("models", self.models is None or self.models != "", "the path of a models folder")
         if self.objects is not None:
-            if not isinstance(self.objects, tuple) or not self.objects:
-                raise SynthConfigError(f"SynthConfig.objects={self.objects!r}: expected None or a non-empty "
-                                       f"sequence of names from {', '.join(KNOWN_OBJECTS)}")
+            self.check("objects", len(self.objects) > 0,
+                       f"None or a non-empty sequence of names from {', '.join(KNOWN_OBJECTS)}")
             for name in self.objects:
                 if self.models is None and name not in KNOWN_OBJECTS:
-                    raise SynthConfigError(f"SynthConfig.objects: unknown object {name!r}; known objects are "
-                                           f"{', '.join(KNOWN_OBJECTS)}")
-            if len(set(self.objects)) != len(self.objects):
-                raise SynthConfigError(f"SynthConfig.objects={self.objects!r}: each object may appear once")
-
-    @staticmethod
-    def from_dict(d: Mapping[str, Any]) -> "SynthConfig":
-        """Build from a mapping (e.g. a TOML table); unknown keys are rejected."""
-        known = {f.name for f in fields(SynthConfig)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise SynthConfigError(f"SynthConfig: unknown key(s) {', '.join(unknown)}; "
-                                   f"known keys are {', '.join(sorted(known))}")
-        return SynthConfig(**d)
-
-
-def _int_field(name: str, value: Any, lo: int, hi: Optional[int] = None) -> None:
-    ok = isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= lo and (hi is None or value <= hi)
-    if not ok:
-        rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
-        raise SynthConfigError(f"SynthConfig.{name}={value!r}: expected an integer {rng}")
-
-
-def _choice_field(name: str, value: Any, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise SynthConfigError(f"SynthConfig.{name}={value!r}: expected one of {', '.join(map(repr, allowed))}")
+                    raise Invalid("objects", f"unknown object {name!r}; known objects are {', '.join(KNOWN_OBJECTS)}")
+            self.check("objects", len(set(self.objects)) == len(self.objects), "each object once")

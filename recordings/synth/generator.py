@@ -50,7 +50,6 @@ def generate(cfg: SynthConfig) -> tuple[Catalogue, Iterator[Frame]]:
     so invalid configs fail at this call; each frame is rendered when it is asked for."""
     if not isinstance(cfg, SynthConfig):
         raise SynthConfigError(f"generate: expected a SynthConfig, got {type(cfg).__name__}")
-    cfg.validate()
     if cfg.models is not None:
         catalogue, models = _mesh_models(cfg)
     else:
