@@ -69,6 +69,10 @@ class Section:
         """Plain nested dict (lists, enum values; None left out): TOML and JSON friendly."""
         return to_plain(self)
 
+    def to_toml(self) -> str:
+        """The section as TOML text (``--print-config``); loading it gives the section back."""
+        return to_toml(self.to_dict())
+
     def check(self, key: str, ok: bool, expected: str) -> None:
         """Cross-field check: ``key`` is not ``expected`` unless ``ok``."""
         if not ok:
@@ -133,8 +137,10 @@ def _relative(path: str, info: ValidationInfo) -> str:
     return path if base is None or not path or os.path.isabs(path) else str(pathlib.Path(base) / path)
 
 
-RelPath = Annotated[str, AfterValidator(_relative)]
-"""A path string, relative to ``context["base_dir"]`` (the config file's folder) unless absolute."""
+_RELATIVE = AfterValidator(_relative)
+RelPath = Annotated[str, _RELATIVE]
+"""A path string, relative to ``context["base_dir"]`` (the config file's folder) unless absolute;
+written out absolute (a default stays relative to the working folder, as it is used)."""
 
 
 # --- validation and messages ---------------------------------------------------------------------------
@@ -329,14 +335,27 @@ def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[d
 def to_plain(obj: Any) -> Any:
     """Sections as dicts (fields marked ``exclude`` and None values left out), tuples as lists, enums as values."""
     if dataclasses.is_dataclass(obj):
-        excluded = {n for n, f in getattr(obj, "__pydantic_fields__", {}).items() if f.exclude}
-        return {f.name: to_plain(v) for f in dataclasses.fields(obj)
-                if f.name not in excluded and (v := getattr(obj, f.name)) is not None}
+        out = {}
+        for name, info in obj.__pydantic_fields__.items():
+            if (v := getattr(obj, name)) is not None and not info.exclude:
+                out[name] = to_plain(_absolute(v) if _is_path(info) else v)
+        return out
     if isinstance(obj, dict):
         return {k: to_plain(v) for k, v in obj.items() if v is not None}
     if isinstance(obj, (list, tuple)):
         return [to_plain(v) for v in obj]
     return obj.value if isinstance(obj, enum.Enum) else obj
+
+
+def _is_path(info) -> bool:
+    args = typing.get_args(info.annotation)
+    return _RELATIVE in info.metadata or bool(args) and _RELATIVE in getattr(args[0], "__metadata__", ())
+
+
+def _absolute(v):
+    if isinstance(v, (tuple, list)):
+        return [_absolute(p) for p in v]
+    return v if not v or os.path.isabs(v) else os.path.join(os.getcwd(), v)
 
 
 def _toml_key(k: str) -> str:

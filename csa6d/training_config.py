@@ -22,11 +22,11 @@ are :class:`TrainConfigError` (a :class:`csa6d.errors.ConfigError`) naming the k
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal, Optional, Sequence
+from typing import Annotated, Any, Literal, Optional, Sequence
 
-from pydantic import Field, field_validator
+from pydantic import Field, WithJsonSchema, field_validator
 
-from configuration import Invalid, RelPath, Section, load, section, to_toml
+from configuration import Invalid, RelPath, Section, load, section
 
 from .config import ModelConfig
 from .errors import ConfigError
@@ -65,6 +65,12 @@ def parse_seeds(v: Any) -> tuple:
     return tuple(out)
 
 
+_PATHS = {"anyOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"}}]}
+_SEEDS = {"anyOf": [{"type": "string"}, {"type": "array", "items": {"anyOf": [
+    {"type": "integer"}, {"type": "array", "items": {"type": "integer"}, "minItems": 2, "maxItems": 2}]}}],
+    "description": 'seeds, [first, last] pairs (inclusive) or "1-400,500"'}
+
+
 @section("source", TrainConfigError)
 class SourceConfig(Section):
     """One data source.
@@ -81,8 +87,8 @@ class SourceConfig(Section):
     background / pixel-noise augmentation applies; default true for synth).
     """
     kind: Literal[SOURCE_KINDS] = "synth"
-    paths: tuple[RelPath, ...] = ()    # one string: a list of one
-    seeds: tuple[int, ...] = ()
+    paths: Annotated[tuple[RelPath, ...], WithJsonSchema(_PATHS)] = ()    # one string: a list of one
+    seeds: Annotated[tuple[int, ...], WithJsonSchema(_SEEDS)] = ()
     frames: int = 10
     width: int = 320
     height: int = 240
@@ -247,7 +253,3 @@ class TrainConfig(Section):
         """Read a TOML file (None: defaults only), apply ``key=value`` overrides, validate."""
         base = Path(path).resolve().parent if path is not None else Path.cwd()
         return load(TrainConfig, path, overrides, context={"base_dir": base})
-
-    def to_toml(self) -> str:
-        """The configuration actually used, as TOML (saved with checkpoints; ``--print-config``)."""
-        return to_toml(self.to_dict())

@@ -7,6 +7,8 @@ import re
 import sys
 import tempfile
 
+from pipeline.commands import config_arguments
+
 
 def register(sub) -> None:
     p = sub.add_parser("eval", help="accuracy and temporal stability of a result against ground truth "
@@ -23,8 +25,7 @@ def register(sub) -> None:
     p.add_argument("--checkpoint", default=None, help="ycbv: CSA6D checkpoint (estimate.csa6d.checkpoint)")
     p.add_argument("--segmenter", choices=("label", "network"), default=None)
     p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
-    p.add_argument("--config", default=None)
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    config_arguments(p, help="ycbv: pipeline TOML (default: the project's config.toml)")
     p.add_argument("--out", default=None, metavar="DIR", help="ycbv: keep per-video recordings, results and reports here")
     p.add_argument("--frames", default=None, metavar="FIRST:LAST", help="ycbv: frame numbers of each video")
     p.add_argument("--in-process", action="store_true", help="ycbv: run the stages in one process")

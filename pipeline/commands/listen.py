@@ -5,13 +5,15 @@ import json
 import queue
 import time
 
+from pipeline.commands import config_arguments
+
 
 def register(sub) -> None:
     p = sub.add_parser("listen", help="print live poses published on csa6d/<run>/poses/<object>")
     p.add_argument("run", nargs="?", default="default", help="run id (default: default)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint of a running pipeline or router, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--config", default=None)
+    config_arguments(p, help="pipeline TOML whose [zenoh] section is used (default: the project's config.toml)")
     p.add_argument("--count", type=int, default=0, help="exit after this many poses (0 = until Ctrl-C)")
     p.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds without a pose")
     p.add_argument("--json", action="store_true", help="print the raw JSON messages")
@@ -28,7 +30,7 @@ def format_pose(m: dict) -> str:
 def run(args) -> int:
     from pipeline.config import load_config
     from pipeline.transport import Keys, open_session
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.set)
     keys = Keys(args.run)
     session = open_session(cfg.zenoh, listen=[], connect=args.connect or list(cfg.zenoh.connect))
     q: "queue.Queue[bytes]" = queue.Queue()

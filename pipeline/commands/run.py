@@ -1,15 +1,17 @@
-"""csa6d run INPUT.mcap -o OUTPUT.mcap ..."""
+"""csa6d run INPUT.mcap -o OUTPUT.mcap [--config FILE] [--set KEY=VALUE ...] [--print-config] ..."""
 from __future__ import annotations
 
 import os
 
+from pipeline.commands import config_arguments
+
 
 def register(sub) -> None:
     p = sub.add_parser("run", help="run the pipeline (source, segment, estimate, track, sink) over a recording")
-    p.add_argument("input", nargs="+", help="input RGB-D .mcap (several, or folders of them: a batch)")
-    p.add_argument("-o", "--output", required=True, help="output .mcap (a folder for a batch)")
+    p.add_argument("input", nargs="*", help="input RGB-D .mcap (several, or folders of them: a batch)")
+    p.add_argument("-o", "--output", help="output .mcap (a folder for a batch); required unless --print-config")
     p.add_argument("--jobs", type=int, default=1, help="batch: recordings run at the same time")
-    p.add_argument("--config", default=None, help="pipeline TOML (default: the project's config.toml)")
+    config_arguments(p, print_config=True)
     p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
     p.add_argument("--segmenter", choices=("label", "network"), default=None)
     p.add_argument("--realtime", nargs="?", const=1.0, type=float, default=None, metavar="RATE",
@@ -19,7 +21,6 @@ def register(sub) -> None:
                    help="serve a live Foxglove view while it runs (default 127.0.0.1:8765; docs/viewing.md)")
     p.add_argument("--in-process", action="store_true",
                    help="call the stages in one loop in this process (no Zenoh); for comparison and debugging")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -55,6 +56,12 @@ def run(args) -> int:
     from pipeline.errors import PipelineError
     from pipeline.report import format_summary
     inputs = args.input
+    if args.print_config:           # the configuration this run would use, as TOML
+        cfg = load_config(args.config, overrides_from_args(args))
+        print(f"# csa6d run --print-config; relative paths are relative to {cfg.base_dir}\n{cfg.to_toml()}", end="")
+        return 0
+    if not inputs or not args.output:
+        raise PipelineError("run needs INPUT.mcap and -o OUTPUT (or --print-config)")
     if len(inputs) > 1 or os.path.isdir(inputs[0]):
         from pipeline.batch import expand_inputs, format_batch, run_batch
         load_config(args.config, overrides_from_args(args))          # a bad key fails once, before any run

@@ -3,11 +3,13 @@ from __future__ import annotations
 
 import logging
 
+from pipeline.commands import config_arguments
+
 
 def register(sub) -> None:
     p = sub.add_parser("stage", help="run one pipeline stage in this process (for several machines)")
     p.add_argument("name", choices=("source", "segment", "estimate", "track", "sink"))
-    p.add_argument("--config", default=None, help="pipeline TOML (default: the project's config.toml)")
+    config_arguments(p)
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="zenoh endpoint to connect to, e.g. tcp/192.0.2.10:7447 (repeatable)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
@@ -21,7 +23,6 @@ def register(sub) -> None:
     p.add_argument("--replica", default=None, metavar="K/N",
                    help="estimate stage: be replica K of N (frames with seq %% N == K - 1); every stage of the "
                         "run needs estimate.replicas = N (set here from N for this stage)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.set_defaults(func=run)
 
 

@@ -1,14 +1,22 @@
-"""csa6d synth OUT.mcap --frames N --seed S ..."""
+"""csa6d synth OUT.mcap [--config SYNTH.toml] [--set KEY=VALUE ...] --frames N --seed S ... [--print-config]"""
 from __future__ import annotations
 
+import json
 import time
+
+from pipeline.commands import config_arguments
+
+# the flags that set recordings.synth.SynthConfig keys (None: not given; the file's value or the default holds)
+_KEYS = ("frames", "seed", "objects", "models", "distractors", "camera", "motion", "width", "height", "fps")
 
 
 def register(sub) -> None:
     p = sub.add_parser("synth", help="render a synthetic RGB-D sequence with ground truth")
-    p.add_argument("out", help="output .mcap")
-    p.add_argument("--frames", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("out", nargs="?", help="output .mcap (required unless --print-config)")
+    config_arguments(p, help="TOML of SynthConfig keys (frames, seed, camera, ...; csa6d config schema synth); "
+                             "the flags below override it", print_config=True)
+    p.add_argument("--frames", type=int, default=None, help="default 100")
+    p.add_argument("--seed", type=int, default=None, help="default 0")
     p.add_argument("--objects", default=None, help="comma-separated object names (default: 3-6 chosen by seed; "
                                                    "with --models 3-7 of the folder's objects)")
     p.add_argument("--models", default=None, help="render the real meshes of this folder (YCB-Video layout "
@@ -16,11 +24,11 @@ def register(sub) -> None:
                                                   "the procedural objects; the catalogue holds all of its objects")
     p.add_argument("--distractors", type=int, default=None,
                    help="uncatalogued clutter objects (default: none for procedural scenes, 0-3 by seed with --models)")
-    p.add_argument("--camera", choices=("handheld", "orbit", "static"), default="handheld")
-    p.add_argument("--motion", choices=("static", "moving"), default="static")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
-    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--camera", choices=("handheld", "orbit", "static"), default=None, help="default handheld")
+    p.add_argument("--motion", choices=("static", "moving"), default=None, help="default static")
+    p.add_argument("--width", type=int, default=None, help="default 640")
+    p.add_argument("--height", type=int, default=None, help="default 480")
+    p.add_argument("--fps", type=float, default=None, help="default 30")
     p.add_argument("--depth-encoding", choices=("32FC1", "16UC1"), default="32FC1")
     p.add_argument("--color-format", choices=("raw", "png", "jpeg"), default="raw")
     p.add_argument("--compression", choices=("lz4", "zstd", "none"), default="lz4")
@@ -28,12 +36,19 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from configuration import load
+    from recordings.errors import RecordingError
     from recordings.synth import SynthConfig, generate
     from recordings.writer import RecordingWriter
-    objects = tuple(s.strip() for s in args.objects.split(",") if s.strip()) if args.objects else None
-    cfg = SynthConfig(frames=args.frames, seed=args.seed, objects=objects, camera=args.camera,
-                      motion=args.motion, width=args.width, height=args.height, fps=args.fps, models=args.models,
-                      distractors=args.distractors)
+    if args.objects:
+        args.objects = [s.strip() for s in args.objects.split(",") if s.strip()]
+    flags = [f"{k}={json.dumps(getattr(args, k))}" for k in _KEYS if getattr(args, k) is not None]
+    cfg = load(SynthConfig, args.config, [*args.set, *flags])
+    if args.print_config:
+        print(cfg.to_toml(), end="")
+        return 0
+    if not args.out:
+        raise RecordingError("synth needs OUT.mcap (or --print-config)")
     t = time.perf_counter()
     catalogue, frames = generate(cfg)
     with RecordingWriter(args.out, catalogue, compression=args.compression, depth_encoding=args.depth_encoding,

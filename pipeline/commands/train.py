@@ -9,21 +9,18 @@ Configuration errors (unknown keys, bad values, missing paths) are reported befo
 """
 from __future__ import annotations
 
+from pipeline.commands import config_arguments
+
 
 def register(sub) -> None:
     p = sub.add_parser("train", help="train the CSA6D pose network (and refiner) from a TOML config")
-    p.add_argument("--config", default=None, help="training TOML (see configs/train-*.toml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set optim.lr=3e-4 (repeatable)")
+    config_arguments(p, help="training TOML (see configs/train-*.toml)", print_config=True)
     p.add_argument("--resume", action="store_true", help="continue from run.out_dir/state.pt")
-    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     p.set_defaults(func=run_train)
 
     s = sub.add_parser("train-seg", help="train the semantic segmentation network from a TOML config")
-    s.add_argument("--config", default=None)
-    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    config_arguments(s, help="training TOML (see configs/train-seg-*.toml)", print_config=True)
     s.add_argument("--resume", action="store_true", help="continue from the state next to seg.out")
-    s.add_argument("--print-config", action="store_true")
     s.set_defaults(func=run_train_seg)
 
     r = sub.add_parser("train-render", help="pre-render synthetic training scenes to MCAP shards")
@@ -45,7 +42,7 @@ def register(sub) -> None:
     h.add_argument("--json", default=None, help="also write the results as JSON here")
     h.add_argument("--icp", action="store_true", help="also ICP-refine every estimate with the pipeline config's "
                                                      "[estimate.icp_refine] settings")
-    h.add_argument("--config", default=None, help="pipeline config for --icp (default: config.toml)")
+    config_arguments(h, help="pipeline config for --icp, --verify, --regions (default: config.toml)")
     h.add_argument("--hypotheses", type=int, default=1, help="verify that many network hypotheses against the depth "
                                                              "(as estimate.csa6d.hypotheses)")
     h.add_argument("--verify", action="store_true", help="with --icp: the verification search of the config's "
@@ -63,9 +60,9 @@ def _load_config(args):
     """The training config with --set overrides; None when --print-config printed it."""
     import logging
     from csa6d.training_config import TrainConfig
-    cfg = TrainConfig.from_toml(args.config, args.overrides)
+    cfg = TrainConfig.from_toml(args.config, args.set)
     if args.print_config:
-        print(cfg.to_toml())
+        print(cfg.to_toml(), end="")
         return None
     logging.getLogger("csa6d").setLevel(logging.INFO)
     return cfg
@@ -123,7 +120,7 @@ def run_holdout(args) -> int:
     if args.icp or args.verify or args.regions:
         import dataclasses
         from pipeline.config import load_config
-        cfg = load_config(args.config)
+        cfg = load_config(args.config, args.set)
         est = cfg.estimate
         icp = dict(est.icp_refine) if args.icp or args.verify else None
         verify = dict(est.verify) if args.verify else None
