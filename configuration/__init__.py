@@ -8,12 +8,12 @@ the same few calls::
 
     cfg = load(PipelineConfig, "config.toml", ["track.mode=estimate"])   # file, then --set
     FilterConfig.from_dict({"gate_chi2": 12.6})                          # a table on its own
-    print(to_toml(cfg.to_dict()))                                        # --print-config
+    print(cfg.to_toml())                                                 # --print-config
     json.dumps(schema(PipelineConfig))                                   # csa6d config schema
 
 Values are checked strictly (an integer key refuses 2.5, true and "2"; a number key takes an
-integer; a list key takes a TOML array; a table a table); every problem is one line of the one format
-``FILE: key.path: expected WHAT, got VALUE``, or ``FILE: key.path: unknown key; did you mean
+integer; a list key takes a TOML array; a table a table); every problem is one line of the one
+format ``FILE: key.path: expected WHAT, got VALUE``, or ``FILE: key.path: unknown key; did you mean
 'KEY'?``, raised as the room's error class (a subclass of :class:`ConfigError`). Pure pydantic,
 tomllib and difflib: every package may import it.
 """
@@ -27,7 +27,6 @@ import functools
 import json
 import os
 import pathlib
-import re
 import tomllib
 import typing
 from typing import Any, Annotated, Optional, Sequence
@@ -150,12 +149,12 @@ def _adapter(cls) -> TypeAdapter:
     return TypeAdapter(cls)
 
 
-def validate(cls, data: Any, path: str = "", *, context: Optional[dict] = None, error: Optional[type] = None):
-    """``data`` (a parsed document) as ``cls``; problems raise ``error`` (default: the section's)."""
+def validate(cls, data: Any, path: str = "", *, context: Optional[dict] = None):
+    """``data`` (a parsed document) as ``cls``; problems raise the section's error class."""
     try:
         return _adapter(cls).validate_python(data, context=context)
     except ValidationError as e:
-        raise (error or cls._error)(format_problems(problems(e, cls, path))) from None
+        raise cls._error(format_problems(problems(e, cls, path))) from None
 
 
 def _keypath(path: str, loc: Sequence) -> str:
@@ -175,9 +174,7 @@ def _inner(tp, metadata=(), index=None):
         return _inner(args[0], args[1:], index)
     if origin is typing.Union:
         return _inner(next(a for a in args if a is not type(None)), metadata, index)
-    if origin is tuple and index is not None:
-        return args[0] if len(args) == 2 and args[1] is Ellipsis else args[min(index, len(args) - 1)]
-    return tp
+    return args[0] if origin is tuple and index is not None else tp
 
 
 def _walk(cls, loc: Sequence):
@@ -306,7 +303,7 @@ def apply_override(doc: dict, assignment: str, error: type = ConfigError) -> str
 
 
 def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[dict] = None,
-         doc: Optional[dict] = None, path: str = ""):
+         doc: Optional[dict] = None):
     """``cls`` from the TOML file ``source`` (or the parsed ``doc``; neither: defaults) with ``--set``
     overrides. The file is checked on its own first, so each problem names the file or the
     override at fault."""
@@ -317,7 +314,7 @@ def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[d
         try:
             return _adapter(cls).validate_python(doc, context=context)
         except ValidationError as e:
-            raise error(format_problems(problems(e, cls, path), where)) from None
+            raise error(format_problems(problems(e, cls), where)) from None
     cfg = build(lambda key: f"{source}: " if source is not None else "")
     if not overrides:
         return cfg
@@ -358,47 +355,31 @@ def _absolute(v):
     return v if not v or os.path.isabs(v) else os.path.join(os.getcwd(), v)
 
 
-def _toml_key(k: str) -> str:
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
-
-
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
-    if isinstance(v, float) and v != v:
-        return "nan"
-    if isinstance(v, float) and v in (float("inf"), float("-inf")):
-        return "inf" if v > 0 else "-inf"
     if isinstance(v, (int, float)):
-        return repr(v)
+        return repr(v)                  # TOML reads Python's repr of ints and floats (1e-05, inf, nan)
     if isinstance(v, str):
-        return json.dumps(v)
+        return json.dumps(v)            # a JSON string is a TOML basic string
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
 def to_toml(d: dict, prefix: str = "") -> str:
-    """A plain nested dict as TOML text (tables, ``[[arrays of tables]]``); ``tomllib`` reads it back equal."""
-    lines, tables = [], []
-    for k, v in d.items():
-        if isinstance(v, dict) or (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
-            tables.append((f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k), v))
-        elif v is not None:
-            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
-    out = "\n".join(lines) + ("\n" if lines else "")
-    for name, v in tables:
+    """A plain nested dict (keys are bare TOML keys) as TOML text: tables, ``[[arrays of tables]]``;
+    ``tomllib`` reads it back equal."""
+    tables = [(k, v) for k, v in d.items() if isinstance(v, dict) or v and isinstance(v, list)
+              and all(isinstance(x, dict) for x in v)]
+    out = "".join(f"{k} = {_toml_value(v)}\n" for k, v in d.items() if v is not None and (k, v) not in tables)
+    for k, v in tables:
+        name = f"{prefix}.{k}" if prefix else k
         for item in ([v] if isinstance(v, dict) else v):
-            out += f"\n{'[' if isinstance(v, dict) else '[['}{name}{']' if isinstance(v, dict) else ']]'}\n"
-            out += to_toml(item, name).lstrip("\n") if item else ""
-    return out if prefix else out.lstrip("\n")
+            out += (f"\n[{name}]\n" if isinstance(v, dict) else f"\n[[{name}]]\n") + to_toml(item, name)
+    return out.lstrip("\n")
 
 
-def schema(cls, title: str = "") -> dict:
+def schema(cls) -> dict:
     """The JSON schema of ``cls`` (editors: taplo / Even Better TOML complete and check with it)."""
-    out = {"$schema": "https://json-schema.org/draft/2020-12/schema", **_adapter(cls).json_schema()}
-    if title:
-        out["title"] = title
-    return out
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **_adapter(cls).json_schema()}
