@@ -2,7 +2,8 @@
 
 A section is a frozen pydantic dataclass made by :func:`section` on a :class:`Section`
 subclass: fields with their types, defaults and ``Field(ge=..., gt=...)`` bounds, one comment
-per field with its unit; cross-field checks in ``__post_init__`` with :meth:`Section.check`
+per field with its unit (without a default, a field typed as a section has that section's, a
+``Table`` field ``{}``); cross-field checks in ``__post_init__`` with :meth:`Section.check`
 (or ``raise Invalid(key, text)``). Every room builds, loads and prints its configuration with
 the same few calls::
 
@@ -32,7 +33,7 @@ import typing
 from typing import Any, Annotated, Optional, Sequence
 
 import annotated_types as at
-from pydantic import AfterValidator, ConfigDict, Strict, TypeAdapter, ValidationError, ValidationInfo
+from pydantic import AfterValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError, ValidationInfo
 from pydantic.dataclasses import dataclass as _pydantic_dataclass
 from pydantic_core import core_schema
 
@@ -97,6 +98,11 @@ def section(path: str = "", error: type = ConfigError, **config):
     def wrap(cls):
         hints = typing.get_type_hints(cls, include_extras=True)
         cls.__annotations__ = {k: _strict(hints[k]) for k in cls.__dict__.get("__annotations__", {})}
+        for k, tp in cls.__annotations__.items():     # without a default: a section's defaults, a Table's {}
+            if k not in cls.__dict__ and isinstance(tp, type) and issubclass(tp, Section):
+                setattr(cls, k, Field(default_factory=tp))
+            elif k not in cls.__dict__ and any(isinstance(m, _Checked) for m in getattr(tp, "__metadata__", ())):
+                setattr(cls, k, Field(default_factory=dict))
         cls = _pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", allow_inf_nan=False, **config))(cls)
         cls._path, cls._error = path, error
         init = cls.__init__

@@ -232,11 +232,11 @@ class SegTrainConfig(Section):
 class TrainConfig(Section):
     """The whole training configuration: one field per table of the TOML file."""
     model: ModelConfig = Field(default_factory=ModelConfig.small)   # without preset: the "small" preset
-    data: DataConfig = Field(default_factory=DataConfig)
-    augment: AugmentConfig = Field(default_factory=AugmentConfig)
-    optim: OptimConfig = Field(default_factory=OptimConfig)
-    run: RunConfig = Field(default_factory=RunConfig)
-    seg: SegTrainConfig = Field(default_factory=SegTrainConfig)
+    data: DataConfig
+    augment: AugmentConfig
+    optim: OptimConfig
+    run: RunConfig
+    seg: SegTrainConfig
 
     @field_validator("model", mode="before")
     @classmethod

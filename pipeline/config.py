@@ -59,7 +59,7 @@ class SegmentConfig(Section):
     device: str = "cpu"
     precision: Literal["fp32", "bf16"] = "fp32"
     objects: tuple[str, ...] = ()   # network: the objects known to be in the scene (empty: any of the catalogue)
-    regions: RegionConfig = Field(default_factory=RegionConfig)   # network: depth regions classified by it
+    regions: RegionConfig   # network: depth regions classified by it
 
 
 @section("estimate.oracle", ConfigError)
@@ -86,10 +86,10 @@ class Csa6dEstimatorConfig(Section):
 @section("estimate", ConfigError)
 class EstimateConfig(Section):
     estimator: Literal["csa6d", "oracle"] = "csa6d"
-    icp_refine: Table(RefineConfig) = Field(default_factory=dict)   # tracking.config.RefineConfig keys; enabled = false by default
-    verify: Table(VerifyConfig) = Field(default_factory=dict)       # tracking.config.VerifyConfig keys; enabled = false by default
-    csa6d: Csa6dEstimatorConfig = Field(default_factory=Csa6dEstimatorConfig)
-    oracle: OracleConfig = Field(default_factory=OracleConfig)
+    icp_refine: Table(RefineConfig)       # the keys written, checked as tracking's RefineConfig; enabled = false by default
+    verify: Table(VerifyConfig)           # the keys written, checked as tracking's VerifyConfig; enabled = false by default
+    csa6d: Csa6dEstimatorConfig
+    oracle: OracleConfig
     replicas: int = Field(1, ge=1)  # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
 
 
@@ -105,9 +105,9 @@ class TrackConfig(Section):
     reinit_every: int = Field(10, ge=0, description="0 = never")   # refine mode: the network estimates every object on every N-th frame
     refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (tracking.verify score) is lower gets the network
     feedback_timeout_s: float = Field(120.0, gt=0, description="seconds")   # refine mode, offline: how long the estimate stage waits for the track stage's poses
-    filter: Table(FilterConfig) = Field(default_factory=dict)
-    tracker: Table(TrackerConfig) = Field(default_factory=dict)
-    odometry: Table(OdometryConfig) = Field(default_factory=dict)
+    filter: Table(FilterConfig)
+    tracker: Table(TrackerConfig)
+    odometry: Table(OdometryConfig)
 
 
 @section("sink", ConfigError)
@@ -143,13 +143,13 @@ class RunConfig(Section):
 
 @section("", ConfigError)
 class PipelineConfig(Section):
-    source: SourceConfig = Field(default_factory=SourceConfig)
-    segment: SegmentConfig = Field(default_factory=SegmentConfig)
-    estimate: EstimateConfig = Field(default_factory=EstimateConfig)
-    track: TrackConfig = Field(default_factory=TrackConfig)
-    sink: SinkConfig = Field(default_factory=SinkConfig)
-    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
-    run: RunConfig = Field(default_factory=RunConfig)
+    source: SourceConfig
+    segment: SegmentConfig
+    estimate: EstimateConfig
+    track: TrackConfig
+    sink: SinkConfig
+    zenoh: ZenohConfig
+    run: RunConfig
     base_dir: SkipJsonSchema[str] = Field(PROJECT_ROOT, exclude=True)   # the config file's folder (not a key of it)
 
     def __post_init__(self):

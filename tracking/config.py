@@ -208,7 +208,7 @@ class VerifyConfig(Section):
 @section("track", ConfigError)
 class TrackingConfig(Section):
     """All tracking settings, the ``[track]`` table: ``filter``, ``tracker``, ``odometry``, ``refine``."""
-    filter: FilterConfig = Field(default_factory=FilterConfig)
-    tracker: TrackerConfig = Field(default_factory=TrackerConfig)
-    odometry: OdometryConfig = Field(default_factory=OdometryConfig)
-    refine: RefineConfig = Field(default_factory=RefineConfig)
+    filter: FilterConfig
+    tracker: TrackerConfig
+    odometry: OdometryConfig
+    refine: RefineConfig
