@@ -28,6 +28,7 @@ import functools
 import json
 import os
 import pathlib
+import re
 import tomllib
 import typing
 from typing import Any, Annotated, Optional, Sequence
@@ -328,6 +329,7 @@ def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[d
     keys = [apply_override(doc, o, error) for o in overrides]
 
     def culprit(key: str) -> str:
+        key = re.sub(r"\[\d+\]", "", key)          # data.train[0].seeds was set as data.train.seeds
         hit = [o for o, k in zip(overrides, keys) if key == k or key.startswith(k + ".") or k.startswith(key + ".")]
         return f"--set {' '.join(hit or overrides)}: "
     return build(culprit)

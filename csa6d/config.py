@@ -12,7 +12,6 @@ message, and a ``preset`` key selects the base the other keys override.
 """
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Literal, Mapping
 
 from pydantic import Field, PositiveInt, model_validator

@@ -125,8 +125,8 @@ class DataConfig(Section):
     """n_model_points: model points per sample in the loss (parent: 500); min_pixels: an
     object needs this many mask pixels with valid depth; sampling: "uniform" | "farthest";
     objects: restrict the catalogue to these names (empty = all objects of the sources)."""
-    train: tuple[SourceConfig, ...] = ()     # [[data.train]] tables (one [data.train] table: a list of one)
-    val: tuple[SourceConfig, ...] = ()
+    train: tuple[SourceConfig, ...] = Field((), description="[[data.train]] tables")   # one [data.train] table: a list of one
+    val: tuple[SourceConfig, ...] = Field((), description="[[data.val]] tables")
     n_model_points: int = Field(500, ge=1)
     min_pixels: int = 50
     sampling: Literal["uniform", "farthest"] = "uniform"

@@ -187,4 +187,5 @@ def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[st
 
 
 def config_to_dict(cfg: PipelineConfig) -> dict:
-    return cfg.to_dict()
+    """The plain form with ``base_dir`` (as the output's ``csa6d.config`` metadata records it)."""
+    return {**cfg.to_dict(), "base_dir": cfg.base_dir}
