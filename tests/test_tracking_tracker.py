@@ -229,12 +229,18 @@ def _turned(T, deg, axis=(0, 0, 1)):
     return R
 
 
-def test_a_superseding_detection_reseeds_its_track_and_an_ordinary_one_does_not():
-    rng = np.random.default_rng(5)
-    tr = Tracker(TrackerConfig(n_init=3, reseed_distance_m=0.03))
+def _tracked_box(seed: int, frames: int, reseed_distance_m: float = 0.03):
+    """A tracker that followed a still box at 0.6 m for ``frames`` frames: (tracker, T, rng)."""
+    rng = np.random.default_rng(seed)
+    tr = Tracker(TrackerConfig(n_init=3, reseed_distance_m=reseed_distance_m))
     T = pose(0, 0, 0.6)
-    for k in range(8):
+    for k in range(frames):
         tr.step([Detection("box", noisy(T, rng), 1.0, k * NS)], k * NS)
+    return tr, T, rng
+
+
+def test_a_superseding_detection_reseeds_its_track_and_an_ordinary_one_does_not():
+    tr, T, rng = _tracked_box(5, 8)
     main = tr.states()[0].track_id
     twin = _turned(T, 180)
     # an ordinary estimate turned end over end is an outlier: a tentative track, the track coasts
@@ -260,18 +266,12 @@ def test_a_superseding_detection_reseeds_its_track_and_an_ordinary_one_does_not(
 
 
 def test_a_superseding_detection_far_from_every_track_starts_a_new_one():
-    rng = np.random.default_rng(6)
-    tr = Tracker(TrackerConfig(n_init=3, reseed_distance_m=0.03))
-    T = pose(0, 0, 0.6)
-    for k in range(5):
-        tr.step([Detection("box", noisy(T, rng), 1.0, k * NS)], k * NS)
+    tr, T, _ = _tracked_box(6, 5)
     far = _turned(T, 180)
     far[:3, 3] += [0.05, 0, 0]
     tr.step([Detection("box", far, 1.0, 5 * NS, supersedes=True)], 5 * NS)
     assert tr.last_matches[0][1] == MatchKind.NEW
-    off = Tracker(TrackerConfig(n_init=3, reseed_distance_m=0.0))
-    for k in range(5):
-        off.step([Detection("box", noisy(T, rng), 1.0, k * NS)], k * NS)
+    off, _, _ = _tracked_box(6, 5, reseed_distance_m=0.0)
     off.step([Detection("box", _turned(T, 180), 1.0, 5 * NS, supersedes=True)], 5 * NS)
     assert off.last_matches[0][1] == MatchKind.NEW
     with pytest.raises(ConfigError, match="reseed_distance_m"):
