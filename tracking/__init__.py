@@ -13,13 +13,29 @@ Standalone numpy / scipy / filterpy / kiss-icp (no torch, zenoh, or the ``record
 * :mod:`tracking.stability` — jitter, acceleration, high-frequency, lag, stationarity metrics.
 * :mod:`tracking.config`, :mod:`tracking.errors` — frozen configs, exception root ``TrackingError``.
 """
-from .config import (EgoMotionSource, FilterConfig, NoiseModel, OdometryConfig, RefineConfig, TrackerConfig,
-                     TrackingConfig)
-from .errors import TrackingError
-from .pose_filter import FilterRecord, PoseFilter, SmoothedTrack, smooth_track
-from .symmetry import ObjectSymmetry
-from .tracker import Detection, MatchKind, Tracker, TrackState, TrackStatus
+import importlib
 
-__all__ = ["EgoMotionSource", "FilterConfig", "NoiseModel", "OdometryConfig", "RefineConfig", "TrackerConfig",
-           "TrackingConfig", "TrackingError", "FilterRecord", "PoseFilter", "SmoothedTrack", "smooth_track",
-           "ObjectSymmetry", "Detection", "MatchKind", "Tracker", "TrackState", "TrackStatus"]
+# Exported names, imported from their modules on first use (PEP 562): ``import tracking.config``
+# (every configuration load) must not pay for filterpy and scipy.stats (~2 s at start-up).
+_EXPORTS = {
+    "config": ("EgoMotionSource", "FilterConfig", "NoiseModel", "OdometryConfig", "RefineConfig", "TrackerConfig",
+               "TrackingConfig"),
+    "errors": ("TrackingError",),
+    "pose_filter": ("FilterRecord", "PoseFilter", "SmoothedTrack", "smooth_track"),
+    "symmetry": ("ObjectSymmetry",),
+    "tracker": ("Detection", "MatchKind", "Tracker", "TrackState", "TrackStatus"),
+}
+_MODULE_OF = {name: mod for mod, names in _EXPORTS.items() for name in names}
+
+__all__ = list(_MODULE_OF)
+
+
+def __getattr__(name: str):
+    mod = _MODULE_OF.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'tracking' has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{mod}", __name__), name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
