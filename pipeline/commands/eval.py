@@ -92,7 +92,8 @@ def run_set(args, gts: list[str], result_dir: str) -> int:
     pooled, missing = None, []
     print("| recording | instances | estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) | missed (estimates / tracks) |")
     print("|---|---|---|---|---|")
-    for gt in expand_inputs(gts):
+    recordings = expand_inputs(gts)
+    for gt in recordings:
         res = os.path.join(result_dir, os.path.basename(gt))
         if not os.path.isfile(res):
             missing.append(res)
@@ -107,8 +108,7 @@ def run_set(args, gts: list[str], result_dir: str) -> int:
     print()
     if pooled is None:
         raise PipelineError(f"none of the recordings has a result in {result_dir}")
-    n = len(pooled.series["estimates"]) and sum(1 for _ in expand_inputs(gts)) - len(missing)
-    _emit(args, pooled, report(pooled), f"{n} recordings against their results in {result_dir}, pooled")
+    _emit(args, pooled, report(pooled), f"{len(recordings) - len(missing)} recordings against their results in {result_dir}, pooled")
     if missing:
         print(f"csa6d eval: {len(missing)} recording(s) without a result: {', '.join(missing)}", file=sys.stderr)
         return 1
