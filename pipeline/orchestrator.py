@@ -26,7 +26,7 @@ from .config import PipelineConfig, config_to_dict
 from .errors import PipelineError, StageFailure
 from .runner import StageSpec, stage_main
 from .stages.sink import partial_path
-from .transport import Keys, free_tcp_endpoint, open_session, stage_kind, stage_names
+from .transport import Keys, open_session, open_session_on_free_port, stage_kind, stage_names
 
 __all__ = ["RunResult", "run_pipeline"]
 
@@ -111,10 +111,14 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
     STAGES = stage_names(cfg.estimate.replicas)
     keys = Keys(cfg.run.run_id)
     z = cfg.zenoh
-    hub = list(z.listen) or [free_tcp_endpoint()]
     via_router = bool(z.connect) or z.mode == "client"
-    session = open_session(z, listen=[] if via_router and not z.listen else hub,
-                           connect=list(z.connect) if via_router else [])
+    connect = list(z.connect) if via_router else []
+    if z.listen or via_router:
+        hub = list(z.listen)
+        session = open_session(z, listen=hub, connect=connect)
+    else:                                       # the stages connect to the orchestrator's session
+        session, endpoint = open_session_on_free_port(z, connect=connect)
+        hub = [endpoint]
     status_q: "queue.Queue[dict]" = queue.Queue()
     alive: set[str] = set()
     alive_since: dict[str, float] = {}
@@ -144,10 +148,9 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
     level = logging.getLogger().getEffectiveLevel()
 
     def make_spec(name: str, restarted: bool = False, replayed: bool = False) -> StageSpec:
-        connect = list(z.connect) if via_router else hub
-        listen = [] if via_router else [free_tcp_endpoint()]
         return StageSpec(name=name, config=cfg_dict, base_dir=cfg.base_dir, run_id=keys.run, input_path=input_path,
-                         output_path=output_path, listen=listen, connect=connect, realtime=realtime, rate=rate,
+                         output_path=output_path, listen=[], listen_free=not via_router,
+                         connect=list(z.connect) if via_router else hub, realtime=realtime, rate=rate,
                          ignore_sigint=True, log_level=level,
                          extra={"estimator": estimator, "restarted": restarted and not replayed,
                                 "replayed": replayed,

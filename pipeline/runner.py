@@ -42,6 +42,7 @@ class StageSpec:
     input_path: str = ""
     output_path: str = ""
     listen: Optional[list] = None
+    listen_free: bool = False        # listen on a free loopback port (chosen again if taken first)
     connect: Optional[list] = None
     realtime: bool = False
     rate: float = 1.0
@@ -235,7 +236,7 @@ class StageRunner:
     def run(self) -> int:
         import zenoh
         spec = self.spec
-        self.session = open_session(self.cfg.zenoh, spec.listen, spec.connect)
+        self.session = open_session(self.cfg.zenoh, spec.listen, spec.connect, listen_free=spec.listen_free)
         s = self.session
         obj = None
         token = None

@@ -21,7 +21,7 @@ from typing import Iterable, Optional
 from .config import ZenohConfig
 from .errors import PipelineError
 
-__all__ = ["Keys", "open_session", "free_tcp_endpoint", "STAGES", "STAGE_INPUT", "STAGE_OUTPUT", "stage_names",
+__all__ = ["Keys", "open_session", "open_session_on_free_port", "free_tcp_endpoint", "STAGES", "STAGE_INPUT", "STAGE_OUTPUT", "stage_names",
            "replica_name", "parse_replica", "stage_kind"]
 
 STAGES = ("source", "segment", "estimate", "track", "sink")
@@ -106,26 +106,51 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
         return f"tcp/{host}:{s.getsockname()[1]}"
 
 
+FREE_PORT_TRIES = 8       # a free port taken by another process before zenoh binds it: choose again
+
+
 def open_session(cfg: ZenohConfig, listen: Optional[Iterable[str]] = None, connect: Optional[Iterable[str]] = None,
-                 mode: Optional[str] = None):
+                 mode: Optional[str] = None, listen_free: bool = False):
     """Open a zenoh session: the config file first, then mode, endpoints and scouting from ``cfg``.
 
-    ``listen``/``connect`` override the config's endpoint lists when given.
+    ``listen``/``connect`` override the config's endpoint lists when given. ``listen_free``
+    (or no listen endpoint at all, in peer mode without a config file): listen on a free
+    loopback port, chosen again when another process takes it first (see
+    :func:`open_session_on_free_port` for the chosen endpoint).
     """
+    listen = list(cfg.listen if listen is None else listen)
+    if listen_free or (not listen and not cfg.config_file and (mode or cfg.mode) != "client"):
+        return open_session_on_free_port(cfg, connect, mode)[0]
+    return _open(cfg, listen, connect, mode)
+
+
+def open_session_on_free_port(cfg: ZenohConfig, connect: Optional[Iterable[str]] = None,
+                              mode: Optional[str] = None, host: str = "127.0.0.1"):
+    """(session, endpoint): a session listening on a free TCP port of ``host``. The port is
+    probed free and bound a moment later; if another process took it in between ("Address
+    already in use"), another one is chosen, up to :data:`FREE_PORT_TRIES` times."""
+    for attempt in range(FREE_PORT_TRIES):
+        endpoint = free_tcp_endpoint(host)
+        try:
+            return _open(cfg, [endpoint], connect, mode), endpoint
+        except PipelineError as e:
+            if "in use" not in str(e).lower() or attempt == FREE_PORT_TRIES - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _open(cfg: ZenohConfig, listen: list, connect: Optional[Iterable[str]], mode: Optional[str]):
     import zenoh
     try:
         conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
     except Exception as e:  # zenoh raises ZError
         raise PipelineError(f"zenoh.config_file {cfg.config_file}: {e}") from None
-    listen = list(cfg.listen if listen is None else listen)
     connect = list(cfg.connect if connect is None else connect)
     try:
         conf.insert_json5("mode", json.dumps(mode or cfg.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(cfg.multicast_scouting)))
         if listen:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
-        elif not cfg.config_file and (mode or cfg.mode) != "client":
-            conf.insert_json5("listen/endpoints", json.dumps([free_tcp_endpoint()]))
         if connect:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
         conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))

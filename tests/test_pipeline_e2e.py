@@ -52,6 +52,38 @@ def test_offline_run_equals_sequential_in_process_run(recording, tmp_path):
         __import__("recordings.info", fromlist=["x"]).inspect(tmp_path / "z.mcap").catalogue.names
 
 
+def test_a_free_port_taken_before_zenoh_binds_it_is_chosen_again(monkeypatch):
+    """The race behind a flaky CI run: a port probed free is taken by another process before
+    the session binds it; the session must choose another one instead of failing."""
+    import socket
+    from pipeline import transport
+    taken = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    busy = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+    real, offered = transport.free_tcp_endpoint, []
+
+    def first_busy(host="127.0.0.1"):
+        offered.append(busy if not offered else real(host))
+        return offered[-1]
+    monkeypatch.setattr(transport, "free_tcp_endpoint", first_busy)
+    cfg = load_config(overrides=ORACLE)
+    try:
+        session, endpoint = transport.open_session_on_free_port(cfg.zenoh)
+        session.close()
+    finally:
+        taken.close()
+    assert len(offered) == 2 and endpoint == offered[1] != busy
+    with pytest.raises(transport.PipelineError, match="in use"):        # a port given by the user: no retry
+        taken = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        try:
+            transport.open_session(cfg.zenoh, listen=[f"tcp/127.0.0.1:{taken.getsockname()[1]}"], connect=[])
+        finally:
+            taken.close()
+
+
 def test_run_through_a_router(recording, tmp_path):
     from pipeline.transport import free_tcp_endpoint, open_session
     ep = free_tcp_endpoint()

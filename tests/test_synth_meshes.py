@@ -99,6 +99,33 @@ def test_textures_and_white_balance_make_the_image(tmp_path):
     assert colours.std(axis=0).mean() > 20            # a printed texture, not one flat colour
 
 
+def test_a_colour_prior_dresses_untextured_objects_in_their_colours(tmp_path):
+    """The mug (no texture) wears its known red in the share ``colour_prior`` of scenes."""
+    models = _ycb_folder(tmp_path, names=(PLAIN,))
+    prior = tmp_path / "colours.toml"
+    prior.write_text(f"[{PLAIN}]\ncolours = [[185, 35, 40]]\n")
+    red = []
+    for share in (1.0, 0.0):
+        hue_red = 0
+        for seed in range(4):
+            cfg = SynthConfig(frames=1, seed=seed, width=160, height=120, models=str(models), distractors=0,
+                              camera="static", colours=str(prior), colour_prior=share)
+            f = next(generate(cfg)[1])
+            rgb = f.rgb[f.gt.label == 1].astype(float)
+            r, g, b = np.median(rgb, axis=0)
+            hue_red += r > 1.4 * g and r > 1.4 * b                    # a lit or shaded red, whatever the light
+        red.append(hue_red)
+    assert red[0] == 4 and red[1] <= 1                                  # always red with the prior; random without
+    prior.write_text("[025_mugg]\ncolours = [[185, 35, 40]]\n")
+    with pytest.raises(Exception, match="'025_mugg', not objects of"):
+        generate(SynthConfig(frames=1, models=str(models), colours=str(prior)))
+    prior.write_text(f"[{PLAIN}]\ncolours = [[185, 35]]\n")
+    with pytest.raises(MeshError, match=r"colours.toml: 025_mug.colours: expected a list of \[r, g, b\]"):
+        generate(SynthConfig(frames=1, models=str(models), colours=str(prior)))
+    with pytest.raises(Exception, match="colours"):
+        SynthConfig(colours=str(prior))                                  # a prior needs a models folder
+
+
 def test_scene_objects_are_chosen_by_seed_and_unknown_names_refused(tmp_path):
     models = _ycb_folder(tmp_path)
     with pytest.raises(Exception, match="'nope' not in"):

@@ -45,9 +45,10 @@ def _without_meshes(catalogue):
 
 def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: int, width: int = 320,
                   height: int = 240, skip_existing: bool = True, progress: bool = True,
-                  models: "str | None" = None) -> list[Path]:
+                  models: "str | None" = None, colours: "str | None" = None) -> list[Path]:
     """Render one MCAP recording per seed into ``out_dir``; returns their paths. ``models``:
-    a folder of real meshes (YCB-Video or BOP layout) instead of the procedural objects."""
+    a folder of real meshes (YCB-Video or BOP layout) instead of the procedural objects;
+    ``colours``: a colour prior of its untextured objects (``SynthConfig.colours``)."""
     from recordings.synth import SynthConfig, SynthConfigError, generate
     from recordings.writer import RecordingWriter
     out = Path(out_dir)
@@ -65,7 +66,7 @@ def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: in
             continue
         camera, motion = scene_options(seed)
         cfg = SynthConfig(frames=frames, seed=seed, camera=camera, motion=motion, width=width, height=height,
-                          models=models)
+                          models=models, colours=colours)
         try:
             catalogue, frame_iter = generate(cfg)
         except SynthConfigError as e:            # e.g. a crowded table; the seed is skipped, not the set
@@ -77,7 +78,8 @@ def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: in
         with RecordingWriter(tmp, catalogue, compression="lz4") as w:
             w.write_metadata("csa6d.source", {"dataset": "synthetic", "seed": str(seed), "camera": camera,
                                               "motion": motion, "frames": str(frames),
-                                              **({"models": str(models)} if models else {})})
+                                              **({"models": str(models)} if models else {}),
+                                              **({"colours": str(colours)} if colours else {})})
             for f in frame_iter:
                 w.write_frame(f)
         tmp.replace(path)

@@ -7,7 +7,7 @@ import time
 from pipeline.commands import config_arguments
 
 # the flags that set recordings.synth.SynthConfig keys (None: not given; the file's value or the default holds)
-_KEYS = ("frames", "seed", "objects", "models", "distractors", "camera", "motion", "width", "height", "fps")
+_KEYS = ("frames", "seed", "objects", "models", "colours", "distractors", "camera", "motion", "width", "height", "fps")
 
 
 def register(sub) -> None:
@@ -22,6 +22,8 @@ def register(sub) -> None:
     p.add_argument("--models", default=None, help="render the real meshes of this folder (YCB-Video layout "
                                                   "NNN_name/textured_simple.obj, or BOP models/obj_*.ply) instead of "
                                                   "the procedural objects; the catalogue holds all of its objects")
+    p.add_argument("--colours", default=None, help="TOML of the known colours of the untextured objects of --models "
+                                                   "(e.g. configs/ycbv-colours.toml), worn in 75%% of scenes")
     p.add_argument("--distractors", type=int, default=None,
                    help="uncatalogued clutter objects (default: none for procedural scenes, 0-3 by seed with --models)")
     p.add_argument("--camera", choices=("handheld", "orbit", "static"), default=None, help="default handheld")

@@ -31,6 +31,8 @@ def register(sub) -> None:
     r.add_argument("--height", type=int, default=240)
     r.add_argument("--models", default=None, help="folder of real meshes (YCB-Video or BOP layout) to render "
                                                    "instead of the procedural objects")
+    r.add_argument("--colours", default=None, help="TOML of the known colours of the untextured objects of "
+                                                   "--models (e.g. configs/ycbv-colours.toml)")
     r.set_defaults(func=run_render)
 
     h = sub.add_parser("holdout", help="per-frame accuracy tables of a checkpoint on a held-out recording")
@@ -99,7 +101,8 @@ def run_render(args) -> int:
         seeds = parse_seeds(args.seeds)
     except ValueError as e:
         raise TrainConfigError(f"--seeds: {e}") from None
-    paths = render_shards(args.out_dir, seeds, args.frames, args.width, args.height, models=args.models)
+    paths = render_shards(args.out_dir, seeds, args.frames, args.width, args.height, models=args.models,
+                          colours=args.colours)
     print(f"{len(paths)} shards in {args.out_dir}")
     return 0
 

@@ -33,7 +33,9 @@ class SynthConfig(Section):
     instead of the procedural objects, ``objects`` then names objects of that folder (None:
     3 to 7 chosen by seed); distractors: uncatalogued clutter objects (None: 0 for
     procedural scenes, 0-3 by seed for mesh scenes); depth_noise: False gives the exact
-    rendered depth (for checks).
+    rendered depth (for checks); colours: a TOML file of the known colours of untextured mesh
+    objects (``recordings.synth.meshes.load_colour_prior``), which such an object then wears,
+    jittered, in a share ``colour_prior`` of scenes (a random appearance in the others).
     """
     frames: int = Field(100, ge=1)
     seed: int = Field(0, ge=0)
@@ -47,6 +49,8 @@ class SynthConfig(Section):
     models: Optional[str] = None                     # the path of a models folder
     distractors: Optional[int] = Field(None, ge=0, le=20)
     depth_noise: bool = True
+    colours: Optional[str] = None                    # the path of a colour-prior TOML (with models)
+    colour_prior: float = Field(0.75, ge=0, le=1)    # share of scenes in which an object wears its colours
 
     @field_validator("objects", mode="before")
     @classmethod
@@ -55,6 +59,8 @@ class SynthConfig(Section):
 
     def __post_init__(self):
         self.check("models", self.models is None or self.models != "", "the path of a models folder")
+        self.check("colours", self.colours is None or (self.colours != "" and self.models is not None),
+                   "the path of a colour-prior TOML, with models set")
         if self.objects is not None:
             self.check("objects", len(self.objects) > 0,
                        f"None or a non-empty sequence of names from {', '.join(KNOWN_OBJECTS)}")

@@ -20,7 +20,7 @@ from ..transforms import invert_T
 from .camera_path import camera_path
 from .config import SynthConfig, SynthConfigError
 from .depth_noise import kinect_depth
-from .meshes import load_mesh_set, random_appearance
+from .meshes import load_colour_prior, load_mesh_set, random_appearance
 from .objects import OBJECT_NAMES, object_model, procedural_catalogue
 from .render import Renderer, intrinsics, random_light
 from .room import random_room
@@ -108,8 +108,18 @@ def _mesh_models(cfg: SynthConfig):
             raise SynthConfigError(f"SynthConfig.objects: {', '.join(map(repr, unknown))} not in {mesh_set.root} "
                                    f"(its objects: {', '.join(names)})")
         chosen = sorted(cfg.objects, key=names.index)
+    prior = load_colour_prior(cfg.colours) if cfg.colours else {}
+    unknown = sorted(set(prior) - set(names))
+    if unknown:
+        raise SynthConfigError(f"SynthConfig.colours: {cfg.colours} names {', '.join(map(repr, unknown))}, not "
+                               f"objects of {mesh_set.root}")
     rs = _rng(cfg, 5)
-    models = [m if m.texture is not None else random_appearance(m, rs) for m in map(mesh_set.model, chosen)]
+    models = []
+    for m in map(mesh_set.model, chosen):
+        colours = prior.get(m.name) if m.texture is None else None
+        if colours is not None and rs.random() >= cfg.colour_prior:   # drawn only with a prior: old seeds unchanged
+            colours = None
+        models.append(m if m.texture is not None else random_appearance(m, rs, colours))
     n_dis = cfg.distractors if cfg.distractors is not None else int(_rng(cfg, 6, 1).integers(0, 4))
     return mesh_set.catalogue, models + _distractors(cfg, n_dis)
 

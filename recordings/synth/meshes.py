@@ -8,7 +8,8 @@
   colours are used as texture where the file has them.
 
 Model frames are the meshes' own (metres). Objects without a texture get a randomised
-appearance per scene (:func:`random_appearance`). Stable resting poses come from trimesh.
+appearance per scene (:func:`random_appearance`), around their known colours where a colour
+prior names them (:func:`load_colour_prior`). Stable resting poses come from trimesh.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from ..catalogue import Catalogue, Symmetry
 from ..errors import ConversionError
 from .objects import ObjectModel
 
-__all__ = ["MeshSet", "load_mesh_set", "random_appearance", "stable_rotations", "MeshError"]
+__all__ = ["MeshSet", "load_mesh_set", "load_colour_prior", "random_appearance", "stable_rotations", "MeshError"]
 
 log = logging.getLogger(__name__)
 
@@ -297,11 +298,52 @@ def _hsv(rng: np.random.Generator) -> np.ndarray:
     return rgb.astype(np.float32) / 255
 
 
-def random_appearance(model: ObjectModel, rng: np.random.Generator) -> ObjectModel:
+def _jittered(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A known sRGB colour (3,) uint8 as albedo (3,) in [0, 1], its hue turned by up to 6 %
+    of the circle, saturation x0.75-1.15 and value x0.7-1.25 (print, wear, another batch)."""
+    h, s, v = cv2.cvtColor(np.uint8([[rgb]]), cv2.COLOR_RGB2HSV)[0, 0].astype(np.float64)
+    h = (h + rng.uniform(-11, 11)) % 180
+    s = np.clip(s * rng.uniform(0.75, 1.15), 0, 255)
+    v = np.clip(v * rng.uniform(0.7, 1.25), 0, 255)
+    out = cv2.cvtColor(np.uint8([[[h, s, v]]]), cv2.COLOR_HSV2RGB)[0, 0]
+    return out.astype(np.float32) / 255
+
+
+def load_colour_prior(path: str) -> dict[str, np.ndarray]:
+    """Known colours of untextured objects from a TOML file: a table per object name with
+    ``colours = [[r, g, b], ...]`` (sRGB, 0-255; the first is the main colour, a second
+    one its bands). Returns name -> (k, 3) uint8. Raises :class:`MeshError` naming the
+    file and key."""
+    import tomllib
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as e:
+        raise MeshError(f"{path}: cannot read the colour prior ({e.strerror or e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise MeshError(f"{path}: not valid TOML ({e})") from None
+    out = {}
+    for name, table in doc.items():
+        cols = table.get("colours") if isinstance(table, dict) else None
+        arr = np.asarray(cols if isinstance(cols, list) else [], dtype=object)
+        ok = arr.ndim == 2 and arr.shape[1] == 3 and len(arr) >= 1 and all(
+            isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in arr.ravel())
+        if not ok:
+            raise MeshError(f"{path}: {name}.colours: expected a list of [r, g, b] colours, integers 0-255")
+        out[name] = arr.astype(np.uint8)
+    return out
+
+
+def random_appearance(model: ObjectModel, rng: np.random.Generator, colours: Optional[np.ndarray] = None) -> ObjectModel:
     """``model`` with a random appearance for one scene: a base colour, up to two bands of a
-    second colour across a random model axis and a little value noise. Its texture, if any,
-    is dropped."""
-    base, second = _hsv(rng), _hsv(rng)
+    second colour across a random model axis and a little value noise. ``colours`` ((k, 3)
+    uint8, the object's known colours): the base and band colours are the first and second
+    of those (the first again for an object of one colour), jittered, instead of random ones. Its texture, if any, is dropped."""
+    if colours is None:
+        base, second = _hsv(rng), _hsv(rng)
+    else:
+        base = _jittered(colours[0], rng)
+        second = _jittered(colours[min(1, len(colours) - 1)], rng)     # one known colour: bands of a shade of it
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     proj = model.vertices @ axis
