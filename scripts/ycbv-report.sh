@@ -7,7 +7,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 M=../shared/data/ycbv-sample/models
-C=configs/ycbv-colours.toml     # the colour prior the networks were trained with (held-out renders alike)
 CKPT=${CKPT:-models/ycbv/csa6d-ycbv.pt}
 SEG_RGBD=${SEG_RGBD:-models/ycbv/seg-ycbv-rgbd.pt}
 REPORT=${REPORT:-models/ycbv}
@@ -20,11 +19,11 @@ done
 # held-out renders: seeds never used for training (1-3000) or validation (9001-9040); 20005/20006
 # put the objects the random choice of 20001-20004 left out into the set
 for s in 20001 20002 20003 20004; do
-  [ -f out/eval/heldout-$s.mcap ] || $BIN/csa6d synth out/eval/heldout-$s.mcap --models $M --colours $C --seed $s --frames 15
+  [ -f out/eval/heldout-$s.mcap ] || $BIN/csa6d synth out/eval/heldout-$s.mcap --models $M --seed $s --frames 15
 done
-[ -f out/eval/heldout-20005.mcap ] || $BIN/csa6d synth out/eval/heldout-20005.mcap --models $M --colours $C --seed 20005 --frames 15 \
+[ -f out/eval/heldout-20005.mcap ] || $BIN/csa6d synth out/eval/heldout-20005.mcap --models $M --seed 20005 --frames 15 \
   --objects 002_master_chef_can,003_cracker_box,004_sugar_box,006_mustard_bottle,007_tuna_fish_can
-[ -f out/eval/heldout-20006.mcap ] || $BIN/csa6d synth out/eval/heldout-20006.mcap --models $M --colours $C --seed 20006 --frames 15 \
+[ -f out/eval/heldout-20006.mcap ] || $BIN/csa6d synth out/eval/heldout-20006.mcap --models $M --seed 20006 --frames 15 \
   --objects 008_pudding_box,010_potted_meat_can,035_power_drill,040_large_marker,003_cracker_box
 SAMPLE=002_master_chef_can,003_cracker_box,004_sugar_box,006_mustard_bottle,009_gelatin_box,025_mug,061_foam_brick
 OTHER=005_tomato_soup_can,007_tuna_fish_can,008_pudding_box,010_potted_meat_can,011_banana,019_pitcher_base,021_bleach_cleanser,024_bowl,035_power_drill,036_wood_block,037_scissors,040_large_marker,051_large_clamp,052_extra_large_clamp

@@ -126,6 +126,15 @@ def test_a_colour_prior_dresses_untextured_objects_in_their_colours(tmp_path):
         SynthConfig(colours=str(prior))                                  # a prior needs a models folder
 
 
+def test_the_shipped_ycb_colour_prior_names_untextured_ycb_objects():
+    from pathlib import Path
+    from recordings.synth.meshes import load_colour_prior
+    prior = load_colour_prior(str(Path(__file__).resolve().parents[1] / "configs" / "colours" / "ycbv.toml"))
+    ms = load_mesh_set(str(YCBV / "models"))
+    assert set(prior) <= set(ms.untextured) and len(prior) == 15
+    assert all(c.shape[1] == 3 and c.dtype == np.uint8 for c in prior.values())
+
+
 def test_scene_objects_are_chosen_by_seed_and_unknown_names_refused(tmp_path):
     models = _ycb_folder(tmp_path)
     with pytest.raises(Exception, match="'nope' not in"):

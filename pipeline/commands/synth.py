@@ -23,7 +23,7 @@ def register(sub) -> None:
                                                   "NNN_name/textured_simple.obj, or BOP models/obj_*.ply) instead of "
                                                   "the procedural objects; the catalogue holds all of its objects")
     p.add_argument("--colours", default=None, help="TOML of the known colours of the untextured objects of --models "
-                                                   "(e.g. configs/ycbv-colours.toml), worn in 75%% of scenes")
+                                                   "(e.g. configs/colours/ycbv.toml), worn in 75%% of scenes")
     p.add_argument("--distractors", type=int, default=None,
                    help="uncatalogued clutter objects (default: none for procedural scenes, 0-3 by seed with --models)")
     p.add_argument("--camera", choices=("handheld", "orbit", "static"), default=None, help="default handheld")

@@ -32,7 +32,7 @@ def register(sub) -> None:
     r.add_argument("--models", default=None, help="folder of real meshes (YCB-Video or BOP layout) to render "
                                                    "instead of the procedural objects")
     r.add_argument("--colours", default=None, help="TOML of the known colours of the untextured objects of "
-                                                   "--models (e.g. configs/ycbv-colours.toml)")
+                                                   "--models (e.g. configs/colours/ycbv.toml)")
     r.set_defaults(func=run_render)
 
     h = sub.add_parser("holdout", help="per-frame accuracy tables of a checkpoint on a held-out recording")
