@@ -314,23 +314,15 @@ def load_colour_prior(path: str) -> dict[str, np.ndarray]:
     ``colours = [[r, g, b], ...]`` (sRGB, 0-255; the first is the main colour, a second
     one its bands). Returns name -> (k, 3) uint8. Raises :class:`MeshError` naming the
     file and key."""
-    import tomllib
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as e:
-        raise MeshError(f"{path}: cannot read the colour prior ({e.strerror or e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise MeshError(f"{path}: not valid TOML ({e})") from None
+    from configuration import read_toml
     out = {}
-    for name, table in doc.items():
+    for name, table in read_toml(path, MeshError).items():
         cols = table.get("colours") if isinstance(table, dict) else None
-        arr = np.asarray(cols if isinstance(cols, list) else [], dtype=object)
-        ok = arr.ndim == 2 and arr.shape[1] == 3 and len(arr) >= 1 and all(
-            isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in arr.ravel())
+        ok = isinstance(cols, list) and len(cols) >= 1 and all(
+            isinstance(c, list) and len(c) == 3 and all(type(v) is int and 0 <= v <= 255 for v in c) for c in cols)
         if not ok:
             raise MeshError(f"{path}: {name}.colours: expected a list of [r, g, b] colours, integers 0-255")
-        out[name] = arr.astype(np.uint8)
+        out[name] = np.asarray(cols, np.uint8)
     return out
 
 
@@ -338,7 +330,8 @@ def random_appearance(model: ObjectModel, rng: np.random.Generator, colours: Opt
     """``model`` with a random appearance for one scene: a base colour, up to two bands of a
     second colour across a random model axis and a little value noise. ``colours`` ((k, 3)
     uint8, the object's known colours): the base and band colours are the first and second
-    of those (the first again for an object of one colour), jittered, instead of random ones. Its texture, if any, is dropped."""
+    of those (the first again for an object of one colour), jittered, instead of random ones.
+    Its texture, if any, is dropped."""
     if colours is None:
         base, second = _hsv(rng), _hsv(rng)
     else:
