@@ -95,7 +95,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     points = {o.name: np.asarray(o.points, np.float64) for o in est.catalogue}
     colour_of: dict = {}        # name -> coloured model points of the recording's catalogue (verification)
     colour_cats: set = set()
-    extents_of: dict = {}       # id(catalogue) -> principal extents of the segmentation's classes (depth regions)
+    extents_of: dict = {}       # id(catalogue) -> (principal extents, resting heights) of the segmentation's classes
     symmetric = {o.name: o.symmetry.symmetric for o in est.catalogue}
     rows = {"gt": [], "seg": [], "gt_icp": [], "seg_icp": []}
     n_seg = len(seg.names) + 1 if seg else 0
@@ -151,11 +151,11 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
             allowed = [k for k, n in enumerate(seg.names, start=1) if n in cat
                        and (not known_objects or n in {o.name for o in f.gt.objects})]
             if regcfg is not None:
-                from .regions import model_extents, region_labels
-                if id(cat) not in extents_of:           # each recording's catalogue: its models' extents
-                    extents_of[id(cat)] = model_extents(seg.names, cat)
+                from .regions import model_extents, model_resting_heights, region_labels
+                if id(cat) not in extents_of:           # each recording's catalogue: its models' extents, heights
+                    extents_of[id(cat)] = (model_extents(seg.names, cat), model_resting_heights(seg.names, cat))
                 pred = region_labels(seg.probabilities(f.rgb, f.K, depth if seg.uses_depth else None), depth, f.K,
-                                     extents_of[id(cat)], allowed, regcfg)
+                                     extents_of[id(cat)][0], allowed, regcfg, extents_of[id(cat)][1])
             elif known_objects:
                 from .regions import restricted_argmax
                 pred = restricted_argmax(seg.probabilities(f.rgb, f.K, depth if seg.uses_depth else None), allowed)

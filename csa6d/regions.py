@@ -10,7 +10,9 @@ per-pixel labels are replaced by whole regions:
    (a jump of more than ``jump_m`` or ``jump_rel`` x depth between neighbours);
 4. :func:`classify_regions`: each region gets the object whose mean network probability over
    the region, times a size prior (:func:`size_prior`: the region's extents against the
-   model's), is highest, or stays background when no object scores ``min_score``;
+   model's) and a height prior (:func:`height_prior`: the region's top above the support
+   against the heights the model has resting on it in its stable poses,
+   :func:`resting_heights`), is highest, or stays background when no object scores ``min_score``;
    ``allowed``: only the objects known to be in the scene (as BOP's task of localising known
    instances).
 
@@ -29,7 +31,7 @@ from configuration import Section, section
 from .errors import ConfigError
 
 __all__ = ["RegionConfig", "support_plane", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
-           "model_extents", "region_labels",
+           "model_extents", "resting_heights", "model_resting_heights", "region_labels",
            "restricted_argmax"]
 
 
@@ -46,6 +48,8 @@ class RegionConfig(Section):
     jump_rel: float = 0.03
     min_fraction: float = Field(0.001, ge=0, lt=1)   # regions smaller than this fraction of the image (and 20 px) are dropped
     min_score: float = 0.02                          # a region whose best object scores less stays background
+    height_tol_m: float = Field(0.005, gt=0)         # a region's top may stand this much above a resting height of the model ...
+    height_low: float = Field(0.7, gt=0, le=1)       # ... or down to this fraction of it (top hidden, depth holes)
     seed: int = 0                                    # RANSAC sampling (deterministic)
 
     def __post_init__(self):
@@ -157,22 +161,37 @@ def size_prior(observed: np.ndarray, model_extents: np.ndarray, over_m: float = 
     return np.exp(-(over / over_m) ** 2) * np.exp(-short / under)
 
 
-def height_prior(top_m: float, model_extents: np.ndarray, tol_m: float = 0.01) -> np.ndarray:
+def height_prior(top_m: float, model_extents: np.ndarray, tol_m: float = 0.01,
+                 resting: Optional[Sequence[np.ndarray]] = None, low: float = 0.7) -> np.ndarray:
     """(N,) in (0, 1]: how well a region whose top stands ``top_m`` above the support fits each
-    of N models resting on it: a model cannot stand lower than 0.8 x its smallest extent nor
-    higher than its largest (+ ``tol_m``); exponential fall-off of ``tol_m`` outside."""
+    of N models resting on it. With ``resting`` (per model the (k,) heights, m, of its stable
+    poses, :func:`resting_heights`): the top may be up to ``tol_m`` above one of them or down
+    to ``low`` x it (top hidden or without depth); exponential fall-off of ``tol_m`` outside
+    the nearest. Without: a model cannot stand lower than 0.8 x its smallest extent nor
+    higher than its largest (+ ``tol_m``). A model without resting heights scores 1e-3."""
     M = np.asarray(model_extents, float)
-    low = np.maximum(0.0, 0.8 * M[:, 2] - top_m)
-    high = np.maximum(0.0, top_m - M[:, 0] - tol_m)
-    return np.exp(-(low + high) / tol_m)
+    if resting is None:
+        low_m = np.maximum(0.0, 0.8 * M[:, 2] - top_m)
+        high = np.maximum(0.0, top_m - M[:, 0] - tol_m)
+        return np.exp(-(low_m + high) / tol_m)
+    out = np.full(len(resting), 1e-3)
+    for k, h in enumerate(resting):
+        h = np.asarray(h, float)
+        if h.size:
+            pen = np.maximum(0.0, top_m - h - tol_m) + np.maximum(0.0, low * h - top_m)
+            out[k] = np.exp(-pen.min() / tol_m)
+    return out
 
 
 def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, points: np.ndarray,
                      model_extents: np.ndarray, allowed: Optional[Sequence[int]] = None,
-                     min_score: float = 0.02, heights: Optional[np.ndarray] = None) -> np.ndarray:
+                     min_score: float = 0.02, heights: Optional[np.ndarray] = None,
+                     resting: Optional[Sequence[np.ndarray]] = None,
+                     config: RegionConfig = RegionConfig()) -> np.ndarray:
     """(H, W) uint8 class per pixel (0 background, k: object k - 1 of the network) for the
     regions. Each region scores every object: mean probability x :func:`size_prior` (x
-    :func:`height_prior` of its top with ``heights`` (H, W), m above the support). Objects are
+    :func:`height_prior` of its top with ``heights`` (H, W), m above the support, against the
+    models' ``resting`` heights where given; tolerances from ``config``). Objects are
     assigned once, best score first; a region whose best object went to another region joins
     it when the two touch and together still fit the object's size (one object split by a depth
     edge, as a mug's rim and body), else takes its next object. prob (C, H, W) class probabilities (0 = background); points
@@ -194,7 +213,8 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
             q = q / np.maximum(q.sum(axis=0) + prob[0, m], 1e-6)
         s = q.mean(axis=1) * size_prior(extents(points[m]), model_extents) * gate
         if heights is not None:
-            s = s * height_prior(float(np.percentile(heights[m], 98)), model_extents)
+            s = s * height_prior(float(np.percentile(heights[m], 98)), model_extents, config.height_tol_m
+                                 if resting is not None else 0.01, resting, config.height_low)
         S[j] = s
     owner: dict = {}
     pairs = sorted(((S[j, k], j, k) for j in range(1, n_regions + 1) for k in range(C - 1) if S[j, k] >= min_score),
@@ -229,6 +249,29 @@ def model_extents(names, catalogue) -> np.ndarray:
                      else np.zeros(3) for n in names])
 
 
+def resting_heights(points: np.ndarray, min_probability: float = 0.02, n_hull: int = 300,
+                    seed: int = 0) -> np.ndarray:
+    """(k,) heights (m) of a model's points above the support in the stable resting poses of
+    their convex hull (trimesh's quasi-static stable poses with at least ``min_probability``;
+    the hull of ``n_hull`` of the points, for speed: ~0.1 s per model)."""
+    import trimesh
+    p = np.asarray(points, float)
+    if len(p) < 4:
+        return np.zeros(0)
+    sub = p[np.random.default_rng(seed).choice(len(p), min(len(p), n_hull), replace=False)]
+    try:
+        T, prob = trimesh.poses.compute_stable_poses(trimesh.convex.convex_hull(sub), n_samples=1)
+    except Exception:                           # a degenerate hull (flat, collinear points)
+        return np.array([float(extents(p, 0.0)[2])])
+    return np.array([np.ptp(p @ Ti[2, :3]) for Ti, q in zip(T, prob) if q >= min_probability])
+
+
+def model_resting_heights(names, catalogue) -> list:
+    """Per named object of ``catalogue`` its :func:`resting_heights` (empty for a name it lacks)."""
+    return [resting_heights(np.asarray(catalogue.by_name(n).points, float)) if n in catalogue else np.zeros(0)
+            for n in names]
+
+
 def restricted_argmax(prob: np.ndarray, allowed: Optional[Sequence[int]] = None) -> np.ndarray:
     """(H, W) uint8: per pixel the most probable of background and the ``allowed`` classes
     (None: all) of the (C, H, W) class scores."""
@@ -237,9 +280,11 @@ def restricted_argmax(prob: np.ndarray, allowed: Optional[Sequence[int]] = None)
 
 
 def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_extents: np.ndarray,
-                  allowed: Optional[Sequence[int]] = None, config: RegionConfig = RegionConfig()) -> np.ndarray:
+                  allowed: Optional[Sequence[int]] = None, config: RegionConfig = RegionConfig(),
+                  resting: Optional[Sequence[np.ndarray]] = None) -> np.ndarray:
     """The whole method (module docstring): (C, H, W) class probabilities of the segmentation
-    network and (H, W) depth (m, 0 = none) -> (H, W) uint8 labels (0 background, k = class k).
+    network and (H, W) depth (m, 0 = none) -> (H, W) uint8 labels (0 background, k = class k);
+    ``resting``: the classes' :func:`model_resting_heights` (the height prior's better form).
     Without a support plane: the per-pixel argmax (restricted to ``allowed``)."""
     prob = np.asarray(prob)
     d = np.nan_to_num(np.asarray(depth_m, np.float32))
@@ -251,4 +296,4 @@ def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_ex
     h = pts @ plane[0] + plane[1]
     fg = (d > 0) & (h > config.min_height_m) & (h < config.max_height_m)
     regions, n = depth_regions(d, fg, config)
-    return classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h)
+    return classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h, resting, config)

@@ -130,3 +130,25 @@ def test_region_config_is_checked_at_load():
         load_config(overrides=["segment.regions.max_height_m=0.001"])
     with pytest.raises(ConfigError, match="segment.regions.plane_inliers"):
         load_config(overrides=["segment.regions.plane_inliers=3"])
+
+
+def test_resting_heights_and_the_height_prior_against_them():
+    from csa6d.regions import resting_heights
+    rng = np.random.default_rng(0)
+    half = np.array([0.06, 0.04, 0.02])
+    box = rng.uniform(-half, half, (3000, 3))                # points on a 12 x 8 x 4 cm box's surface
+    axis = rng.integers(0, 3, 3000)
+    box[np.arange(3000), axis] = rng.choice([-1.0, 1.0], 3000) * half[axis]
+    h = np.sort(resting_heights(box))
+    assert h.min() == pytest.approx(0.04, abs=0.004) and h.max() == pytest.approx(0.12, abs=0.006)
+    assert {round(x, 2) for x in h} <= {0.04, 0.08, 0.12}
+    # a can (upright 14 cm, on its side 10.2 cm) against a mug (8.1 upright, 9.3 on its side, 11.2 on the
+    # handle), as the real master chef can of ycbv-sample 0001 that the network called a mug: its top 13 cm up
+    resting = [np.array([0.102, 0.140]), np.array([0.081, 0.093, 0.112])]
+    ext = np.array([[0.14, 0.102, 0.102], [0.117, 0.093, 0.081]])
+    can_top = height_prior(0.13, ext, 0.005, resting)
+    assert can_top[0] > 0.99 and can_top[1] < 0.1            # 1.3 cm above the mug's highest rest: exp(-2.6)
+    assert height_prior(0.13, ext)[1] > 0.5                  # the extents alone let a 11.7 cm mug stand 13 cm tall
+    low_top = height_prior(0.06, ext, 0.005, resting)        # 6 cm: 0.74 x an upright mug; below 0.7 x the lying can
+    assert low_top[1] > 0.99 and low_top[0] < 0.15
+    assert height_prior(0.10, ext, 0.005, [np.zeros(0), resting[1]])[0] == pytest.approx(1e-3)

@@ -64,8 +64,9 @@ class SegmentStage:
                                     f"({', '.join(self._index_of) or 'none'})")
             known = set(self.cfg.objects) or set(self._index_of)
             self._allowed = [k for k, n in enumerate(self.network.names, start=1) if n in known]
-            from csa6d.regions import model_extents
+            from csa6d.regions import model_extents, model_resting_heights
             self._extents = model_extents(self.network.names, catalogue)
+            self._resting = model_resting_heights(self.network.names, catalogue) if self.cfg.regions.enabled else None
 
     def step(self, p: Packet) -> list[Packet]:
         if p.is_eos:
@@ -78,7 +79,7 @@ class SegmentStage:
             if self.cfg.regions.enabled and K is not None:       # (H, W): index into network.names (1-based)
                 from csa6d.regions import region_labels
                 pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth), depth, K,
-                                     self._extents, self._allowed, self.cfg.regions)
+                                     self._extents, self._allowed, self.cfg.regions, self._resting)
             elif self.cfg.objects:
                 from csa6d.regions import restricted_argmax
                 pred = restricted_argmax(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth),
