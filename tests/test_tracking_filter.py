@@ -153,8 +153,9 @@ def test_continuous_symmetry_aligns_measurement_about_axis():
     assert z_err < 2.0 and c_err < 0.004
 
 
-def test_low_confidence_measurements_weigh_less():
-    cfg = FilterConfig()
+@pytest.mark.parametrize("model", ["inverse", "adaptive"])
+def test_low_confidence_measurements_weigh_less(model):
+    cfg = FilterConfig(noise_model=model)
     assert np.allclose(measurement_noise(cfg, 0.5), measurement_noise(cfg, 1.0) * 4)
     assert np.allclose(measurement_noise(cfg, 1e-6), measurement_noise(cfg, 1.0) * cfg.noise_scale_max ** 2)
     assert np.allclose(measurement_noise(cfg, 100.0), measurement_noise(cfg, 1.0) * cfg.noise_scale_min ** 2)
@@ -165,7 +166,9 @@ def test_low_confidence_measurements_weigh_less():
             f.step(k * NS, np.eye(4))
         f.step(30 * NS, se3_exp(np.array([0, 0, 0, 0.004, 0, 0])), c)
         moves.append(f.T[0, 3])
-    assert moves[1] < moves[0] / 3
+    # adaptive: 29 exact measurements taught it a noise 20x below the base (adapt_min), so both move
+    # most of the way; the less confident one still less
+    assert moves[1] < moves[0] / (3 if model == "inverse" else 1.5)
 
 
 def test_filterpy_path_matches_fast_path():
@@ -312,3 +315,32 @@ def test_decoupled_model_keeps_a_fast_spinning_turning_object():
     assert abs(dec["lag_filter"]) <= 1.0 and dec["rms_err_mm"] < body["rms_err_mm"]
     with pytest.raises(Exception, match="motion_model"):
         FilterConfig.from_dict({"motion_model": "screw"}, "track.filter")
+
+
+def test_adaptive_noise_learns_what_the_estimates_show_not_what_their_confidence_claims():
+    # an object swinging 10 cm at 0.5 Hz, measured within 1 mm / 0.5 deg but with confidence 0.1
+    # (``inverse`` reads that as 10x the base noise: 5 cm): the adaptive filter follows it
+    rng = np.random.default_rng(3)
+    n = 150
+    gt = np.repeat(np.eye(4)[None], n, axis=0)
+    gt[:, 0, 3] = 0.1 * np.sin(2 * np.pi * 0.5 * np.arange(n) / 30)
+    Z = np.stack([noisy(T, rng, 0.001, math.radians(0.5)) for T in gt])
+    conf = np.full(n, 0.1)
+    errs, sig = {}, {}
+    for model in ("inverse", "adaptive"):
+        f, est, acc = run(FilterConfig(noise_model=model), Z, np.arange(n) * NS, conf=conf)
+        errs[model] = np.linalg.norm(est[30:, :3, 3] - gt[30:, :3, 3], axis=1).mean()
+        sig[model] = f.noise_scale
+        assert acc.all()
+    assert errs["adaptive"] < errs["inverse"] / 3, errs
+    assert errs["adaptive"] < 0.002                           # within 2 mm while it swings
+    assert sig["inverse"][1] == 1.0
+    assert 0.05 <= sig["adaptive"][1] < 0.1                  # sigma 5 mm x 10 x k: within 2x of the true 1 mm
+    # honest noise (5 mm, 3 deg at confidence 1): it learns about that and still smooths
+    gt = static_gt(150, 4)
+    Z = np.stack([noisy(T, rng) for T in gt])
+    f, est, _ = run(FilterConfig(noise_model="adaptive"), Z, np.arange(150) * NS)
+    k = f.noise_scale      # x the base noise (5 mm, 0.05 rad = 2.9 deg)
+    assert 0.7 < k[1] < 1.5 and 0.7 < k[0] * 0.05 / math.radians(3) < 1.5
+    jr, jf = jitter(Z, gt), jitter(est, gt)
+    assert jf.trans_mm.rms < jr.trans_mm.rms / 2 and jf.rot_deg.rms < jr.rot_deg.rms / 2

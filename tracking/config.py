@@ -28,6 +28,7 @@ class NoiseModel(str, enum.Enum):
     """How detection confidence scales the measurement noise R."""
     CONSTANT = "constant"   # R = base noise, confidence ignored
     INVERSE = "inverse"     # sigma = base * clamp(confidence_ref / confidence, scale_min, scale_max)
+    ADAPTIVE = "adaptive"   # "inverse" times a factor per track learned from its innovations
 
 
 class MotionModel(str, enum.Enum):
@@ -53,7 +54,10 @@ class FilterConfig(Section):
     Measurement noise: base standard deviations ``meas_sigma_t`` (m, per axis) and
     ``meas_sigma_rot`` (rad, per axis of the rotation vector), scaled by confidence
     (``noise_model``; ``inverse``: sigma = base * clamp(confidence_ref / c, scale_min, scale_max),
-    following expected error ~ w / c).
+    following expected error ~ w / c; ``adaptive``, the default: that, with its rotation and
+    translation blocks times factors learned per track from the innovations (their mean square
+    relative to the noise they were measured with), averaged with weight ``adapt_rate`` and
+    clamped to [adapt_min, adapt_max]).
     Gating: a measurement whose squared Mahalanobis distance y^T S^-1 y exceeds ``gate_chi2``
     (default chi^2 6 DoF 99 % = 16.81) is rejected (``gate = false`` disables gating).
     Motion model: ``body_twist`` (one body-frame twist, rotation and translation coupled as a
@@ -65,10 +69,13 @@ class FilterConfig(Section):
     sigma_acc_trans: float = Field(0.2, ge=0)        # m/s^2/sqrt(Hz)
     meas_sigma_t: float = Field(0.005, gt=0)         # m
     meas_sigma_rot: float = Field(0.05, gt=0)        # rad (~2.9 deg)
-    noise_model: NoiseModel = NoiseModel.INVERSE
+    noise_model: NoiseModel = NoiseModel.ADAPTIVE
     confidence_ref: float = Field(1.0, gt=0)         # confidence that gives the base noise
     noise_scale_min: float = Field(0.5, gt=0)
     noise_scale_max: float = 10.0                    # >= noise_scale_min
+    adapt_rate: float = Field(0.2, gt=0, le=1)       # noise_model "adaptive": weight of each new innovation
+    adapt_min: float = Field(0.05, gt=0)             # ... bounds of the learned factor on the noise's sigma
+    adapt_max: float = 10.0                          # >= adapt_min
     gate: bool = True
     gate_chi2: float = Field(16.81, gt=0)
     init_sigma_omega: float = Field(1.0, gt=0)       # rad/s, initial angular-velocity std
@@ -79,6 +86,7 @@ class FilterConfig(Section):
     def __post_init__(self) -> None:
         self.check("noise_scale_max", self.noise_scale_max >= self.noise_scale_min,
                    f"a number >= noise_scale_min ({self.noise_scale_min})")
+        self.check("adapt_max", self.adapt_max >= self.adapt_min, f"a number >= adapt_min ({self.adapt_min})")
 
 
 @section("track.tracker", ConfigError)

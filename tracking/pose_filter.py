@@ -25,7 +25,15 @@ Jacobian ``I - hat(dtheta)/2`` is taken as identity, a second-order effect at th
 
 Measurement noise R = diag(sigma_rot^2 I3, sigma_t^2 I3) * s(c)^2 with ``s(c) = clamp(c_ref / c,
 scale_min, scale_max)`` (``noise_model = inverse``), following the expected error ~ w / c of a
-confidence-trained estimator; ``constant`` ignores the confidence.
+confidence-trained estimator; ``constant`` ignores the confidence. ``adaptive`` (innovation-based,
+covariance matching): R = ``inverse``'s R(c) with its rotation and translation blocks times
+factors k^2 learned per track: each accepted measurement moves k^2 towards
+``mean(y_i^2) / mean(R(c)_ii)`` over the block's 3 axes by ``adapt_rate`` (clamped to
+[adapt_min^2, adapt_max^2]). The confidences still weigh measurements against each other, while
+the noise level is the one the estimates actually show, whatever their confidences claim. The
+innovation's variance is R + the predicted covariance, so k^2 comes out a little high (more
+smoothing); subtracting the prediction's share, as Mehra's estimator does, let k^2 collapse
+after a few lucky frames and gated good measurements in the tests.
 
 Because the perturbation is on the right (object frame), the 6x6 pose covariance applies
 unchanged to ``T_cam_obj = T_cam_world T_world_obj`` (camera-pose uncertainty not included).
@@ -94,7 +102,7 @@ def measurement_noise(config: FilterConfig, confidence: float = 1.0) -> np.ndarr
     R = _R_CACHE.get(key)
     if R is not None:
         return R.copy()
-    if config.noise_model == NoiseModel.INVERSE:
+    if config.noise_model in (NoiseModel.INVERSE, NoiseModel.ADAPTIVE):   # adaptive: x learned factors
         s = config.noise_scale_max if confidence <= 0 else config.confidence_ref / confidence
         s = min(config.noise_scale_max, max(config.noise_scale_min, s))
     else:
@@ -181,6 +189,7 @@ class PoseFilter:
         self.record = record
         self.max_history = max_history
         self.history: list[FilterRecord] = []
+        self._k2 = np.ones(2)      # adaptive: squared factors on R's [rotation, translation] blocks
         self.restart(T_world_obj, stamp_ns, confidence)
 
     def restart(self, T_world_obj: np.ndarray, stamp_ns: int, confidence: float = 1.0) -> None:
@@ -194,10 +203,9 @@ class PoseFilter:
         kf = KalmanFilter(dim_x=12, dim_z=6)
         kf.H = _H.copy()
         kf.x = np.zeros((12, 1))
-        R = measurement_noise(config, confidence)
-        kf.R = R
+        kf.R = self._noise(confidence)
         P0 = np.zeros((12, 12))
-        P0[:6, :6] = R
+        P0[:6, :6] = kf.R
         P0[6:9, 6:9] = np.eye(3) * config.init_sigma_omega ** 2
         P0[9:, 9:] = np.eye(3) * config.init_sigma_v ** 2
         kf.P = P0
@@ -219,6 +227,36 @@ class PoseFilter:
         """Twist (6,): [omega (rad/s), v (m/s)]; omega in the object frame, v in the object frame
         (``body_twist``) or the world frame (``decoupled``)."""
         return self._xi.copy()
+
+    @property
+    def adaptive(self) -> bool:
+        return self.config.noise_model == NoiseModel.ADAPTIVE
+
+    @property
+    def noise_scale(self) -> np.ndarray:
+        """(2,) the learned factor on the confidence-scaled measurement noise [rotation,
+        translation] (``adaptive``; 1 otherwise)."""
+        return np.sqrt(self._k2)
+
+    def _noise(self, confidence: float) -> np.ndarray:
+        """R (6, 6) for a measurement at ``confidence``: the configured noise, times the learned
+        factors for ``adaptive``."""
+        R = measurement_noise(self.config, confidence)
+        if self.adaptive:
+            R[:3, :3] *= self._k2[0]
+            R[3:, 3:] *= self._k2[1]
+        return R
+
+    def _adapt(self, y: np.ndarray, confidence: float) -> None:
+        """Move the factors towards this innovation's size relative to the confidence-scaled
+        noise R(c) of the measurement."""
+        c = self.config
+        r = np.diag(measurement_noise(c, confidence))
+        for i in (0, 1):
+            b = slice(3 * i, 3 * i + 3)
+            k2 = float(np.mean(y[b] ** 2)) / float(np.mean(r[b]))
+            k2 = min(c.adapt_max ** 2, max(c.adapt_min ** 2, k2))
+            self._k2[i] = (1.0 - c.adapt_rate) * self._k2[i] + c.adapt_rate * k2
 
     @property
     def decoupled(self) -> bool:
@@ -316,7 +354,10 @@ class PoseFilter:
                    R: Optional[np.ndarray] = None) -> Innovation:
         """Innovation of a measurement (4, 4) against the current (predicted) state; no update.
         ``R``: the measurement's own (6, 6) covariance instead of the configured noise."""
-        R = measurement_noise(self.config, confidence) if R is None else np.asarray(R, float)
+        if R is not None:
+            R = np.asarray(R, float)
+        else:
+            R = self._noise(confidence)
         S = self._kf.P[:6, :6] + R
         S_inv = np.linalg.inv(S)
         Z = np.asarray(Z_world_obj, float)
@@ -341,6 +382,8 @@ class PoseFilter:
                 self.history[-1].d2 = inn.d2
             return False, inn
         kf = self._kf
+        if self.adaptive:
+            self._adapt(inn.y, confidence)
         if self.config.use_filterpy_update:
             kf.update(inn.y.reshape(6, 1), R=inn.R)
             dx = kf.x.ravel().copy()
