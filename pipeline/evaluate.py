@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 
 SOURCES = ("estimates", "tracks", "smoothed")
 JSON_KEYS = ("adds_auc", "add_or_adds_auc", "add_auc", "below_2cm", "jitter_t_rms_mm", "jitter_r_rms_deg",
-             "lag_frames", "missed")
+             "jitter_t_offset_free_rms_mm", "jitter_r_offset_free_rms_deg", "lag_frames", "missed")
 _YCB_POSECNN = ("024_bowl", "036_wood_block", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick")
 _YCB_BOP = _YCB_POSECNN + ("002_master_chef_can", "025_mug", "040_large_marker")
 _YCB_ALL = set(_YCB_BOP) | {"003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
@@ -249,14 +249,17 @@ def _sym_transforms(data: EvalData, s: Series) -> Optional[np.ndarray]:
 
 
 def _stability(data: EvalData, group: list[Series]) -> dict:
-    from tracking.stability import (acceleration_error, compose, lag_frames, relative_pose_errors,
-                                    stationarity_spread, summarize)
-    rot, tr, acc, lags, spread_t, spread_r = [], [], [], [], [], []
+    from tracking.stability import (acceleration_error, compose, lag_frames, offset_free_errors,
+                                    relative_pose_errors, stationarity_spread, summarize)
+    rot, tr, rot0, tr0, acc, lags, spread_t, spread_r = [], [], [], [], [], [], [], []
     for s in group:
         syms = _sym_transforms(data, s)
         r, t = relative_pose_errors(s.T_est, s.T_gt, syms)
         rot.append(r)
         tr.append(t * 1000.0)
+        r, t = offset_free_errors(s.T_est, s.T_gt, syms)
+        rot0.append(r)
+        tr0.append(t * 1000.0)
         pts = data.object(s).points
         try:
             a = acceleration_error(s.T_est, s.T_gt, pts[::10])  # m/frame^2
@@ -274,7 +277,10 @@ def _stability(data: EvalData, group: list[Series]) -> dict:
     R = summarize(np.concatenate(rot) if rot else np.zeros(0))
     Tt = summarize(np.concatenate(tr) if tr else np.zeros(0))
     A = summarize(np.concatenate(acc) * 1000.0 if acc else np.zeros(0))
+    R0 = summarize(np.concatenate(rot0) if rot0 else np.zeros(0))
+    T0 = summarize(np.concatenate(tr0) if tr0 else np.zeros(0))
     return {"jitter_t_rms_mm": Tt.rms, "jitter_t_median_mm": Tt.median, "jitter_t_p95_mm": Tt.p95,
+            "jitter_t_offset_free_rms_mm": T0.rms, "jitter_r_offset_free_rms_deg": R0.rms,
             "jitter_r_rms_deg": R.rms, "jitter_r_median_deg": R.median, "jitter_r_p95_deg": R.p95,
             "accel_err_rms_mm": A.rms, "lag_frames": float(np.mean(lags)) if lags else float("nan"),
             "world_spread_mm": float(np.mean(spread_t)) if spread_t else float("nan"),
@@ -343,6 +349,10 @@ def format_report(r: dict) -> str:
                      f"| {_f(m['jitter_r_rms_deg'], 2)} / {_f(m['jitter_r_median_deg'], 2)} / {_f(m['jitter_r_p95_deg'], 2)} "
                      f"| {_f(m['accel_err_rms_mm'], 2)} | {_f(m['lag_frames'], 2)} "
                      f"| {_f(m['world_spread_mm'], 2)} / {_f(m['world_spread_deg'], 2)} |")
+    lines += ["", "Jitter with each object's constant offset taken out (RMS, mm / deg; a steady pose turned by a "
+              "constant angle has an RPE of about that angle x the camera's motion): " + ", ".join(
+                  f"{s} {_f(r['all'][s].get('jitter_t_offset_free_rms_mm'), 2)} / "
+                  f"{_f(r['all'][s].get('jitter_r_offset_free_rms_deg'), 2)}" for s in srcs)]
     lines += ["", f"ADD(S) symmetric objects: {', '.join(r.get('_symmetric', [])) or 'none'}"]
     return "\n".join(lines)
 

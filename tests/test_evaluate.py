@@ -132,3 +132,22 @@ def test_eval_commands_on_synthetic_and_ycbv_sample(gt_file, tmp_path):
     js = json.load(open(tmp_path / "y.json"))
     assert js["all"]["estimates"]["instances"] == 8 * 3 + 8 * 4   # 3 objects in 0000, 4 in 0001
     assert js["all"]["tracks"]["jitter_t_rms_mm"] < js["all"]["estimates"]["jitter_t_rms_mm"]
+
+
+def test_offset_free_jitter_takes_out_a_constant_turn_but_not_shuffled_poses(gt_file, tmp_path):
+    """Each estimate turned by the same 40 deg about the object's x axis: a steady but wrong pose.
+    The field notes' jitter (RPE in the object frame) grows with the camera's motion; the
+    offset-free jitter stays ~0. Shuffled stamps stay jittery in both."""
+    from tracking.lie import so3_exp
+    gt, frames = gt_file
+    D = np.eye(4)
+    D[:3, :3] = so3_exp([np.radians(40.0), 0, 0])
+    write_result(tmp_path / "turned.mcap", frames, lambda f, o: o.T_cam_obj @ D)
+    a = evaluate(str(gt), str(tmp_path / "turned.mcap"), smooth=False)["all"]["estimates"]
+    assert a["jitter_t_rms_mm"] > 0.2
+    assert a["jitter_t_offset_free_rms_mm"] < 1e-6 and a["jitter_r_offset_free_rms_deg"] < 1e-4
+    perm = np.random.default_rng(0).permutation(len(frames))
+    write_result(tmp_path / "sh.mcap", frames,
+                 lambda f, o: next(p.T_cam_obj for p in frames[perm[f.index]].gt.objects if p.name == o.name))
+    sh = evaluate(str(gt), str(tmp_path / "sh.mcap"), smooth=False)["all"]["estimates"]
+    assert sh["jitter_t_offset_free_rms_mm"] > 5

@@ -9,6 +9,7 @@ from tracking.lie import se3_exp, so3_exp
 from tracking.stability import (acceleration_error, acceleration_magnitude, add_errors, compose,
                                 high_frequency_error, jitter, lag_frames, relative_pose_errors,
                                 stationarity_spread, summarize, tangent_errors, unwrap_symmetry)
+from tracking.stability import constant_offset, offset_free_errors
 
 rng = np.random.default_rng(0)
 
@@ -29,6 +30,22 @@ def test_constant_offset_has_zero_jitter():
     assert j.trans_mm.rms < 1e-9 and j.rot_deg.rms < 1e-6
     # ... but not for a moving one (RPE conjugates it, as evo does)
     assert jitter(gt @ off, gt).trans_mm.rms > 0.1
+    # the offset-free jitter takes it out, and keeps the noise on top of it
+    assert np.allclose(constant_offset(gt @ off, gt), off, atol=1e-9)
+    r, t = offset_free_errors(gt @ off, gt)
+    assert t.max() < 1e-9 and r.max() < 1e-6
+    noisy = np.stack([T @ se3_exp(rng.normal(0, [0.01] * 3 + [0.002] * 3)) for T in gt])
+    r0, t0 = offset_free_errors(noisy @ off, gt)
+    r1, t1 = relative_pose_errors(noisy, gt)
+    assert np.sqrt(np.mean(t0 ** 2)) == pytest.approx(np.sqrt(np.mean(t1 ** 2)), rel=0.15)
+    assert np.sqrt(np.mean(r0 ** 2)) == pytest.approx(np.sqrt(np.mean(r1 ** 2)), rel=0.15)
+    # a symmetric object: a half turn about its axis, then the offset, is still offset-free
+    flip = np.eye(4)
+    flip[:3, :3] = so3_exp([0, 0, math.pi])
+    est = gt @ off
+    est[::2] = est[::2] @ flip
+    r, t = offset_free_errors(est, gt, flip[None])
+    assert t.max() < 1e-6 and r.max() < 1e-4
 
 
 def test_known_step_gives_known_value():

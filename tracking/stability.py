@@ -12,6 +12,12 @@ Definitions (field notes; agree with evo's RPE for delta = 1 frame, unit "frames
   of E (mm, evo's ``trans_part`` in m times 1000). Pairs with a missing pose are skipped.
   Symmetric objects: the minimum over symmetry transforms S of the angle of E with
   ``T_est,k`` replaced by ``T_est,k S`` (the symmetry-minimal relative pose).
+* offset-free jitter: the jitter of ``T_est`` against ``T_gt,k D`` with D the estimate's mean
+  object-frame offset (``mean_k T_gt,k^-1 T_est,k``: chordal mean rotation, mean translation;
+  symmetric objects unwrapped towards the ground truth first). The RPE is taken in the object
+  frame, so a pose that is steady but turned by a constant angle scores about that angle x the
+  camera's motion per frame; this removes such a constant error and keeps the frame-to-frame
+  noise. Not a field-notes metric: reported beside the jitter, never instead of it.
 * acceleration error: second difference of model points posed by the estimate minus that of the
   ground truth (mean point distance; m/s^2 with stamps, else m/frame^2); without ground truth,
   the magnitude of the estimate's own second difference.
@@ -34,7 +40,7 @@ from .errors import MetricError
 from .lie import project_to_so3, rotation_angle_batch, se3_inv, se3_inv_batch, se3_log
 
 __all__ = ["Stats", "JitterReport", "HighFrequencyReport", "SpreadReport", "valid_mask", "summarize",
-           "relative_pose_errors", "jitter", "unwrap_symmetry", "acceleration_error",
+           "relative_pose_errors", "jitter", "constant_offset", "offset_free_errors", "unwrap_symmetry", "acceleration_error",
            "acceleration_magnitude", "add_errors", "tangent_errors", "high_frequency_error", "lag_frames",
            "stationarity_spread", "compose"]
 
@@ -164,6 +170,36 @@ def jitter(T_est: np.ndarray, T_gt: np.ndarray, symmetries: Optional[np.ndarray]
     """Frame-to-frame jitter (RPE, delta 1) summarised: rotation in degrees, translation in mm."""
     rot, tr = relative_pose_errors(T_est, T_gt, symmetries, valid)
     return JitterReport(summarize(rot), summarize(tr * 1000.0))
+
+
+def constant_offset(T_est: np.ndarray, T_gt: np.ndarray, symmetries: Optional[np.ndarray] = None,
+                    valid: Optional[np.ndarray] = None) -> np.ndarray:
+    """(4, 4) the estimate's mean object-frame offset D (``T_est,k ~ T_gt,k D``) over the frames
+    where both are valid: chordal mean of the rotations of ``T_gt,k^-1 T_est,k``, mean of their
+    translations (m); identity without such a frame. ``symmetries``: each estimate is first
+    replaced by its equivalent closest to the ground truth."""
+    T_est, T_gt, m = _pair(T_est, T_gt, valid)
+    if not m.any():
+        return np.eye(4)
+    if symmetries is not None and len(symmetries):
+        T_est = unwrap_symmetry(T_est, symmetries, T_gt)
+    E = np.einsum("nij,njk->nik", se3_inv_batch(T_gt[m]), T_est[m])
+    D = np.eye(4)
+    D[:3, :3] = project_to_so3(E[:, :3, :3].sum(axis=0))
+    D[:3, 3] = E[:, :3, 3].mean(axis=0)
+    return D
+
+
+def offset_free_errors(T_est: np.ndarray, T_gt: np.ndarray, symmetries: Optional[np.ndarray] = None,
+                       valid: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`relative_pose_errors` (degrees, metres) against ``T_gt D``, D the
+    :func:`constant_offset`: the jitter left when the estimate's constant error is taken out.
+    With ``symmetries`` the estimate is unwrapped towards the ground truth first."""
+    T_est, T_gt = _check_traj(T_est, "estimate"), _check_traj(T_gt, "ground truth")
+    if symmetries is not None and len(symmetries):
+        T_est = unwrap_symmetry(T_est, symmetries, T_gt)      # consistent on both sides of every pair
+    D = constant_offset(T_est, T_gt, None, valid)
+    return relative_pose_errors(T_est, np.einsum("nij,jk->nik", T_gt, D), symmetries, valid)
 
 
 def unwrap_symmetry(T_est: np.ndarray, symmetries: np.ndarray, T_ref: Optional[np.ndarray] = None) -> np.ndarray:
