@@ -252,8 +252,8 @@ def model_extents(names, catalogue) -> np.ndarray:
 def resting_heights(points: np.ndarray, min_probability: float = 0.02, n_hull: int = 300,
                     seed: int = 0) -> np.ndarray:
     """(k,) heights (m) of a model's points above the support in the stable resting poses of
-    their convex hull (trimesh's quasi-static stable poses with at least ``min_probability``;
-    the hull of ``n_hull`` of the points, for speed: ~0.1 s per model)."""
+    their convex hull (trimesh's quasi-static stable poses with at least ``min_probability``, all
+    of them when none has; the hull of ``n_hull`` of the points, for speed: ~0.1 s per model)."""
     import trimesh
     p = np.asarray(points, float)
     if len(p) < 4:
@@ -263,7 +263,10 @@ def resting_heights(points: np.ndarray, min_probability: float = 0.02, n_hull: i
         T, prob = trimesh.poses.compute_stable_poses(trimesh.convex.convex_hull(sub), n_samples=1)
     except Exception:                           # a degenerate hull (flat, collinear points)
         return np.array([float(extents(p, 0.0)[2])])
-    return np.array([np.ptp(p @ Ti[2, :3]) for Ti, q in zip(T, prob) if q >= min_probability])
+    keep = np.asarray(prob) >= min_probability
+    if not keep.any():                          # many rests, none likely (a near-sphere): all of them
+        keep[:] = True
+    return np.array([np.ptp(p @ Ti[2, :3]) for Ti, k in zip(T, keep) if k])
 
 
 def model_resting_heights(names, catalogue) -> list:

@@ -152,3 +152,12 @@ def test_resting_heights_and_the_height_prior_against_them():
     low_top = height_prior(0.06, ext, 0.005, resting)        # 6 cm: 0.74 x an upright mug; below 0.7 x the lying can
     assert low_top[1] > 0.99 and low_top[0] < 0.15
     assert height_prior(0.10, ext, 0.005, [np.zeros(0), resting[1]])[0] == pytest.approx(1e-3)
+
+
+def test_a_shape_without_a_likely_rest_keeps_all_its_rests():
+    from csa6d.regions import resting_heights
+    rng = np.random.default_rng(2)
+    ball = rng.normal(size=(2000, 3))
+    ball = 0.04 * ball / np.linalg.norm(ball, axis=1, keepdims=True)     # an 8 cm sphere: many rests, each unlikely
+    h = resting_heights(ball, min_probability=0.05)          # its rests reach 0.025 at most
+    assert len(h) > 100 and np.allclose(h, 0.08, atol=0.004)
