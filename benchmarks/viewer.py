@@ -51,14 +51,16 @@ def main(argv) -> int:
             t = time.perf_counter()
             s = run_inprocess(rec, os.path.join(d, "out.mcap"), cfg)
             rows.append((label, s["sink_write_ms"]["median_ms"], (s.get("foxglove_ms") or {}).get("median_ms"),
-                         (s.get("live_view") or {}).get("median_ms"), time.perf_counter() - t, s.get("tracks")))
+                         (s.get("live_view") or {}).get("median_ms"), time.perf_counter() - t, s.get("tracks"),
+                         (s.get("foxglove_ms") or {}).get("median_ms", 0.0) / s["sink_write_ms"]["median_ms"]))
     print(f"{a.frames} frames {a.width}x{a.height}, {len(cat.names)} catalogued objects, oracle estimates, one process\n")
     print("| output | sink ms/frame (median) | Foxglove topics ms | live server ms | run s |")
     print("|---|---|---|---|---|")
-    for label, sink, fox, live, wall, _ in rows:
+    for label, sink, fox, live, wall, *_ in rows:
         f = lambda v: f"{v:.2f}" if v is not None else "-"
         print(f"| {label} | {f(sink)} | {f(fox)} | {f(live)} | {wall:.1f} |")
     base, fox = rows[0][1], rows[1][1]
-    print(f"\nFoxglove topics: +{fox - base:.2f} ms per frame over the sink without them "
-          f"({100 * (fox - base) / max(fox, 1e-9):.0f} % of the sink's time; target <= 10 %)")
+    print(f"\nFoxglove topics: {100 * rows[1][6]:.0f} % of the sink's time per frame (the medians of their own "
+          f"time and the sink's in the same run; the meshes, sent once, are in neither; target <= 10 %); the runs' medians differ by {fox - base:+.2f} ms "
+          f"(machine load moves that figure between runs)")
     return 0

@@ -75,11 +75,10 @@ class _Pb:
 
 
 def _point2_template(field_number: int, x_number: int, y_number: int, n: int = 256) -> np.ndarray:
-    """``n`` entries of a repeated ``Point2`` field in protobuf wire form as a numpy record
-    array (tag, length 18, x and y as 64-bit doubles with their tags), x and y to be filled."""
-    dt = np.dtype([("tag", "u1"), ("len", "u1"), ("xt", "u1"), ("x", "<f8"), ("yt", "u1"), ("y", "<f8")])
-    t = np.zeros(n, dt)
-    t["tag"], t["len"], t["xt"], t["yt"] = field_number << 3 | 2, 18, x_number << 3 | 1, y_number << 3 | 1
+    """``n`` entries of a repeated ``Point2`` field in protobuf wire form, (n, 20) bytes: tag,
+    length 18, then x and y as 64-bit doubles each after its own tag; x and y to be filled."""
+    t = np.zeros((n, 20), np.uint8)
+    t[:, 0], t[:, 1], t[:, 2], t[:, 11] = field_number << 3 | 2, 18, x_number << 3 | 1, y_number << 3 | 1
     return t
 
 
@@ -93,11 +92,11 @@ def points_bytes(uv: np.ndarray) -> bytes:
         pb.point_field = _point2_template(pb.PointsAnnotation.DESCRIPTOR.fields_by_name["points"].number,
                                           xs["x"].number, xs["y"].number)
     uv = np.asarray(uv).reshape(-1, 2)
-    t = pb.point_field
-    if len(uv) > len(t):
-        t = pb.point_field = np.resize(t, 2 * len(uv))       # the headers repeat
-    a = t[:len(uv)].copy()
-    a["x"], a["y"] = uv[:, 0], uv[:, 1]
+    if len(uv) > len(pb.point_field):
+        pb.point_field = np.resize(pb.point_field, (2 * len(uv), 20))       # the headers repeat
+    a = pb.point_field[:len(uv)].copy()
+    for col, off in ((0, 3), (1, 12)):              # the doubles, unaligned in the rows
+        np.ndarray((len(uv),), "<f8", a, offset=off, strides=(20,))[:] = uv[:, col]
     return a.tobytes()
 
 
@@ -107,6 +106,7 @@ def _text_position(x: float, y: float) -> bytes:
 
 
 _IA_POINTS, _IA_TEXTS = 2, 3           # foxglove.ImageAnnotations field numbers (checked by the tests)
+_SU_DELETIONS, _SU_ENTITIES = 1, 2      # foxglove.SceneUpdate field numbers (checked by the tests)
 
 
 @functools.lru_cache(maxsize=8192)      # tags and lengths repeat from frame to frame
@@ -129,11 +129,18 @@ def _ts(stamp_ns: int):
     return _Pb.load().Timestamp(seconds=sec, nanos=nsec)
 
 
+def _ts_bytes(stamp_ns: int) -> bytes:
+    """A ``google.protobuf.Timestamp`` in wire form (seconds: field 1, nanos: field 2, varints;
+    zero fields left out, as protobuf does)."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nsec) if nsec else b"")
+
+
 class SceneBuilder:
     """Per-frame Foxglove messages of the tracks (see the module docstring); ``catalogue``:
     recordings.catalogue.Catalogue (meshes, evaluation points)."""
 
-    def __init__(self, catalogue, max_outline_points: int = 200):
+    def __init__(self, catalogue, max_outline_points: int = 120):
         self.catalogue = catalogue
         self.live: dict[int, str] = {}          # track id -> entity frame id
         self._glb: dict[str, Optional[bytes]] = {}
@@ -168,22 +175,29 @@ class SceneBuilder:
         return self._corners[name]
 
     def _annotated_points(self, name: str) -> np.ndarray:
-        """(N + 8, 3) model frame: an even subsample of the model points (their projection's
-        convex hull is the outline), then the 8 box corners."""
+        """(N + 8, 3) model frame: the vertices of the model points' convex hull, the only
+        points that can lie on the outline (the convex hull of their projection; an even
+        subsample of at most ``max_outline_points``), then the 8 box corners."""
         if name not in self._outline:
             p = self._points(name)
+            try:
+                from scipy.spatial import ConvexHull
+                p = p[ConvexHull(p).vertices]
+            except Exception:               # fewer than 4 points, or all in a plane: the points themselves
+                pass
             sub = p[np.linspace(0, len(p) - 1, min(len(p), self.max_outline_points)).astype(int)]
             self._outline[name] = np.vstack([sub, self.corners(name)])
         return self._outline[name]
 
     def _stacked(self, names: tuple) -> np.ndarray:
-        """(n, M, 3) the annotated points of these objects, the outlines padded to one length
-        by repeating their last point, the 8 box corners last (cached per set of names)."""
+        """(n, 4, M) the annotated points of these objects in homogeneous coordinates, one
+        column per point, the outlines padded to one length by repeating their last point, the
+        8 box corners last (cached per set of names)."""
         if names not in self._stacks:
             P = [self._annotated_points(n) for n in names]
             m = max(len(p) for p in P)
-            self._stacks = {names: np.stack([p if len(p) == m else np.vstack([p[:-8], np.repeat(p[-9:-8], m - len(p), 0),
-                                                                               p[-8:]]) for p in P])}
+            P = [p if len(p) == m else np.vstack([p[:-8], np.repeat(p[-9:-8], m - len(p), 0), p[-8:]]) for p in P]
+            self._stacks = {names: np.stack([np.vstack([p.T, np.ones(m)]) for p in P])}
         return self._stacks[names]
 
     def glb(self, name: str) -> Optional[bytes]:
@@ -256,33 +270,38 @@ class SceneBuilder:
         name, tid = t["name"], int(t["track_id"])
         entity, text, ts_no, texts_no, text_no = self._label_parts(name, tid)
         label = f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}".encode()
-        return (entity + _field(ts_no, _ts(stamp_ns).SerializeToString())
+        return (entity + _field(ts_no, _ts_bytes(stamp_ns))
                 + _field(texts_no, text + _field(text_no, label)))
 
     def scene_update(self, stamp_ns: int, tracks: list[dict]):
-        """The SceneUpdate of one frame: new tracks' models, every track's label, deletions."""
-        from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
+        """The ``foxglove.SceneUpdate`` of one frame (:meth:`scene_update_bytes`, decoded)."""
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+        return SceneUpdate.FromString(self.scene_update_bytes(stamp_ns, tracks))
+
+    def scene_update_bytes(self, stamp_ns: int, tracks: list[dict]) -> bytes:
+        """The SceneUpdate of one frame in wire form: new tracks' models, every track's label,
+        deletions of the tracks that ended (a message is the concatenation of its fields)."""
+        from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
         now = {int(t["track_id"]): t for t in tracks if t.get("status", "confirmed") == "confirmed"}
-        u = SceneUpdate()
+        out = bytearray()
         for tid in sorted(set(self.live) - set(now)):
             for kind in ("track", "label"):
-                u.deletions.append(SceneEntityDeletion(timestamp=_ts(stamp_ns), type=SceneEntityDeletion.MATCHING_ID,
-                                                       id=f"{kind}/{tid}"))
+                out += _field(_SU_DELETIONS, SceneEntityDeletion(
+                    timestamp=_ts(stamp_ns), type=SceneEntityDeletion.MATCHING_ID, id=f"{kind}/{tid}").SerializeToString())
             del self.live[tid]
         for tid, t in sorted(now.items()):
             if tid not in self.live:
-                u.entities.append(self._entity(stamp_ns, t))
+                out += _field(_SU_ENTITIES, self._entity(stamp_ns, t).SerializeToString())
                 self.live[tid] = t["name"]
-            u.entities.add().MergeFromString(self._label(stamp_ns, t))
-        return u
+            out += _field(_SU_ENTITIES, self._label(stamp_ns, t))
+        return bytes(out)
 
-    def frame_annotations(self, p, tracks: list[dict]):
-        """:meth:`annotations` of a pipeline packet (its K and image size), None without them."""
+    def frame_annotations(self, p, tracks: list[dict]) -> Optional[bytes]:
+        """:meth:`annotations_bytes` of a pipeline packet (its K and image size), None without them."""
         if "K" not in p.meta or not p.meta.get("width"):
             return None
-        return self.annotations(p.stamp_ns, p.frame_id, tracks, np.asarray(p.meta["K"], float),
-                                int(p.meta["width"]), int(p.meta["height"]))
+        return self.annotations_bytes(p.stamp_ns, p.frame_id, tracks, np.asarray(p.meta["K"], float),
+                                      int(p.meta["width"]), int(p.meta["height"]))
 
     def _static_parts(self, tid: int, name: str) -> tuple:
         """Per track, the serialised fields that do not change from frame to frame: outline
@@ -299,52 +318,62 @@ class SceneBuilder:
 
     def annotations(self, stamp_ns: int, frame_id: str, tracks: list[dict], K: np.ndarray,
                     width: int, height: int):
+        """The ``foxglove.ImageAnnotations`` of one frame (:meth:`annotations_bytes`, decoded)."""
+        return _Pb.load().ImageAnnotations.FromString(self.annotations_bytes(stamp_ns, frame_id, tracks, K, width, height))
+
+    def annotations_bytes(self, stamp_ns: int, frame_id: str, tracks: list[dict], K: np.ndarray,
+                          width: int, height: int) -> bytes:
         """ImageAnnotations of one frame on the colour image (pixels; points behind the camera
-        are left out). Composed from serialised parts (a protobuf message is the concatenation
-        of its fields): the per-track constants once, this frame's points in one buffer each."""
+        are left out) in wire form. Composed from serialised parts (a protobuf message is the
+        concatenation of its fields): the per-track constants once, this frame's points in one
+        buffer."""
         import cv2
-        pb = _Pb.load()
-        K = np.asarray(K, float).reshape(3, 3)
-        ts = pb.PointsAnnotation(timestamp=_ts(stamp_ns)).SerializeToString()   # field 1 in both kinds
-        points, texts = bytearray(), bytearray()
-        lim = np.array([width - 1, height - 1], float)
         live = [t for t in tracks if t.get("status", "confirmed") == "confirmed"]
         if not live:
-            return pb.ImageAnnotations()
+            return b""
+        K = np.asarray(K, float).reshape(3, 3)
+        ts = _field(1, _ts_bytes(stamp_ns))             # timestamp: field 1 of both annotation kinds
         # all tracks' points projected at once: (n, N + 8, 3), padded by repeating a track's last
         # outline point (a repeated point changes neither the hull nor the minimum)
-        Q = self._stacked(tuple(t["name"] for t in live))
-        m = Q.shape[1]
+        Q = self._stacked(tuple(t["name"] for t in live))      # (n, 4, N + 8): homogeneous, point last
+        n_out = Q.shape[2] - 8
         T = np.asarray([t["T"] for t in live], float).reshape(-1, 4, 4)
-        KR = K @ T[:, :3, :3]                                     # pixels: K (R p + t)
-        h = Q @ KR.transpose(0, 2, 1) + (K @ T[:, :3, 3:])[:, None, :, 0]
-        ok = h[..., 2] > 1e-3
-        uv = np.clip(h[..., :2] / np.where(ok, h[..., 2], 1.0)[..., None], 0, lim).astype(np.float32)
-        n_out = m - 8
-        # the hulls and boxes of all tracks in one wire buffer (every point has the same size)
-        groups, parts = [], []                  # (kind, track index, points)
-        for k in range(len(live)):
-            o_ok = ok[k, :n_out]
-            seen = uv[k, :n_out] if o_ok.all() else uv[k, :n_out][o_ok]
+        h = (K @ T[:, :3, :]) @ Q                              # pixels: K [R | t] [p; 1], (n, 3, N + 8)
+        ok = h[:, 2] > 1e-3
+        with np.errstate(divide="ignore", invalid="ignore"):   # points behind the camera are left out below
+            uv = np.empty((len(live), n_out + 8, 2), np.float32)
+            np.divide(h[:, 0], h[:, 2], out=uv[..., 0], casting="unsafe")
+            np.divide(h[:, 1], h[:, 2], out=uv[..., 1], casting="unsafe")
+        all_ok, box_ok = ok.all(axis=1), ok[:, n_out:].all(axis=1)
+        parts, heads, hulls = [], [], []
+        for k, t in enumerate(live):
+            loop, box, label = self._static_parts(int(t["track_id"]), t["name"])
+            seen = uv[k, :n_out] if all_ok[k] else uv[k, :n_out][ok[k, :n_out]]
             if len(seen) >= 3:
                 hull = cv2.convexHull(seen).reshape(-1, 2)
-                groups.append((0, k, len(hull)))
+                hulls.append(sum(len(p) for p in parts))
                 parts.append(hull)
-            if ok[k, n_out:].all():
-                groups.append((1, k, len(_BOX_EDGE_INDEX)))
+                heads.append((ts + loop, len(hull), label))
+            if box_ok[k]:
                 parts.append(uv[k, n_out:][_BOX_EDGE_INDEX])
+                heads.append((ts + box, len(_BOX_EDGE_INDEX), None))
         if not parts:
-            return pb.ImageAnnotations()
+            return b""
         allp = np.concatenate(parts)
+        np.clip(allp, 0, self._limits(width, height), out=allp)   # the outline and box kept inside the image
+        corner = np.minimum.reduceat(allp, hulls, axis=0).tolist() if hulls else []   # labels: each outline's top left
         wire = points_bytes(allp)
         size = len(wire) // len(allp)
-        hull_min = np.minimum.reduceat(allp, np.cumsum([0] + [g[2] for g in groups[:-1]]), axis=0).tolist()
+        points, texts = bytearray(), bytearray()
         off = 0
-        for (kind, k, n), lo in zip(groups, hull_min):
-            t = live[k]
-            loop, box, label = self._static_parts(int(t["track_id"]), t["name"])
-            points += _field(_IA_POINTS, ts + (box if kind else loop) + wire[off:off + n * size])
+        labels = iter(corner)
+        for head, n, label in heads:
+            points += _field(_IA_POINTS, head + wire[off:off + n * size])
             off += n * size
-            if kind == 0:
-                texts += _field(_IA_TEXTS, ts + _text_position(lo[0], lo[1]) + label)
-        return pb.ImageAnnotations.FromString(bytes(points + texts))
+            if label is not None:
+                texts += _field(_IA_TEXTS, ts + _text_position(*next(labels)) + label)
+        return bytes(points + texts)
+
+    @functools.lru_cache(maxsize=4)
+    def _limits(self, width: int, height: int) -> np.ndarray:
+        return np.array([width - 1, height - 1], np.float32)

@@ -119,16 +119,16 @@ class LiveView:
 
     def publish(self, p, tracks: list[dict], annotations=None) -> None:
         """One frame: image (rate-limited), scene, annotations, /tf. Never blocks on viewers.
-        ``annotations``: the frame's ImageAnnotations if already built (the sink's, for the file)."""
+        ``annotations``: the frame's ImageAnnotations in wire form if already built (the sink's, for the file)."""
         s = int(p.stamp_ns)
         self.frames += 1
         if self._resend.is_set():
             self._resend.clear()
             self.scene.live.clear()          # every live track's model is sent again (same entity ids)
-        self.channels[SCENE_TOPIC].log(self.scene.scene_update(s, tracks).SerializeToString(), log_time=s)
+        self.channels[SCENE_TOPIC].log(self.scene.scene_update_bytes(s, tracks), log_time=s)
         ann = annotations if annotations is not None else self.scene.frame_annotations(p, tracks)
         if ann is not None:
-            self.channels[ANNOTATIONS_TOPIC].log(ann.SerializeToString(), log_time=s)
+            self.channels[ANNOTATIONS_TOPIC].log(ann, log_time=s)
         self.channels[TF_TOPIC].log(self._tf(p, tracks).SerializeToString(), log_time=s)
         rgb = p.arrays.get("rgb")
         now = time.monotonic()

@@ -92,17 +92,18 @@ class RecordingWriter:
         self._writer.write_message(topic, self.schema(datatype), message, log_time=int(stamp_ns),
                                    publish_time=int(stamp_ns))
 
-    def write_protobuf(self, topic: str, message, stamp_ns: int) -> None:
+    def write_protobuf(self, topic: str, message, stamp_ns: int, data: Optional[bytes] = None) -> None:
         """Write one protobuf message (e.g. a Foxglove schema) beside the ROS 2 channels; its
-        schema (a FileDescriptorSet) is registered on first use."""
+        schema (a FileDescriptorSet) is registered on first use. ``data``: the message already
+        in wire form, ``message`` then its class."""
         key = ("protobuf", topic)
         if key not in self._schemas:
             from mcap_protobuf.schema import register_schema
             mcap = self._writer._writer          # the mcap.writer.Writer under the ROS 2 writer
-            sid = register_schema(mcap, type(message))
+            sid = register_schema(mcap, message if isinstance(message, type) else type(message))
             self._schemas[key] = mcap.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
-        self._writer._writer.add_message(channel_id=self._schemas[key], log_time=int(stamp_ns),
-                                         publish_time=int(stamp_ns), data=message.SerializeToString())
+        self._writer._writer.add_message(channel_id=self._schemas[key], log_time=int(stamp_ns), publish_time=int(stamp_ns),
+                                         data=message.SerializeToString() if data is None else data)
 
     def write_metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})

@@ -192,14 +192,16 @@ class SinkStage:
 
     def _write_foxglove(self, p: Packet, tracks: list[dict]):
         """Write the scene and image annotations of one frame (pipeline.foxglove_scene); returns
-        the annotations (None without K and image size)."""
+        the annotations in wire form (None without K and image size)."""
+        from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
         from ..foxglove_scene import ANNOTATIONS_TOPIC, SCENE_TOPIC
         t0 = time.perf_counter()
         s = p.stamp_ns
-        self.writer.write_protobuf(SCENE_TOPIC, self.scene.scene_update(s, tracks), s)
+        self.writer.write_protobuf(SCENE_TOPIC, SceneUpdate, s, self.scene.scene_update_bytes(s, tracks))
         ann = self.scene.frame_annotations(p, tracks)
         if ann is not None:
-            self.writer.write_protobuf(ANNOTATIONS_TOPIC, ann, s)
+            self.writer.write_protobuf(ANNOTATIONS_TOPIC, ImageAnnotations, s, ann)
         self.foxglove_ms.append((time.perf_counter() - t0) * 1e3)
         return ann
 
