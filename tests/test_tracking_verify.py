@@ -166,8 +166,26 @@ def test_near_symmetric_flips_of_a_box_are_its_three_half_turns():
     blob = rng.normal(0, 1, (1500, 3)) * [0.03, 0.05, 0.09] + [0.02, 0, 0]
     blob[:200] += [0.06, 0.04, 0.1]                       # a lump: no turn maps it onto itself
     assert len(near_symmetric_flips(blob, 0.006)) == 0
+    # declared continuous about z: the half-turn about z is the continuous symmetry's own, the two
+    # upside-down ones are added
     sym = with_near_symmetries({"kind": "continuous", "axis": [0, 0, 1]}, pts, 0.006)
-    assert sym.axis is not None and len(sym.transforms) == 3
+    assert sym.axis is not None and len(sym.transforms) == 2
+    assert np.all(np.einsum("kij,j->ki", sym.transforms[:, :3, :3], [0, 0, 1])[:, 2] < -0.99)
+
+
+def test_near_symmetric_flips_turn_about_the_shape_centre_not_the_sampling_centroid():
+    # a box sampled more densely on one face: the points' centroid is millimetres off the box's
+    # centre; a flip about it would move every aligned measurement by twice that
+    from tracking.symmetry import near_symmetric_flips
+    pts = box_surface(3000, seed=5)
+    face = pts[np.argsort(pts[:, 0])[-150:]]                 # the points nearest the +x face, again
+    dense = np.vstack([pts, face + np.random.default_rng(1).normal(0, 1e-4, face.shape)])
+    assert np.linalg.norm(dense.mean(axis=0) - pts.mean(axis=0)) > 0.001
+    F = near_symmetric_flips(dense, 0.006)
+    assert len(F) >= 2
+    centre = (box_surface(20000, seed=6).min(axis=0) + box_surface(20000, seed=6).max(axis=0)) / 2
+    for f in F:       # the box's centre stays where it is: no translation beyond the sampling's edge noise
+        assert np.linalg.norm(f[:3, :3] @ centre + f[:3, 3] - centre) < 0.0005
 
 
 def test_a_second_round_of_flips_about_the_refined_pose_gets_closer(scene):
