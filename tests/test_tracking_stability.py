@@ -148,6 +148,11 @@ def test_lag_of_shifted_trajectory():
     assert abs(lag_frames(gt, est) + 3.0) < 0.1
     assert abs(lag_frames(gt, gt)) < 1e-6
     assert math.isnan(lag_frames(np.repeat(np.eye(4)[None], 20, 0), np.repeat(np.eye(4)[None], 20, 0)))
+    # a stretch of gross errors (a twin 20 cm off for a third of the frames) is no delay: the
+    # correlation of the whole trajectories reads 3 frames behind as 5
+    bad = est.copy()
+    bad[:40, 0, 3] += 0.2
+    assert abs(lag_frames(bad, gt) - 3.0) < 0.2
 
 
 def test_stationarity_spread():

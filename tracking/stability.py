@@ -337,10 +337,30 @@ def lag_frames(T_est: np.ndarray, T_gt: np.ndarray, max_lag: int = 10, subframe:
 
     For each shift L in [-max_lag, max_lag] the normalised correlation of est[k] with gt[k - L]
     (x, y, z pooled, each mean-removed over the overlap) is computed; the argmax (parabolic
-    sub-frame refinement) is returned. NaN when the ground truth barely moves.
+    sub-frame refinement) is the lag. Then once more without the frames whose estimate is a
+    gross error, farther from the ground truth shifted by that lag than 5 x the median distance
+    and 1 cm (a stretch of a depth-alike twin made the correlation read a delay of 3-10
+    frames). NaN when the ground truth barely moves, or when the argmax is the largest shift tried.
     """
     T_est, T_gt, m = _pair(T_est, T_gt, valid)
     pe, pg = T_est[:, :3, 3], T_gt[:, :3, 3]
+    if not m.any() or np.std(pg[m], axis=0).max() < 1e-6:
+        return float("nan")
+    lag = _correlation_lag(pe, pg, m, max_lag, subframe)
+    if not math.isfinite(lag):
+        return lag
+    L, n = int(round(lag)), len(pe)
+    k = np.nonzero(m)[0]
+    d = np.linalg.norm(pe[k] - pg[np.clip(k - L, 0, n - 1)], axis=1)      # every valid frame gets a distance
+    gross = k[d > max(5.0 * float(np.median(d)), 0.01)] if len(k) else k
+    if not len(gross):
+        return lag
+    m = m.copy()
+    m[gross] = False
+    return _correlation_lag(pe, pg, m, max_lag, subframe)
+
+
+def _correlation_lag(pe: np.ndarray, pg: np.ndarray, m: np.ndarray, max_lag: int, subframe: bool) -> float:
     n = len(pe)
     lags = np.arange(-max_lag, max_lag + 1)
     corr = np.full(len(lags), -np.inf)
@@ -356,11 +376,13 @@ def lag_frames(T_est: np.ndarray, T_gt: np.ndarray, max_lag: int = 10, subframe:
         if den < 1e-12:
             continue
         corr[j] = float(np.sum(a * b)) / den
-    if not np.isfinite(corr).any() or np.std(pg[m], axis=0).max() < 1e-6:
+    if not np.isfinite(corr).any():
         return float("nan")
     j = int(np.argmax(corr))
+    if j in (0, len(lags) - 1):
+        return float("nan")
     lag = float(lags[j])
-    if subframe and 0 < j < len(lags) - 1 and np.isfinite(corr[j - 1]) and np.isfinite(corr[j + 1]):
+    if subframe and np.isfinite(corr[j - 1]) and np.isfinite(corr[j + 1]):
         c0, c1, c2 = corr[j - 1], corr[j], corr[j + 1]
         den = c0 - 2 * c1 + c2
         if den < 0:
