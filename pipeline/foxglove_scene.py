@@ -333,8 +333,8 @@ class SceneBuilder:
             return b""
         K = np.asarray(K, float).reshape(3, 3)
         ts = _field(1, _ts_bytes(stamp_ns))             # timestamp: field 1 of both annotation kinds
-        # all tracks' points projected at once: (n, N + 8, 3), padded by repeating a track's last
-        # outline point (a repeated point changes neither the hull nor the minimum)
+        # all tracks' points projected at once, the outlines padded by repeating a track's last
+        # point (a repeated point changes neither the hull nor the minimum)
         Q = self._stacked(tuple(t["name"] for t in live))      # (n, 4, N + 8): homogeneous, point last
         n_out = Q.shape[2] - 8
         T = np.asarray([t["T"] for t in live], float).reshape(-1, 4, 4)
@@ -345,22 +345,24 @@ class SceneBuilder:
             np.divide(h[:, 0], h[:, 2], out=uv[..., 0], casting="unsafe")
             np.divide(h[:, 1], h[:, 2], out=uv[..., 1], casting="unsafe")
         all_ok, box_ok = ok.all(axis=1), ok[:, n_out:].all(axis=1)
-        parts, heads, hulls = [], [], []
+        parts, heads, hulls, count = [], [], [], 0
         for k, t in enumerate(live):
             loop, box, label = self._static_parts(int(t["track_id"]), t["name"])
             seen = uv[k, :n_out] if all_ok[k] else uv[k, :n_out][ok[k, :n_out]]
             if len(seen) >= 3:
                 hull = cv2.convexHull(seen).reshape(-1, 2)
-                hulls.append(sum(len(p) for p in parts))
+                hulls.append(count)                                 # where this outline starts
                 parts.append(hull)
+                count += len(hull)
                 heads.append((ts + loop, len(hull), label))
             if box_ok[k]:
                 parts.append(uv[k, n_out:][_BOX_EDGE_INDEX])
                 heads.append((ts + box, len(_BOX_EDGE_INDEX), None))
+                count += len(_BOX_EDGE_INDEX)
         if not parts:
             return b""
         allp = np.concatenate(parts)
-        np.clip(allp, 0, self._limits(width, height), out=allp)   # the outline and box kept inside the image
+        np.clip(allp, 0, np.array([width - 1, height - 1], np.float32), out=allp)   # kept inside the image
         corner = np.minimum.reduceat(allp, hulls, axis=0).tolist() if hulls else []   # labels: each outline's top left
         wire = points_bytes(allp)
         size = len(wire) // len(allp)
@@ -373,7 +375,3 @@ class SceneBuilder:
             if label is not None:
                 texts += _field(_IA_TEXTS, ts + _text_position(*next(labels)) + label)
         return bytes(points + texts)
-
-    @functools.lru_cache(maxsize=4)
-    def _limits(self, width: int, height: int) -> np.ndarray:
-        return np.array([width - 1, height - 1], np.float32)

@@ -352,7 +352,7 @@ def lag_frames(T_est: np.ndarray, T_gt: np.ndarray, max_lag: int = 10, subframe:
     L, n = int(round(lag)), len(pe)
     k = np.nonzero(m)[0]
     d = np.linalg.norm(pe[k] - pg[np.clip(k - L, 0, n - 1)], axis=1)      # every valid frame gets a distance
-    gross = k[d > max(5.0 * float(np.median(d)), 0.01)] if len(k) else k
+    gross = k[d > max(5.0 * float(np.median(d)), 0.01)]
     if not len(gross):
         return lag
     m = m.copy()

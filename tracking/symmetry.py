@@ -137,24 +137,26 @@ def near_symmetric_flips(model_points: np.ndarray, tol_m: float) -> np.ndarray:
     if len(pts) > 2000:
         pts = pts[np.linspace(0, len(pts) - 1, 2000).astype(np.int64)]
     tree = cKDTree(pts)
-    out = [_about_box_centre(F, pts) for F in flip_transforms(pts)
-           if float(tree.query(pts @ F[:3, :3].T + F[:3, 3])[0].mean()) <= tol_m]
+    centre = _box_centre(pts)
+    out = []
+    for F in flip_transforms(pts):
+        if float(tree.query(pts @ F[:3, :3].T + F[:3, 3])[0].mean()) <= tol_m:
+            F = F.copy()
+            F[:3, 3] = centre - F[:3, :3] @ centre        # about the shape's centre, not the centroid
+            out.append(F)
     return np.asarray(out, float).reshape(-1, 4, 4)
 
 
-def _about_box_centre(F: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """``F`` (4, 4) turned about the centre of the points' bounding box in their principal
-    frame instead of their centroid. A sampled surface's centroid is off the symmetry centre
-    of a box or a cylinder by millimetres (sampling density), the box's centre is not; a track
-    aligning a measurement to a flip about the centroid moved it by that much (a can's
-    measurements jumped 2-4 mm between its equivalents)."""
+def _box_centre(pts: np.ndarray) -> np.ndarray:
+    """(3,) the centre of the points' bounding box in their principal frame (model frame, m).
+    A sampled surface's centroid is off the symmetry centre of a box or a cylinder by
+    millimetres (sampling density), the box's centre is not; a track aligning a measurement to
+    a flip about the centroid moved it by that much (a can's measurements jumped 2-4 mm between
+    its equivalents)."""
     c = pts - pts.mean(axis=0)
     _, V = np.linalg.eigh(c.T @ c)
     q = pts @ V
-    centre = V @ ((q.min(axis=0) + q.max(axis=0)) / 2)
-    out = F.copy()
-    out[:3, 3] = centre - F[:3, :3] @ centre
-    return out
+    return V @ ((q.min(axis=0) + q.max(axis=0)) / 2)
 
 
 def with_near_symmetries(sym, model_points: np.ndarray, tol_m: float) -> ObjectSymmetry:
