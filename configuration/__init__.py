@@ -1,29 +1,25 @@
 """One configuration mechanism for every room: typed sections validated at load.
 
-A section is a frozen pydantic dataclass made by :func:`section` on a :class:`Section`
-subclass: fields with their types, defaults and ``Field(ge=..., gt=...)`` bounds, one comment
-per field with its unit (without a default, a field typed as a section has that section's, a
-``Table`` field ``{}``); cross-field checks in ``__post_init__`` with :meth:`Section.check`
-(or ``raise Invalid(key, text)``). Every room builds, loads and prints its configuration with
-the same few calls::
+A section is a :class:`Section` subclass decorated with :func:`section` (a frozen pydantic dataclass):
+fields with types, defaults, ``Field(ge=..., gt=...)`` bounds and one comment each with the unit
+(without a default, a field typed as a section has that section's, a ``Table`` field ``{}``);
+cross-field checks in ``__post_init__`` with :meth:`Section.check` (or ``raise Invalid(key, text)``)::
 
     cfg = load(PipelineConfig, "config.toml", ["track.mode=estimate"])   # file, then --set
     FilterConfig.from_dict({"gate_chi2": 12.6})                          # a table on its own
     print(cfg.to_toml())                                                 # --print-config
     json.dumps(schema(PipelineConfig))                                   # csa6d config schema
 
-Values are checked strictly (an integer key refuses 2.5, true and "2"; a number key takes an
-integer; a list key takes a TOML array; a table a table); every problem is one line of the one
-format ``FILE: key.path: expected WHAT, got VALUE``, or ``FILE: key.path: unknown key; did you mean
-'KEY'?``, raised as the room's error class (a subclass of :class:`ConfigError`). Pure pydantic,
-tomllib and difflib: every package may import it.
+Values are checked strictly (an integer key refuses 2.5, true and "2"; a number key takes an integer;
+a list key a TOML array; a table a table); each problem is one line ``FILE: key.path: expected WHAT,
+got VALUE`` or ``FILE: key.path: unknown key; did you mean 'KEY'?``, raised as the room's error class.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import difflib
-import enum
 import functools
 import json
 import os
@@ -31,15 +27,15 @@ import pathlib
 import re
 import tomllib
 import typing
-from typing import Any, Annotated, Optional, Sequence
+from typing import Annotated, Optional, Sequence
 
 import annotated_types as at
-from pydantic import AfterValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError, ValidationInfo
+from pydantic import AfterValidator, ConfigDict, Field, PlainSerializer, Strict, TypeAdapter, ValidationError
 from pydantic.dataclasses import dataclass as _pydantic_dataclass
 from pydantic_core import core_schema
 
 __all__ = ["ConfigError", "Invalid", "Section", "section", "Table", "RelPath", "load", "read_toml", "apply_override",
-           "parse_value", "to_plain", "to_toml", "schema"]
+           "to_toml", "schema"]
 
 
 class ConfigError(ValueError):
@@ -57,18 +53,17 @@ class Invalid(ValueError):
 
 class Section:
     """Base of every configuration section (see :func:`section`)."""
-    _path = ""                   # key path of the section when built on its own (messages)
-    _error: type = ConfigError   # the room's error class
-    _extra_keys: tuple = ()      # keys a before-validator consumes (shown in "known" lists)
+    _path, _error = "", ConfigError   # key path of the section built on its own (messages); the room's error
+    _extra_keys: tuple = ()           # keys a before-validator consumes (shown in "known" lists)
 
     @classmethod
     def from_dict(cls, data: Optional[dict] = None, path: Optional[str] = None, *, context: Optional[dict] = None):
         """Build from a plain mapping (a TOML table); ``path`` prefixes the keys in messages."""
-        return validate(cls, {} if data is None else data, cls._path if path is None else path, context=context)
+        return load(cls, doc={} if data is None else data, path=cls._path if path is None else path, context=context)
 
     def to_dict(self) -> dict:
-        """Plain nested dict (lists, enum values; None left out): TOML and JSON friendly."""
-        return to_plain(self)
+        """Plain nested dict (lists, enum values, paths absolute; None and ``exclude`` fields left out)."""
+        return _adapter(type(self)).dump_python(self, mode="json", exclude_none=True)
 
     def to_toml(self) -> str:
         """The section as TOML text (``--print-config``); loading it gives the section back."""
@@ -90,7 +85,7 @@ def _strict(tp):
         return Annotated[(_strict(args[0]), *tp.__metadata__)]
     if origin in (typing.Union, tuple) and args:
         return origin[tuple(a if a is Ellipsis else _strict(a) for a in args)]
-    return _STRICT.get(tp, tp) if isinstance(tp, type) else tp
+    return _STRICT.get(tp, tp)
 
 
 def section(path: str = "", error: type = ConfigError, **config):
@@ -100,37 +95,31 @@ def section(path: str = "", error: type = ConfigError, **config):
         hints = typing.get_type_hints(cls, include_extras=True)
         cls.__annotations__ = {k: _strict(hints[k]) for k in cls.__dict__.get("__annotations__", {})}
         for k, tp in cls.__annotations__.items():     # without a default: a section's defaults, a Table's {}
-            if k not in cls.__dict__ and isinstance(tp, type) and issubclass(tp, Section):
-                setattr(cls, k, Field(default_factory=tp))
-            elif k not in cls.__dict__ and any(isinstance(m, _Checked) for m in getattr(tp, "__metadata__", ())):
-                setattr(cls, k, Field(default_factory=dict))
+            table = _table(getattr(tp, "__metadata__", ()))
+            if k not in cls.__dict__ and (table or isinstance(tp, type) and issubclass(tp, Section)):
+                setattr(cls, k, Field(default_factory=dict if table else tp))
         cls = _pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", allow_inf_nan=False, **config))(cls)
-        cls._path, cls._error = path, error
-        init = cls.__init__
+        cls._path, cls._error, init = path, error, cls.__init__
 
         @functools.wraps(init)
         def __init__(self, *args, **kwargs):
-            try:
+            with _reported(cls, path):
                 init(self, *args, **kwargs)
-            except ValidationError as e:
-                raise error(format_problems(problems(e, cls, path))) from None
         cls.__init__ = __init__
         return cls
     return wrap
 
 
+@dataclasses.dataclass(frozen=True)
 class _Checked:
-    """``Annotated[dict, _Checked(cls)]``: a table validated (and described in the schema) as
-    ``cls`` but kept as the dict written, so callers still see which keys were set."""
-
-    def __init__(self, cls):
-        self.cls = cls
+    """``Annotated[dict, _Checked(cls)]``: a table validated (and described in the schema) as ``cls``
+    but kept as the dict written, so callers still see which keys were set."""
+    cls: type
 
     def __get_pydantic_core_schema__(self, source, handler):
-        def keep(value, validate):
-            validate(value)
-            return dict(value)
-        return core_schema.no_info_wrap_validator_function(keep, handler.generate_schema(self.cls))
+        return core_schema.no_info_wrap_validator_function(lambda v, validate: (validate(v), dict(v))[1],
+                                                           handler.generate_schema(self.cls),
+                                                           serialization=core_schema.simple_ser_schema("dict"))
 
 
 def Table(cls):
@@ -138,13 +127,17 @@ def Table(cls):
     return Annotated[dict, _Checked(cls)]
 
 
-def _relative(path: str, info: ValidationInfo) -> str:
+def _table(metadata) -> Optional[type]:
+    return next((m.cls for m in metadata if isinstance(m, _Checked)), None)
+
+
+def _relative(path: str, info) -> str:
     base = (info.context or {}).get("base_dir")
     return path if base is None or not path or os.path.isabs(path) else str(pathlib.Path(base) / path)
 
 
-_RELATIVE = AfterValidator(_relative)
-RelPath = Annotated[str, _RELATIVE]
+RelPath = Annotated[str, AfterValidator(_relative),
+                    PlainSerializer(lambda p: p if not p or os.path.isabs(p) else os.path.join(os.getcwd(), p))]
 """A path string, relative to ``context["base_dir"]`` (the config file's folder) unless absolute;
 written out absolute (a default stays relative to the working folder, as it is used)."""
 
@@ -156,32 +149,27 @@ def _adapter(cls) -> TypeAdapter:
     return TypeAdapter(cls)
 
 
-def validate(cls, data: Any, path: str = "", *, context: Optional[dict] = None):
-    """``data`` (a parsed document) as ``cls``; problems raise the section's error class."""
+@contextlib.contextmanager
+def _reported(cls, path: str = "", where=lambda key: ""):
+    """A ValidationError inside as ``cls``'s error: one line ``WHERE: key: text`` per problem
+    (``where(key)`` gives the file or ``--set ...``)."""
     try:
-        return _adapter(cls).validate_python(data, context=context)
+        yield
     except ValidationError as e:
-        raise cls._error(format_problems(problems(e, cls, path))) from None
+        raise cls._error("\n".join(f"{where(k)}{k}: {t}" if k else f"{where(k)}{t}"
+                                   for k, t in _problems(e, cls, path))) from None
 
 
-def _keypath(path: str, loc: Sequence) -> str:
-    out = path
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
-def _inner(tp, metadata=(), index=None):
-    """The section class or element type behind an annotation."""
-    for m in metadata:
-        if isinstance(m, _Checked):
-            return m.cls
+def _inner(tp, metadata=(), element=False):
+    """The section class (or with ``element``, the element type) behind an annotation."""
+    if table := _table(metadata):
+        return table
     origin, args = typing.get_origin(tp), typing.get_args(tp)
     if origin is Annotated:
-        return _inner(args[0], args[1:], index)
+        return _inner(args[0], args[1:], element)
     if origin is typing.Union:
-        return _inner(next(a for a in args if a is not type(None)), metadata, index)
-    return args[0] if origin is tuple and index is not None else tp
+        return _inner(next(a for a in args if a is not type(None)), metadata, element)
+    return args[0] if origin is tuple and element else tp
 
 
 def _walk(cls, loc: Sequence):
@@ -189,68 +177,58 @@ def _walk(cls, loc: Sequence):
     tp, info = cls, None
     for part in loc:
         fields = getattr(tp, "__pydantic_fields__", {})
-        if isinstance(part, str) and part in fields:
+        if isinstance(part, int):
+            tp, info = _inner(tp, (), True), None
+        elif part in fields:
             info = fields[part]
             tp = _inner(info.annotation, info.metadata)
-        elif isinstance(part, int):
-            tp, info = _inner(tp, (), part), None
         else:
             return None, None
     return tp, info
 
 
-def _bounds(constraints) -> str:
-    lo = hi = None
-    for c in constraints:
-        if isinstance(c, (at.Ge, at.Gt)):
-            lo = ("[", c.ge) if isinstance(c, at.Ge) else ("(", c.gt)
-        elif isinstance(c, (at.Le, at.Lt)):
-            hi = ("]", c.le) if isinstance(c, at.Le) else (")", c.lt)
-    if lo and hi:
-        return f"in {lo[0]}{lo[1]}, {hi[1]}{hi[0]}"
-    return f"{'>=' if lo[0] == '[' else '>'} {lo[1]}" if lo else f"{'<=' if hi[0] == ']' else '<'} {hi[1]}"
-
-
+_OPS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
 _KINDS = {"int_type": "an integer", "int_parsing": "an integer", "int_from_float": "an integer",
           "float_type": "a number", "float_parsing": "a number", "finite_number": "a finite number",
           "bool_type": "true or false", "bool_parsing": "true or false", "string_type": "a string",
           "tuple_type": "a list", "list_type": "a list", "dataclass_type": "a table",
           "dataclass_exact_type": "a table", "dict_type": "a table", "model_type": "a table"}
-_BOUNDS = {"greater_than": at.Gt, "greater_than_equal": at.Ge, "less_than": at.Lt, "less_than_equal": at.Le}
 
 
 def _expected(err: dict, info) -> str:
-    kind, ctx = err["type"], err.get("ctx") or {}
-    meta = info.metadata if info is not None else ()
-    found = [m for m in meta if isinstance(m, (at.Ge, at.Gt, at.Le, at.Lt))]
-    if kind in _KINDS:
-        number = kind.startswith(("int", "float", "finite"))
-        return f"{_KINDS[kind]} {_bounds(found)}" if number and found else _KINDS[kind]
+    kind, ctx, meta = err["type"], err.get("ctx") or {}, info.metadata if info is not None else ()
     if kind in ("literal_error", "enum"):
         return ctx["expected"]
-    if kind in _BOUNDS:
-        integer = (_inner(info.annotation) if info is not None else type(err["input"])) is int
-        return f"{'an integer' if integer else 'a number'} {_bounds(found or [_BOUNDS[kind](*ctx.values())])}"
     if kind in ("too_short", "too_long"):
         lo = next((m.min_length for m in meta if isinstance(m, at.MinLen)), ctx.get("min_length"))
         hi = next((m.max_length for m in meta if isinstance(m, at.MaxLen)), ctx.get("max_length"))
         return (f"a list of {lo} items" if lo == hi else f"a list of at least {lo} items" if hi is None
                 else f"a list of {lo} to {hi} items" if lo else f"a list of at most {hi} items")
-    return err["msg"][0].lower() + err["msg"][1:]
+    if kind not in _KINDS and not kind.startswith(("greater_than", "less_than")):
+        return err["msg"][0].lower() + err["msg"][1:]
+    what = _KINDS.get(kind) or ("an integer" if (_inner(info.annotation) if info else type(err["input"])) is int
+                                else "a number")
+    b = {k: v for m in meta for k in _OPS if (v := getattr(m, k, None)) is not None} or \
+        {k: ctx[k] for k in _OPS if k in ctx}     # the field's bounds, else the error's (a list's items)
+    if not b or what not in ("an integer", "a number", "a finite number"):
+        return what
+    lo, hi = (next((k for k in b if k[0] == c), None) for c in "gl")
+    return f"{what} in {'[('[lo == 'gt']}{b[lo]}, {b[hi]}{'])'[hi == 'lt']}" if lo and hi else \
+        f"{what} {_OPS[lo or hi]} {b[lo or hi]}"
 
 
-def problems(e: ValidationError, cls, path: str = "") -> list[tuple[str, str]]:
+def _problems(e: ValidationError, cls, path: str = ""):
     """``(key path, text)`` of each error of ``e`` (pydantic's locations and types translated)."""
-    out, errors = [], e.errors()
+    errors = e.errors()
     for err in errors:
         loc, exc = tuple(err["loc"]), (err.get("ctx") or {}).get("error")
         if err["type"] in ("too_short", "too_long") and any(tuple(o["loc"])[:len(loc)] == loc != tuple(o["loc"])
                                                             for o in errors):
             continue            # pydantic counts only the valid items: the item's own error says it
         if isinstance(exc, Invalid):
-            loc, text = loc + tuple(exc.key.split(".") if exc.key else ()), exc.text
+            loc, text = loc + tuple(exc.key.split(".")), exc.text
         elif err["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
-            table, _ = _walk(cls, loc[:-1])
+            table = _walk(cls, loc[:-1])[0]
             known = [n for n, f in getattr(table, "__pydantic_fields__", {}).items() if not f.exclude]
             known += getattr(table, "_extra_keys", ())
             close = difflib.get_close_matches(str(loc[-1]), known, 1)
@@ -261,13 +239,7 @@ def problems(e: ValidationError, cls, path: str = "") -> list[tuple[str, str]]:
             info = _walk(cls, loc)[1] if loc and isinstance(loc[-1], str) else None
             note = f" ({info.description})" if info is not None and info.description else ""
             text = f"expected {_expected(err, info)}{note}, got {err['input']!r}"
-        out.append((_keypath(path, loc), text))
-    return out
-
-
-def format_problems(found: list[tuple[str, str]], where=lambda key: "") -> str:
-    """One line per problem: ``WHERE: key: text`` (``where(key)`` gives the file or ``--set ...``)."""
-    return "\n".join(f"{where(k)}{k}: {t}" if k else f"{where(k)}{t}" for k, t in found)
+        yield (path + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in loc)).lstrip("."), text
 
 
 # --- documents: TOML files, --set overrides --------------------------------------------------------------
@@ -282,106 +254,56 @@ def read_toml(path, error: type = ConfigError) -> dict:
         raise error(f"{path}: invalid TOML ({e})") from None
 
 
-def parse_value(text: str) -> Any:
-    """A --set value: TOML syntax when it parses (numbers, true/false, "strings", [lists]), else a bare string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
 def apply_override(doc: dict, assignment: str, error: type = ConfigError) -> str:
-    """Apply ``a.b.c=value`` to a parsed document in place (in a ``[[a.b]]`` list: its first table);
-    returns the key path."""
+    """Apply ``a.b.c=value`` to a parsed document in place (in a ``[[a.b]]`` list: its first table); the
+    value is TOML when it parses (numbers, true/false, "strings", [lists]), else a bare string. Returns the key."""
     key, sep, raw = assignment.partition("=")
-    key = key.strip()
-    parts = key.split(".")
+    parts = (key := key.strip()).split(".")
     if not sep or not all(parts):
         raise error(f"--set {assignment!r}: expected section.key=value")
     node = doc
     for p in parts[:-1]:
-        node = node.setdefault(p, {})
-        if isinstance(node, list):
-            node = node[0] if node else (node.append({}) or node[0])
+        if isinstance(node := node.setdefault(p, {}), list):
+            node = node[0] if node else node.append({}) or node[0]
         if not isinstance(node, dict):
             raise error(f"--set {assignment}: {p} is not a table")
-    node[parts[-1]] = parse_value(raw.strip())
+    try:
+        node[parts[-1]] = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        node[parts[-1]] = raw.strip()
     return key
 
 
 def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[dict] = None,
-         doc: Optional[dict] = None):
+         doc: Optional[dict] = None, path: str = ""):
     """``cls`` from the TOML file ``source`` (or the parsed ``doc``; neither: defaults) with ``--set``
-    overrides. The file is checked on its own first, so each problem names the file or the
-    override at fault."""
-    error = cls._error
-    doc = doc if doc is not None else read_toml(source, error) if source is not None else {}
-
-    def build(where):
-        try:
-            return _adapter(cls).validate_python(doc, context=context)
-        except ValidationError as e:
-            raise error(format_problems(problems(e, cls), where)) from None
-    cfg = build(lambda key: f"{source}: " if source is not None else "")
+    overrides (``path``: the keys' prefix in messages). The file is checked on its own first, so each
+    problem names the file or the override at fault."""
+    doc = doc if doc is not None else read_toml(source, cls._error) if source is not None else {}
+    with _reported(cls, path, lambda key: f"{source}: " if source is not None else ""):
+        cfg = _adapter(cls).validate_python(doc, context=context)
     if not overrides:
         return cfg
     doc = copy.deepcopy(doc)
-    keys = [apply_override(doc, o, error) for o in overrides]
+    keys = [apply_override(doc, o, cls._error) for o in overrides]
 
     def culprit(key: str) -> str:
         key = re.sub(r"\[\d+\]", "", key)          # data.train[0].seeds was set as data.train.seeds
         hit = [o for o, k in zip(overrides, keys) if key == k or key.startswith(k + ".") or k.startswith(key + ".")]
         return f"--set {' '.join(hit or overrides)}: "
-    return build(culprit)
+    with _reported(cls, path, culprit):
+        return _adapter(cls).validate_python(doc, context=context)
 
 
-# --- output: plain dicts, TOML, JSON schema ------------------------------------------------------------
-
-def to_plain(obj: Any) -> Any:
-    """Sections as dicts (fields marked ``exclude`` and None values left out), tuples as lists, enums as values."""
-    if dataclasses.is_dataclass(obj):
-        out = {}
-        for name, info in obj.__pydantic_fields__.items():
-            if (v := getattr(obj, name)) is not None and not info.exclude:
-                out[name] = to_plain(_absolute(v) if _is_path(info) else v)
-        return out
-    if isinstance(obj, dict):
-        return {k: to_plain(v) for k, v in obj.items() if v is not None}
-    if isinstance(obj, (list, tuple)):
-        return [to_plain(v) for v in obj]
-    return obj.value if isinstance(obj, enum.Enum) else obj
-
-
-def _is_path(info) -> bool:
-    args = typing.get_args(info.annotation)
-    return _RELATIVE in info.metadata or bool(args) and _RELATIVE in getattr(args[0], "__metadata__", ())
-
-
-def _absolute(v):
-    if isinstance(v, (tuple, list)):
-        return [_absolute(p) for p in v]
-    return v if not v or os.path.isabs(v) else os.path.join(os.getcwd(), v)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)                  # TOML reads Python's repr of ints and floats (1e-05, inf, nan)
-    if isinstance(v, str):
-        return json.dumps(v)            # a JSON string is a TOML basic string
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
-
+# --- output: TOML, JSON schema ---------------------------------------------------------------------------
 
 def to_toml(d: dict, prefix: str = "") -> str:
     """A plain nested dict (keys are bare TOML keys) as TOML text: tables, ``[[arrays of tables]]``;
-    ``tomllib`` reads it back equal."""
-    tables = [(k, v) for k, v in d.items() if isinstance(v, dict) or v and isinstance(v, list)
-              and all(isinstance(x, dict) for x in v)]
-    out = "".join(f"{k} = {_toml_value(v)}\n" for k, v in d.items() if v is not None and (k, v) not in tables)
-    for k, v in tables:
+    ``tomllib`` reads it back equal (values are written as JSON, which is TOML for them)."""
+    tables = {k: v for k, v in d.items() if isinstance(v, dict) or v and isinstance(v, list)
+              and all(isinstance(x, dict) for x in v)}
+    out = "".join(f"{k} = {json.dumps(v)}\n" for k, v in d.items() if v is not None and k not in tables)
+    for k, v in tables.items():
         name = f"{prefix}.{k}" if prefix else k
         for item in ([v] if isinstance(v, dict) else v):
             out += (f"\n[{name}]\n" if isinstance(v, dict) else f"\n[[{name}]]\n") + to_toml(item, name)

@@ -18,7 +18,7 @@ from typing import Literal, Optional
 from pydantic import Field
 from pydantic.json_schema import SkipJsonSchema
 
-from configuration import Invalid, Section, Table, load, read_toml, section, validate
+from configuration import Invalid, Section, Table, load, read_toml, section
 from csa6d.regions import RegionConfig
 from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
 
@@ -176,7 +176,7 @@ class PipelineConfig(Section):
 
 
 def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig:
-    return validate(PipelineConfig, {**data, "base_dir": base_dir})
+    return PipelineConfig.from_dict({**data, "base_dir": base_dir})
 
 
 def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[str] = ()) -> PipelineConfig:
