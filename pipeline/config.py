@@ -2,13 +2,10 @@
 
     cfg = load_config("config.toml", overrides=["estimate.estimator=oracle"])
 
-Sections: [source], [segment] (with [segment.regions]), [estimate] (with [estimate.oracle],
-[estimate.csa6d], and [estimate.icp_refine] / [estimate.verify], checked as the tracking
-package's RefineConfig / VerifyConfig), [track] (its [track.filter], [track.tracker],
-[track.odometry] tables checked as FilterConfig, TrackerConfig, OdometryConfig and kept as the
-dicts written), [sink], [zenoh], [run]. Relative checkpoint paths are resolved against the
-folder of the config file (:meth:`PipelineConfig.resolve`). ``csa6d config schema`` prints the
-JSON schema (committed as docs/config.schema.json).
+[track.filter], [track.tracker], [track.odometry], [estimate.icp_refine] and [estimate.verify] are
+checked as the tracking package's sections and kept as the dicts written. Relative paths resolve
+against the config file's folder (:meth:`PipelineConfig.resolve`); ``csa6d config schema`` prints
+the JSON schema (committed as docs/config.schema.json).
 """
 from __future__ import annotations
 
@@ -25,14 +22,9 @@ from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerC
 from .errors import ConfigError
 
 __all__ = ["SourceConfig", "SegmentConfig", "OracleConfig", "Csa6dEstimatorConfig", "EstimateConfig",
-           "TrackConfig", "SinkConfig", "ZenohConfig", "RunConfig", "PipelineConfig", "load_config",
-           "default_config_path", "config_to_dict"]
+           "TrackConfig", "SinkConfig", "ZenohConfig", "RunConfig", "PipelineConfig", "load_config", "config_to_dict"]
 
 PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def default_config_path() -> str:
-    return os.path.join(PROJECT_ROOT, "config.toml")
 
 
 @section("source", ConfigError)
@@ -152,22 +144,18 @@ class PipelineConfig(Section):
     run: RunConfig
     base_dir: SkipJsonSchema[str] = Field(PROJECT_ROOT, exclude=True)   # the config file's folder (not a key of it)
 
-    def __post_init__(self):
-        """Replicas each see every N-th frame, so the estimate stage must not carry state from one
-        frame to the next: no tracking by refinement, no frame-to-frame hysteresis in the verification."""
-        n = self.estimate.replicas
+    def __post_init__(self):   # replicas each see every N-th frame: no state from one frame to the next
+        n, verify = self.estimate.replicas, VerifyConfig.from_dict(self.estimate.verify)
         if n > 1 and self.refine_tracking:
             raise Invalid("estimate.replicas", f'{n} needs track.mode = "estimate": tracking by refinement '
                           f"estimates each frame from the previous one, which another replica has")
-        verify = VerifyConfig.from_dict(self.estimate.verify)
         if n > 1 and self.estimate.estimator == "csa6d" and verify.enabled and verify.hold_margin != 0:
             raise Invalid("estimate.replicas", f"{n} needs estimate.verify.hold_margin = 0: the verification's "
                           f"hysteresis holds each object to the previous frame's pose, which another replica has")
 
     @property
     def refine_tracking(self) -> bool:
-        """Tracking by refinement in effect: ``track.mode = "refine"`` with the network estimator
-        and tracking on (with the oracle, or without tracks, every frame is estimated)."""
+        """``track.mode = "refine"`` in effect: with the network estimator and tracking on."""
         return self.track.mode == "refine" and self.estimate.estimator == "csa6d" and self.track.enabled
 
     def resolve(self, path: str) -> str:
@@ -181,7 +169,7 @@ def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig
 
 def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[str] = ()) -> PipelineConfig:
     """Load ``path`` (default: the project's config.toml), apply ``section.key=value`` overrides."""
-    path = path or default_config_path()
+    path = path or os.path.join(PROJECT_ROOT, "config.toml")
     doc = {**read_toml(path, ConfigError), "base_dir": os.path.dirname(os.path.abspath(path))}
     return load(PipelineConfig, path, overrides, doc=doc)
 
