@@ -1,29 +1,26 @@
-"""Typed, frozen configuration of the CSA6D network.
-
-One :class:`ModelConfig` describes everything the network builders need. Two presets:
-
-* ``"paper"`` — the CSA6D / DenseFusion configuration (PSPNet on a dilated ResNet-18,
-  1408-d fusion feature, heads 1408-640-256-128-k). With 13 objects and the refiner it has
-  exactly 23,624,227 parameters (Table 4 of the paper).
-* ``"small"`` — a narrow variant for CPU training and the demo (see :meth:`ModelConfig.small`).
-
-Configs load from a dict or a TOML table; unknown keys are refused with the key path in the
-message, and a ``preset`` key selects the base the other keys override.
+"""Typed, frozen configuration of the CSA6D network (:class:`ModelConfig`), with two presets:
+"paper" (CSA6D / DenseFusion: PSPNet on a dilated ResNet-18, 1408-d fusion feature, heads 1408-640-256-128-k;
+23,624,227 parameters with 13 objects and the refiner, Table 4 of the paper) and "small" (CPU and the demo).
+A table's ``preset`` key selects the base its other keys override.
 """
 from __future__ import annotations
 
-from typing import Any, Literal, Mapping
+from typing import Any, Literal
 
 from pydantic import Field, PositiveInt, model_validator
 
-from configuration import Invalid, Section, read_toml, section
+from configuration import Invalid, Section, load, read_toml, section
 
 from .errors import ConfigError
 
-__all__ = ["ModelConfig", "PRESETS", "NORMS", "COLOUR_RANGES"]
+__all__ = ["ModelConfig", "PRESETS"]
 
-NORMS = ("none", "batch", "group")
-COLOUR_RANGES = ("0-255", "0-1")
+# "small": ResNet-18 layout at width 16 with GroupNorm, fusion 448; 1,504,175 parameters with 6 objects
+# (1,652,345 with the refiner); a 500-point float32 forward took 10 / 19 / 33 ms for one 80² / 160² / 240² crop
+# on the project's 2-core CPU (~0.7 / 2.0 / 4.1 GFLOP), the paper configuration 66-160 / ~175 / ~240 ms.
+_SMALL = dict(n_points=500, colour_range="0-1", backbone_width=16, backbone_norm="group", norm_groups=4,
+              psp_channels=128, up_channels=(64, 32, 32), embed_dim=32, classifier=False, geometry_channels=(32, 64),
+              global_channels=(128, 256), head_widths=(256, 128, 64), refiner_global=(128, 256), refiner_widths=(128, 64))
 
 
 def _preset_key(schema: dict) -> None:
@@ -33,24 +30,17 @@ def _preset_key(schema: dict) -> None:
 
 @section("model", ConfigError, json_schema_extra=_preset_key)
 class ModelConfig(Section):
-    """Configuration of the pose network, its attention module and the refiner.
-
-    Input contract: RGB crops are normalised with the ImageNet mean/std applied to values in
-    ``colour_range`` ("0-255": raw pixel values, as the DenseFusion reference does; "0-1":
-    pixel values / 255). ``n_points`` is the number of observed points sampled per object.
-    ``focal_px``: the focal length (pixels) of the training frames; frames of other cameras
-    are resized to it before cropping (:mod:`csa6d.rescale`); 0 keeps frames as they are.
-    Widths and counts are positive integers.
-    """
+    """The pose network, its attention module and the refiner. RGB crops are normalised with the ImageNet
+    mean/std applied to values in ``colour_range``; widths and counts are positive integers."""
     _extra_keys = ("preset",)
     # task
     n_objects: int = Field(21, ge=1)
-    n_points: int = Field(1000, ge=1)
-    colour_range: Literal[COLOUR_RANGES] = "0-255"
-    focal_px: float = Field(0.0, ge=0, lt=1e5, description="0 = frames as they are, else pixels")   # fx of the training frames; inference resizes frames to it
+    n_points: int = Field(1000, ge=1)                # observed points sampled per object
+    colour_range: Literal["0-255", "0-1"] = "0-255"   # "0-255": raw pixel values (as DenseFusion), "0-1": / 255
+    focal_px: float = Field(0.0, ge=0, lt=1e5, description="0 = frames as they are, else pixels")   # fx of the training frames; other cameras' frames are resized to it (csa6d.rescale)
     # appearance branch: PSPNet on a dilated ResNet-18
     backbone_width: int = Field(64, ge=1)            # channels of the stem / layer1; layers 2-4 use 2x, 4x, 8x
-    backbone_norm: Literal[NORMS] = "none"           # none | batch | group (paper: none)
+    backbone_norm: Literal["none", "batch", "group"] = "none"   # none | batch | group (paper: none)
     norm_groups: int = Field(8, ge=1)                # groups of GroupNorm when backbone_norm == "group"
     psp_sizes: tuple[PositiveInt, ...] = Field((1, 2, 3, 6), min_length=1)   # pyramid pooling grid sizes
     psp_channels: int = Field(1024, ge=1)            # output channels of the PSP bottleneck
@@ -81,36 +71,28 @@ class ModelConfig(Section):
     @model_validator(mode="before")
     @classmethod
     def _preset(cls, data: Any) -> Any:
-        """A table's ``preset`` ("paper" or "small") is the base its other keys override."""
-        if isinstance(data, dict) and "preset" in data:
-            data = dict(data)
-            name = data.pop("preset")
-            if name not in PRESETS:
-                raise Invalid("preset", f"expected one of {', '.join(map(repr, PRESETS))}, got {name!r}")
-            data = {**PRESETS[name]().to_dict(), **data}
-        return data
+        if not isinstance(data, dict) or "preset" not in data:
+            return data
+        if (name := data["preset"]) not in PRESETS:
+            raise Invalid("preset", f"expected one of {', '.join(map(repr, PRESETS))}, got {name!r}")
+        return {**(_SMALL if name == "small" else {}), **{k: v for k, v in data.items() if k != "preset"}}
 
     def __post_init__(self):
         self.check("spatial_kernel", self.spatial_kernel % 2 == 1, "an odd integer (same-length output)")
         self.check("reduction", self.fusion_dim // self.reduction >= 1,
                    f"an integer <= the fusion width {self.fusion_dim}")
-        if self.backbone_norm == "group":
-            for ch in (self.backbone_width, 2 * self.backbone_width, 4 * self.backbone_width, 8 * self.backbone_width):
-                self.check("norm_groups", ch % self.norm_groups == 0, f"a divisor of the backbone channels {ch}")
+        self.check("norm_groups", self.backbone_norm != "group" or self.backbone_width % self.norm_groups == 0,
+                   f"a divisor of the backbone channels {self.backbone_width}")   # then of 2x, 4x, 8x too
 
-    # --- derived sizes --------------------------------------------------------------------
     @property
     def fusion_dim(self) -> int:
         """Channels of the per-point fusion feature: [pf1, pf2, global] (1408 in the paper)."""
-        g1, g2 = self.geometry_channels
-        return 2 * g1 + 2 * g2 + self.global_channels[1]
+        return self.refiner_fusion_dim + self.global_channels[1]
 
     @property
     def refiner_fusion_dim(self) -> int:
-        g1, g2 = self.geometry_channels
-        return 2 * g1 + 2 * g2
+        return 2 * sum(self.geometry_channels)
 
-    # --- presets ------------------------------------------------------------------------------
     @staticmethod
     def paper(**overrides: Any) -> "ModelConfig":
         """The paper / DenseFusion configuration (21 objects, 1000 points, no refiner by default)."""
@@ -118,46 +100,13 @@ class ModelConfig(Section):
 
     @staticmethod
     def small(**overrides: Any) -> "ModelConfig":
-        """A narrow configuration for CPU training and the demo.
-
-        ResNet-18 layout at width 16 (16/32/64/128 channels) with GroupNorm, 128 PSP channels,
-        upsampling 64/32/32, 32-d embedding, geometry 32/64, global 128/256 (fusion 448), heads
-        256-128-64, 500 points, colours scaled to 0-1 before the ImageNet normalisation, no
-        unused classifier. 1,504,175 parameters with 6 objects (1,652,345 with the refiner); a
-        float32 forward with 500 points took 10 / 19 / 33 ms for one 80² / 160² / 240² crop on
-        the project's 2-core CPU (quiet machine; ~0.7 / 2.0 / 4.1 GFLOP), versus 66-160 /
-        ~175 / ~240 ms for the paper configuration with 1000 points.
-        """
-        base = ModelConfig(
-            n_points=500, colour_range="0-1",
-            backbone_width=16, backbone_norm="group", norm_groups=4,
-            psp_channels=128, up_channels=(64, 32, 32), embed_dim=32,
-            classifier=False,
-            geometry_channels=(32, 64), global_channels=(128, 256),
-            head_widths=(256, 128, 64),
-            refiner_global=(128, 256), refiner_widths=(128, 64),
-        )
-        return ModelConfig.from_dict(overrides, base=base)
+        """A narrow configuration for CPU training and the demo (``_SMALL``)."""
+        return ModelConfig.from_dict({"preset": "small", **overrides})
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "ModelConfig":
         """A named preset ("paper" or "small") with keyword overrides."""
-        try:
-            factory = PRESETS[name]
-        except KeyError:
-            raise ConfigError(f"unknown model preset {name!r} (known: {', '.join(PRESETS)})") from None
-        return factory(**overrides)
-
-    # --- dict / TOML --------------------------------------------------------------------------
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], path: str = "model", *, base: "ModelConfig | None" = None,
-                  context=None) -> "ModelConfig":
-        """Build from a mapping; ``preset`` selects the base (default ``base``, else "paper"),
-        other keys override. Unknown keys and wrongly typed values raise :class:`ConfigError`
-        naming ``path.key``. ``to_dict()`` (tuples as lists) reads back; safe for torch.save."""
-        if base is not None and isinstance(d, Mapping) and "preset" not in d:
-            d = {**base.to_dict(), **d}
-        return super().from_dict(d, path, context=context)
+        return ModelConfig.from_dict({"preset": name, **overrides})
 
     @staticmethod
     def from_toml(source, table: str | None = "model") -> "ModelConfig":
@@ -165,10 +114,7 @@ class ModelConfig(Section):
         doc = read_toml(source, ConfigError)
         if table is not None and table not in doc:
             raise ConfigError(f"{source}: no [{table}] table")
-        try:
-            return ModelConfig.from_dict(doc[table] if table else doc, path=table or "model")
-        except ConfigError as e:
-            raise ConfigError(f"{source}: {e}") from None
+        return load(ModelConfig, source, doc=doc[table] if table else doc, path=table or "model")
 
 
 PRESETS = {"paper": ModelConfig.paper, "small": ModelConfig.small}

@@ -30,6 +30,7 @@ def register(subparsers) -> None:
 
 
 def _config(args):
+    import dataclasses
     from csa6d.config import ModelConfig
     base = ModelConfig.from_toml(args.config) if args.config else ModelConfig.preset(args.preset)
     overrides = {}
@@ -43,7 +44,7 @@ def _config(args):
         overrides["channel_attention"] = False
     if args.no_attention or args.no_spatial:
         overrides["spatial_attention"] = False
-    return ModelConfig.from_dict(overrides, base=base)
+    return dataclasses.replace(base, **overrides)
 
 
 def summary(args) -> int:
