@@ -3,7 +3,7 @@
 A section is a :class:`Section` subclass decorated with :func:`section` (a frozen pydantic dataclass):
 fields with types, defaults, ``Field(ge=..., gt=...)`` bounds and one comment each with the unit
 (without a default, a field typed as a section has that section's, a ``Table`` field ``{}``);
-cross-field checks in ``__post_init__`` with :meth:`Section.check` (or ``raise Invalid(key, text)``)::
+cross-field checks in ``__post_init__`` with :meth:`Section.check`::
 
     cfg = load(PipelineConfig, "config.toml", ["track.mode=estimate"])   # file, then --set
     FilterConfig.from_dict({"gate_chi2": 12.6})                          # a table on its own
@@ -27,7 +27,7 @@ import pathlib
 import re
 import tomllib
 import typing
-from typing import Annotated, Optional, Sequence
+from typing import Annotated, Any, Optional, Sequence
 
 import annotated_types as at
 from pydantic import AfterValidator, ConfigDict, Field, PlainSerializer, Strict, TypeAdapter, ValidationError
@@ -69,10 +69,10 @@ class Section:
         """The section as TOML text (``--print-config``); loading it gives the section back."""
         return to_toml(self.to_dict())
 
-    def check(self, key: str, ok: bool, expected: str) -> None:
-        """Cross-field check: ``key`` is not ``expected`` unless ``ok``."""
+    def check(self, key: str, ok: Any, expected: str = "", text: str = "") -> None:
+        """Cross-field check: ``key`` is not ``expected`` (or: the problem is ``text``) unless ``ok``."""
         if not ok:
-            raise Invalid(key, f"expected {expected}, got {getattr(self, key)!r}")
+            raise Invalid(key, text or f"expected {expected}, got {getattr(self, key)!r}")
 
 
 _STRICT = {t: Annotated[t, Strict()] for t in (int, float, bool, str)}
