@@ -1,6 +1,6 @@
 """One configuration mechanism for every room: typed sections validated at load.
 
-A section is a :class:`Section` subclass decorated with :func:`section` (a frozen pydantic dataclass):
+A section is a :class:`Section` subclass (a frozen pydantic dataclass):
 fields with types, defaults, ``Field(ge=..., gt=...)`` bounds and one comment each with the unit
 (without a default, a field typed as a section has that section's, a ``Table`` field ``{}``);
 cross-field checks in ``__post_init__`` with :meth:`Section.check`::
@@ -34,7 +34,7 @@ from pydantic import AfterValidator, ConfigDict, Field, PlainSerializer, Strict,
 from pydantic.dataclasses import dataclass as _pydantic_dataclass
 from pydantic_core import core_schema
 
-__all__ = ["ConfigError", "Invalid", "Section", "section", "Table", "RelPath", "load", "read_toml", "apply_override",
+__all__ = ["ConfigError", "Invalid", "Section", "Table", "RelPath", "load", "read_toml", "apply_override",
            "to_toml", "schema"]
 
 
@@ -52,9 +52,27 @@ class Invalid(ValueError):
 
 
 class Section:
-    """Base of every configuration section (see :func:`section`)."""
+    """Base of every configuration section: ``class X(Section, path="key.path", error=RoomError)`` makes ``X``
+    a frozen pydantic dataclass with strict scalars that refuses unknown keys; its errors are raised as
+    ``error``, naming the keys under ``path``; further keywords are pydantic config."""
     _path, _error = "", ConfigError   # key path of the section built on its own (messages); the room's error
     _extra_keys: tuple = ()           # keys a before-validator consumes (shown in "known" lists)
+
+    def __init_subclass__(cls, path: str = "", error: type = ConfigError, **config):
+        hints = typing.get_type_hints(cls, include_extras=True)
+        cls.__annotations__ = {k: _strict(hints[k]) for k in cls.__dict__.get("__annotations__", {})}
+        for k, tp in cls.__annotations__.items():     # without a default: a section's defaults, a Table's {}
+            table = _table(getattr(tp, "__metadata__", ()))
+            if k not in cls.__dict__ and (table or isinstance(tp, type) and issubclass(tp, Section)):
+                setattr(cls, k, Field(default_factory=dict if table else tp))
+        _pydantic_dataclass(cls, frozen=True, config=ConfigDict(extra="forbid", allow_inf_nan=False, **config))
+        cls._path, cls._error, init = path, error, cls.__init__
+
+        @functools.wraps(init)
+        def __init__(self, *args, **kwargs):
+            with _reported(cls, path):
+                init(self, *args, **kwargs)
+        cls.__init__ = __init__
 
     @classmethod
     def from_dict(cls, data: Optional[dict] = None, path: Optional[str] = None, *, context: Optional[dict] = None):
@@ -86,28 +104,6 @@ def _strict(tp):
     if origin in (typing.Union, tuple) and args:
         return origin[tuple(a if a is Ellipsis else _strict(a) for a in args)]
     return _STRICT.get(tp, tp)
-
-
-def section(path: str = "", error: type = ConfigError, **config):
-    """Class decorator: a frozen pydantic dataclass with strict scalars that refuses unknown keys;
-    construction errors are raised as ``error`` with the key path under ``path``."""
-    def wrap(cls):
-        hints = typing.get_type_hints(cls, include_extras=True)
-        cls.__annotations__ = {k: _strict(hints[k]) for k in cls.__dict__.get("__annotations__", {})}
-        for k, tp in cls.__annotations__.items():     # without a default: a section's defaults, a Table's {}
-            table = _table(getattr(tp, "__metadata__", ()))
-            if k not in cls.__dict__ and (table or isinstance(tp, type) and issubclass(tp, Section)):
-                setattr(cls, k, Field(default_factory=dict if table else tp))
-        cls = _pydantic_dataclass(frozen=True, config=ConfigDict(extra="forbid", allow_inf_nan=False, **config))(cls)
-        cls._path, cls._error, init = path, error, cls.__init__
-
-        @functools.wraps(init)
-        def __init__(self, *args, **kwargs):
-            with _reported(cls, path):
-                init(self, *args, **kwargs)
-        cls.__init__ = __init__
-        return cls
-    return wrap
 
 
 @dataclasses.dataclass(frozen=True)

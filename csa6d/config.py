@@ -9,7 +9,7 @@ from typing import Any, Literal
 
 from pydantic import Field, PositiveInt, model_validator
 
-from configuration import Invalid, Section, load, read_toml, section
+from configuration import Invalid, Section, load, read_toml
 
 from .errors import ConfigError
 
@@ -28,8 +28,7 @@ def _preset_key(schema: dict) -> None:
                             **schema["properties"]}
 
 
-@section("model", ConfigError, json_schema_extra=_preset_key)
-class ModelConfig(Section):
+class ModelConfig(Section, path="model", error=ConfigError, json_schema_extra=_preset_key):
     """The pose network, its attention module and the refiner. RGB crops are normalised with the ImageNet
     mean/std applied to values in ``colour_range``; widths and counts are positive integers."""
     _extra_keys = ("preset",)

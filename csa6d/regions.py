@@ -26,7 +26,7 @@ from typing import Optional, Sequence
 import numpy as np
 from pydantic import Field
 
-from configuration import Section, section
+from configuration import Section
 
 from .errors import ConfigError
 
@@ -35,8 +35,7 @@ __all__ = ["RegionConfig", "support_plane", "depth_regions", "extents", "size_pr
            "restricted_argmax"]
 
 
-@section("segment.regions", ConfigError)
-class RegionConfig(Section):
+class RegionConfig(Section, path="segment.regions", error=ConfigError):
     """Settings of the region segmentation (``segment.regions`` of the pipeline config)."""
     enabled: bool = True
     plane_inlier_m: float = Field(0.01, gt=0)        # RANSAC inlier distance to the support plane

@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal, Optional, Sequence
 
 from pydantic import BeforeValidator, Field, WithJsonSchema
 
-from configuration import RelPath, Section, load, section
+from configuration import RelPath, Section, load
 
 from .config import ModelConfig
 from .errors import ConfigError
@@ -61,8 +61,7 @@ _SEEDS = {"anyOf": [{"type": "string"}, {"type": "array", "items": {"anyOf": [
     "description": 'seeds, [first, last] pairs (inclusive) or "1-400,500"'}
 
 
-@section("source", TrainConfigError)
-class SourceConfig(Section):
+class SourceConfig(Section, path="source", error=TrainConfigError):
     """One data source (a ``[[data.train]]`` / ``[[data.val]]`` table)."""
     kind: Literal["synth", "mcap", "ycbv", "bop"] = "synth"   # synth: rendered in memory (recordings.synth); mcap: recordings with ground truth
     paths: Annotated[tuple[RelPath, ...], _one(str), WithJsonSchema(_PATHS)] = ()   # mcap: files, folders of *.mcap, globs; ycbv: [root]; bop: scene folders
@@ -85,8 +84,7 @@ class SourceConfig(Section):
         self.check("models", self.kind != "bop" or self.models, text="a bop source needs models (the models folder)")
 
 
-@section("data", TrainConfigError)
-class DataConfig(Section):
+class DataConfig(Section, path="data", error=TrainConfigError):
     """The data and its sampling."""
     train: Annotated[tuple[SourceConfig, ...], _one(dict)] = Field((), description="[[data.train]] tables")
     val: Annotated[tuple[SourceConfig, ...], _one(dict)] = Field((), description="[[data.val]] tables")
@@ -96,8 +94,7 @@ class DataConfig(Section):
     objects: tuple[str, ...] = ()                    # only these catalogue names (empty: all objects of the sources)
 
 
-@section("augment", TrainConfigError)
-class AugmentConfig(Section):
+class AugmentConfig(Section, path="augment", error=TrainConfigError):
     """Augmentation of the parent design (train-seg: texture backgrounds with background_p, blur with blur_p)."""
     enabled: bool = True
     colour_jitter: tuple[float, ...] = Field((0.2, 0.2, 0.2, 0.05), min_length=4, max_length=4,
@@ -110,8 +107,7 @@ class AugmentConfig(Section):
     blur_p: float = 0.0                              # train-seg: blur probability (sigma 0.5-1.5 px)
 
 
-@section("optim", TrainConfigError)
-class OptimConfig(Section):
+class OptimConfig(Section, path="optim", error=TrainConfigError):
     """Adam; lr and w are multiplied by decay_factor once the validation distance falls below decay_margin."""
     lr: float = 1e-4                                 # parent: 1e-4
     weight: float = 0.015                            # confidence weight w (parent: 0.015)
@@ -124,8 +120,7 @@ class OptimConfig(Section):
     grad_clip: float = 0.0
 
 
-@section("run", TrainConfigError)
-class RunConfig(Section):
+class RunConfig(Section, path="run", error=TrainConfigError):
     """The run: epochs, batches, device, outputs."""
     epochs: int = Field(10, ge=1)
     epoch_samples: int = 0                           # samples per epoch (0 = the whole training set)
@@ -143,8 +138,7 @@ class RunConfig(Section):
     max_steps: int = 0
 
 
-@section("seg", TrainConfigError)
-class SegTrainConfig(Section):
+class SegTrainConfig(Section, path="seg", error=TrainConfigError):
     """The segmentation network (csa6d.segmentation) and its training."""
     widths: tuple[int, ...] = (16, 32, 64, 96)       # encoder stages
     depth: bool = False                              # the network also sees depth features (RGB-D needed at inference)
@@ -165,8 +159,7 @@ class SegTrainConfig(Section):
                    "1.0 when focal_px is set (focal_px resizes every frame to that focal length)")
 
 
-@section("", TrainConfigError)
-class TrainConfig(Section):
+class TrainConfig(Section, error=TrainConfigError):
     """The whole training configuration: one field per table of the TOML file."""
     model: Annotated[ModelConfig, BeforeValidator(lambda v: {"preset": "small", **v} if isinstance(v, dict) else v)] = \
         Field(default_factory=ModelConfig.small)   # without preset: the "small" preset

@@ -15,7 +15,7 @@ from typing import Literal, Optional
 from pydantic import Field
 from pydantic.json_schema import SkipJsonSchema
 
-from configuration import Invalid, Section, Table, load, read_toml, section
+from configuration import Invalid, Section, Table, load, read_toml
 from csa6d.regions import RegionConfig
 from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
 
@@ -27,8 +27,7 @@ __all__ = ["SourceConfig", "SegmentConfig", "OracleConfig", "Csa6dEstimatorConfi
 PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@section("source", ConfigError)
-class SourceConfig(Section):
+class SourceConfig(Section, path="source", error=ConfigError):
     """Reading the input MCAP. Empty topics are found by type."""
     color_topic: str = ""
     depth_topic: str = ""
@@ -42,8 +41,7 @@ class SourceConfig(Section):
     reorder_window_s: float = Field(0.5, ge=0, description="seconds")   # log order may differ from header-stamp order by this much
 
 
-@section("segment", ConfigError)
-class SegmentConfig(Section):
+class SegmentConfig(Section, path="segment", error=ConfigError):
     """Where object masks come from: the recording's label topic or the segmentation network."""
     segmenter: Literal["label", "network"] = "label"
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects
@@ -54,8 +52,7 @@ class SegmentConfig(Section):
     regions: RegionConfig   # network: depth regions classified by it
 
 
-@section("estimate.oracle", ConfigError)
-class OracleConfig(Section):
+class OracleConfig(Section, path="estimate.oracle", error=ConfigError):
     """The oracle estimator (tests and tracker benchmarks only): ground truth plus noise."""
     translation_sigma_m: float = Field(0.005, ge=0)
     rotation_sigma_deg: float = Field(3.0, ge=0)
@@ -65,8 +62,7 @@ class OracleConfig(Section):
     seed: int = 0
 
 
-@section("estimate.csa6d", ConfigError)
-class Csa6dEstimatorConfig(Section):
+class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects (pipeline.model_choice)
     device: str = "cpu"
     refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
@@ -75,8 +71,7 @@ class Csa6dEstimatorConfig(Section):
     threads: int = Field(0, ge=0, description="0 = the process's share of the cores")   # torch threads per estimate process; 0: cores / replicas
 
 
-@section("estimate", ConfigError)
-class EstimateConfig(Section):
+class EstimateConfig(Section, path="estimate", error=ConfigError):
     estimator: Literal["csa6d", "oracle"] = "csa6d"
     icp_refine: Table(RefineConfig)       # the keys written, checked as tracking's RefineConfig; enabled = false by default
     verify: Table(VerifyConfig)           # the keys written, checked as tracking's VerifyConfig; enabled = false by default
@@ -85,8 +80,7 @@ class EstimateConfig(Section):
     replicas: int = Field(1, ge=1)  # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
 
 
-@section("track", ConfigError)
-class TrackConfig(Section):
+class TrackConfig(Section, path="track", error=ConfigError):
     enabled: bool = True
     publish_poses: bool = True      # live poses on csa6d/<run>/poses/<object> (JSON, see docs/zenoh.md)
     ego_motion: Literal["auto", "none", "odometry", "ground_truth"] = "auto"   # auto: recorded camera pose if any, else odometry
@@ -102,8 +96,7 @@ class TrackConfig(Section):
     odometry: Table(OdometryConfig)
 
 
-@section("sink", ConfigError)
-class SinkConfig(Section):
+class SinkConfig(Section, path="sink", error=ConfigError):
     copy_input: bool = False
     foxglove: bool = True            # also /csa6d/scene (foxglove.SceneUpdate) and /csa6d/annotations (ImageAnnotations)
     live_view: str = ""              # HOST:PORT: a live Foxglove WebSocket server in the sink (csa6d run --foxglove); "" = none
@@ -112,8 +105,7 @@ class SinkConfig(Section):
     compression: Literal["lz4", "zstd", "none"] = "lz4"
 
 
-@section("zenoh", ConfigError)
-class ZenohConfig(Section):
+class ZenohConfig(Section, path="zenoh", error=ConfigError):
     """Transport. Defaults: peer mode, loopback only, multicast scouting off."""
     mode: Literal["peer", "client", "router"] = "peer"
     connect: tuple[str, ...] = ()
@@ -123,8 +115,7 @@ class ZenohConfig(Section):
     shared_memory: bool = True
 
 
-@section("run", ConfigError)
-class RunConfig(Section):
+class RunConfig(Section, path="run", error=ConfigError):
     run_id: str = "default"
     on_stage_failure: Literal["stop", "restart"] = "stop"
     max_restarts: int = Field(2, ge=0)
@@ -133,8 +124,7 @@ class RunConfig(Section):
     resend_after_s: float = Field(5.0, gt=0, description="seconds")   # offline: a frame missing this long while later ones wait is asked for again
 
 
-@section("", ConfigError)
-class PipelineConfig(Section):
+class PipelineConfig(Section, error=ConfigError):
     source: SourceConfig
     segment: SegmentConfig
     estimate: EstimateConfig

@@ -11,7 +11,7 @@ from typing import Optional
 
 from pydantic import Field
 
-from configuration import Section, section
+from configuration import Section
 
 from .errors import ConfigError
 
@@ -37,8 +37,7 @@ class EgoMotionSource(str, enum.Enum):
     NONE, ODOMETRY, GIVEN = "none", "odometry", "given"
 
 
-@section("track.filter", ConfigError)
-class FilterConfig(Section):
+class FilterConfig(Section, path="track.filter", error=ConfigError):
     """Error-state constant-velocity filter on SE(3) (:mod:`tracking.pose_filter`); process noise: white
     acceleration, per axis Q = sigma_acc^2 [dt^3/3, dt^2/2; dt^2/2, dt]."""
     motion_model: MotionModel = MotionModel.BODY_TWIST
@@ -66,8 +65,7 @@ class FilterConfig(Section):
         self.check("adapt_max", self.adapt_max >= self.adapt_min, f"a number >= adapt_min ({self.adapt_min})")
 
 
-@section("track.tracker", ConfigError)
-class TrackerConfig(Section):
+class TrackerConfig(Section, path="track.tracker", error=ConfigError):
     """Track life cycle and association (:mod:`tracking.tracker`): per class, Hungarian on the squared
     Mahalanobis distance; confirmed and coasting tracks are matched before tentative ones."""
     n_init: int = Field(3, ge=1)                     # hits until a tentative track is confirmed
@@ -81,8 +79,7 @@ class TrackerConfig(Section):
     max_history: int = Field(100000, ge=2)           # records kept per track (oldest dropped)
 
 
-@section("track.odometry", ConfigError)
-class OdometryConfig(Section):
+class OdometryConfig(Section, path="track.odometry", error=ConfigError):
     """Camera ego-motion (:mod:`tracking.odometry`): kiss-icp set for RGB-D range (its LiDAR defaults
     2 m / 0.1 m are far too large for a handheld camera). Metres."""
     source: EgoMotionSource = EgoMotionSource.NONE
@@ -105,8 +102,7 @@ class OdometryConfig(Section):
         self.check("max_range", self.max_range > self.min_range, f"a number > min_range ({self.min_range})")
 
 
-@section("track.refine", ConfigError)
-class RefineConfig(Section):
+class RefineConfig(Section, path="track.refine", error=ConfigError):
     """ICP refinement of an object pose against its visible model points (:mod:`tracking.refine`).
     Metres, radians."""
     enabled: bool = False
@@ -129,8 +125,7 @@ class RefineConfig(Section):
                    f"0 (all) or an integer >= min_points ({self.min_points})")
 
 
-@section("estimate.verify", ConfigError)
-class VerifyConfig(Section):
+class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     """Pose hypothesis verification and principal-axis flip search (:mod:`tracking.verify`)."""
     enabled: bool = False
     axis_flips: bool = True
@@ -153,8 +148,7 @@ class VerifyConfig(Section):
             self.check(n, getattr(self, n) == 0 or getattr(self, n) >= 10, "0 (all) or an integer >= 10")
 
 
-@section("track", ConfigError)
-class TrackingConfig(Section):
+class TrackingConfig(Section, path="track", error=ConfigError):
     """All tracking settings, the ``[track]`` table."""
     filter: FilterConfig
     tracker: TrackerConfig

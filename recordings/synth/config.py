@@ -5,7 +5,7 @@ from typing import Literal, Optional
 
 from pydantic import Field
 
-from configuration import ConfigError, Section, section
+from configuration import ConfigError, Section
 
 from ..errors import RecordingError
 
@@ -18,8 +18,7 @@ class SynthConfigError(RecordingError, ConfigError):
     """A synthetic-scene configuration value is invalid."""
 
 
-@section("SynthConfig", SynthConfigError)
-class SynthConfig(Section):
+class SynthConfig(Section, path="SynthConfig", error=SynthConfigError):
     """One synthetic sequence: procedural objects, or real meshes from ``models``."""
     frames: int = Field(100, ge=1)
     seed: int = Field(0, ge=0)                       # scene, path and noise seed
