@@ -81,7 +81,7 @@ class Section:
 
     def to_dict(self) -> dict:
         """Plain nested dict (lists, enum values, paths absolute; None and ``exclude`` fields left out)."""
-        return _adapter(type(self)).dump_python(self, mode="json", exclude_none=True)
+        return self.__pydantic_serializer__.to_python(self, mode="json", exclude_none=True)
 
     def to_toml(self) -> str:
         """The section as TOML text (``--print-config``); loading it gives the section back."""
@@ -140,11 +140,6 @@ written out absolute (a default stays relative to the working folder, as it is u
 
 # --- validation and messages ---------------------------------------------------------------------------
 
-@functools.lru_cache(maxsize=None)
-def _adapter(cls) -> TypeAdapter:
-    return TypeAdapter(cls)
-
-
 @contextlib.contextmanager
 def _reported(cls, path: str = "", where=lambda key: ""):
     """A ValidationError inside as ``cls``'s error: one line ``WHERE: key: text`` per problem
@@ -161,25 +156,20 @@ def _inner(tp, metadata=(), element=False):
     if table := _table(metadata):
         return table
     origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin is Annotated:
-        return _inner(args[0], args[1:], element)
-    if origin is typing.Union:
-        return _inner(next(a for a in args if a is not type(None)), metadata, element)
+    if origin in (Annotated, typing.Union):
+        return _inner(next(a for a in args if a is not type(None)), args[1:] if origin is Annotated else metadata,
+                      element)
     return args[0] if origin is tuple and element else tp
 
 
 def _walk(cls, loc: Sequence):
-    """(type, FieldInfo or None) at ``loc`` below ``cls``."""
+    """(type, FieldInfo or None) at ``loc`` below ``cls``: a section class, a list's element type."""
     tp, info = cls, None
     for part in loc:
-        fields = getattr(tp, "__pydantic_fields__", {})
-        if isinstance(part, int):
-            tp, info = _inner(tp, (), True), None
-        elif part in fields:
-            info = fields[part]
-            tp = _inner(info.annotation, info.metadata)
-        else:
+        if not isinstance(part, int) and part not in (fields := getattr(tp, "__pydantic_fields__", {})):
             return None, None
+        info = None if isinstance(part, int) else fields[part]
+        tp = _inner(tp, (), True) if info is None else _inner(info.annotation, info.metadata)
     return tp, info
 
 
@@ -277,7 +267,7 @@ def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[d
     problem names the file or the override at fault."""
     doc = doc if doc is not None else read_toml(source, cls._error) if source is not None else {}
     with _reported(cls, path, lambda key: f"{source}: " if source is not None else ""):
-        cfg = _adapter(cls).validate_python(doc, context=context)
+        cfg = cls.__pydantic_validator__.validate_python(doc, context=context)
     if not overrides:
         return cfg
     doc = copy.deepcopy(doc)
@@ -288,7 +278,7 @@ def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[d
         hit = [o for o, k in zip(overrides, keys) if key == k or key.startswith(k + ".") or k.startswith(key + ".")]
         return f"--set {' '.join(hit or overrides)}: "
     with _reported(cls, path, culprit):
-        return _adapter(cls).validate_python(doc, context=context)
+        return cls.__pydantic_validator__.validate_python(doc, context=context)
 
 
 # --- output: TOML, JSON schema ---------------------------------------------------------------------------
@@ -308,4 +298,4 @@ def to_toml(d: dict, prefix: str = "") -> str:
 
 def schema(cls) -> dict:
     """The JSON schema of ``cls`` (editors: taplo / Even Better TOML complete and check with it)."""
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **_adapter(cls).json_schema()}
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **TypeAdapter(cls).json_schema()}

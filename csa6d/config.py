@@ -23,12 +23,8 @@ _SMALL = dict(n_points=500, colour_range="0-1", backbone_width=16, backbone_norm
               global_channels=(128, 256), head_widths=(256, 128, 64), refiner_global=(128, 256), refiner_widths=(128, 64))
 
 
-def _preset_key(schema: dict) -> None:
-    schema["properties"] = {"preset": {"enum": ["paper", "small"], "description": "the base the other keys override"},
-                            **schema["properties"]}
-
-
-class ModelConfig(Section, path="model", error=ConfigError, json_schema_extra=_preset_key):
+class ModelConfig(Section, path="model", error=ConfigError, json_schema_extra=lambda s: s.update(properties={
+        "preset": {"enum": ["paper", "small"], "description": "the base the other keys override"}, **s["properties"]})):
     """The pose network, its attention module and the refiner. RGB crops are normalised with the ImageNet
     mean/std applied to values in ``colour_range``; widths and counts are positive integers."""
     _extra_keys = ("preset",)
@@ -93,19 +89,12 @@ class ModelConfig(Section, path="model", error=ConfigError, json_schema_extra=_p
         return 2 * sum(self.geometry_channels)
 
     @staticmethod
-    def paper(**overrides: Any) -> "ModelConfig":
-        """The paper / DenseFusion configuration (21 objects, 1000 points, no refiner by default)."""
-        return ModelConfig.from_dict(overrides)
-
-    @staticmethod
-    def small(**overrides: Any) -> "ModelConfig":
-        """A narrow configuration for CPU training and the demo (``_SMALL``)."""
-        return ModelConfig.from_dict({"preset": "small", **overrides})
-
-    @staticmethod
     def preset(name: str, **overrides: Any) -> "ModelConfig":
         """A named preset ("paper" or "small") with keyword overrides."""
         return ModelConfig.from_dict({"preset": name, **overrides})
+
+    paper = staticmethod(lambda **overrides: ModelConfig.preset("paper", **overrides))   # DenseFusion's: 21 objects, 1000 points, no refiner
+    small = staticmethod(lambda **overrides: ModelConfig.preset("small", **overrides))   # narrow (_SMALL): CPU training, the demo
 
     @staticmethod
     def from_toml(source, table: str | None = "model") -> "ModelConfig":

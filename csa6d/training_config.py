@@ -29,18 +29,15 @@ class TrainConfigError(ConfigError):
 
 def parse_seeds(v: Any) -> tuple:
     """[1, 5, 9] or [[1, 400], [500, 520]] (inclusive ranges) or "1-400,500"; ValueError otherwise."""
-    out = []
-    if isinstance(v, str):
-        for part in v.split(","):
-            a, _, b = part.strip().partition("-")
-            try:
-                out += range(int(a), int(b or a) + 1)
-            except ValueError:
-                raise ValueError(f"bad seed range {part!r}") from None
-        return tuple(out)
-    if not isinstance(v, (list, tuple)):
+    if not isinstance(v, (str, list, tuple)):
         raise ValueError(f"expected a list of seeds or [first, last] pairs, got {v!r}")
-    for x in v:
+    out = []
+    for x in v.split(",") if isinstance(v, str) else v:
+        if isinstance(v, str):
+            try:
+                x = [int((ab := x.strip().partition("-"))[0]), int(ab[2] or ab[0])]
+            except ValueError:
+                raise ValueError(f"bad seed range {x!r}") from None
         if isinstance(x, list) and len(x) == 2 and all(type(y) is int for y in x):
             out += range(x[0], x[1] + 1)
         elif type(x) is int:

@@ -15,7 +15,7 @@ from typing import Literal, Optional
 from pydantic import Field
 from pydantic.json_schema import SkipJsonSchema
 
-from configuration import Invalid, Section, Table, load, read_toml
+from configuration import Section, Table, load, read_toml
 from csa6d.regions import RegionConfig
 from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
 
@@ -136,12 +136,11 @@ class PipelineConfig(Section, error=ConfigError):
 
     def __post_init__(self):   # replicas each see every N-th frame: no state from one frame to the next
         n, verify = self.estimate.replicas, VerifyConfig.from_dict(self.estimate.verify)
-        if n > 1 and self.refine_tracking:
-            raise Invalid("estimate.replicas", f'{n} needs track.mode = "estimate": tracking by refinement '
-                          f"estimates each frame from the previous one, which another replica has")
-        if n > 1 and self.estimate.estimator == "csa6d" and verify.enabled and verify.hold_margin != 0:
-            raise Invalid("estimate.replicas", f"{n} needs estimate.verify.hold_margin = 0: the verification's "
-                          f"hysteresis holds each object to the previous frame's pose, which another replica has")
+        self.check("estimate.replicas", n == 1 or not self.refine_tracking, text=f'{n} needs track.mode = "estimate": '
+                   "tracking by refinement estimates each frame from the previous one, which another replica has")
+        self.check("estimate.replicas", n == 1 or self.estimate.estimator != "csa6d" or not verify.enabled
+                   or verify.hold_margin == 0, text=f"{n} needs estimate.verify.hold_margin = 0: the verification's "
+                   "hysteresis holds each object to the previous frame's pose, which another replica has")
 
     @property
     def refine_tracking(self) -> bool:
