@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import dataclasses
 import difflib
 import functools
 import json
@@ -106,8 +105,7 @@ def _strict(tp):
     return _STRICT.get(tp, tp)
 
 
-@dataclasses.dataclass(frozen=True)
-class _Checked:
+class _Checked(typing.NamedTuple):
     """``Annotated[dict, _Checked(cls)]``: a table validated (and described in the schema) as ``cls``
     but kept as the dict written, so callers still see which keys were set."""
     cls: type
@@ -174,11 +172,9 @@ def _walk(cls, loc: Sequence):
 
 
 _OPS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
-_KINDS = {"int_type": "an integer", "int_parsing": "an integer", "int_from_float": "an integer",
-          "float_type": "a number", "float_parsing": "a number", "finite_number": "a finite number",
-          "bool_type": "true or false", "bool_parsing": "true or false", "string_type": "a string",
-          "tuple_type": "a list", "list_type": "a list", "dataclass_type": "a table",
-          "dataclass_exact_type": "a table", "dict_type": "a table", "model_type": "a table"}
+_KINDS = {"int": "an integer", "float": "a number", "finite": "a finite number", "bool": "true or false",
+          "string": "a string", "tuple": "a list", "list": "a list", "dataclass": "a table", "dict": "a table"}
+# ^ by the first word of pydantic's type errors: int_type, int_parsing, int_from_float, finite_number, dataclass_exact_type ...
 
 
 def _expected(err: dict, info) -> str:
@@ -190,10 +186,10 @@ def _expected(err: dict, info) -> str:
         hi = next((m.max_length for m in meta if isinstance(m, at.MaxLen)), ctx.get("max_length"))
         return (f"a list of {lo} items" if lo == hi else f"a list of at least {lo} items" if hi is None
                 else f"a list of {lo} to {hi} items" if lo else f"a list of at most {hi} items")
-    if kind not in _KINDS and not kind.startswith(("greater_than", "less_than")):
+    what = _KINDS.get(kind.split("_")[0]) if kind.endswith(("_type", "_parsing", "_from_float", "_number")) else None
+    if what is None and not kind.startswith(("greater_than", "less_than")):
         return err["msg"][0].lower() + err["msg"][1:]
-    what = _KINDS.get(kind) or ("an integer" if (_inner(info.annotation) if info else type(err["input"])) is int
-                                else "a number")
+    what = what or ("an integer" if (_inner(info.annotation) if info else type(err["input"])) is int else "a number")
     b = {k: v for m in meta for k in _OPS if (v := getattr(m, k, None)) is not None} or \
         {k: ctx[k] for k in _OPS if k in ctx}     # the field's bounds, else the error's (a list's items)
     if not b or what not in ("an integer", "a number", "a finite number"):

@@ -152,10 +152,6 @@ class PipelineConfig(Section, error=ConfigError):
         return path if not path or os.path.isabs(path) else os.path.normpath(os.path.join(self.base_dir, path))
 
 
-def config_from_dict(data: dict, base_dir: str = PROJECT_ROOT) -> PipelineConfig:
-    return PipelineConfig.from_dict({**data, "base_dir": base_dir})
-
-
 def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[str] = ()) -> PipelineConfig:
     """Load ``path`` (default: the project's config.toml), apply ``section.key=value`` overrides."""
     path = path or os.path.join(PROJECT_ROOT, "config.toml")

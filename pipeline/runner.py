@@ -20,7 +20,7 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Optional
 
-from .config import PipelineConfig, config_from_dict
+from .config import PipelineConfig
 from .errors import PipelineError
 from .packets import catalogue_to_packet, packet_to_catalogue
 from .replicas import replica_of
@@ -137,7 +137,7 @@ class StageRunner:
         self.kind = stage_kind(spec.name)       # the stage it runs
         if self.kind not in STAGES:
             raise PipelineError(f"unknown stage {spec.name!r}; stages: {', '.join(STAGES)}")
-        self.cfg: PipelineConfig = config_from_dict(spec.config, spec.base_dir)
+        self.cfg = PipelineConfig.from_dict({**spec.config, "base_dir": spec.base_dir})
         self.replicas = self.cfg.estimate.replicas
         if spec.name not in stage_names(self.replicas):
             raise PipelineError(f"stage {spec.name!r} with estimate.replicas = {self.replicas}: the estimate "
