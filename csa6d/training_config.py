@@ -70,7 +70,7 @@ class SourceConfig(Section, path="source", error=TrainConfigError):
     split: str = ""                                  # ycbv: "" (all of root/data), a list file relative to root (data/0000/000001 lines) or "keyframes"
     videos: tuple[str, ...] = ()                     # ycbv: only these video names
     models: RelPath = ""                             # bop: the models folder (models_info.json)
-    symmetry: str = "posecnn"                        # symmetry table of the objects
+    symmetry: str = "posecnn"                        # ycbv: which objects count as symmetric ("posecnn" or "bop")
     stride: int = Field(1, ge=1)                     # every k-th frame
     max_frames: int = 0                              # 0 = all
     synthetic: Optional[bool] = None                 # background / pixel-noise augmentation applies (None: for synth)
@@ -165,11 +165,6 @@ class TrainConfig(Section, error=TrainConfigError):
     optim: OptimConfig
     run: RunConfig
     seg: SegTrainConfig
-
-    @classmethod
-    def from_dict(cls, d: Any, base_dir: "str | Path | None" = None) -> "TrainConfig":
-        """Build from a parsed TOML document; relative paths resolve against ``base_dir``."""
-        return super().from_dict(d, "", context={"base_dir": base_dir})
 
     @staticmethod
     def from_toml(path: "str | Path | None", overrides: Sequence[str] = ()) -> "TrainConfig":
