@@ -1,9 +1,8 @@
 """One configuration mechanism for every room: typed sections validated at load.
 
-A section is a :class:`Section` subclass (a frozen pydantic dataclass):
-fields with types, defaults, ``Field(ge=..., gt=...)`` bounds and one comment each with the unit
-(without a default, a field typed as a section has that section's, a ``Table`` field ``{}``);
-cross-field checks in ``__post_init__`` with :meth:`Section.check`::
+A section is a :class:`Section` subclass: fields with types, defaults, ``Field(ge=..., gt=...)`` bounds and
+one comment each with the unit (without a default, a section-typed field has that section's defaults, a
+``Table`` field ``{}``); cross-field checks in ``__post_init__`` with :meth:`Section.check`::
 
     cfg = load(PipelineConfig, "config.toml", ["track.mode=estimate"])   # file, then --set
     FilterConfig.from_dict({"gate_chi2": 12.6})                          # a table on its own
@@ -53,9 +52,8 @@ class Invalid(ValueError):
 class Section:
     """Base of every configuration section: ``class X(Section, path="key.path", error=RoomError)`` makes ``X``
     a frozen pydantic dataclass with strict scalars that refuses unknown keys; its errors are raised as
-    ``error``, naming the keys under ``path``; further keywords are pydantic config."""
-    _path, _error = "", ConfigError   # key path of the section built on its own (messages); the room's error
-    _extra_keys: tuple = ()           # keys a before-validator consumes (shown in "known" lists)
+    ``error`` (``X._error``), naming the keys under ``path`` (``X._path``); further keywords are pydantic
+    config. ``X._extra_keys``: keys a before-validator consumes (shown in "known" lists)."""
 
     def __init_subclass__(cls, path: str = "", error: type = ConfigError, **config):
         hints = typing.get_type_hints(cls, include_extras=True)
@@ -140,8 +138,7 @@ written out absolute (a default stays relative to the working folder, as it is u
 
 @contextlib.contextmanager
 def _reported(cls, path: str = "", where=lambda key: ""):
-    """A ValidationError inside as ``cls``'s error: one line ``WHERE: key: text`` per problem
-    (``where(key)`` gives the file or ``--set ...``)."""
+    """A ValidationError inside as ``cls``'s error, one line ``where(key)key: text`` per problem."""
     try:
         yield
     except ValidationError as e:
@@ -258,9 +255,8 @@ def apply_override(doc: dict, assignment: str, error: type = ConfigError) -> str
 
 def load(cls, source=None, overrides: Sequence[str] = (), *, context: Optional[dict] = None,
          doc: Optional[dict] = None, path: str = ""):
-    """``cls`` from the TOML file ``source`` (or the parsed ``doc``; neither: defaults) with ``--set``
-    overrides (``path``: the keys' prefix in messages). The file is checked on its own first, so each
-    problem names the file or the override at fault."""
+    """``cls`` from the TOML file ``source`` (or the parsed ``doc``; neither: defaults) with ``--set`` overrides
+    (``path``: the keys' prefix in messages); checked without them first, so each problem names its culprit."""
     doc = doc if doc is not None else read_toml(source, cls._error) if source is not None else {}
     with _reported(cls, path, lambda key: f"{source}: " if source is not None else ""):
         cfg = cls.__pydantic_validator__.validate_python(doc, context=context)
