@@ -265,16 +265,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             f"{'spin 6: ids lag rms mm':>23}")
     print(hdr3)
     print("-" * len(hdr3))
-    for mm in ("body_twist", "decoupled"):
-        for label, f in (("default", 1.0), ("low", 0.3)):
-            fc = FilterConfig(motion_model=mm, sigma_acc_trans=0.2 * f, sigma_acc_rot=1.0 * f)
-            st = run_static(args.frames, seed=0, filter_config=fc)["filter"]
-            m1, m6 = run_moving(filter_config=fc), run_moving(filter_config=fc, spin=6.0)
-            cell = lambda m: f"{m['track_ids']:>3d} {m['lag_filter']:>5.2f} {m['rms_err_mm']:>6.1f}"
-            print(f"{mm:<11} {label:<8} {st[0]:>7.2f}/{st[1]:<7.2f} {st[4]:>13.2f} {cell(m1):>25} {cell(m6):>23}")
-            if mm == "decoupled":
-                checks[f"decoupled ({label} noise): one track through spin 6 rad/s + turn, lag <= 1"] = \
-                    m6["track_ids"] <= (1 if label == "default" else 2) and abs(m6["lag_filter"]) <= 1.0
+    rest = {"rest_mode": not FilterConfig().rest_mode}      # a last row: the default with rest mode switched
+    rows = [(m, lab, f, {}) for m in ("body_twist", "decoupled") for lab, f in (("default", 1.0), ("low", 0.3))]
+    for mm, label, f, extra in rows + [("body_twist", f"rest {'on' if rest['rest_mode'] else 'off'}", 1.0, rest)]:
+        fc = FilterConfig(motion_model=mm, sigma_acc_trans=0.2 * f, sigma_acc_rot=1.0 * f, **extra)
+        st = run_static(args.frames, seed=0, filter_config=fc)["filter"]
+        m1, m6 = run_moving(filter_config=fc), run_moving(filter_config=fc, spin=6.0)
+        cell = lambda m: f"{m['track_ids']:>3d} {m['lag_filter']:>5.2f} {m['rms_err_mm']:>6.1f}"
+        print(f"{mm:<11} {label:<8} {st[0]:>7.2f}/{st[1]:<7.2f} {st[4]:>13.2f} {cell(m1):>25} {cell(m6):>23}")
+        if mm == "decoupled":
+            checks[f"decoupled ({label} noise): one track through spin 6 rad/s + turn, lag <= 1"] = \
+                m6["track_ids"] <= (1 if label == "default" else 2) and abs(m6["lag_filter"]) <= 1.0
     print()
     for k, ok in checks.items():
         print(f"[{'PASS' if ok else 'FAIL'}] {k}")

@@ -104,7 +104,7 @@ def test_gate_rejects_outliers_accepts_normal_measurements():
 
 
 def test_gate_uses_innovation_covariance_before_update():
-    f = PoseFilter(FilterConfig(), np.eye(4), 0)
+    f = PoseFilter(FilterConfig(rest_mode=False), np.eye(4), 0)
     f.predict(NS)
     Z = se3_exp(np.array([0, 0, 0, 0.003, 0, 0]))
     inn = f.innovation(Z)
@@ -112,6 +112,13 @@ def test_gate_uses_innovation_covariance_before_update():
     assert np.allclose(inn.S, S)
     assert np.isclose(inn.d2, inn.y @ np.linalg.solve(S, inn.y))
     assert f.update(Z)[0]
+    # rest mode: the smaller of the two models' distances (a measurement either of them explains passes)
+    g = PoseFilter(FilterConfig(rest_mode=True), np.eye(4), 0)
+    g.step(NS, se3_exp(np.array([0, 0, 0, 0.01, 0, 0])))
+    g.predict(2 * NS)
+    inn = g.innovation(Z)
+    per_model = [(inn.y - d[:6]) @ np.linalg.solve(P[:6, :6] + inn.R, inn.y - d[:6]) for d, P in g._modes]
+    assert np.isclose(inn.d2, min(per_model)) and inn.d2 <= inn.y @ inn.S_inv @ inn.y + 1e-12
 
 
 def test_discrete_symmetry_flips_do_not_disturb_the_filter():
@@ -155,7 +162,9 @@ def test_continuous_symmetry_aligns_measurement_about_axis():
 
 @pytest.mark.parametrize("model", ["inverse", "adaptive"])
 def test_low_confidence_measurements_weigh_less(model):
-    cfg = FilterConfig(noise_model=model)
+    # the confidence weighting alone (rest mode and the warm-up would gate the 4 mm step after 29
+    # exact measurements as an outlier)
+    cfg = FilterConfig(noise_model=model, rest_mode=False, adapt_warmup=False)
     assert np.allclose(measurement_noise(cfg, 0.5), measurement_noise(cfg, 1.0) * 4)
     assert np.allclose(measurement_noise(cfg, 1e-6), measurement_noise(cfg, 1.0) * cfg.noise_scale_max ** 2)
     assert np.allclose(measurement_noise(cfg, 100.0), measurement_noise(cfg, 1.0) * cfg.noise_scale_min ** 2)
@@ -279,7 +288,7 @@ def test_symmetry_helpers():
 
 
 def test_decoupled_transition_matches_finite_difference():
-    cfg = FilterConfig(motion_model="decoupled")
+    cfg = FilterConfig(motion_model="decoupled", rest_mode=False)      # the moving model's own transition
     f = PoseFilter(cfg, se3_exp(np.array([0.3, 0.1, -0.2, 0.1, 0.2, 0.5])), 0)
     f._xi = np.array([0.4, -0.3, 2.0, 0.1, -0.2, 0.05])
     dt = 1 / 30
@@ -307,7 +316,7 @@ def test_decoupled_model_keeps_a_fast_spinning_turning_object():
     """Spin (6 rad/s) and a 90 degree turn at low process noise: the body-twist model couples
     spin and travel into a screw and breaks the track into pieces; the decoupled one does not."""
     from benchmarks.tracking import run_moving
-    low = dict(sigma_acc_trans=0.06, sigma_acc_rot=0.3)
+    low = dict(sigma_acc_trans=0.06, sigma_acc_rot=0.3, rest_mode=False)     # the motion models alone
     body = run_moving(filter_config=FilterConfig(motion_model="body_twist", **low), spin=6.0)
     dec = run_moving(filter_config=FilterConfig(motion_model="decoupled", **low), spin=6.0)
     assert body["track_ids"] >= 5
@@ -344,3 +353,71 @@ def test_adaptive_noise_learns_what_the_estimates_show_not_what_their_confidence
     assert 0.7 < k[1] < 1.5 and 0.7 < k[0] * 0.05 / math.radians(3) < 1.5
     jr, jf = jitter(Z, gt), jitter(est, gt)
     assert jf.trans_mm.rms < jr.trans_mm.rms / 2 and jf.rot_deg.rms < jr.rot_deg.rms / 2
+
+
+def test_rest_mode_smooths_a_static_object_and_lets_a_moving_one_go():
+    # static: the "at rest" model wins (pose held, velocity 0) and jitter falls well below the
+    # constant-velocity filter's; moving at 0.3 m/s: the moving model wins and nothing lags
+    rng = np.random.default_rng(21)
+    n = 120
+    st, sr = 0.002, math.radians(1)
+    rest = FilterConfig(rest_mode=True, noise_model="constant", meas_sigma_t=st, meas_sigma_rot=sr)
+    cv = FilterConfig(rest_mode=False, noise_model="constant", meas_sigma_t=st, meas_sigma_rot=sr)
+    gt = static_gt(n, 21)
+    Z = np.stack([noisy(T, rng, st, sr) for T in gt])
+    (fr, er, acc), (_, ec, _) = run(rest, Z, np.arange(n) * NS), run(cv, Z, np.arange(n) * NS)
+    jr, jc = jitter(er[30:], gt[30:]), jitter(ec[30:], gt[30:])
+    assert jr.trans_mm.rms < jc.trans_mm.rms / 2 and jr.rot_deg.rms < jc.rot_deg.rms / 2, (jr, jc)
+    assert fr.rest_probability > 0.8 and acc.all()
+    assert math.isnan(PoseFilter(cv, gt[0], 0).rest_probability)
+    s = smooth_track(fr.history)
+    assert jitter(s.T_world_obj[30:], gt[30:]).trans_mm.rms < jr.trans_mm.rms
+    gt = np.repeat(np.eye(4)[None], n, axis=0)
+    gt[:, 0, 3] = 0.3 * np.arange(n) / 30
+    Z = np.stack([noisy(T, rng, st, sr) for T in gt])
+    (fr, er, acc), (_, ec, _) = run(rest, Z, np.arange(n) * NS), run(cv, Z, np.arange(n) * NS)
+    bias = lambda e: np.linalg.norm((e[30:, :3, 3] - gt[30:, :3, 3]).mean(axis=0))
+    assert fr.rest_probability < 0.05 and acc.all()
+    assert bias(er) < 0.001 and bias(er) < bias(ec) + 0.0005, (bias(er), bias(ec))
+    v_world = er[-1][:3, :3] @ fr.velocity[3:]
+    assert np.allclose(v_world, [0.3, 0, 0], atol=0.04)
+
+
+def test_rest_mode_stops_and_starts_with_the_object():
+    # moving 0.2 m/s for 2 s, at rest for 2 s, moving again: the rest probability follows, the
+    # track stays within a few mm throughout and is steadier than the plain filter while at rest
+    rng = np.random.default_rng(22)
+    x = np.concatenate([0.2 * np.arange(60) / 30, np.full(60, 0.4), 0.4 + 0.2 * np.arange(60) / 30])
+    gt = np.repeat(np.eye(4)[None], len(x), axis=0)
+    gt[:, 0, 3] = x
+    Z = np.stack([noisy(T, rng, 0.002, math.radians(1)) for T in gt])
+    kw = dict(noise_model="constant", meas_sigma_t=0.002, meas_sigma_rot=math.radians(1))
+    f = PoseFilter(FilterConfig(rest_mode=True, **kw), Z[0], 0)
+    p, est = [], [f.T]
+    for k in range(1, len(x)):
+        f.step(k * NS, Z[k])
+        p.append(f.rest_probability)
+        est.append(f.T)
+    est = np.stack(est)
+    p = np.array([np.nan] + p)
+    assert np.nanmean(p[20:55]) < 0.2 and p[80:115].mean() > 0.8 and p[150:].mean() < 0.2
+    err = np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1)
+    assert err[10:].max() < 0.008 and err[80:115].mean() < 0.0015
+    _, ec, _ = run(FilterConfig(rest_mode=False, **kw), Z, np.arange(len(x)) * NS)
+    assert jitter(est[80:115], gt[80:115]).trans_mm.rms < jitter(ec[80:115], gt[80:115]).trans_mm.rms / 1.5
+
+
+def test_adapt_warmup_learns_the_noise_level_from_the_first_measurements():
+    # true noise 1 mm, confidence 0.1 (R(c) reads 50 mm): the running mean over the first
+    # measurements gets the level within a few frames; the exponential average alone lags
+    rng = np.random.default_rng(23)
+    gt = static_gt(8, 23)
+    Z = np.stack([noisy(T, rng, 0.001, math.radians(0.5)) for T in gt])
+    scale = {}
+    for warm in (False, True):
+        f, _, acc = run(FilterConfig(adapt_warmup=warm), Z, np.arange(8) * NS, conf=np.full(8, 0.1))
+        scale[warm] = f.noise_scale[1]
+        assert acc.all()
+    assert scale[True] < 0.15 < 0.3 < scale[False], scale
+    with pytest.raises(Exception, match="rest_switch_prob"):
+        FilterConfig.from_dict({"rest_switch_prob": 1.0})

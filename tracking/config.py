@@ -50,6 +50,7 @@ class FilterConfig(Section, path="track.filter", error=ConfigError):
     noise_scale_min: float = Field(0.5, gt=0)        # "inverse": clamp of confidence_ref / confidence ...
     noise_scale_max: float = 10.0                    # ... >= noise_scale_min
     adapt_rate: float = Field(0.2, gt=0, le=1)       # "adaptive": weight of each new innovation (mean square vs. its noise)
+    adapt_warmup: bool = True                        # ... the first measurements averaged evenly (weight 1/(n+1)), then adapt_rate
     adapt_min: float = Field(0.05, gt=0)             # ... bounds of the learned factor on the noise's sigma
     adapt_max: float = 10.0                          # >= adapt_min
     gate: bool = True                                # reject measurements beyond gate_chi2
@@ -58,6 +59,9 @@ class FilterConfig(Section, path="track.filter", error=ConfigError):
     init_sigma_v: float = Field(0.3, gt=0)           # m/s, initial linear-velocity std
     max_dt: float = Field(1.0, gt=0)                 # s, longer prediction gaps are clipped (covariance still grows)
     use_filterpy_update: bool = False                # run predict/update through filterpy (slower, same numbers)
+    rest_mode: bool = True                           # an IMM of the moving model and one "at rest" (pose held, velocity 0)
+    rest_switch_prob: float = Field(0.05, gt=0, lt=1)  # rest mode: per-step probability of switching between rest and motion
+    rest_sigma_scale: float = Field(0.1, ge=0)       # rest mode: its process noise, a fraction of the moving model's sigma
 
     def __post_init__(self) -> None:
         self.check("noise_scale_max", self.noise_scale_max >= self.noise_scale_min,

@@ -56,6 +56,23 @@ travels in a straight line instead of a screw. Same error state (dv in the world
 
 with the translation block of Q rotated accordingly (Q_pv = q dt^2/2 R_k+1^T).
 
+Rest mode (``rest_mode = true``): an interacting multiple model (IMM; Bar-Shalom, Li and
+Kirubarajan, *Estimation with Applications to Tracking and Navigation*, ch. 11) of two models,
+the constant-velocity one above ("moving") and one "at rest" (pose held, velocity 0, its process
+noise ``rest_sigma_scale`` times the moving one's), switching with probability
+``rest_switch_prob`` per step. Both share the nominal state; each keeps its own error-state mean
+(an offset from the nominal, 12,) and covariance. Per step: mixing (each model starts from the
+probability-weighted blend of both), prediction per model, the combination (mean and spread)
+into P, about which the nominal is re-centred; the update runs per model, the probabilities
+follow the likelihoods N(y - d_j; 0, S_j), and the combination is injected. The gate takes a
+measurement plausible under either model (the smaller d^2); the adaptive noise learns from the
+moving model's innovation. For objects at rest in the world frame (YCB-Video: a moving camera
+over a still table) the rest model wins and holds the pose still; for a moving object the moving
+model wins and nothing lags. The smoother uses the combination's mean transition.
+``adapt_warmup``: the learned noise factors average the first measurements evenly (weight
+1/(n+1)), then forget at ``adapt_rate``; the confidences' scale is learned within a few frames
+instead of a few dozen.
+
 Two numerically identical paths: by default predict/update run as explicit 12x12 numpy (filterpy's
 ``KalmanFilter`` still holds P, F, Q, R, H); ``use_filterpy_update = true`` calls
 ``KalmanFilter.predict`` / ``update`` (about 3x slower).
@@ -190,6 +207,8 @@ class PoseFilter:
         self.max_history = max_history
         self.history: list[FilterRecord] = []
         self._k2 = np.ones(2)      # adaptive: squared factors on R's [rotation, translation] blocks
+        self._n_adapt = 0          # ... measurements they have learned from
+        self._modes = None         # rest_mode: per model, (error-state offset from the nominal (12,), covariance)
         self.restart(T_world_obj, stamp_ns, confidence)
 
     def restart(self, T_world_obj: np.ndarray, stamp_ns: int, confidence: float = 1.0) -> None:
@@ -200,6 +219,8 @@ class PoseFilter:
         self._T = check_pose(T_world_obj, "initial pose").copy()
         self._xi = np.zeros(6)
         self._stamp = _as_stamp(stamp_ns)
+        self._mu = np.array([0.5, 0.5])      # rest_mode: probabilities of [at rest, moving]
+        self._modes = None
         kf = KalmanFilter(dim_x=12, dim_z=6)
         kf.H = _H.copy()
         kf.x = np.zeros((12, 1))
@@ -256,7 +277,15 @@ class PoseFilter:
             b = slice(3 * i, 3 * i + 3)
             k2 = float(np.mean(y[b] ** 2)) / float(np.mean(r[b]))
             k2 = min(c.adapt_max ** 2, max(c.adapt_min ** 2, k2))
-            self._k2[i] = (1.0 - c.adapt_rate) * self._k2[i] + c.adapt_rate * k2
+            rate = max(c.adapt_rate, 1.0 / (self._n_adapt + 1)) if c.adapt_warmup else c.adapt_rate
+            self._k2[i] = (1.0 - rate) * self._k2[i] + rate * k2
+        self._n_adapt += 1
+
+    @property
+    def rest_probability(self) -> float:
+        """``rest_mode``: the probability that the object is at rest (after the last update, or
+        the prior one after a prediction without measurement); NaN without ``rest_mode``."""
+        return float(self._mu[0]) if self.config.rest_mode else float("nan")
 
     @property
     def decoupled(self) -> bool:
@@ -286,15 +315,19 @@ class PoseFilter:
         """Error-state transition F (12, 12) over ``dt`` seconds about the current nominal."""
         return self._transition(*self._motion(dt), dt)
 
-    def _motion(self, dt: float) -> tuple[np.ndarray, Optional[np.ndarray]]:
-        """(nominal pose ``dt`` seconds ahead, body increment E = Exp(xi dt) or None) under the model."""
+    def _motion(self, dt: float, xi: Optional[np.ndarray] = None,
+                T: Optional[np.ndarray] = None) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """(pose ``dt`` seconds ahead of ``T`` at twist ``xi`` (default: the nominal's), body
+        increment E = Exp(xi dt) or None) under the model."""
+        xi = self._xi if xi is None else xi
+        T = self._T if T is None else T
         if not self.decoupled:
-            E = se3_exp(self._xi * dt)
-            return self._T @ E, E
-        T = np.eye(4)
-        T[:3, :3] = self._T[:3, :3] @ so3_exp(self._xi[:3] * dt)
-        T[:3, 3] = self._T[:3, 3] + self._xi[3:] * dt
-        return T, None
+            E = se3_exp(xi * dt)
+            return T @ E, E
+        out = np.eye(4)
+        out[:3, :3] = T[:3, :3] @ so3_exp(xi[:3] * dt)
+        out[:3, 3] = T[:3, 3] + xi[3:] * dt
+        return out, None
 
     def _transition(self, T_next: np.ndarray, E: Optional[np.ndarray], dt: float) -> np.ndarray:
         F = np.eye(12)
@@ -311,8 +344,14 @@ class PoseFilter:
         return F
 
     def predicted_pose(self, dt: float) -> np.ndarray:
-        """T_world_obj (4, 4) ``dt`` seconds ahead under the motion model; the state is unchanged."""
-        return self._motion(min(max(float(dt), 0.0), self.config.max_dt))[0].copy()
+        """T_world_obj (4, 4) ``dt`` seconds ahead under the motion model (``rest_mode``: the
+        moving model's own state moved on, which for an object at rest stays where it is; the
+        start of ICP in refine mode); the state is unchanged."""
+        dt = min(max(float(dt), 0.0), self.config.max_dt)
+        if self._modes is None:
+            return self._motion(dt)[0].copy()
+        d = self._modes[1][0]
+        return self._motion(dt, self._xi + d[6:], self._T @ se3_exp(d[:6]))[0].copy()
 
     def predict(self, stamp_ns: int) -> None:
         """Propagate nominal pose and covariance to ``stamp_ns`` (no-op for the same stamp)."""
@@ -333,7 +372,9 @@ class PoseFilter:
             Q[3:6, 9:] = Rt * Q[3, 9]
             Q[9:, 3:6] = Q[3:6, 9:].T
         kf = self._kf
-        if self.config.use_filterpy_update:
+        if self.config.rest_mode:
+            T_next, F = self._predict_modes(T_next, F, Q)
+        elif self.config.use_filterpy_update:
             kf.predict(F=F, Q=Q)
         else:
             kf.F, kf.Q = F, Q
@@ -348,6 +389,58 @@ class PoseFilter:
             if len(self.history) > self.max_history:
                 del self.history[0]
                 self.history[0].F = None
+
+    def _predict_modes(self, T_next: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``rest_mode`` prediction (IMM, see the module docstring): mixing, each mode's prediction
+        (moving: ``F``, ``Q``; at rest: pose held, velocity 0), their combination, about which the
+        nominal is re-centred. Returns (nominal pose, the combination's mean transition, for the
+        smoother); sets P, the modes' offsets and covariances, and their prior probabilities."""
+        kf = self._kf
+        modes = self._modes or ((np.zeros(12), kf.P), (np.zeros(12), kf.P))
+        p = self.config.rest_switch_prob
+        Pi = np.array([[1 - p, p], [p, 1 - p]])          # Pi[i, j]: from mode i to mode j
+        c = Pi.T @ self._mu
+        W = Pi * self._mu[:, None] / c[None, :]            # W[i, j] = P(mode i before | mode j now)
+        mixed = []
+        for j in (0, 1):
+            d0 = W[0, j] * modes[0][0] + W[1, j] * modes[1][0]
+            mixed.append((d0, sum(W[i, j] * (modes[i][1] + np.outer(modes[i][0] - d0, modes[i][0] - d0)) for i in (0, 1))))
+        F_rest = np.zeros((12, 12))
+        F_rest[:6, :6] = F[:6, :6]
+        d_rest = F_rest @ mixed[0][0]
+        d_rest[:6] += se3_log(se3_inv(T_next) @ self._T)  # pose held ...
+        d_rest[6:] = -self._xi                           # ... and velocity 0, relative to the moving nominal
+        pred = [(d_rest, F_rest @ mixed[0][1] @ F_rest.T + Q * self.config.rest_sigma_scale ** 2),
+                (F @ mixed[1][0], F @ mixed[1][1] @ F.T + Q)]
+        d = c[0] * pred[0][0] + c[1] * pred[1][0]
+        P = sum(c[j] * (pred[j][1] + np.outer(pred[j][0] - d, pred[j][0] - d)) for j in (0, 1))
+        kf.F, kf.Q, kf.P = F, Q, 0.5 * (P + P.T)
+        self._modes = tuple((dj - d, Pj) for dj, Pj in pred)
+        self._mu = c
+        self._xi = self._xi + d[6:]
+        return T_next @ se3_exp(d[:6]), F
+
+    def _update_modes(self, inn: "Innovation") -> np.ndarray:
+        """``rest_mode`` update: each mode's Kalman update and likelihood, the mode probabilities,
+        their combination into P; the modes' offsets re-centred on it. Returns the correction dx (12,)."""
+        dxs, Ps, logl = [], [], []
+        for d, P in self._modes:
+            y = inn.y - d[:6]
+            S = P[:6, :6] + inn.R
+            S_inv = np.linalg.inv(S)
+            K = P[:, :6] @ S_inv
+            A = _I12.copy()
+            A[:, :6] -= K
+            dxs.append(d + K @ y)
+            Ps.append(A @ P @ A.T + K @ inn.R @ K.T)
+            logl.append(-0.5 * (y @ S_inv @ y + np.linalg.slogdet(S)[1]))
+        w = self._mu * np.exp(np.array(logl) - max(logl))
+        self._mu = np.clip(w / w.sum(), 1e-6, 1 - 1e-6)
+        dx = self._mu[0] * dxs[0] + self._mu[1] * dxs[1]
+        P = sum(m * (Pj + np.outer(x - dx, x - dx)) for m, Pj, x in zip(self._mu, Ps, dxs))
+        self._kf.P, self._kf.R = 0.5 * (P + P.T), inn.R
+        self._modes = tuple((x - dx, Pj) for x, Pj in zip(dxs, Ps))
+        return dx
 
     # --- update -----------------------------------------------------------------------------
     def innovation(self, Z_world_obj: np.ndarray, confidence: float = 1.0,
@@ -364,7 +457,10 @@ class PoseFilter:
         if self.symmetry.symmetric:
             Z = self.symmetry.closest(self._T, Z, S_inv)
         y = se3_log(se3_inv(self._T) @ Z)
-        return Innovation(y, S, S_inv, float(y @ S_inv @ y), R, Z)
+        d2 = float(y @ S_inv @ y)
+        if self._modes is not None:       # rest_mode: plausible under either model (the union of their gates)
+            d2 = min([d2] + [float((y - d[:6]) @ np.linalg.solve(P[:6, :6] + R, y - d[:6])) for d, P in self._modes])
+        return Innovation(y, S, S_inv, d2, R, Z)
 
     def gate_ok(self, inn: Innovation) -> bool:
         """True when the innovation passes the chi^2 gate (always when gating is off)."""
@@ -382,9 +478,11 @@ class PoseFilter:
                 self.history[-1].d2 = inn.d2
             return False, inn
         kf = self._kf
-        if self.adaptive:
-            self._adapt(inn.y, confidence)
-        if self.config.use_filterpy_update:
+        if self.adaptive:      # rest_mode: the moving model's innovation (a lagging rest model's would inflate R)
+            self._adapt(inn.y if self._modes is None else inn.y - self._modes[1][0][:6], confidence)
+        if self._modes is not None:
+            dx = self._update_modes(inn)
+        elif self.config.use_filterpy_update:
             kf.update(inn.y.reshape(6, 1), R=inn.R)
             dx = kf.x.ravel().copy()
             kf.x = np.zeros((12, 1))
