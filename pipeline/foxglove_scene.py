@@ -8,8 +8,8 @@ box on the colour image (protobuf, foxglove-schemas-protobuf).
   TF frame ``<name>_<id>`` (the child frame the sink writes on ``/tf``) with the object's mesh as
   an embedded GLB model (a box of the object's extent when the catalogue has no mesh, with a
   warning), in the track's colour; it is sent once, ``/tf`` moves it. Entity ``label/<id>`` (a
-  billboard text "name #id score") is sent every frame. Tracks that end are deleted (both
-  entities).
+  billboard text "name #id score") is sent with it, then again when its text changed and it is
+  ``label_every`` frames old. Tracks that end are deleted (both entities).
 * annotations (``/csa6d/annotations``, on the colour image's frame and stamp): per confirmed
   track the convex outline of its projected model points (LINE_LOOP), its projected 3D bounding
   box (LINE_LIST, 12 edges) and its name, in the track's colour.
@@ -140,7 +140,7 @@ class SceneBuilder:
     """Per-frame Foxglove messages of the tracks (see the module docstring); ``catalogue``:
     recordings.catalogue.Catalogue (meshes, evaluation points)."""
 
-    def __init__(self, catalogue, max_outline_points: int = 120):
+    def __init__(self, catalogue, max_outline_points: int = 120, label_every: int = 10):
         self.catalogue = catalogue
         self.live: dict[int, str] = {}          # track id -> entity frame id
         self._glb: dict[str, Optional[bytes]] = {}
@@ -151,6 +151,8 @@ class SceneBuilder:
         self._label_cache: dict[int, tuple] = {}     # track id -> the same for its scene label
         self._warned: set[str] = set()
         self.max_outline_points = max_outline_points
+        self.label_every = label_every
+        self._label_sent: dict[int, tuple[int, bytes]] = {}   # track id -> (frames since its label was sent, text)
         self.meshes_sent = 0
 
     # --- per object ------------------------------------------------------------------------
@@ -266,10 +268,18 @@ class SceneBuilder:
 
     def _label(self, stamp_ns: int, t: dict) -> bytes:
         """The serialised ``label/<id>`` SceneEntity of a track: a billboard "name #id score"
-        above the object (constant fields cached, this frame's stamp and score appended)."""
+        above the object (constant fields cached, this frame's stamp and score appended); b""
+        while the label shown is at most ``label_every`` frames old or its text is the same
+        (the entity stays until replaced: a label per frame cost more than the annotations'
+        outline of the track)."""
         name, tid = t["name"], int(t["track_id"])
-        entity, text, ts_no, texts_no, text_no = self._label_parts(name, tid)
         label = f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}".encode()
+        age, shown = self._label_sent.get(tid, (self.label_every, b""))
+        if age + 1 < self.label_every or label == shown:
+            self._label_sent[tid] = (age + 1, shown)
+            return b""
+        self._label_sent[tid] = (0, label)
+        entity, text, ts_no, texts_no, text_no = self._label_parts(name, tid)
         return (entity + _field(ts_no, _ts_bytes(stamp_ns))
                 + _field(texts_no, text + _field(text_no, label)))
 
@@ -289,11 +299,15 @@ class SceneBuilder:
                 out += _field(_SU_DELETIONS, SceneEntityDeletion(
                     timestamp=_ts(stamp_ns), type=SceneEntityDeletion.MATCHING_ID, id=f"{kind}/{tid}").SerializeToString())
             del self.live[tid]
+            self._label_sent.pop(tid, None)
         for tid, t in sorted(now.items()):
             if tid not in self.live:
                 out += _field(_SU_ENTITIES, self._entity(stamp_ns, t).SerializeToString())
                 self.live[tid] = t["name"]
-            out += _field(_SU_ENTITIES, self._label(stamp_ns, t))
+                self._label_sent.pop(tid, None)          # a (re)sent model gets its label with it
+            label = self._label(stamp_ns, t)
+            if label:
+                out += _field(_SU_ENTITIES, label)
         return bytes(out)
 
     def frame_annotations(self, p, tracks: list[dict]) -> Optional[bytes]:
@@ -339,30 +353,34 @@ class SceneBuilder:
         n_out = Q.shape[2] - 8
         T = np.asarray([t["T"] for t in live], float).reshape(-1, 4, 4)
         h = (K @ T[:, :3, :]) @ Q                              # pixels: K [R | t] [p; 1], (n, 3, N + 8)
-        ok = h[:, 2] > 1e-3
-        with np.errstate(divide="ignore", invalid="ignore"):   # points behind the camera are left out below
-            uv = np.empty((len(live), n_out + 8, 2), np.float32)
-            np.divide(h[:, 0], h[:, 2], out=uv[..., 0], casting="unsafe")
-            np.divide(h[:, 1], h[:, 2], out=uv[..., 1], casting="unsafe")
-        all_ok, box_ok = ok.all(axis=1), ok[:, n_out:].all(axis=1)
+        z = h[:, 2:]
+        ok = z[:, 0] > 1e-3                                   # points behind the camera are left out below
+        uv = (h[:, :2] / np.maximum(z, 1e-3)).transpose(0, 2, 1).astype(np.float32)   # (n, N + 8, 2)
+        if ok.all():                                           # the usual case: one test for all tracks
+            all_ok = box_ok = [True] * len(live)
+        else:
+            all_ok, box_ok = ok.all(axis=1).tolist(), ok[:, n_out:].all(axis=1).tolist()
+        boxes = uv[:, n_out + _BOX_EDGE_INDEX]                  # (n, 24, 2): every track's box edges at once
+        n_box = len(_BOX_EDGE_INDEX)
         parts, heads, hulls, count = [], [], [], 0
         for k, t in enumerate(live):
             loop, box, label = self._static_parts(int(t["track_id"]), t["name"])
             seen = uv[k, :n_out] if all_ok[k] else uv[k, :n_out][ok[k, :n_out]]
             if len(seen) >= 3:
-                hull = cv2.convexHull(seen).reshape(-1, 2)
+                hull = cv2.convexHull(seen)[:, 0]
                 hulls.append(count)                                 # where this outline starts
                 parts.append(hull)
                 count += len(hull)
                 heads.append((ts + loop, len(hull), label))
             if box_ok[k]:
-                parts.append(uv[k, n_out:][_BOX_EDGE_INDEX])
-                heads.append((ts + box, len(_BOX_EDGE_INDEX), None))
-                count += len(_BOX_EDGE_INDEX)
+                parts.append(boxes[k])
+                heads.append((ts + box, n_box, None))
+                count += n_box
         if not parts:
             return b""
         allp = np.concatenate(parts)
-        np.clip(allp, 0, np.array([width - 1, height - 1], np.float32), out=allp)   # kept inside the image
+        np.maximum(allp, 0, out=allp)                            # kept inside the image
+        np.minimum(allp, np.array([width - 1, height - 1], np.float32), out=allp)
         corner = np.minimum.reduceat(allp, hulls, axis=0).tolist() if hulls else []   # labels: each outline's top left
         wire = points_bytes(allp)
         size = len(wire) // len(allp)

@@ -125,7 +125,9 @@ class LiveView:
         if self._resend.is_set():
             self._resend.clear()
             self.scene.live.clear()          # every live track's model is sent again (same entity ids)
-        self.channels[SCENE_TOPIC].log(self.scene.scene_update_bytes(s, tracks), log_time=s)
+        scene = self.scene.scene_update_bytes(s, tracks)
+        if scene:
+            self.channels[SCENE_TOPIC].log(scene, log_time=s)
         ann = annotations if annotations is not None else self.scene.frame_annotations(p, tracks)
         if ann is not None:
             self.channels[ANNOTATIONS_TOPIC].log(ann, log_time=s)

@@ -100,6 +100,12 @@ def test_an_object_without_mesh_gets_a_box_with_a_warning(caplog):
     assert label.frame_id == "thing_4" and label.frame_locked and label.texts[0].text == "thing #4 0.88"
     assert label.texts[0].billboard and label.texts[0].pose.position.z == pytest.approx(pts[:, 2].max() + 0.02)
     assert ent["track/4"].cubes and not ent["track/4"].models and "no mesh" in caplog.text
+    same = {"track_id": 4, "name": "thing", "T": T.ravel().tolist(), "status": "confirmed", "confidence": 0.876}
+    for k in range(1, 12):                  # a label is sent again when it changed and is label_every (10) frames old
+        t = dict(same, confidence=0.876 if k < 5 else 0.5)
+        u = b.scene_update(2_500_000_001 + k, [t])
+        assert [e.texts[0].text for e in u.entities] == (["thing #4 0.50"] if k == 10 else []), k
+    assert b.scene_update_bytes(3_000_000_000, [same]) == b""
     u2 = b.scene_update(1, [])
     assert sorted(d.id for d in u2.deletions) == ["label/4", "track/4"]
 

@@ -78,7 +78,8 @@ def test_live_server_advertises_and_streams_the_channels():
         view.close()
     assert set(channels) == {IMAGE_TOPIC, "/csa6d/scene", "/csa6d/annotations", "/tf"}
     assert all(c["encoding"] == "protobuf" for c in channels.values())
-    assert len(got.get("/csa6d/scene", [])) == 5 and len(got.get("/tf", [])) == 5
+    assert len(got.get("/tf", [])) == 5
+    assert len(got.get("/csa6d/scene", [])) == 1        # the model and label once: nothing changed after
     first = SceneUpdate.FromString(got["/csa6d/scene"][0])
     assert any(e.models and e.models[0].data[:4] == b"glTF" for e in first.entities)
     img = CompressedImage.FromString(got[IMAGE_TOPIC][0])

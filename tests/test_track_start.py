@@ -47,10 +47,30 @@ def test_backfilled_frames_keep_order_and_ids(ten_frames, tmp_path):
     first_ids = sorted(d.id for d in tracks[0][1])
     assert len(first_ids) == len(ests[0][1])                       # every object tracked from its first frame
     assert first_ids == sorted(d.id for d in tracks[-1][1])         # and by the same track throughout
-    # the first frame of each track is its first detection (the filter starts there)
+    # without start smoothing the first frame of each track is its first detection (the filter starts there)
+    raw = tmp_path / "raw.mcap"
+    run_inprocess(ten_frames, str(raw), load_config(overrides=ORACLE + ["track.smooth_backfill=false"]))
     e0 = {d.name: d.T_cam_obj for d in ests[0][1]}
-    for d in tracks[0][1]:
+    for d in read_detections(str(raw), topics.TRACKS)[0][1]:
         np.testing.assert_allclose(d.T_cam_obj, e0[d.name], atol=1e-9)
+
+
+def test_smoothed_track_start_is_closer_to_the_truth(ten_frames, tmp_path):
+    """The held frames RTS-smoothed over the hits that confirmed the track: their poses move
+    towards the ground truth (5 objects, the first n_init - 1 = 2 frames, oracle noise 5 mm)."""
+    from pipeline.evaluate import _read_gt
+    from recordings import topics
+    from recordings.results import read_detections
+    _, gt, _ = _read_gt(ten_frames)
+    gt = {s: {g.name: g.T_cam_obj for g in gts} for s, gts in gt}
+    errs = {}
+    for smooth in ("true", "false"):
+        out = tmp_path / f"{smooth}.mcap"
+        run_inprocess(ten_frames, str(out), load_config(overrides=ORACLE + [f"track.smooth_backfill={smooth}"]))
+        errs[smooth] = [np.linalg.norm(d.T_cam_obj[:3, 3] - gt[s][d.name][:3, 3])
+                        for s, ds in read_detections(str(out), topics.TRACKS)[:2] for d in ds]
+    assert len(errs["true"]) == len(errs["false"]) >= 4
+    assert np.mean(errs["true"]) < 0.95 * np.mean(errs["false"]), errs      # 4.4 against 4.8 mm
 
 
 def test_backfill_is_limited_by_the_frames_in_flight(caplog):

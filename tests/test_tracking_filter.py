@@ -421,3 +421,22 @@ def test_adapt_warmup_learns_the_noise_level_from_the_first_measurements():
     assert scale[True] < 0.15 < 0.3 < scale[False], scale
     with pytest.raises(Exception, match="rest_switch_prob"):
         FilterConfig.from_dict({"rest_switch_prob": 1.0})
+
+
+def test_warmup_rescales_the_covariance_built_from_the_uncalibrated_first_measurements(monkeypatch):
+    # true noise 1 mm, confidence 0.1 (R(c) reads 50 mm): the covariance left by the first
+    # measurements is rescaled with the learned noise, so the next frames average instead of
+    # following each new measurement
+    rng = np.random.default_rng(29)
+    gt = static_gt(8, 29)
+    Z = np.stack([noisy(T, rng, 0.001, math.radians(0.5)) for T in gt])
+    err, sigma = {}, {}
+    for rescale in (True, False):
+        if not rescale:
+            monkeypatch.setattr(PoseFilter, "_rescale_prior", lambda self, inn, confidence: inn)
+        f, out, acc = run(FilterConfig(), Z, np.arange(8) * NS, conf=np.full(8, 0.1))
+        assert acc.all()
+        err[rescale] = np.mean([np.linalg.norm(out[k][:3, 3] - gt[k][:3, 3]) for k in range(2, 8)])
+        sigma[rescale] = np.sqrt(np.diag(f.P)[3:6]).mean()
+    assert err[True] < 0.6 * err[False] and err[True] < 0.0006, err       # 0.36 against 1.14 mm
+    assert sigma[True] < 0.7 * sigma[False], sigma                         # 0.55 against 1.06 mm

@@ -73,7 +73,10 @@ combination's mean transition the smoothed velocity decayed across a gap: 26 mm 
 of a 10-frame gap, 3 mm now). Rest mode always takes the numpy path (not ``use_filterpy_update``).
 ``adapt_warmup``: the learned noise factors average the first measurements evenly (weight
 1/(n+1)), then forget at ``adapt_rate``; the confidences' scale is learned within a few frames
-instead of a few dozen.
+instead of a few dozen. While they average evenly (from the second innovation on), the
+covariance built so far is rescaled with them (rotation and translation rows, pose and
+velocity): it came from the first measurements' R(c), centimetres where the estimates are
+within millimetres, so the first frames of a track followed each new measurement.
 
 Two numerically identical paths: by default predict/update run as explicit 12x12 numpy (filterpy's
 ``KalmanFilter`` still holds P, F, Q, R, H); ``use_filterpy_update = true`` calls
@@ -223,6 +226,7 @@ class PoseFilter:
         self._stamp = _as_stamp(stamp_ns)
         self._mu = np.array([0.5, 0.5])      # rest_mode: probabilities of [at rest, moving]
         self._modes = None
+        self._k2_P = self._k2.copy()
         kf = KalmanFilter(dim_x=12, dim_z=6)
         kf.H = _H.copy()
         kf.x = np.zeros((12, 1))
@@ -282,6 +286,25 @@ class PoseFilter:
             rate = max(c.adapt_rate, 1.0 / (self._n_adapt + 1)) if c.adapt_warmup else c.adapt_rate
             self._k2[i] = (1.0 - rate) * self._k2[i] + rate * k2
         self._n_adapt += 1
+
+    def _rescale_prior(self, inn: Innovation, confidence: float) -> Innovation:
+        """Warm-up: the covariance so far came from measurements weighed with the noise factors
+        of its time (at first 1: R(c) of the raw confidence, centimetres for estimates within
+        millimetres); scale its rotation and translation rows (pose and velocity) by the factors
+        learned since, and take this measurement's R with them. From the second innovation on:
+        one is too few (a can's first two estimates agreed within 1 deg, its third, 16 deg off,
+        fell out of the gate)."""
+        s = np.ones(12)
+        s[:3], s[3:6] = np.sqrt(self._k2 / self._k2_P)
+        s[6:9], s[9:] = s[0], s[3]
+        self._k2_P = self._k2.copy()
+        D = np.outer(s, s)
+        self._kf.P = self._kf.P * D
+        if self._modes is not None:
+            self._modes = tuple((d, P * D) for d, P in self._modes)
+        R = self._noise(confidence)
+        S = self._kf.P[:6, :6] + R
+        return Innovation(inn.y, S, np.linalg.inv(S), inn.d2, R, inn.Z_aligned)
 
     @property
     def rest_probability(self) -> float:
@@ -479,9 +502,11 @@ class PoseFilter:
             if self.record:
                 self.history[-1].d2 = inn.d2
             return False, inn
-        kf = self._kf
+        kf, c = self._kf, self.config
         if self.adaptive:      # rest_mode: the moving model's innovation (a lagging rest model's would inflate R)
             self._adapt(inn.y if self._modes is None else inn.y - self._modes[1][0][:6], confidence)
+            if c.adapt_warmup and 2 <= self._n_adapt <= 1.0 / c.adapt_rate:
+                inn = self._rescale_prior(inn, confidence)
         if self._modes is not None:
             dx = self._update_modes(inn)
         elif self.config.use_filterpy_update:

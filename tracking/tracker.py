@@ -355,6 +355,10 @@ class Tracker:
             return self._finished[track_id]
         raise KeyError(f"no history for track {track_id} (unknown id or keep_history off)")
 
+    def forget_finished(self) -> None:
+        """Drop the recorded histories of deleted tracks (a long run that smooths only live tracks)."""
+        self._finished.clear()
+
     def smooth(self, track_id: int) -> SmoothedTrack:
         """Offline RTS-smoothed trajectory of one track (see :func:`tracking.pose_filter.smooth_track`)."""
         return smooth_track(self.history(track_id))

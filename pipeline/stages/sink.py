@@ -198,7 +198,9 @@ class SinkStage:
         from ..foxglove_scene import ANNOTATIONS_TOPIC, SCENE_TOPIC
         t0 = time.perf_counter()
         s = p.stamp_ns
-        self.writer.write_protobuf(SCENE_TOPIC, SceneUpdate, s, self.scene.scene_update_bytes(s, tracks))
+        scene = self.scene.scene_update_bytes(s, tracks)
+        if scene:                        # nothing new: models, labels and deletions stay as they are
+            self.writer.write_protobuf(SCENE_TOPIC, SceneUpdate, s, scene)
         ann = self.scene.frame_annotations(p, tracks)
         if ann is not None:
             self.writer.write_protobuf(ANNOTATIONS_TOPIC, ImageAnnotations, s, ann)

@@ -10,7 +10,10 @@ T_world (T_world_obj), cov (6x6, ROS order x y z rx ry rz), confidence}] and
 Track start (``track.backfill``, offline runs): a track is confirmed after ``n_init`` hits;
 the stage holds the last ``n_init - 1`` frames back (at most ``source.max_in_flight - 1``), and when a tentative track confirms, its
 tentative states in those frames become part of it (``"backfilled": true``), so a track's
-first frames are not lost; frames leave in order, tracks that never confirm leave nothing. A
+first frames are not lost; frames leave in order, tracks that never confirm leave nothing.
+``track.smooth_backfill`` (default): those frames get the RTS-smoothed poses over the hits that
+confirmed the track (the filter's records of its current segment; ``"smoothed": true``) instead
+of the causal tentative ones, which at a track's first frame are its first measurement alone. A
 track re-seeded by a superseding estimate (``tracking.Tracker``) takes its new pose in the held
 frames as well (``"revised": true``): the twin it turned away from was wrong there too.
 Live runs cannot wait: there a first detection with confidence, or depth fit (the verification's
@@ -89,14 +92,14 @@ def _entry(s) -> dict:
             "updated": bool(s.updated)}
 
 
-def _move_to(entry: dict, T_world: list, T_world_cam) -> None:
+def _move_to(entry: dict, T_world: list, T_world_cam, why: str = "revised") -> None:
     """Give a track entry the world pose ``T_world`` (16 floats), seen from its frame's camera
-    (``T_world_cam``, 16 floats, None: world = camera)."""
+    (``T_world_cam``, 16 floats, None: world = camera); ``entry[why] = True``."""
     Tw = np.asarray(T_world, float).reshape(4, 4)
     Tc = Tw if T_world_cam is None else np.linalg.solve(np.asarray(T_world_cam, float).reshape(4, 4), Tw)
     entry["T_world"] = [float(v) for v in Tw.ravel()]
     entry["T"] = [float(v) for v in Tc.ravel()]
-    entry["revised"] = True
+    entry[why] = True
 
 
 class TrackStage:
@@ -109,18 +112,23 @@ class TrackStage:
         self.cfg = cfg.track
         syms = track_symmetries(catalogue, self.cfg.near_symmetry_m) if catalogue is not None else {}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
-        if "keep_history" not in self.cfg.tracker:     # the stage never smooths: flat memory on long runs
-            tcfg = dataclasses.replace(tcfg, keep_history=False)
+        hold = tcfg.n_init - 1 if (self.cfg.backfill and not realtime and self.cfg.enabled) else 0
+        hold = min(hold, cfg.source.max_in_flight - 1)
+        smooth = bool(hold) and self.cfg.smooth_backfill
+        self._forget = "keep_history" not in self.cfg.tracker     # records: only what the start smoothing needs
+        if self._forget:                                           # (flat memory on long runs)
+            tcfg = dataclasses.replace(tcfg, keep_history=smooth, max_history=max(2, hold + 1))
+        self.smooth_start = smooth and tcfg.keep_history
+        self._forget = self._forget and smooth
         if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
             tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
         self.tracker = Tracker(tcfg, FilterConfig.from_dict(self.cfg.filter, "track.filter"), symmetries=syms)
         self.realtime = realtime
         # offline track start: frames held back, each with the tentative track entries of that frame
-        self.hold = tcfg.n_init - 1 if (self.cfg.backfill and not realtime and self.cfg.enabled) else 0
-        if self.hold >= cfg.source.max_in_flight:     # held frames take credits: leave one for the sink
+        self.hold = hold
+        if hold < tcfg.n_init - 1 and self.cfg.backfill and not realtime and self.cfg.enabled:   # held frames take credits: one is left for the sink
             log.warning("track: backfill holds %d frame(s), not n_init - 1 = %d: source.max_in_flight = %d limits it",
-                        cfg.source.max_in_flight - 1, self.hold, cfg.source.max_in_flight)
-            self.hold = cfg.source.max_in_flight - 1
+                        hold, tcfg.n_init - 1, cfg.source.max_in_flight)
         self._pending: deque = deque()
         self.backfilled = 0
         self.rejected = 0           # estimates the filters refused (NaN, not rigid, bad confidence)
@@ -197,6 +205,8 @@ class TrackStage:
                     log.warning("track: frame %d: estimate of %s rejected (%s); the tracks go on%s", p.seq,
                                 e.get("name"), err, " (further ones are counted)" if self.rejected == 5 else "")
         self.tracker.step(dets, p.stamp_ns, T_world_cam)
+        if self._forget:
+            self.tracker.forget_finished()
         if self.refine_mode:
             self.feedback = self._feedback(p, T_world_cam)
         for e, m in zip(used, self.tracker.last_matches):
@@ -250,10 +260,21 @@ class TrackStage:
                 for e in list(q.meta["tracks"]) + list(tent.values()):
                     if e["track_id"] in now:
                         _move_to(e, now[e["track_id"]]["T_world"], q.meta.get("T_world_cam"))
+        from tracking.pose_filter import smooth_track
+        smoothed: dict[int, dict] = {}
         for q, tent in self._pending:
             for tid in [t for t in tent if t in live_ids]:
                 e = tent.pop(tid)
                 e["status"], e["backfilled"] = "confirmed", True
+                if self.smooth_start:
+                    if tid not in smoothed:      # over the filter's current segment (not before a re-seed)
+                        hist = self.tracker.history(tid)
+                        start = max(i for i, r in enumerate(hist) if r.F is None or i == 0)
+                        sm = smooth_track(hist[start:])
+                        smoothed[tid] = dict(zip(sm.stamps_ns.tolist(), sm.T_world_obj))
+                    Tw = smoothed[tid].get(int(q.stamp_ns))
+                    if Tw is not None:
+                        _move_to(e, Tw.ravel().tolist(), q.meta.get("T_world_cam"), "smoothed")
                 q.meta["tracks"].append(e)
                 q.meta["tracks"].sort(key=lambda t: t["track_id"])
                 self.backfilled += 1
