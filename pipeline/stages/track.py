@@ -112,23 +112,23 @@ class TrackStage:
         self.cfg = cfg.track
         syms = track_symmetries(catalogue, self.cfg.near_symmetry_m) if catalogue is not None else {}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
-        hold = tcfg.n_init - 1 if (self.cfg.backfill and not realtime and self.cfg.enabled) else 0
-        hold = min(hold, cfg.source.max_in_flight - 1)
+        want = tcfg.n_init - 1 if (self.cfg.backfill and not realtime and self.cfg.enabled) else 0
+        hold = min(want, cfg.source.max_in_flight - 1)     # held frames take credits: one is left for the sink
         smooth = bool(hold) and self.cfg.smooth_backfill
-        self._forget = "keep_history" not in self.cfg.tracker     # records: only what the start smoothing needs
-        if self._forget:                                           # (flat memory on long runs)
+        own_history = "keep_history" not in self.cfg.tracker
+        if own_history:        # records: only what the start smoothing needs (flat memory on long runs)
             tcfg = dataclasses.replace(tcfg, keep_history=smooth, max_history=max(2, hold + 1))
         self.smooth_start = smooth and tcfg.keep_history
-        self._forget = self._forget and smooth
+        self._forget = own_history and smooth
         if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
             tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
         self.tracker = Tracker(tcfg, FilterConfig.from_dict(self.cfg.filter, "track.filter"), symmetries=syms)
         self.realtime = realtime
         # offline track start: frames held back, each with the tentative track entries of that frame
         self.hold = hold
-        if hold < tcfg.n_init - 1 and self.cfg.backfill and not realtime and self.cfg.enabled:   # held frames take credits: one is left for the sink
+        if hold < want:
             log.warning("track: backfill holds %d frame(s), not n_init - 1 = %d: source.max_in_flight = %d limits it",
-                        hold, tcfg.n_init - 1, cfg.source.max_in_flight)
+                        hold, want, cfg.source.max_in_flight)
         self._pending: deque = deque()
         self.backfilled = 0
         self.rejected = 0           # estimates the filters refused (NaN, not rigid, bad confidence)
