@@ -5,8 +5,10 @@ objects called in one loop in one process, with the oracle estimator and with th
 network (the demo checkpoint; without one, a randomly initialised small model, which
 times the same computation); with the network also the Zenoh pipeline with ``--replicas``
 estimate replicas against one (frame-independent estimation for all of these runs:
-track.mode = "estimate", estimate.verify.hold_margin = 0, as replicas need). Stream time is from the source's start signal to the sink's
-last write (process start-up is reported separately). Live mode: end-to-end latency
+track.mode = "estimate", estimate.verify.hold_margin = 0, as replicas need). Frames/s are the
+sinks' ``stream_fps`` in both layouts: frames between the first and the last frame written,
+so neither the loop's start-up (the network loaded, the recording opened) nor the processes'
+start and stop count (the latter reported separately). Live mode: end-to-end latency
 (source publish to sink receive) median and p95 at the recorded rate.
 """
 from __future__ import annotations
@@ -14,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-import time
 
 
 def _recording(path: str, frames: int, width: int, height: int) -> str:
@@ -68,15 +69,12 @@ def main(argv=None) -> int:
                                              "track.mode=estimate", "estimate.verify.hold_margin=0"]))
     for label, sets in variants:
         cfg = load_config(overrides=sets)
-        t = time.perf_counter()
         s_in = run_inprocess(rec, os.path.join(tmp, "in.mcap"), cfg)
-        t_in = time.perf_counter() - t
         res = run_pipeline(rec, os.path.join(tmp, "z.mcap"), cfg, progress=False)
         if res.exit_code:
             print(f"{label}: zenoh run failed: {res.error}")
             return 1
-        fps_in = s_in["frames"] / t_in
-        fps_z = res.summary["frames"] / res.summary["stream_s"]
+        fps_in, fps_z = s_in["stream_fps"], res.summary["stream_fps"]
         est = s_in["stage_time"].get("estimate", {}).get("median_ms", float("nan"))
         rows.append((label, fps_in, fps_z, fps_z / fps_in, res.summary["wall_s"] - res.summary["stream_s"], est))
         if label.startswith("csa6d") and args.replicas > 1:
@@ -85,7 +83,7 @@ def main(argv=None) -> int:
             if rr.exit_code:
                 print(f"{label}: zenoh run with {args.replicas} replicas failed: {rr.error}")
                 return 1
-            fps_r = rr.summary["frames"] / rr.summary["stream_s"]
+            fps_r = rr.summary["stream_fps"]
             rows.append((f"{label}, {args.replicas} estimate replicas", fps_in, fps_r, fps_r / fps_in,
                          rr.summary["wall_s"] - rr.summary["stream_s"], est))
             replica_gain = (args.replicas, fps_r / fps_z)

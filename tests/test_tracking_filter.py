@@ -319,7 +319,7 @@ def test_decoupled_model_keeps_a_fast_spinning_turning_object():
     low = dict(sigma_acc_trans=0.06, sigma_acc_rot=0.3, rest_mode=False)     # the motion models alone
     body = run_moving(filter_config=FilterConfig(motion_model="body_twist", **low), spin=6.0)
     dec = run_moving(filter_config=FilterConfig(motion_model="decoupled", **low), spin=6.0)
-    assert body["track_ids"] >= 5
+    assert body["track_ids"] >= 4 and body["rms_err_mm"] > 5 * dec["rms_err_mm"]    # 4 pieces, 98 against 11 mm
     assert dec["track_ids"] <= 2 and dec["not_updated"] < 0.05
     assert abs(dec["lag_filter"]) <= 1.0 and dec["rms_err_mm"] < body["rms_err_mm"]
     with pytest.raises(Exception, match="motion_model"):
@@ -423,20 +423,38 @@ def test_adapt_warmup_learns_the_noise_level_from_the_first_measurements():
         FilterConfig.from_dict({"rest_switch_prob": 1.0})
 
 
-def test_warmup_rescales_the_covariance_built_from_the_uncalibrated_first_measurements(monkeypatch):
-    # true noise 1 mm, confidence 0.1 (R(c) reads 50 mm): the covariance left by the first
-    # measurements is rescaled with the learned noise, so the next frames average instead of
-    # following each new measurement
+def test_warmup_refilters_the_track_with_the_learned_noise(monkeypatch):
+    # true noise 1 mm, confidence 0.1 (R(c) reads 50 mm): the track is run again from its first
+    # measurement with the learned noise, so the next frames average instead of following each
+    # new measurement
     rng = np.random.default_rng(29)
     gt = static_gt(8, 29)
     Z = np.stack([noisy(T, rng, 0.001, math.radians(0.5)) for T in gt])
     err, sigma = {}, {}
     for rescale in (True, False):
         if not rescale:
-            monkeypatch.setattr(PoseFilter, "_rescale_prior", lambda self, inn, confidence: inn)
+            monkeypatch.setattr(PoseFilter, "_refilter", lambda self, inn, confidence: inn)
         f, out, acc = run(FilterConfig(), Z, np.arange(8) * NS, conf=np.full(8, 0.1))
         assert acc.all()
         err[rescale] = np.mean([np.linalg.norm(out[k][:3, 3] - gt[k][:3, 3]) for k in range(2, 8)])
         sigma[rescale] = np.sqrt(np.diag(f.P)[3:6]).mean()
     assert err[True] < 0.6 * err[False] and err[True] < 0.0006, err       # 0.36 against 1.14 mm
     assert sigma[True] < 0.7 * sigma[False], sigma                         # 0.55 against 1.06 mm
+
+
+def test_warmup_refilter_keeps_the_velocity_prior_of_a_moving_object(monkeypatch):
+    # a box sliding at 66 mm/s, estimates within 0.5 mm at confidence 0.1 (R(c) reads 50 mm):
+    # re-filtered with the learned noise, the pose covariance shrinks with it while the
+    # velocity's stays what the prior and the measurements support, so the track picks up the
+    # motion at once; scaling the whole covariance by the learned factor (the velocity's too)
+    # left the velocity at 15 mm/s of uncertainty and the track lagging
+    rng = np.random.default_rng(31)
+    v = np.array([0.066, 0.0, 0.0])
+    gt = [se3_exp(np.r_[0.0, 0.0, 0.0, v * k / 30.0]) @ static_gt(1, 31)[0] for k in range(10)]
+    Z = np.stack([noisy(T, rng, 0.0005, math.radians(0.3)) for T in gt])
+    cfg = FilterConfig(rest_mode=False)
+    f, out, acc = run(cfg, Z, np.arange(10) * NS, conf=np.full(10, 0.1))
+    assert acc.all()
+    err = np.array([np.linalg.norm(out[k][:3, 3] - gt[k][:3, 3]) for k in range(10)])
+    assert err[2:].mean() < 0.0008, err
+    assert abs(f.velocity[3:] @ (f.T[:3, :3].T @ v) / (v @ v) - 1.0) < 0.15, f.velocity

@@ -50,7 +50,7 @@ class FilterConfig(Section, path="track.filter", error=ConfigError):
     noise_scale_min: float = Field(0.5, gt=0)        # "inverse": clamp of confidence_ref / confidence ...
     noise_scale_max: float = 10.0                    # ... >= noise_scale_min
     adapt_rate: float = Field(0.2, gt=0, le=1)       # "adaptive": weight of each new innovation (mean square vs. its noise)
-    adapt_warmup: bool = True                        # ... the first measurements averaged evenly (weight 1/(n+1)), the covariance rescaled with them, then adapt_rate
+    adapt_warmup: bool = True                        # ... the first measurements averaged evenly (weight 1/(n+1)), the track re-filtered with them, then adapt_rate
     adapt_min: float = Field(0.05, gt=0)             # ... bounds of the learned factor on the noise's sigma
     adapt_max: float = 10.0                          # >= adapt_min
     gate: bool = True                                # reject measurements beyond gate_chi2

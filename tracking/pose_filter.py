@@ -73,10 +73,13 @@ combination's mean transition the smoothed velocity decayed across a gap: 26 mm 
 of a 10-frame gap, 3 mm now). Rest mode always takes the numpy path (not ``use_filterpy_update``).
 ``adapt_warmup``: the learned noise factors average the first measurements evenly (weight
 1/(n+1)), then forget at ``adapt_rate``; the confidences' scale is learned within a few frames
-instead of a few dozen. While they average evenly (from the second innovation on), the
-covariance built so far is rescaled with them (rotation and translation rows, pose and
-velocity): it came from the first measurements' R(c), centimetres where the estimates are
-within millimetres, so the first frames of a track followed each new measurement.
+instead of a few dozen. While they average evenly (from the second innovation on), the track
+is filtered again from its first measurement with them (its steps since the (re)start are kept
+until the warm-up ends): the covariance built with the first measurements' R(c), centimetres
+where the estimates are within millimetres, made the first frames of a track follow each new
+measurement. Scaling that covariance by the learned factors instead (the velocity's too) left a
+moving object's velocity far less uncertain than its prior and the measurements say, and the
+track lagging.
 
 Two numerically identical paths: by default predict/update run as explicit 12x12 numpy (filterpy's
 ``KalmanFilter`` still holds P, F, Q, R, H); ``use_filterpy_update = true`` calls
@@ -214,6 +217,8 @@ class PoseFilter:
         self._k2 = np.ones(2)      # adaptive: squared factors on R's [rotation, translation] blocks
         self._n_adapt = 0          # ... measurements they have learned from
         self._modes = None         # rest_mode: per model, (error-state offset from the nominal (12,), covariance)
+        self._warm: Optional[list] = None    # adapt_warmup: the track's steps since (re)start, to re-filter
+        self._replaying = False
         self.restart(T_world_obj, stamp_ns, confidence)
 
     def restart(self, T_world_obj: np.ndarray, stamp_ns: int, confidence: float = 1.0) -> None:
@@ -226,7 +231,8 @@ class PoseFilter:
         self._stamp = _as_stamp(stamp_ns)
         self._mu = np.array([0.5, 0.5])      # rest_mode: probabilities of [at rest, moving]
         self._modes = None
-        self._k2_P = self._k2.copy()
+        if not self._replaying:
+            self._warm = [(self._T.copy(), self._stamp, confidence)] if self._warming() else None
         kf = KalmanFilter(dim_x=12, dim_z=6)
         kf.H = _H.copy()
         kf.x = np.zeros((12, 1))
@@ -287,24 +293,32 @@ class PoseFilter:
             self._k2[i] = (1.0 - rate) * self._k2[i] + rate * k2
         self._n_adapt += 1
 
-    def _rescale_prior(self, inn: Innovation, confidence: float) -> Innovation:
-        """Warm-up: the covariance so far came from measurements weighed with the noise factors
-        of its time (at first 1: R(c) of the raw confidence, centimetres for estimates within
-        millimetres); scale its rotation and translation rows (pose and velocity) by the factors
-        learned since, and take this measurement's R with them. From the second innovation on:
-        one is too few (a can's first two estimates agreed within 1 deg, its third, 16 deg off,
-        fell out of the gate)."""
-        s = np.ones(12)
-        s[:3], s[3:6] = np.sqrt(self._k2 / self._k2_P)
-        s[6:9], s[9:] = s[0], s[3]
-        self._k2_P = self._k2.copy()
-        D = np.outer(s, s)
-        self._kf.P = self._kf.P * D
-        if self._modes is not None:
-            self._modes = tuple((d, P * D) for d, P in self._modes)
-        R = self._noise(confidence)
-        S = self._kf.P[:6, :6] + R
-        return Innovation(inn.y, S, np.linalg.inv(S), inn.d2, R, inn.Z_aligned)
+    def _warming(self) -> bool:
+        """``adapt_warmup`` still averaging the first measurements' noise factors evenly."""
+        c = self.config
+        return self.adaptive and c.adapt_warmup and self._n_adapt <= 1.0 / c.adapt_rate
+
+    def _refilter(self, inn: Innovation, confidence: float) -> Innovation:
+        """Warm-up: run the track again from its first measurement with the noise factors
+        learned so far (its steps since the (re)start are kept until the warm-up ends), and
+        return this measurement's innovation against that prediction. The covariance built
+        with the first measurements' R(c) of the raw confidence (centimetres for estimates
+        within millimetres) is thereby replaced by the one those factors give: the pose
+        covariance shrinks with R, the velocity's stays what the prior and the measurements
+        support. From the second innovation on: one is too few (a can's first two estimates
+        agreed within 1 deg, its third, 16 deg off, fell out of the gate)."""
+        (T0, stamp0, c0), *steps = self._warm
+        self._replaying = True
+        try:
+            self.restart(T0, stamp0, c0)
+            for st in steps:
+                if isinstance(st, tuple):
+                    self._apply(self.innovation(st[0], st[1]))
+                else:
+                    self.predict(st)
+            return self.innovation(inn.Z_aligned, confidence)
+        finally:
+            self._replaying = False
 
     @property
     def rest_probability(self) -> float:
@@ -385,6 +399,8 @@ class PoseFilter:
             raise StampError(f"stamp {stamp_ns} ns is before the filter's stamp {self._stamp} ns")
         if stamp_ns == self._stamp:
             return
+        if self._warm is not None and not self._replaying:
+            self._warm.append(stamp_ns)
         dt = min((stamp_ns - self._stamp) * 1e-9, self.config.max_dt)
         T_next, E = self._motion(dt)
         F = self._transition(T_next, E, dt)
@@ -502,11 +518,20 @@ class PoseFilter:
             if self.record:
                 self.history[-1].d2 = inn.d2
             return False, inn
-        kf, c = self._kf, self.config
         if self.adaptive:      # rest_mode: the moving model's innovation (a lagging rest model's would inflate R)
             self._adapt(inn.y if self._modes is None else inn.y - self._modes[1][0][:6], confidence)
-            if c.adapt_warmup and 2 <= self._n_adapt <= 1.0 / c.adapt_rate:
-                inn = self._rescale_prior(inn, confidence)
+            if self._warm is not None and not self._warming():
+                self._warm = None                # warm-up over: the steps are no longer needed
+            elif self._warm is not None:
+                if self._n_adapt >= 2:
+                    inn = self._refilter(inn, confidence)
+                self._warm.append((inn.Z_aligned, confidence))
+        self._apply(inn)
+        return True, inn
+
+    def _apply(self, inn: Innovation) -> None:
+        """The Kalman update with an accepted innovation (no gate, no noise learning)."""
+        kf = self._kf
         if self._modes is not None:
             dx = self._update_modes(inn)
         elif self.config.use_filterpy_update:
@@ -528,7 +553,6 @@ class PoseFilter:
             rec = self.history[-1]
             rec.post_T, rec.post_xi, rec.post_P = self._T.copy(), self._xi.copy(), kf.P.copy()
             rec.updated, rec.d2 = True, inn.d2
-        return True, inn
 
     def step(self, stamp_ns: int, Z_world_obj: Optional[np.ndarray] = None,
              confidence: float = 1.0) -> tuple[bool, Optional[Innovation]]:
