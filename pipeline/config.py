@@ -33,7 +33,7 @@ class SourceConfig(Section, path="source", error=ConfigError):
     depth_topic: str = ""
     camera_info_topic: str = ""
     sync_tolerance_ms: float = Field(10.0, ge=0)
-    max_in_flight: int = Field(4, ge=1)              # offline mode: frames between source and sink (credits; x estimate.replicas)
+    max_in_flight: int = Field(16, ge=1)             # offline mode: frames between source and sink (credits; x estimate.replicas)
     realtime: bool = False                           # live mode: replay at the recorded rate, stages take the newest frame
     rate: float = Field(1.0, gt=0)                   # live-mode replay speed factor
     max_frames: int = Field(0, ge=0, description="0 = all")

@@ -257,8 +257,11 @@ def test_ctrl_c_while_the_stages_start(recording, tmp_path, twice):
     alive = [l for l in ps.splitlines() if l.strip() and not l.strip().startswith("Z")]
     assert not alive, ps                   # nothing of the group runs on (an unreaped zombie holds nothing)
     assert not (tmp_path / "s.mcap.part").exists()
-    if out.exists():
-        read_detections(out, "/csa6d/estimates")
+    if out.exists():                       # finalised (the sink writes .part until then), with the run's record
+        run = read_metadata(out, "csa6d.run")
+        assert run is not None and "summary_json" in run, run
+        if json.loads(run["summary_json"]).get("frames"):   # the sink was up in time: no frame yet, no channel
+            read_detections(out, "/csa6d/estimates")
 
 
 def test_a_restarted_track_stage_rebuilds_its_filters_from_a_replay(recording, tmp_path):

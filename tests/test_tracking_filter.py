@@ -117,7 +117,7 @@ def test_gate_uses_innovation_covariance_before_update():
     g.step(NS, se3_exp(np.array([0, 0, 0, 0.01, 0, 0])))
     g.predict(2 * NS)
     inn = g.innovation(Z)
-    per_model = [(inn.y - d[:6]) @ np.linalg.solve(P[:6, :6] + inn.R, inn.y - d[:6]) for d, P in g._modes]
+    per_model = [(inn.y - d[:6]) @ np.linalg.solve(P[:6, :6] + inn.R, inn.y - d[:6]) for d, P in zip(*g._modes)]
     assert np.isclose(inn.d2, min(per_model)) and inn.d2 <= inn.y @ inn.S_inv @ inn.y + 1e-12
 
 

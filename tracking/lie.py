@@ -18,6 +18,9 @@ import math
 
 import numpy as np
 
+_EYE4 = np.eye(4)
+_EYE6 = np.eye(6)
+
 __all__ = ["hat", "vee", "so3_exp", "so3_log", "so3_right_jacobian", "so3_right_jacobian_inv",
            "so3_left_jacobian", "so3_left_jacobian_inv", "se3_exp", "se3_log", "se3_inv",
            "se3_adjoint", "se3_ad", "se3_right_jacobian", "rotation_angle", "rotation_angle_batch",
@@ -53,15 +56,18 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     Stable near 0 (series) and near pi (axis from the symmetric part ``(R + R^T)/2``; at exactly
     pi the sign of the axis is arbitrary, both are valid logarithms).
     """
-    s = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) * 0.5  # sin(th) * axis
-    c = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
-    c = min(1.0, max(-1.0, c))
-    sn = math.sqrt(float(s @ s))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R).tolist()   # scalars: the filter's hot path
+    sx, sy, sz = (r21 - r12) * 0.5, (r02 - r20) * 0.5, (r10 - r01) * 0.5       # sin(th) * axis
+    c = min(1.0, max(-1.0, (r00 + r11 + r22 - 1.0) * 0.5))
+    sn = math.sqrt(sx * sx + sy * sy + sz * sz)
     th = math.atan2(sn, c)
     if th < 1e-4:
-        return s * (1.0 + th * th / 6.0)
+        f = 1.0 + th * th / 6.0
+        return np.array([sx * f, sy * f, sz * f])
     if c > -0.99:
-        return s * (th / sn)
+        f = th / sn
+        return np.array([sx * f, sy * f, sz * f])
+    s = np.array([sx, sy, sz])
     # near pi: R + R^T = 2 c I + 2 (1 - c) a a^T
     B = (0.5 * (R + R.T) - c * np.eye(3)) / (1.0 - c)
     i = int(np.argmax(np.diag(B)))
@@ -117,7 +123,7 @@ def so3_right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
 
 def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Rotation (3, 3) and translation (3,) in metres -> (4, 4)."""
-    T = np.eye(4)
+    T = _EYE4.copy()
     T[:3, :3] = R
     T[:3, 3] = t
     return T
@@ -126,7 +132,7 @@ def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 def se3_exp(xi: np.ndarray) -> np.ndarray:
     """Twist ``[omega (rad), rho (m)]`` (6,) -> (4, 4): R = Exp(omega), t = J_l(omega) rho."""
     w = xi[:3]
-    T = np.eye(4)
+    T = _EYE4.copy()
     T[:3, :3] = so3_exp(w)
     T[:3, 3] = so3_left_jacobian(w) @ xi[3:]
     return T
@@ -143,10 +149,10 @@ def se3_log(T: np.ndarray) -> np.ndarray:
 
 def se3_inv(T: np.ndarray) -> np.ndarray:
     """Inverse of a rigid transform (4, 4) without a general matrix inverse."""
-    R = T[:3, :3]
-    out = np.eye(4)
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ T[:3, 3]
+    Rt = T[:3, :3].T
+    out = _EYE4.copy()
+    out[:3, :3] = Rt
+    out[:3, 3] = -Rt @ T[:3, 3]
     return out
 
 
@@ -177,8 +183,8 @@ def se3_right_jacobian(xi: np.ndarray, order: int = 6) -> np.ndarray:
     which covers one filter step (per-frame motion); larger arguments lose accuracy.
     """
     A = -se3_ad(xi)
-    J = np.eye(6)
-    term = np.eye(6)
+    J = _EYE6.copy()
+    term = _EYE6
     fact = 1.0
     for n in range(1, order + 1):
         term = term @ A

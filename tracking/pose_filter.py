@@ -99,10 +99,12 @@ from .lie import se3_adjoint, se3_exp, se3_inv, se3_log, se3_right_jacobian, so3
 from .symmetry import ObjectSymmetry, as_symmetry
 
 __all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_track",
-           "measurement_noise", "process_noise", "check_pose"]
+           "measurement_noise", "measurement_variances", "process_noise", "check_pose"]
 
 _H = np.hstack([np.eye(6), np.zeros((6, 6))])
 _I12 = np.eye(12)
+_Z12 = np.zeros(12)
+_I3 = np.eye(3)
 
 
 def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
@@ -111,10 +113,22 @@ def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise DetectionError(f"{what}: expected a finite 4x4 matrix, got shape {T.shape}")
     R = T[:3, :3]
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     if (abs(T[3, 3] - 1) > 1e-9 or np.abs(T[3, :3]).max() > 1e-9
-            or np.abs(R.T @ R - np.eye(3)).max() > 1e-5 or np.linalg.det(R) < 0):
+            or np.abs(R.T @ R - _I3).max() > 1e-5 or det < 0):
         raise DetectionError(f"{what}: not a rigid transform (rotation not orthonormal or bad last row)")
     return T
+
+
+def measurement_variances(config: FilterConfig, confidence: float = 1.0) -> tuple[float, float]:
+    """Per-axis variances (rotation rad^2, translation m^2) of :func:`measurement_noise`."""
+    if config.noise_model in (NoiseModel.INVERSE, NoiseModel.ADAPTIVE):   # adaptive: x learned factors
+        s = config.noise_scale_max if confidence <= 0 else config.confidence_ref / confidence
+        s = min(config.noise_scale_max, max(config.noise_scale_min, s))
+    else:
+        s = 1.0
+    return (config.meas_sigma_rot * s) ** 2, (config.meas_sigma_t * s) ** 2
 
 
 def measurement_noise(config: FilterConfig, confidence: float = 1.0) -> np.ndarray:
@@ -123,25 +137,8 @@ def measurement_noise(config: FilterConfig, confidence: float = 1.0) -> np.ndarr
     ``inverse``: sigma = base * clamp(confidence_ref / confidence, noise_scale_min,
     noise_scale_max); a confidence <= 0 gives the maximum scale.
     """
-    key = (config, float(confidence))
-    R = _R_CACHE.get(key)
-    if R is not None:
-        return R.copy()
-    if config.noise_model in (NoiseModel.INVERSE, NoiseModel.ADAPTIVE):   # adaptive: x learned factors
-        s = config.noise_scale_max if confidence <= 0 else config.confidence_ref / confidence
-        s = min(config.noise_scale_max, max(config.noise_scale_min, s))
-    else:
-        s = 1.0
-    r2 = (config.meas_sigma_rot * s) ** 2
-    t2 = (config.meas_sigma_t * s) ** 2
-    R = np.diag([r2, r2, r2, t2, t2, t2])
-    if len(_R_CACHE) > 4096:
-        _R_CACHE.clear()
-    _R_CACHE[key] = R
-    return R.copy()
-
-
-_R_CACHE: dict = {}
+    r2, t2 = measurement_variances(config, confidence)
+    return np.diag([r2, r2, r2, t2, t2, t2])
 
 
 def process_noise(config: FilterConfig, dt: float) -> np.ndarray:
@@ -169,6 +166,7 @@ class Innovation:
     d2: float
     R: np.ndarray
     Z_aligned: np.ndarray
+    mode_S_inv: Optional[np.ndarray] = None    # rest_mode: (2, 6, 6) each model's S^-1 for this R
 
 
 @dataclass
@@ -216,7 +214,7 @@ class PoseFilter:
         self.history: list[FilterRecord] = []
         self._k2 = np.ones(2)      # adaptive: squared factors on R's [rotation, translation] blocks
         self._n_adapt = 0          # ... measurements they have learned from
-        self._modes = None         # rest_mode: per model, (error-state offset from the nominal (12,), covariance)
+        self._modes = None         # rest_mode: the models' [rest, moving] error-state offsets from the nominal (2, 12) and covariances (2, 12, 12)
         self._warm: Optional[list] = None    # adapt_warmup: the track's steps since (re)start, to re-filter
         self._replaying = False
         self.restart(T_world_obj, stamp_ns, confidence)
@@ -274,20 +272,20 @@ class PoseFilter:
     def _noise(self, confidence: float) -> np.ndarray:
         """R (6, 6) for a measurement at ``confidence``: the configured noise, times the learned
         factors for ``adaptive``."""
-        R = measurement_noise(self.config, confidence)
+        r2, t2 = measurement_variances(self.config, confidence)
         if self.adaptive:
-            R[:3, :3] *= self._k2[0]
-            R[3:, 3:] *= self._k2[1]
-        return R
+            k_r, k_t = self._k2.tolist()
+            r2, t2 = r2 * k_r, t2 * k_t
+        return np.diag([r2, r2, r2, t2, t2, t2])
 
     def _adapt(self, y: np.ndarray, confidence: float) -> None:
         """Move the factors towards this innovation's size relative to the confidence-scaled
         noise R(c) of the measurement."""
         c = self.config
-        r = np.diag(measurement_noise(c, confidence))
+        r = measurement_variances(c, confidence)
         for i in (0, 1):
-            b = slice(3 * i, 3 * i + 3)
-            k2 = float(np.mean(y[b] ** 2)) / float(np.mean(r[b]))
+            yb = y[3 * i:3 * i + 3]
+            k2 = float(yb @ yb) / 3.0 / r[i]            # mean square over the block's 3 axes vs its variance
             k2 = min(c.adapt_max ** 2, max(c.adapt_min ** 2, k2))
             rate = max(c.adapt_rate, 1.0 / (self._n_adapt + 1)) if c.adapt_warmup else c.adapt_rate
             self._k2[i] = (1.0 - rate) * self._k2[i] + rate * k2
@@ -389,7 +387,7 @@ class PoseFilter:
         dt = min(max(float(dt), 0.0), self.config.max_dt)
         if self._modes is None:
             return self._motion(dt)[0].copy()
-        d = self._modes[1][0]
+        d = self._modes[0][1]
         return self._motion(dt, self._xi + d[6:], self._T @ se3_exp(d[:6]))[0].copy()
 
     def predict(self, stamp_ns: int) -> None:
@@ -437,26 +435,35 @@ class PoseFilter:
         nominal is re-centred. Returns (nominal pose, the moving model's transition, for the
         smoother); sets P, the modes' offsets and covariances, and their prior probabilities."""
         kf = self._kf
-        modes = self._modes or ((np.zeros(12), kf.P), (np.zeros(12), kf.P))
+        if self._modes is None:
+            D, Ps = np.zeros((2, 12)), np.broadcast_to(kf.P, (2, 12, 12))
+        else:
+            D, Ps = self._modes
         p = self.config.rest_switch_prob
-        Pi = np.array([[1 - p, p], [p, 1 - p]])          # Pi[i, j]: from mode i to mode j
-        c = Pi.T @ self._mu
-        W = Pi * self._mu[:, None] / c[None, :]            # W[i, j] = P(mode i before | mode j now)
-        mixed = []
-        for j in (0, 1):
-            d0 = W[0, j] * modes[0][0] + W[1, j] * modes[1][0]
-            mixed.append((d0, sum(W[i, j] * (modes[i][1] + np.outer(modes[i][0] - d0, modes[i][0] - d0)) for i in (0, 1))))
-        F_rest = np.zeros((12, 12))
-        F_rest[:6, :6] = F[:6, :6]
-        d_rest = F_rest @ mixed[0][0]
-        d_rest[:6] += se3_log(se3_inv(T_next) @ self._T)  # pose held ...
-        d_rest[6:] = -self._xi                           # ... and velocity 0, relative to the moving nominal
-        pred = [(d_rest, F_rest @ mixed[0][1] @ F_rest.T + Q * self.config.rest_sigma_scale ** 2),
-                (F @ mixed[1][0], F @ mixed[1][1] @ F.T + Q)]
-        d = c[0] * pred[0][0] + c[1] * pred[1][0]
-        P = sum(c[j] * (pred[j][1] + np.outer(pred[j][0] - d, pred[j][0] - d)) for j in (0, 1))
+        m0, m1 = self._mu.tolist()
+        c0, c1 = (1 - p) * m0 + p * m1, p * m0 + (1 - p) * m1          # prior probabilities [rest, moving]
+        Wt = np.array([[(1 - p) * m0 / c0, p * m1 / c0],                  # Wt[j, i] = P(mode i before | mode j now)
+                       [p * m0 / c1, (1 - p) * m1 / c1]])
+        # mixing, two models: sum_i w_ij (P_i + e_i e_i^T), e_i = d_i - d_mix, is
+        # sum_i w_ij P_i + w_0j w_1j (d_0 - d_1)(d_0 - d_1)^T
+        delta = D[0] - D[1]
+        dm = Wt @ D
+        Pm = (Wt @ Ps.reshape(2, 144)).reshape(2, 12, 12)
+        F66 = F[:6, :6]                                  # at rest: pose held, velocity 0
+        pred_D, pred_P = np.empty((2, 12)), np.empty((2, 12, 12))
+        pred_D[0, :6] = F66 @ dm[0, :6] + se3_log(se3_inv(T_next) @ self._T)
+        pred_D[0, 6:] = -self._xi                        # relative to the moving nominal
+        pred_P[0] = Q * self.config.rest_sigma_scale ** 2
+        pred_P[0, :6, :6] += F66 @ (Pm[0, :6, :6] + (Wt[0, 0] * Wt[0, 1]) * np.outer(delta[:6], delta[:6])) @ F66.T
+        pred_D[1] = F @ dm[1]
+        pred_P[1] = F @ (Pm[1] + (Wt[1, 0] * Wt[1, 1]) * np.outer(delta, delta)) @ F.T + Q
+        c = np.array([c0, c1])
+        d = c @ pred_D
+        e = pred_D[0] - pred_D[1]
+        P = (c @ pred_P.reshape(2, 144)).reshape(12, 12) + (c0 * c1) * np.outer(e, e)
         kf.F, kf.Q, kf.P = F, Q, 0.5 * (P + P.T)
-        self._modes = tuple((dj - d, Pj) for dj, Pj in pred)
+        pred_D -= d
+        self._modes = (pred_D, pred_P)
         self._mu = c
         self._xi = self._xi + d[6:]
         return T_next @ se3_exp(d[:6]), F
@@ -464,23 +471,26 @@ class PoseFilter:
     def _update_modes(self, inn: "Innovation") -> np.ndarray:
         """``rest_mode`` update: each mode's Kalman update and likelihood, the mode probabilities,
         their combination into P; the modes' offsets re-centred on it. Returns the correction dx (12,)."""
-        dxs, Ps, logl = [], [], []
-        for d, P in self._modes:
-            y = inn.y - d[:6]
-            S = P[:6, :6] + inn.R
-            S_inv = np.linalg.inv(S)
-            K = P[:, :6] @ S_inv
-            A = _I12.copy()
-            A[:, :6] -= K
-            dxs.append(d + K @ y)
-            Ps.append(A @ P @ A.T + K @ inn.R @ K.T)
-            logl.append(-0.5 * (y @ S_inv @ y + np.linalg.slogdet(S)[1]))
-        w = self._mu * np.exp(np.array(logl) - max(logl))
+        D, Ps = self._modes                              # both models at once, stacked (2, ...)
+        R = inn.R
+        Y = inn.y[None, :] - D[:, :6]
+        S = Ps[:, :6, :6] + R
+        S_inv = inn.mode_S_inv if inn.mode_S_inv is not None else np.linalg.inv(S)
+        K = Ps[:, :, :6] @ S_inv                          # (2, 12, 6)
+        dxs = D + (K @ Y[:, :, None])[:, :, 0]
+        A = np.broadcast_to(_I12, (2, 12, 12)).copy()
+        A[:, :, :6] -= K
+        Kt = K.transpose(0, 2, 1)
+        Pn = A @ Ps @ A.transpose(0, 2, 1) + K @ R @ Kt
+        logl = -0.5 * ((Y[:, None, :] @ S_inv @ Y[:, :, None])[:, 0, 0] + np.linalg.slogdet(S)[1])
+        w = self._mu * np.exp(logl - logl.max())
         self._mu = np.clip(w / w.sum(), 1e-6, 1 - 1e-6)
-        dx = self._mu[0] * dxs[0] + self._mu[1] * dxs[1]
-        P = sum(m * (Pj + np.outer(x - dx, x - dx)) for m, Pj, x in zip(self._mu, Ps, dxs))
-        self._kf.P, self._kf.R = 0.5 * (P + P.T), inn.R
-        self._modes = tuple((x - dx, Pj) for x, Pj in zip(dxs, Ps))
+        m0, m1 = self._mu.tolist()
+        dx = m0 * dxs[0] + m1 * dxs[1]
+        e = dxs[0] - dxs[1]
+        P = m0 * Pn[0] + m1 * Pn[1] + (m0 * m1) * np.outer(e, e)   # sum_j m_j (P_j + e_j e_j^T), two models
+        self._kf.P, self._kf.R = 0.5 * (P + P.T), R
+        self._modes = (dxs - dx, Pn)
         return dx
 
     # --- update -----------------------------------------------------------------------------
@@ -499,9 +509,13 @@ class PoseFilter:
             Z = self.symmetry.closest(self._T, Z, S_inv)
         y = se3_log(se3_inv(self._T) @ Z)
         d2 = float(y @ S_inv @ y)
+        mode_S_inv = None
         if self._modes is not None:       # rest_mode: plausible under either model (the union of their gates)
-            d2 = min([d2] + [float((y - d[:6]) @ np.linalg.solve(P[:6, :6] + R, y - d[:6])) for d, P in self._modes])
-        return Innovation(y, S, S_inv, d2, R, Z)
+            D, Ps = self._modes
+            mode_S_inv = np.linalg.inv(Ps[:, :6, :6] + R)
+            Y = y[None, :] - D[:, :6]
+            d2 = min(d2, float((Y[:, None, :] @ mode_S_inv @ Y[:, :, None]).min()))
+        return Innovation(y, S, S_inv, d2, R, Z, mode_S_inv)
 
     def gate_ok(self, inn: Innovation) -> bool:
         """True when the innovation passes the chi^2 gate (always when gating is off)."""
@@ -519,7 +533,7 @@ class PoseFilter:
                 self.history[-1].d2 = inn.d2
             return False, inn
         if self.adaptive:      # rest_mode: the moving model's innovation (a lagging rest model's would inflate R)
-            self._adapt(inn.y if self._modes is None else inn.y - self._modes[1][0][:6], confidence)
+            self._adapt(inn.y if self._modes is None else inn.y - self._modes[0][1, :6], confidence)
             if self._warm is not None and not self._warming():
                 self._warm = None                # warm-up over: the steps are no longer needed
             elif self._warm is not None:

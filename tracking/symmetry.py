@@ -11,6 +11,7 @@ takes the catalogue's JSON form (``{"kind": "discrete", "transforms": [...]}`` o
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Optional
@@ -21,6 +22,8 @@ from .errors import SymmetryError
 from .lie import se3_inv, se3_log
 
 __all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms"]
+
+_I3, _I4 = np.eye(3), np.eye(4)
 
 
 @dataclass(frozen=True)
@@ -96,16 +99,23 @@ class ObjectSymmetry:
         if self.axis is None:
             return T_x_obj
         a = self.axis
+        Ka, Ka2 = self._skew
         M = T_ref[:3, :3].T @ T_x_obj[:3, :3]
-        Ka = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        A = np.trace(M) - a @ M @ a
-        B = np.trace(M @ Ka)
+        A = float(np.trace(M) - a @ M @ a)
+        B = float(np.vdot(M, Ka.T))                      # trace(M Ka)
         phi = math.atan2(B, A)
-        R_a = np.eye(3) + math.sin(phi) * Ka + (1 - math.cos(phi)) * (Ka @ Ka)
-        S = np.eye(4)
+        R_a = _I3 + math.sin(phi) * Ka + (1 - math.cos(phi)) * Ka2
+        S = _I4.copy()
         S[:3, :3] = R_a
         S[:3, 3] = self.offset - R_a @ self.offset
         return T_x_obj @ S
+
+    @functools.cached_property
+    def _skew(self) -> tuple:
+        """hat(axis) and its square (3, 3), for :meth:`align_continuous`."""
+        a = self.axis
+        Ka = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        return Ka, Ka @ Ka
 
     def closest(self, T_ref: np.ndarray, T_x_obj: np.ndarray, W: Optional[np.ndarray] = None) -> np.ndarray:
         """The symmetry-equivalent of ``T_x_obj`` (4, 4) closest to ``T_ref`` (4, 4).
@@ -115,14 +125,24 @@ class ObjectSymmetry:
         """
         if not self.symmetric:
             return T_x_obj
+        cands = [self.align_continuous(T_ref, C) for C in self.candidates(T_x_obj)]
+        if len(cands) == 1:
+            return cands[0]
+        # d >= lambda_min(W) |y|^2 >= lambda_min(W) angle^2: candidates in order of their angle to
+        # T_ref, stopping at the first that cannot beat the best (the flipped ones, near pi,
+        # would each take the logarithm's slow path)
+        Rt = T_ref[:3, :3].T
+        ang = [math.acos(min(1.0, max(-1.0, (float(np.trace(Rt @ C[:3, :3])) - 1.0) * 0.5))) for C in cands]
+        lam = float(np.linalg.eigvalsh(W)[0]) if W is not None else 1.0
         inv_ref = se3_inv(T_ref)
         best, best_d = T_x_obj, math.inf
-        for C in self.candidates(T_x_obj):
-            C = self.align_continuous(T_ref, C)
-            y = se3_log(inv_ref @ C)
+        for k in sorted(range(len(cands)), key=ang.__getitem__):
+            if lam * ang[k] ** 2 * (1.0 - 1e-9) >= best_d:
+                break
+            y = se3_log(inv_ref @ cands[k])
             d = float(y @ W @ y) if W is not None else float(y[:3] @ y[:3] + 100.0 * (y[3:] @ y[3:]))
             if d < best_d:
-                best, best_d = C, d
+                best, best_d = cands[k], d
         return best
 
 
