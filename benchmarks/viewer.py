@@ -5,7 +5,9 @@ YCB-Video recording with the oracle (so the numbers are the sink's, not the netw
     python -m benchmarks viewer [--frames 40] [--width 640 --height 480]
 
 Targets (issue 13): the Foxglove topics <= 10 % of the sink's time per frame; the live server
-<= 5 ms per frame at 640x480.
+<= 5 ms per frame at 640x480. Measured in one process (the sink's writing alone) and in the
+Zenoh pipeline (there also the stage's whole work per packet: decoding it, ordering, writing,
+acknowledging).
 """
 from __future__ import annotations
 
@@ -53,14 +55,22 @@ def main(argv) -> int:
             rows.append((label, s["sink_write_ms"]["median_ms"], (s.get("foxglove_ms") or {}).get("median_ms"),
                          (s.get("live_view") or {}).get("median_ms"), time.perf_counter() - t, s.get("tracks"),
                          (s.get("foxglove_ms") or {}).get("median_ms", 0.0) / s["sink_write_ms"]["median_ms"]))
+        from pipeline.orchestrator import run_pipeline        # the default layout: a process per stage
+        z = run_pipeline(rec, os.path.join(d, "z.mcap"), load_config(overrides=["estimate.estimator=oracle"]),
+                         progress=False).summary
     print(f"{a.frames} frames {a.width}x{a.height}, {len(cat.names)} catalogued objects, oracle estimates, one process\n")
     print("| output | sink ms/frame (median) | Foxglove topics ms | live server ms | run s |")
     print("|---|---|---|---|---|")
     for label, sink, fox, live, wall, *_ in rows:
         f = lambda v: f"{v:.2f}" if v is not None else "-"
         print(f"| {label} | {f(sink)} | {f(fox)} | {f(live)} | {wall:.1f} |")
+    zf, zw, zp = (z.get(k, {}).get("median_ms", float("nan")) for k in ("foxglove_ms", "sink_write_ms", "sink_packet_ms"))
+    print(f"| Zenoh pipeline, scene + annotations: the sink stage per packet {zp:.2f} ms (decode, order, write, "
+          f"acknowledge), of it writing {zw:.2f} | {zf:.2f} | - | - |")
     base, fox = rows[0][1], rows[1][1]
     print(f"\nFoxglove topics: {100 * rows[1][6]:.0f} % of the sink's time per frame (the medians of their own "
           f"time and the sink's in the same run; the meshes, sent once, are in neither; target <= 10 %); the runs' medians differ by {fox - base:+.2f} ms "
           f"(machine load moves that figure between runs)")
+    print(f"In the Zenoh pipeline: {100 * zf / zw:.0f} % of the sink's writing, {100 * zf / zp:.0f} % of the sink "
+          f"stage's whole work per packet")
     return 0

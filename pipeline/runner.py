@@ -474,6 +474,7 @@ class StageRunner:
                 missing_since = self._ask_again(merge.waiting, missing_since)
             if data is None:
                 continue
+            t_packet = time.perf_counter()
             p = decode_packet(data)
             if drop_once is not None and p.seq == drop_once and not p.is_eos:
                 drop_once = None
@@ -485,6 +486,8 @@ class StageRunner:
                     ack_pub.put(json.dumps({"seq": seq}).encode())
                 if obj.duplicates > dups:       # a frame it had (a replay): credit for the source
                     ack_pub.put(json.dumps({"dup": p.seq}).encode())
+                if not p.is_eos:
+                    obj.packet_ms.append((time.perf_counter() - t_packet) * 1e3)
                 if obj.done and not finished:
                     finished = True
                     summ = obj.close()

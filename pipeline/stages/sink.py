@@ -86,6 +86,7 @@ class SinkStage:
             self.live = LiveView(cfg.sink.live_view, catalogue, cfg.sink.live_image_hz, cfg.sink.live_image_width)
         self.live_ms: list[float] = []
         self.write_ms: list[float] = []           # the sink's time per frame written (all topics)
+        self.packet_ms: list[float] = []          # Zenoh layout: per packet received, decode + step + acknowledgements
         if estimator_label == "oracle":
             self.writer.write_metadata("csa6d.estimator", {
                 "estimator": "oracle",
@@ -223,6 +224,8 @@ class SinkStage:
         out["sink_write_ms"] = stats(self.write_ms)
         if self.foxglove_ms:
             out["foxglove_ms"] = stats(self.foxglove_ms)      # part of sink_write_ms
+        if self.packet_ms:
+            out["sink_packet_ms"] = stats(self.packet_ms)     # the stage's whole work per packet (Zenoh)
         if self.live is not None:
             out["live_view"] = {"endpoint": f"{self.live.host}:{self.live.port}", "errors": self.live_errors,
                                 "frames": self.live.frames, "images_sent": self.live.images_sent,
