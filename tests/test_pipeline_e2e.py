@@ -268,7 +268,8 @@ def test_a_restarted_track_stage_rebuilds_its_filters_from_a_replay(recording, t
     """Killing the track stage under the restart policy (offline): the source sends the stream
     again from frame 0, the new track stage rebuilds its filters from it, and the output is the
     same as without the fault (no track ids start anew)."""
-    cfg = load_config(overrides=ORACLE + ["run.on_stage_failure=restart"])
+    # 4 credits: the kill (once 5 frames reached the sink) comes while the stream still flows
+    cfg = load_config(overrides=ORACLE + ["run.on_stage_failure=restart", "source.max_in_flight=4"])
     out = tmp_path / "t.mcap"
     res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("track", 5))
     assert res.exit_code == 0, res.error
