@@ -50,6 +50,7 @@ class SegmentConfig(Section, path="segment", error=ConfigError):
     precision: Literal["fp32", "bf16"] = "fp32"
     objects: tuple[str, ...] = ()   # network: the objects known to be in the scene (empty: any of the catalogue)
     regions: RegionConfig   # network: depth regions classified by it
+    replicas: int = Field(1, ge=1)  # 1 or estimate.replicas: segment process k segments the frames of estimate replica k (docs/zenoh.md)
 
 
 class OracleConfig(Section, path="estimate.oracle", error=ConfigError):
@@ -142,6 +143,8 @@ class PipelineConfig(Section, error=ConfigError):
         self.check("estimate.replicas", n == 1 or self.estimate.estimator != "csa6d" or not verify.enabled
                    or verify.hold_margin == 0, text=f"{n} needs estimate.verify.hold_margin = 0: the verification's "
                    "hysteresis holds each object to the previous frame's pose, which another replica has")
+        self.check("segment.replicas", self.segment.replicas in (1, n), text=f"{self.segment.replicas} must be 1 or "
+                   f"estimate.replicas ({n}): segment process k takes the frames of estimate replica k")
 
     @property
     def refine_tracking(self) -> bool:

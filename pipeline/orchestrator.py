@@ -77,11 +77,14 @@ def _thread_limits(name: str, cfg: PipelineConfig):
     thread pools sized like its torch threads, so replicas do not oversubscribe the cores
     (python -m benchmarks pipeline: 2 replicas 1.56x one with the default pools, 1.78x with these)."""
     threads = cfg.estimate.csa6d.threads
-    if stage_kind(name) != "estimate" or not (threads or cfg.estimate.replicas > 1):
+    kind = stage_kind(name)
+    if not ((kind == "estimate" and (threads or cfg.estimate.replicas > 1))
+            or (kind == "segment" and cfg.segment.replicas > 1)):
         yield
         return
     from .replicas import estimate_threads
-    n = str(estimate_threads(threads, cfg.estimate.replicas))
+    n = str(estimate_threads(threads, cfg.estimate.replicas) if kind == "estimate"
+            else estimate_threads(0, cfg.segment.replicas))
     keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
     before = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: n for k in keys})
@@ -108,7 +111,7 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
                   drop_once=None) -> RunResult:
     import zenoh
     check_replicas(cfg.estimate.replicas)
-    STAGES = stage_names(cfg.estimate.replicas)
+    STAGES = stage_names(cfg.estimate.replicas, cfg.segment.replicas)
     keys = Keys(cfg.run.run_id)
     z = cfg.zenoh
     via_router = bool(z.connect) or z.mode == "client"

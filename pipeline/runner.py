@@ -116,7 +116,8 @@ def fetch_catalogue(session, keys: Keys, timeout_s: float = 60.0):
 
 class _Output:
     """A stage's publishers: frames to ``pubs[seq % len(pubs)]`` (one per estimate replica for
-    the segment stage, else one), the end marker to every ``eos`` publisher (blocking)."""
+    the segment stage, one per segment replica for the source, else one), the end marker to
+    every ``eos`` publisher (blocking)."""
 
     def __init__(self, pubs: list, eos: list):
         self.pubs, self.eos = pubs, eos
@@ -124,10 +125,17 @@ class _Output:
     def put(self, q) -> None:
         data = encode_packet(q)
         if q.is_eos:
-            for e in self.eos:
-                e.put(data)
+            self.put_eos(data)
         else:
-            self.pubs[replica_of(q.seq, len(self.pubs)) - 1].put(data)
+            self.send(q.seq, data)
+
+    def send(self, seq: int, data: bytes) -> None:
+        """Frame ``seq`` already in wire form (the source keeps its frames so)."""
+        self.pubs[replica_of(seq, len(self.pubs)) - 1].put(data)
+
+    def put_eos(self, data: bytes) -> None:
+        for e in self.eos:
+            e.put(data)
 
 
 class StageRunner:
@@ -139,10 +147,14 @@ class StageRunner:
             raise PipelineError(f"unknown stage {spec.name!r}; stages: {', '.join(STAGES)}")
         self.cfg = PipelineConfig.from_dict({**spec.config, "base_dir": spec.base_dir})
         self.replicas = self.cfg.estimate.replicas
-        if spec.name not in stage_names(self.replicas):
-            raise PipelineError(f"stage {spec.name!r} with estimate.replicas = {self.replicas}: the estimate "
-                                f"processes are {', '.join(n for n in stage_names(self.replicas) if n.startswith('estimate'))}"
-                                f" (use the same estimate.replicas on every stage)")
+        self.seg_replicas = self.cfg.segment.replicas
+        names = stage_names(self.replicas, self.seg_replicas)
+        if spec.name not in names:
+            kind = spec.name.split("-", 1)[0]
+            raise PipelineError(f"stage {spec.name!r} with estimate.replicas = {self.replicas}, segment.replicas = "
+                                f"{self.seg_replicas}: the {kind} processes are "
+                                f"{', '.join(n for n in names if n.startswith(kind))} (use the same estimate.replicas "
+                                f"and segment.replicas on every stage)")
         self.replica = int(spec.name.split("-")[1]) if "-" in spec.name else 1
         self.keys = Keys(spec.run_id)
         self.control: "queue.Queue[dict]" = queue.Queue()
@@ -259,23 +271,30 @@ class StageRunner:
                     import torch        # replicas on one machine share its cores
                     from .replicas import estimate_threads
                     torch.set_num_threads(estimate_threads(threads, self.replicas))
+                elif self.kind == "segment" and self.seg_replicas > 1 and not spec.extra.get("standalone"):
+                    import torch
+                    from .replicas import estimate_threads
+                    torch.set_num_threads(estimate_threads(0, self.seg_replicas))
                 obj = self._build(catalogue)
             out_pub = eos_pub = None
             if self.kind in STAGE_OUTPUT:
-                n = self.replicas if self.kind == "segment" else 1
-                keys = [self.keys.masks(k, n) for k in range(1, n + 1)] if self.kind == "segment" \
-                    else [self.keys.data(STAGE_OUTPUT[self.kind])]
+                if self.kind == "segment" and self.seg_replicas > 1:     # replica k feeds estimate replica k
+                    keys = [self.keys.masks(self.replica, self.replicas)]
+                elif self.kind == "segment":
+                    keys = [self.keys.masks(k, self.replicas) for k in range(1, self.replicas + 1)]
+                elif self.kind == "source":
+                    keys = [self.keys.frames(k, self.seg_replicas) for k in range(1, self.seg_replicas + 1)]
+                else:
+                    keys = [self.keys.data(STAGE_OUTPUT[self.kind])]
                 pubs = [s.declare_publisher(k, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE)
                         for k in keys]
                 eos = pubs if not live else [_BlockingPut(s, k) for k in keys]
-                if self.kind == "source":           # raw bytes: it keeps them to send again
-                    out_pub, eos_pub = pubs[0], eos[0]
-                else:
-                    out_pub = eos_pub = _Output(pubs, eos)
+                out_pub = eos_pub = _Output(pubs, eos)    # the source sends its frames as raw bytes (kept to send again)
             inbox = None
             if self.kind in STAGE_INPUT:
                 inbox = _Inbox(latest_only=live and self.kind != "sink")
                 key = self.keys.masks(self.replica, self.replicas) if self.kind == "estimate" \
+                    else self.keys.frames(self.replica, self.seg_replicas) if self.kind == "segment" \
                     else self.keys.data(STAGE_INPUT[self.kind])
                 subs.append(s.declare_subscriber(key, lambda smp: inbox.put(smp.payload.to_bytes())))
             ack_pub = s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK) \
@@ -329,7 +348,7 @@ class StageRunner:
         every stage stops when the sink reports that it is done."""
         import zenoh
         alive: set[str] = set()
-        others = set(stage_names(self.replicas)) - {"source"}
+        others = set(stage_names(self.replicas, self.seg_replicas)) - {"source"}
 
         def on_alive(smp):
             name = str(smp.key_expr).rsplit("/", 1)[-1]
@@ -385,10 +404,10 @@ class StageRunner:
                 while q.seq - max(self.acked, self.dup_acked) > max_in_flight and not self.abort.is_set():
                     self.ack_cv.wait(0.2)
             q.meta["t_source_ns"] = time.time_ns()
-            pub.put(unacked.get(q.seq) or encode_packet(q))
+            pub.send(q.seq, unacked.get(q.seq) or encode_packet(q))
         eos = [d for s, d in unacked.items() if s > last_sent]
         for d in eos:
-            eos_pub.put(d)
+            eos_pub.put_eos(d)
 
     def _run_source(self, src, pub, eos_pub) -> None:
         """Offline: at most ``max_in_flight`` unacknowledged frames; they are kept and sent
@@ -415,7 +434,7 @@ class StageRunner:
                     acked = self.acked
                 for seq in sorted(unacked):
                     if seq > acked:
-                        pub.put(unacked[seq])
+                        pub.send(seq, unacked[seq])
 
         for p in src.packets():
             if self.abort.is_set() or self.stop.is_set():
@@ -424,7 +443,7 @@ class StageRunner:
                 p.meta["t_source_ns"] = time.time_ns()
                 data = encode_packet(p)
                 unacked[p.seq] = data
-                eos_pub.put(data)
+                eos_pub.put_eos(data)
                 break
             if spec.realtime:
                 if stamp0 is None:
@@ -446,7 +465,7 @@ class StageRunner:
             data = encode_packet(p)
             if not spec.realtime:
                 unacked[p.seq] = data
-            pub.put(data)
+            pub.send(p.seq, data)
             last_sent[0] = p.seq
         self._status("sent", frames=src.count)
         while not (self.stop.is_set() or self.abort.is_set()):

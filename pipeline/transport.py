@@ -1,7 +1,7 @@
 """Zenoh sessions and key expressions of a run.
 
 Keys (``<run>`` is the run id):
-    csa6d/<run>/frames          source  -> segment   (wire packets)
+    csa6d/<run>/frames          source  -> segment   (wire packets; frames/<k> for segment replica k when segment.replicas > 1)
     csa6d/<run>/masks           segment -> estimate  (masks/<k> for replica k of N when estimate.replicas > 1)
     csa6d/<run>/estimates       estimate -> track
     csa6d/<run>/tracks          track   -> sink
@@ -29,16 +29,18 @@ STAGE_INPUT = {"segment": "frames", "estimate": "masks", "track": "estimates", "
 STAGE_OUTPUT = {"source": "frames", "segment": "masks", "estimate": "estimates", "track": "tracks"}
 
 
-def replica_name(k: int, n: int) -> str:
-    """Process name of estimate replica k of n (1-based): "estimate" when n == 1, else "estimate-k"."""
-    return "estimate" if n == 1 else f"estimate-{k}"
+def replica_name(k: int, n: int, stage: str = "estimate") -> str:
+    """Process name of replica k of n (1-based) of a stage: "estimate" when n == 1, else "estimate-k"."""
+    return stage if n == 1 else f"{stage}-{k}"
 
 
-def stage_names(replicas: int = 1) -> list[str]:
-    """Every process of a run, in pipeline order (the estimate stage once per replica)."""
+def stage_names(replicas: int = 1, segment_replicas: int = 1) -> list[str]:
+    """Every process of a run, in pipeline order (the estimate stage once per replica, the
+    segment stage once per segment replica)."""
+    n = {"estimate": replicas, "segment": segment_replicas}
     out = []
     for s in STAGES:
-        out += [replica_name(k, replicas) for k in range(1, replicas + 1)] if s == "estimate" else [s]
+        out += [replica_name(k, n[s], s) for k in range(1, n[s] + 1)] if s in n else [s]
     return out
 
 
@@ -67,6 +69,10 @@ class Keys:
 
     def data(self, name: str) -> str:
         return f"{self.base}/{name}"
+
+    def frames(self, k: int, n: int) -> str:
+        """Input key of segment replica k of n (1-based): frames with seq % n == k - 1."""
+        return self.data("frames") if n == 1 else f"{self.base}/frames/{k}"
 
     def masks(self, k: int, n: int) -> str:
         """Input key of estimate replica k of n (1-based): frames with seq % n == k - 1."""

@@ -61,6 +61,9 @@ def test_replica_config_errors():
         check_replicas(999)
     from pipeline.transport import parse_replica, stage_names
     assert stage_names(2) == ["source", "segment", "estimate-1", "estimate-2", "track", "sink"]
+    assert stage_names(2, 2) == ["source", "segment-1", "segment-2", "estimate-1", "estimate-2", "track", "sink"]
+    with pytest.raises(ConfigError, match=r"segment.replicas: 2 must be 1 or estimate.replicas \(1\)"):
+        load_config(overrides=["segment.replicas=2"])
     assert parse_replica("2/3") == (2, 3)
     for bad in ("3/2", "x", "0/1"):
         with pytest.raises(PipelineError, match="--replica"):
@@ -93,3 +96,26 @@ def test_two_replicas_give_the_output_of_one_and_survive_a_killed_replica(tmp_pa
     res = run_pipeline(rec, str(tmp_path / "f.mcap"), cfg, progress=False, kill_after=("estimate-1", 2))
     assert res.exit_code == 1 and "estimate-1" in res.error
     assert 2 <= len(read_detections(tmp_path / "f.mcap", "/csa6d/estimates")) < 8     # finalised, readable
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="two replicas need two cores")
+def test_segment_replicas_give_the_output_of_one_and_survive_a_killed_replica(tmp_path):
+    """segment.replicas = estimate.replicas = 2: segment process k takes the frames of estimate
+    replica k (the source routes them by seq); the output is that of one process per stage,
+    also when a segment replica is killed under the restart policy."""
+    from pipeline.orchestrator import run_pipeline
+    from tests.test_pipeline_e2e import same_results
+    rec = write_synth_recording(tmp_path / "s.mcap", 8, 5, 160, 120)
+    base = ["source.max_in_flight=3", "estimate.estimator=oracle", *INDEPENDENT]
+    one = run_pipeline(rec, str(tmp_path / "one.mcap"), load_config(overrides=base), progress=False)
+    assert one.exit_code == 0, one.error
+    two = ["estimate.replicas=2", "segment.replicas=2"]
+    res = run_pipeline(rec, str(tmp_path / "two.mcap"), load_config(overrides=base + two), progress=False)
+    assert res.exit_code == 0, res.error
+    assert res.summary["frames"] == 8 and set(res.summary["drops"]) >= {"segment-1", "segment-2"}
+    same_results(str(tmp_path / "one.mcap"), str(tmp_path / "two.mcap"))
+    cfg = load_config(overrides=base + two + ["run.on_stage_failure=restart"])
+    res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, kill_after=("segment-2", 3))
+    assert res.exit_code == 0, res.error
+    same_results(str(tmp_path / "one.mcap"), str(tmp_path / "k.mcap"))

@@ -21,8 +21,9 @@ def register(sub) -> None:
     p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
     p.add_argument("--segmenter", choices=("label", "network"), default=None)
     p.add_argument("--replica", default=None, metavar="K/N",
-                   help="estimate stage: be replica K of N (frames with seq %% N == K - 1); every stage of the "
-                        "run needs estimate.replicas = N (set here from N for this stage)")
+                   help="estimate or segment stage: be replica K of N (frames with seq %% N == K - 1); every "
+                        "stage of the run needs estimate.replicas = N (and segment.replicas = N for segment "
+                        "replicas; set here from N for this stage)")
     p.set_defaults(func=run)
 
 
@@ -36,11 +37,11 @@ def run(args) -> int:
     overrides = overrides_from_args(args)
     name = args.name
     if args.replica:
-        if args.name != "estimate":
-            raise PipelineError(f"--replica is for the estimate stage, not {args.name}")
+        if args.name not in ("estimate", "segment"):
+            raise PipelineError(f"--replica is for the estimate and segment stages, not {args.name}")
         k, n = parse_replica(args.replica)
-        overrides = [*overrides, f"estimate.replicas={n}"]
-        name = replica_name(k, n)
+        overrides = [*overrides, f"estimate.replicas={n}"] + ([f"segment.replicas={n}"] if args.name == "segment" else [])
+        name = replica_name(k, n, args.name)
     cfg = load_config(args.config, overrides)
     if args.name == "source" and not args.input:
         raise PipelineError("stage source needs --input FILE.mcap")
