@@ -433,7 +433,9 @@ class StageRunner:
                 with self.ack_cv:
                     acked = self.acked
                 for seq in sorted(unacked):
-                    if seq > acked:
+                    if seq > acked and seq > last_sent[0]:     # the end marker: to every segment process
+                        pub.put_eos(unacked[seq])
+                    elif seq > acked:
                         pub.send(seq, unacked[seq])
 
         for p in src.packets():
