@@ -73,18 +73,15 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
 
 @contextlib.contextmanager
 def _thread_limits(name: str, cfg: PipelineConfig):
-    """While an estimate process is started (spawn copies the environment): its OpenMP / BLAS
+    """While an estimate or segment process is started (spawn copies the environment): its OpenMP / BLAS
     thread pools sized like its torch threads, so replicas do not oversubscribe the cores
     (python -m benchmarks pipeline: 2 replicas 1.56x one with the default pools, 1.78x with these)."""
-    threads = cfg.estimate.csa6d.threads
-    kind = stage_kind(name)
-    if not ((kind == "estimate" and (threads or cfg.estimate.replicas > 1))
-            or (kind == "segment" and cfg.segment.replicas > 1)):
+    from .replicas import stage_threads
+    threads = stage_threads(stage_kind(name), cfg)
+    if not threads:
         yield
         return
-    from .replicas import estimate_threads
-    n = str(estimate_threads(threads, cfg.estimate.replicas) if kind == "estimate"
-            else estimate_threads(0, cfg.segment.replicas))
+    n = str(threads)
     keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
     before = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: n for k in keys})

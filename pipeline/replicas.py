@@ -20,7 +20,7 @@ from typing import Optional
 
 from .wire import Packet
 
-__all__ = ["replica_of", "usable_cores", "estimate_threads", "ReplicaMerge"]
+__all__ = ["replica_of", "usable_cores", "stage_threads", "ReplicaMerge"]
 
 
 def usable_cores() -> int:
@@ -28,10 +28,15 @@ def usable_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-def estimate_threads(threads: int, replicas: int) -> int:
-    """Threads (torch, OpenMP, BLAS) of one estimate process: ``estimate.csa6d.threads`` when
-    set, else its share of this machine's cores."""
-    return threads or max(1, usable_cores() // replicas)
+def stage_threads(kind: str, cfg, standalone: bool = False) -> Optional[int]:
+    """Threads (torch, OpenMP, BLAS) of one process of stage ``kind``: for the estimate stage
+    ``estimate.csa6d.threads`` when set; for replicas started side by side (estimate or
+    segment, not ``standalone`` on a machine of their own) their share of this machine's cores;
+    None: the libraries' defaults."""
+    n = {"estimate": cfg.estimate.replicas, "segment": cfg.segment.replicas}.get(kind, 1)
+    if kind == "estimate" and cfg.estimate.csa6d.threads:
+        return cfg.estimate.csa6d.threads
+    return max(1, usable_cores() // n) if n > 1 and not standalone else None
 
 
 def replica_of(seq: int, n: int) -> int:

@@ -150,10 +150,9 @@ class StageRunner:
         self.seg_replicas = self.cfg.segment.replicas
         names = stage_names(self.replicas, self.seg_replicas)
         if spec.name not in names:
-            kind = spec.name.split("-", 1)[0]
             raise PipelineError(f"stage {spec.name!r} with estimate.replicas = {self.replicas}, segment.replicas = "
-                                f"{self.seg_replicas}: the {kind} processes are "
-                                f"{', '.join(n for n in names if n.startswith(kind))} (use the same estimate.replicas "
+                                f"{self.seg_replicas}: the {self.kind} processes are "
+                                f"{', '.join(n for n in names if stage_kind(n) == self.kind)} (use the same estimate.replicas "
                                 f"and segment.replicas on every stage)")
         self.replica = int(spec.name.split("-")[1]) if "-" in spec.name else 1
         self.keys = Keys(spec.run_id)
@@ -266,15 +265,11 @@ class StageRunner:
                 subs.append(s.declare_subscriber(self.keys.ack, self._on_ack))
             else:
                 catalogue = fetch_catalogue(s, self.keys, self.cfg.run.start_timeout_s)
-                threads = self.cfg.estimate.csa6d.threads
-                if self.kind == "estimate" and (threads or (self.replicas > 1 and not spec.extra.get("standalone"))):
+                from .replicas import stage_threads
+                threads = stage_threads(self.kind, self.cfg, bool(spec.extra.get("standalone")))
+                if threads:
                     import torch        # replicas on one machine share its cores
-                    from .replicas import estimate_threads
-                    torch.set_num_threads(estimate_threads(threads, self.replicas))
-                elif self.kind == "segment" and self.seg_replicas > 1 and not spec.extra.get("standalone"):
-                    import torch
-                    from .replicas import estimate_threads
-                    torch.set_num_threads(estimate_threads(0, self.seg_replicas))
+                    torch.set_num_threads(threads)
                 obj = self._build(catalogue)
             out_pub = eos_pub = None
             if self.kind in STAGE_OUTPUT:

@@ -30,7 +30,7 @@ STAGE_OUTPUT = {"source": "frames", "segment": "masks", "estimate": "estimates",
 
 
 def replica_name(k: int, n: int, stage: str = "estimate") -> str:
-    """Process name of replica k of n (1-based) of a stage: "estimate" when n == 1, else "estimate-k"."""
+    """Process name of replica k of n (1-based) of a stage: "segment" when n == 1, else "segment-k"."""
     return stage if n == 1 else f"{stage}-{k}"
 
 

@@ -103,7 +103,6 @@ __all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_
 
 _H = np.hstack([np.eye(6), np.zeros((6, 6))])
 _I12 = np.eye(12)
-_Z12 = np.zeros(12)
 _I3 = np.eye(3)
 
 
