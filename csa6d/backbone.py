@@ -132,13 +132,40 @@ class PSPNet(nn.Module):
             self.classifier = nn.Sequential(nn.Linear(4 * width, classifier_width), nn.ReLU(inplace=True),
                                             nn.Linear(classifier_width, classifier_classes))
 
-    def forward(self, rgb: Tensor) -> Tensor:
+    def _half(self, rgb: Tensor) -> Tensor:
+        """Everything before the last upsampling: (B, C, H/2, W/2)."""
         if rgb.shape[-1] % 8 or rgb.shape[-2] % 8:
             raise ValueError(f"crop size {tuple(rgb.shape[-2:])} is not a multiple of 8")
         if self.channels_last:  # oneDNN's NHWC convolutions: 1.2x (160²) to 1.8x (240²) faster on CPU
             rgb = rgb.contiguous(memory_format=torch.channels_last)
         x = self.drop_psp(self.psp(self.backbone(rgb)))
         x = self.drop_up(self.up1(x))
-        x = self.drop_up(self.up2(x))
-        x = self.up3(x)
-        return F.log_softmax(self.final(x), dim=1)
+        return self.drop_up(self.up2(x))
+
+    def forward(self, rgb: Tensor) -> Tensor:
+        return F.log_softmax(self.final(self.up3(self._half(rgb))), dim=1)
+
+    def at(self, rgb: Tensor, choose: Tensor) -> Tensor:
+        """The embedding at chosen pixels only: (B, 3, H, W), (B, N) flat pixel indices
+        (row * W + col) -> (B, embed_dim, N), equal to ``forward(rgb)`` gathered at ``choose``
+        up to rounding. The last upsampling block's 3x3 conv, the 1x1 embedding conv and the
+        log-softmax are per pixel (the conv over its 3x3 neighbourhood), so they run on the N
+        pixels instead of all H x W: at 160² crops and 500 points a third of the branch's time."""
+        u = F.interpolate(self._half(rgb), scale_factor=2, mode="bilinear", align_corners=False)
+        b, c, h, w = u.shape
+        if choose.shape[0] != b:
+            raise ValueError(f"{b} crops but {choose.shape[0]} rows of choose")
+        if int(choose.min()) < 0 or int(choose.max()) >= h * w:
+            raise ValueError(f"choose holds pixel indices outside a {h}x{w} crop")
+        flat = u.permute(0, 2, 3, 1).reshape(b, h * w, c)       # a view for channels-last maps
+        n = choose.shape[1]
+        d = torch.arange(-1, 2, device=u.device)
+        row = (choose // w).unsqueeze(2) + d.repeat_interleave(3)      # (B, N, 9): the 3x3 neighbourhood, row-major
+        col = (choose % w).unsqueeze(2) + d.repeat(3)
+        inside = ((row >= 0) & (row < h) & (col >= 0) & (col < w)).unsqueeze(3).to(u.dtype)   # else the conv's zero padding
+        idx = (row.clamp(0, h - 1) * w + col.clamp(0, w - 1)).reshape(b, n * 9, 1).expand(-1, -1, c)
+        patches = (torch.gather(flat, 1, idx).reshape(b, n, 9, c) * inside).reshape(b, n, 9 * c)
+        conv = self.up3.conv
+        weight = conv.weight.permute(0, 2, 3, 1).reshape(conv.out_channels, 9 * c)       # (Cout, 3, 3, C) as patches
+        x = self.up3.act(F.linear(patches, weight, conv.bias).transpose(1, 2))           # (B, Cout, N)
+        return F.log_softmax(F.conv1d(x, self.final.weight[:, :, :, 0], self.final.bias), dim=1)

@@ -143,7 +143,7 @@ class PoseNet(nn.Module):
         A list of crops is grouped by size; each group is one batched appearance forward.
         """
         if isinstance(rgb, Tensor):
-            return _gather_pixels(self.appearance(rgb), choose)
+            return self.appearance.at(rgb, choose)
         if len(rgb) != choose.shape[0]:
             raise ValueError(f"{len(rgb)} crops but {choose.shape[0]} rows of choose")
         groups: dict[tuple, list[int]] = {}
@@ -151,8 +151,7 @@ class PoseNet(nn.Module):
             groups.setdefault(tuple(crop.shape), []).append(i)
         parts, order = [], []
         for idx in groups.values():
-            emb = self.appearance(torch.stack([rgb[i] for i in idx]))
-            parts.append(_gather_pixels(emb, choose[idx]))
+            parts.append(self.appearance.at(torch.stack([rgb[i] for i in idx]), choose[idx]))
             order += idx
         out = torch.cat(parts, dim=0)
         inverse = torch.empty(len(order), dtype=torch.long, device=out.device)

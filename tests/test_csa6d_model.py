@@ -201,3 +201,31 @@ def test_factorised_heads_equal_reference(channel, spatial, relu, train):
     fast = model.pose.predict_factorised(emb, points, obj)
     for a, b in zip(ref, fast):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_embedding_at_the_chosen_pixels_equals_the_full_map_gathered(train):
+    """PSPNet.at runs the last upsampling conv, the embedding conv and the log-softmax on the
+    chosen pixels only: the same values (and, training, the same gradients) as the whole map
+    gathered there, also at the crop's borders (the conv's zero padding)."""
+    from csa6d.network import _gather_pixels
+    torch.manual_seed(2)
+    app = build_model(ModelConfig.small(n_objects=3)).pose.appearance
+    app.train(train)
+    h, w = 40, 56
+    rgb = torch.randn(2, 3, h, w)
+    choose = torch.randint(0, h * w, (2, 200))
+    choose[0, :4] = torch.tensor([0, w - 1, (h - 1) * w, h * w - 1])       # the four corners
+    choose[1, :2] = torch.tensor([w, 2 * w - 1])                          # left and right edges
+    seed = torch.seed()
+    torch.manual_seed(seed)                                               # the same dropout masks
+    full = _gather_pixels(app(rgb), choose)
+    torch.manual_seed(seed)
+    at = app.at(rgb, choose)
+    torch.testing.assert_close(at, full, atol=1e-4, rtol=1e-5)
+    if train:
+        g = torch.randn_like(full)
+        grads = [torch.autograd.grad((out * g).sum(), app.up3.conv.weight)[0] for out in (full, at)]
+        torch.testing.assert_close(grads[1], grads[0], atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="outside"):
+        app.at(rgb, torch.full((2, 3), h * w))
