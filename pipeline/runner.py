@@ -9,6 +9,7 @@ blocking. Every stage declares a liveliness token once ready and reports its sta
 """
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import queue
@@ -64,14 +65,18 @@ class _BlockingPut:
 
 class _Inbox:
     """Input of a stage: FIFO (offline) or newest-only (live, counting drops). Live, the
-    end-of-stream marker never displaces the frame waiting beside it: that frame comes first."""
+    end-of-stream marker never displaces a frame waiting beside it: those come first. ``keep``
+    (live): how many of the newest frames wait -- one per producer, so a fast stage fed by
+    ``keep`` estimate replicas takes each replica's newest result instead of only the last to
+    arrive while it was busy; given out oldest first."""
 
-    def __init__(self, latest_only: bool):
+    def __init__(self, latest_only: bool, keep: int = 1):
         self.latest_only = latest_only
         self.q: "queue.Queue[bytes]" = queue.Queue()
         self.cv = threading.Condition()
-        self.slot: Optional[bytes] = None      # the newest frame not taken yet
-        self.eos: Optional[bytes] = None       # the end marker, given out after the slot
+        self.slots: "collections.deque[bytes]" = collections.deque()     # the newest frames not taken yet
+        self.keep = max(1, int(keep))
+        self.eos: Optional[bytes] = None       # the end marker, given out after the slots
         self.dropped = 0
 
     def put(self, data: bytes) -> None:   # zenoh callback thread: never blocks long
@@ -82,9 +87,10 @@ class _Inbox:
             if b'"kind":"eos"' in data[:64]:
                 self.eos = data
             else:
-                if self.slot is not None:
+                if len(self.slots) >= self.keep:
+                    self.slots.popleft()
                     self.dropped += 1
-                self.slot = data
+                self.slots.append(data)
             self.cv.notify()
 
     def get(self, timeout: float) -> Optional[bytes]:
@@ -94,12 +100,11 @@ class _Inbox:
             except queue.Empty:
                 return None
         with self.cv:
-            if self.slot is None and self.eos is None:
+            if not self.slots and self.eos is None:
                 self.cv.wait(timeout)
-            if self.slot is not None:
-                data, self.slot = self.slot, None
-            else:
-                data, self.eos = self.eos, None
+            if self.slots:
+                return self.slots.popleft()
+            data, self.eos = self.eos, None
             return data
 
 
@@ -287,7 +292,8 @@ class StageRunner:
                 out_pub = eos_pub = _Output(pubs, eos)    # the source sends its frames as raw bytes (kept to send again)
             inbox = None
             if self.kind in STAGE_INPUT:
-                inbox = _Inbox(latest_only=live and self.kind != "sink")
+                inbox = _Inbox(latest_only=live and self.kind != "sink",
+                               keep=self.replicas if self.kind == "track" else 1)   # one per estimate replica
                 key = self.keys.masks(self.replica, self.replicas) if self.kind == "estimate" \
                     else self.keys.frames(self.replica, self.seg_replicas) if self.kind == "segment" \
                     else self.keys.data(STAGE_INPUT[self.kind])

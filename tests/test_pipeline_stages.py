@@ -155,3 +155,20 @@ def test_live_inbox_keeps_the_newest_frame_and_gives_the_end_marker_after_it():
     for d in f + [eos]:
         fifo.put(d)
     assert [fifo.get(0.01) for _ in range(4)] == f + [eos] and fifo.dropped == 0
+
+
+def test_live_inbox_of_the_track_stage_keeps_one_frame_per_estimate_replica():
+    """With ``keep = N`` (the track stage behind N estimate replicas) the N newest frames wait,
+    oldest given out first; an older one beyond them is dropped and counted."""
+    from pipeline.runner import _Inbox
+    from pipeline.wire import Packet, encode_packet
+    box = _Inbox(latest_only=True, keep=2)
+    f = [encode_packet(Packet("frame", k)) for k in range(4)]
+    eos = encode_packet(Packet("eos", 4))
+    for d in f[:2]:
+        box.put(d)
+    assert box.get(0.01) == f[0] and box.dropped == 0
+    for d in f[2:]:
+        box.put(d)
+    box.put(eos)
+    assert [box.get(0.01) for _ in range(3)] == [f[2], f[3], eos] and box.dropped == 1
