@@ -273,9 +273,12 @@ class SceneBuilder:
         (the entity stays until replaced: a label per frame cost more than the annotations'
         outline of the track)."""
         name, tid = t["name"], int(t["track_id"])
-        label = f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}".encode()
         age, shown = self._label_sent.get(tid, (self.label_every, b""))
-        if age + 1 < self.label_every or label == shown:
+        if age + 1 < self.label_every:                  # not due: the text is not even formatted
+            self._label_sent[tid] = (age + 1, shown)
+            return b""
+        label = f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}".encode()
+        if label == shown:
             self._label_sent[tid] = (age + 1, shown)
             return b""
         self._label_sent[tid] = (0, label)
@@ -294,7 +297,7 @@ class SceneBuilder:
         from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
         now = {int(t["track_id"]): t for t in tracks if t.get("status", "confirmed") == "confirmed"}
         out = bytearray()
-        for tid in sorted(set(self.live) - set(now)):
+        for tid in sorted(self.live.keys() - now.keys()):
             for kind in ("track", "label"):
                 out += _field(_SU_DELETIONS, SceneEntityDeletion(
                     timestamp=_ts(stamp_ns), type=SceneEntityDeletion.MATCHING_ID, id=f"{kind}/{tid}").SerializeToString())
