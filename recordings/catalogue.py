@@ -199,13 +199,66 @@ def ply_to_mesh(data: bytes):
     return _read_ply(data)
 
 
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "<i2", "int16": "<i2",
+              "ushort": "<u2", "uint16": "<u2", "int": "<i4", "int32": "<i4", "uint": "<u4", "uint32": "<u4",
+              "float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
+_TRIMESH_GREY = np.array([102, 102, 102], np.uint8)   # the vertex colour trimesh's loader gives a mesh without any
+
+
+def _read_binary_ply(data: bytes):
+    """(vertices, faces, colours) of a binary little-endian PLY holding a vertex element (x, y,
+    z and optionally red, green, blue, alpha among scalar properties) and optionally a triangle
+    face element (one ``list uchar int vertex_indices``), read with numpy: the layout this
+    module and trimesh write. None for anything else (the caller falls back to trimesh)."""
+    if not data.startswith(b"ply\nformat binary_little_endian 1.0\n") or b"end_header\n" not in data[:4096]:
+        return None
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    elements: list[list] = []           # [name, count, [(property, dtype)] or ("list", count dtype, item dtype)]
+    for line in data[:end].decode("ascii", "replace").splitlines()[2:-1]:
+        w = line.split()
+        if not w or w[0] in ("comment", "obj_info"):
+            continue
+        if w[0] == "element" and len(w) == 3:
+            elements.append([w[1], int(w[2]), []])
+        elif w[0] == "property" and elements and len(w) == 3 and w[1] in _PLY_TYPES:
+            elements[-1][2].append((w[2], _PLY_TYPES[w[1]]))
+        elif (w[0] == "property" and elements and len(w) == 5 and w[1] == "list" and w[2] in _PLY_TYPES
+              and w[3] in _PLY_TYPES and not elements[-1][2]):
+            elements[-1][2] = ("list", _PLY_TYPES[w[2]], _PLY_TYPES[w[3]])
+        else:
+            return None
+    if not elements or elements[0][0] != "vertex" or any(e[0] not in ("vertex", "face") for e in elements):
+        return None
+    off, v, f, c = end, None, None, None
+    for name, n, props in elements:
+        if name == "vertex":
+            if props == () or isinstance(props, tuple) or not {"x", "y", "z"} <= {p for p, _ in props}:
+                return None
+            rec = np.frombuffer(data, np.dtype(props), n, off)
+            off += rec.nbytes
+            v = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+            if {"red", "green", "blue"} <= {p for p, _ in props}:
+                c = np.stack([rec["red"], rec["green"], rec["blue"]], axis=1).astype(np.uint8)
+        else:
+            if not isinstance(props, tuple):
+                return None
+            _, count_t, item_t = props
+            rec = np.frombuffer(data, np.dtype([("n", count_t), ("i", item_t, 3)]), n, off)
+            if n and not (rec["n"] == 3).all():
+                return None                # not all triangles
+            off += rec.nbytes
+            f = rec["i"].astype(np.int64)
+    if f is not None and len(f) == 0:
+        f = None
+    if f is None:
+        return v, None, None
+    return v, f, c if c is not None else np.tile(_TRIMESH_GREY, (len(v), 1))
+
+
 def _read_ply(data: bytes):
-    if data.startswith(b"ply\nformat binary_little_endian 1.0\nelement vertex ") and b"element face" not in data[:400]:
-        end = data.index(b"end_header\n") + len(b"end_header\n")
-        head = data[:end].decode()
-        if "property double x" in head:
-            n = int(head.split("element vertex ")[1].split("\n")[0])
-            return np.frombuffer(data[end:end + n * 24], dtype="<f8").reshape(n, 3).copy(), None, None
+    fast = _read_binary_ply(data)
+    if fast is not None:
+        return fast
     import trimesh
     m = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
     v = np.asarray(m.vertices, float)

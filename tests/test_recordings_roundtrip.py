@@ -172,3 +172,35 @@ def test_synth_to_mcap_round_trip_is_exact_and_deterministic(tmp_path):
         np.testing.assert_allclose(rec.catalogue.by_name(o.name).mesh_vertices, o.mesh_vertices)
     other = list(open_recording(tmp_path / "b.mcap").frames())
     assert_same_frames(out, other, pose_atol=0.0)
+
+
+def test_binary_ply_reader_gives_what_trimesh_gives_and_leaves_other_files_to_it():
+    """The catalogue reads its binary PLY attachments with numpy (no trimesh import in a stage
+    that only needs the arrays): the same vertices, triangles and colours as trimesh's loader,
+    also with extra vertex properties and without colours; ASCII files and polygons with more
+    than three corners are left to trimesh."""
+    import io
+    import trimesh
+    from recordings.catalogue import _read_binary_ply, _read_ply, mesh_to_ply, points_to_ply
+    rng = np.random.default_rng(4)
+    V, F = rng.random((60, 3)), rng.integers(0, 60, (50, 3))
+    C = rng.integers(0, 256, (60, 3)).astype(np.uint8)
+    normals = trimesh.Trimesh(V, F, process=False, vertex_normals=rng.random((60, 3)))
+    files = [mesh_to_ply(V, F, C), mesh_to_ply(V, F, None), points_to_ply(V),
+             trimesh.exchange.ply.export_ply(normals, encoding="binary", vertex_normal=True)]
+    assert b"property float nx" in files[3]
+    for data in files:
+        fast = _read_binary_ply(data)
+        assert fast is not None
+        m = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
+        np.testing.assert_array_equal(fast[0], np.asarray(m.vertices, float))
+        if fast[1] is not None:
+            np.testing.assert_array_equal(fast[1], np.asarray(m.faces))
+            np.testing.assert_array_equal(fast[2], np.asarray(m.visual.vertex_colors)[:, :3])
+    np.testing.assert_array_equal(_read_binary_ply(files[0])[2], C)
+    ascii_ply = trimesh.exchange.ply.export_ply(trimesh.Trimesh(V, F, process=False), encoding="ascii")
+    quads = (b"ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+             b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+             + np.zeros(12, "<f4").tobytes() + bytes([4]) + np.arange(4, dtype="<i4").tobytes())
+    assert _read_binary_ply(ascii_ply) is None and _read_binary_ply(quads) is None
+    np.testing.assert_allclose(_read_ply(ascii_ply)[0], V, atol=1e-6)
