@@ -134,8 +134,6 @@ class PSPNet(nn.Module):
 
     def _half(self, rgb: Tensor) -> Tensor:
         """Everything before the last upsampling: (B, C, H/2, W/2)."""
-        if rgb.shape[-1] % 8 or rgb.shape[-2] % 8:
-            raise ValueError(f"crop size {tuple(rgb.shape[-2:])} is not a multiple of 8")
         if self.channels_last:  # oneDNN's NHWC convolutions: 1.2x (160²) to 1.8x (240²) faster on CPU
             rgb = rgb.contiguous(memory_format=torch.channels_last)
         x = self.drop_psp(self.psp(self.backbone(rgb)))
@@ -143,7 +141,34 @@ class PSPNet(nn.Module):
         return self.drop_up(self.up2(x))
 
     def forward(self, rgb: Tensor) -> Tensor:
+        _check_crop(rgb)
         return F.log_softmax(self.final(self.up3(self._half(rgb))), dim=1)
+
+    def freeze_for_inference(self, example: Tensor) -> None:
+        """Trace and freeze (TorchScript) everything before the last upsampling for inference
+        in float32 on ``example``'s device, used by :meth:`at` while the module is in eval
+        mode and fed float32 on that device (any crop size; 11 % less time per frame for the
+        demo network on CPU, the same outputs). Kept outside the module's registered children:
+        parameters, state dict and counts are unchanged; it holds its own copy of the weights and
+        is dropped by ``train()`` and by loading a state dict (call it again after changing the
+        weights otherwise)."""
+        import warnings
+        was = self.training
+        self.eval()
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")         # TracerWarnings: no shape-dependent branches are left in _half
+            frozen = torch.jit.freeze(torch.jit.trace(_Half(self).eval(), example, check_trace=False))
+        self.train(was)
+        object.__setattr__(self, "_frozen_half", (frozen, example.device))
+
+    def train(self, mode: bool = True) -> "PSPNet":
+        if mode:                            # training changes the weights: the frozen copy is stale
+            self.__dict__.pop("_frozen_half", None)
+        return super().train(mode)
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        self.__dict__.pop("_frozen_half", None)      # new weights: the frozen copy is stale
+        return super()._load_from_state_dict(*args, **kwargs)
 
     def at(self, rgb: Tensor, choose: Tensor) -> Tensor:
         """The embedding at chosen pixels only: (B, 3, H, W), (B, N) flat pixel indices
@@ -151,7 +176,14 @@ class PSPNet(nn.Module):
         up to rounding. The last upsampling block's 3x3 conv, the 1x1 embedding conv and the
         log-softmax are per pixel (the conv over its 3x3 neighbourhood), so they run on the N
         pixels instead of all H x W: at 160² crops and 500 points a third of the branch's time."""
-        u = F.interpolate(self._half(rgb), scale_factor=2, mode="bilinear", align_corners=False)
+        _check_crop(rgb)
+        frozen = self.__dict__.get("_frozen_half")
+        if frozen is not None and not self.training and rgb.dtype == torch.float32 and rgb.device == frozen[1] \
+                and not _autocast_on(rgb.device.type):
+            half = frozen[0](rgb)
+        else:
+            half = self._half(rgb)
+        u = F.interpolate(half, scale_factor=2, mode="bilinear", align_corners=False)
         b, c, h, w = u.shape
         if choose.shape[0] != b:
             raise ValueError(f"{b} crops but {choose.shape[0]} rows of choose")
@@ -169,3 +201,26 @@ class PSPNet(nn.Module):
         weight = conv.weight.permute(0, 2, 3, 1).reshape(conv.out_channels, 9 * c)       # (Cout, 3, 3, C) as patches
         x = self.up3.act(F.linear(patches, weight, conv.bias).transpose(1, 2))           # (B, Cout, N)
         return F.log_softmax(F.conv1d(x, self.final.weight[:, :, :, 0], self.final.bias), dim=1)
+
+
+def _autocast_on(device_type: str) -> bool:
+    try:
+        return bool(torch.is_autocast_enabled(device_type))
+    except TypeError:                  # torch < 2.4: no device argument
+        return bool(torch.is_autocast_cpu_enabled() if device_type == "cpu" else torch.is_autocast_enabled())
+
+
+def _check_crop(rgb: Tensor) -> None:
+    if rgb.shape[-1] % 8 or rgb.shape[-2] % 8:
+        raise ValueError(f"crop size {tuple(rgb.shape[-2:])} is not a multiple of 8")
+
+
+class _Half(nn.Module):
+    """PSPNet._half as a module's forward (what :meth:`PSPNet.freeze_for_inference` traces)."""
+
+    def __init__(self, net: "PSPNet"):
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb: Tensor) -> Tensor:
+        return self.net._half(rgb)

@@ -229,3 +229,29 @@ def test_embedding_at_the_chosen_pixels_equals_the_full_map_gathered(train):
         torch.testing.assert_close(grads[1], grads[0], atol=1e-4, rtol=1e-4)
     with pytest.raises(ValueError, match="outside"):
         app.at(rgb, torch.full((2, 3), h * w))
+
+
+def test_frozen_appearance_branch_gives_the_same_embedding_and_is_dropped_by_training():
+    """PSPNet.freeze_for_inference (what the Estimator does on CPU): the same embedding at
+    any crop size, parameters and state dict untouched; train() or new weights drop it."""
+    torch.manual_seed(3)
+    model = build_model(ModelConfig.small(n_objects=3)).eval()
+    app = model.pose.appearance
+    n_params, keys = count_parameters(model), set(model.state_dict())
+    rgb, choose = torch.randn(2, 3, 48, 64), torch.randint(0, 48 * 64, (2, 100))
+    with torch.no_grad():
+        eager = app.at(rgb, choose)
+        app.freeze_for_inference(torch.zeros(1, 3, 32, 32))
+        assert "_frozen_half" in app.__dict__
+        torch.testing.assert_close(app.at(rgb, choose), eager, atol=1e-5, rtol=1e-5)
+    assert count_parameters(model) == n_params and set(model.state_dict()) == keys
+    model.train()
+    assert "_frozen_half" not in app.__dict__
+    model.eval()
+    app.freeze_for_inference(torch.zeros(1, 3, 32, 32))
+    with torch.no_grad():
+        app.up2.conv.weight.mul_(0.5)
+    model.load_state_dict(model.state_dict())
+    assert "_frozen_half" not in app.__dict__
+    with torch.no_grad():
+        assert not torch.allclose(app.at(rgb, choose), eager)      # the new weights, not the frozen copy
