@@ -64,8 +64,9 @@ class _BlockingPut:
 
 
 class _Inbox:
-    """Input of a stage: FIFO (offline) or newest-only (live, counting drops). Live, the
-    end-of-stream marker never displaces a frame waiting beside it: those come first. ``keep``
+    """Input of a stage: FIFO (offline) or newest-only (live, counting drops). Live, an
+    end-of-stream marker never displaces a frame waiting beside it (those come first) nor
+    another end marker (N estimate replicas send N to the track stage). ``keep``
     (live): how many of the newest frames wait -- one per producer, so a fast stage fed by
     ``keep`` estimate replicas takes each replica's newest result instead of only the last to
     arrive while it was busy; given out oldest first."""
@@ -76,7 +77,7 @@ class _Inbox:
         self.cv = threading.Condition()
         self.slots: "collections.deque[bytes]" = collections.deque()     # the newest frames not taken yet
         self.keep = max(1, int(keep))
-        self.eos: Optional[bytes] = None       # the end marker, given out after the slots
+        self.eos: list[bytes] = []             # end markers (one per producer: estimate replicas), given out after the slots
         self.dropped = 0
 
     def put(self, data: bytes) -> None:   # zenoh callback thread: never blocks long
@@ -85,7 +86,7 @@ class _Inbox:
             return
         with self.cv:
             if b'"kind":"eos"' in data[:64]:
-                self.eos = data
+                self.eos.append(data)
             else:
                 if len(self.slots) >= self.keep:
                     self.slots.popleft()
@@ -100,12 +101,11 @@ class _Inbox:
             except queue.Empty:
                 return None
         with self.cv:
-            if not self.slots and self.eos is None:
+            if not self.slots and not self.eos:
                 self.cv.wait(timeout)
             if self.slots:
                 return self.slots.popleft()
-            data, self.eos = self.eos, None
-            return data
+            return self.eos.pop(0) if self.eos else None
 
 
 def fetch_catalogue(session, keys: Keys, timeout_s: float = 60.0):

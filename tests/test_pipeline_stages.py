@@ -159,16 +159,18 @@ def test_live_inbox_keeps_the_newest_frame_and_gives_the_end_marker_after_it():
 
 def test_live_inbox_of_the_track_stage_keeps_one_frame_per_estimate_replica():
     """With ``keep = N`` (the track stage behind N estimate replicas) the N newest frames wait,
-    oldest given out first; an older one beyond them is dropped and counted."""
+    oldest given out first; an older one beyond them is dropped and counted; every end marker
+    is kept."""
     from pipeline.runner import _Inbox
     from pipeline.wire import Packet, encode_packet
     box = _Inbox(latest_only=True, keep=2)
     f = [encode_packet(Packet("frame", k)) for k in range(4)]
-    eos = encode_packet(Packet("eos", 4))
+    eos = [encode_packet(Packet("eos", 4, meta={"replica": k})) for k in (1, 2)]
     for d in f[:2]:
         box.put(d)
     assert box.get(0.01) == f[0] and box.dropped == 0
-    for d in f[2:]:
+    for d in f[2:] + eos:
         box.put(d)
-    box.put(eos)
-    assert [box.get(0.01) for _ in range(3)] == [f[2], f[3], eos] and box.dropped == 1
+    # both replicas' end markers come through, after the frames (one was lost while the
+    # stage was busy, and the run never ended)
+    assert [box.get(0.01) for _ in range(5)] == [f[2], f[3], eos[0], eos[1], None] and box.dropped == 1
