@@ -109,6 +109,17 @@ def test_network_estimates_are_icp_refined_by_default_and_the_demo_model_is_chos
     oracle = EstimateStage(load_config(overrides=["estimate.estimator=oracle"]), src.catalogue)
     q = oracle.step(seg.step(next(iter(SourceStage(cfg, recording).packets())))[0])[0]
     assert q.meta["estimates"] and all("icp" not in e for e in q.meta["estimates"])
+    # what goes on to the track stage: depth and masks only where it runs odometry on them
+    # (ego_motion odometry, or auto without a recorded camera pose) or the sink copies the input
+    assert packets[0].meta["gt"]["T_world_cam"] is not None
+    for overrides, kept in (([], False), (["track.ego_motion=odometry"], True), (["sink.copy_input=true"], True),
+                            (["track.ego_motion=none"], False)):
+        st = EstimateStage(load_config(overrides=["estimate.estimator=oracle", *overrides]), src.catalogue)
+        q = st.step(copy.deepcopy(packets[0]))[0]
+        assert ("depth" in q.arrays, "mask" in q.arrays) == (kept, kept), overrides
+    no_pose = copy.deepcopy(packets[0])
+    no_pose.meta["gt"]["T_world_cam"] = None
+    assert "depth" in oracle.step(no_pose)[0].arrays
 
 
 def test_network_segmenter_gives_depth_regions_and_only_the_known_objects(recording):

@@ -163,10 +163,22 @@ class EstimateStage:
         self.last_seq = p.seq
         if not (self.cfg.sink.copy_input or self.cfg.sink.live_view):
             p.arrays.pop("rgb", None)         # nothing downstream needs colour unless the sink copies or serves it
+            if not self._odometry_needs_depth(p):
+                p.arrays.pop("depth", None)   # nor depth and masks, unless the track stage runs odometry on them
+                p.arrays.pop("mask", None)
         p.meta["estimates"] = ests
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3
         return [p]
+
+    def _odometry_needs_depth(self, p: Packet) -> bool:
+        """Whether the track stage estimates the camera's motion from this frame's depth (and
+        masks), as its ``_camera_pose`` decides: with ``ego_motion = "odometry"``, or "auto"
+        on a frame without a recorded camera pose."""
+        mode = self.cfg.track.ego_motion
+        if mode == "none" or not self.cfg.track.enabled:
+            return False
+        return mode == "odometry" or (mode == "auto" and p.meta.get("gt", {}).get("T_world_cam") is None)
 
     def _verify(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> None:
         """Keep, per object, the network hypothesis whose visible model points fit the depth best."""
