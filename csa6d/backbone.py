@@ -148,17 +148,16 @@ class PSPNet(nn.Module):
         """Trace and freeze (TorchScript) everything before the last upsampling for inference
         in float32 on ``example``'s device, used by :meth:`at` while the module is in eval
         mode and fed float32 on that device (any crop size; 11 % less time per frame for the
-        demo network on CPU, the same outputs). Kept outside the module's registered children:
-        parameters, state dict and counts are unchanged; it holds its own copy of the weights and
-        is dropped by ``train()`` and by loading a state dict (call it again after changing the
-        weights otherwise)."""
+        demo network on CPU, the same outputs). Leaves the module in eval mode. Kept outside its
+        registered children: parameters, state dict and counts are unchanged. The frozen graph
+        uses the module's weight tensors, but what freezing folds into constants would not follow
+        later changes, so ``train()`` and loading a state dict drop it (call this again after
+        changing the weights otherwise)."""
         import warnings
-        was = self.training
         self.eval()
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")         # TracerWarnings: no shape-dependent branches are left in _half
             frozen = torch.jit.freeze(torch.jit.trace(_Half(self).eval(), example, check_trace=False))
-        self.train(was)
         object.__setattr__(self, "_frozen_half", (frozen, example.device))
 
     def train(self, mode: bool = True) -> "PSPNet":
