@@ -230,24 +230,28 @@ def _read_binary_ply(data: bytes):
     if not elements or elements[0][0] != "vertex" or any(e[0] not in ("vertex", "face") for e in elements):
         return None
     off, v, f, c = end, None, None, None
-    for name, n, props in elements:
-        if name == "vertex":
-            if props == () or isinstance(props, tuple) or not {"x", "y", "z"} <= {p for p, _ in props}:
-                return None
-            rec = np.frombuffer(data, np.dtype(props), n, off)
-            off += rec.nbytes
-            v = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
-            if {"red", "green", "blue"} <= {p for p, _ in props}:
-                c = np.stack([rec["red"], rec["green"], rec["blue"]], axis=1).astype(np.uint8)
-        else:
-            if not isinstance(props, tuple):
-                return None
-            _, count_t, item_t = props
-            rec = np.frombuffer(data, np.dtype([("n", count_t), ("i", item_t, 3)]), n, off)
-            if n and not (rec["n"] == 3).all():
-                return None                # not all triangles
-            off += rec.nbytes
-            f = rec["i"].astype(np.int64)
+    try:
+        for name, n, props in elements:
+            if name == "vertex":
+                types = dict(props) if isinstance(props, list) else {}
+                if not {"x", "y", "z"} <= set(types) or any(types.get(k, "u1") != "u1" for k in ("red", "green", "blue")):
+                    return None                # colours other than bytes: trimesh scales them
+                rec = np.frombuffer(data, np.dtype(props), n, off)
+                off += rec.nbytes
+                v = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+                if {"red", "green", "blue"} <= set(types):
+                    c = np.stack([rec["red"], rec["green"], rec["blue"]], axis=1)
+            else:
+                if not isinstance(props, tuple):
+                    return None
+                _, count_t, item_t = props
+                rec = np.frombuffer(data, np.dtype([("n", count_t), ("i", item_t, 3)]), n, off)
+                if n and not (rec["n"] == 3).all():
+                    return None                # not all triangles
+                off += rec.nbytes
+                f = rec["i"].astype(np.int64)
+    except ValueError:                         # shorter than its header says: trimesh reports it
+        return None
     if f is not None and len(f) == 0:
         f = None
     if f is None:

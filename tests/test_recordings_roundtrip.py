@@ -177,8 +177,8 @@ def test_synth_to_mcap_round_trip_is_exact_and_deterministic(tmp_path):
 def test_binary_ply_reader_gives_what_trimesh_gives_and_leaves_other_files_to_it():
     """The catalogue reads its binary PLY attachments with numpy (no trimesh import in a stage
     that only needs the arrays): the same vertices, triangles and colours as trimesh's loader,
-    also with extra vertex properties and without colours; ASCII files and polygons with more
-    than three corners are left to trimesh."""
+    also with extra vertex properties and without colours; ASCII files, polygons with more
+    than three corners and truncated files are left to trimesh."""
     import io
     import trimesh
     from recordings.catalogue import _read_binary_ply, _read_ply, mesh_to_ply, points_to_ply
@@ -203,4 +203,5 @@ def test_binary_ply_reader_gives_what_trimesh_gives_and_leaves_other_files_to_it
              b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
              + np.zeros(12, "<f4").tobytes() + bytes([4]) + np.arange(4, dtype="<i4").tobytes())
     assert _read_binary_ply(ascii_ply) is None and _read_binary_ply(quads) is None
+    assert _read_binary_ply(files[0][:-5]) is None            # truncated: left to trimesh's error
     np.testing.assert_allclose(_read_ply(ascii_ply)[0], V, atol=1e-6)
