@@ -199,13 +199,6 @@ class PoseNet(nn.Module):
         return self.predict(self.embed(rgb, choose), points, obj)
 
 
-def _gather_pixels(emb: Tensor, choose: Tensor) -> Tensor:
-    """(B, E, H, W), (B, N) flat pixel indices (row * W + col) -> (B, E, N)."""
-    b, e, h, w = emb.shape
-    flat = emb.permute(0, 2, 3, 1).reshape(b, h * w, e)  # a view for channels-last embeddings
-    return torch.gather(flat, 1, choose.unsqueeze(2).expand(-1, -1, e)).transpose(1, 2)
-
-
 class PoseRefiner(nn.Module):
     """DenseFusion's PoseRefineNet: a residual pose from points in the current estimate's frame.
 

@@ -208,7 +208,9 @@ def test_embedding_at_the_chosen_pixels_equals_the_full_map_gathered(train):
     """PSPNet.at runs the last upsampling conv, the embedding conv and the log-softmax on the
     chosen pixels only: the same values (and, training, the same gradients) as the whole map
     gathered there, also at the crop's borders (the conv's zero padding)."""
-    from csa6d.network import _gather_pixels
+    def gathered(emb, choose):         # (B, E, H, W) at flat pixel indices -> (B, E, N)
+        flat = emb.flatten(2)
+        return torch.gather(flat, 2, choose.unsqueeze(1).expand(-1, flat.shape[1], -1))
     torch.manual_seed(2)
     app = build_model(ModelConfig.small(n_objects=3)).pose.appearance
     app.train(train)
@@ -219,7 +221,7 @@ def test_embedding_at_the_chosen_pixels_equals_the_full_map_gathered(train):
     choose[1, :2] = torch.tensor([w, 2 * w - 1])                          # left and right edges
     seed = torch.seed()
     torch.manual_seed(seed)                                               # the same dropout masks
-    full = _gather_pixels(app(rgb), choose)
+    full = gathered(app(rgb), choose)
     torch.manual_seed(seed)
     at = app.at(rgb, choose)
     torch.testing.assert_close(at, full, atol=1e-4, rtol=1e-5)
