@@ -9,13 +9,16 @@
   and frames already let on (sent again) are dropped and counted. A restarted track stage
   starts with the smallest frame once every replica has sent something. One end marker goes
   on when every replica has sent its own (upstream stages' drop counts, the same in every
-  copy, once; each replica's own). Live runs do not wait: a frame older than the newest one
-  let on is dropped and counted.
+  copy, once; each replica's own). Live runs do not wait for lost frames: a frame older than
+  the newest one let on is dropped and counted. With several replicas, each says which frame it
+  starts on (``taken/<k>``); a result that overtook a frame still being estimated waits for it
+  at most ``track.live_reorder_s``, so that both go on, in order.
 """
 from __future__ import annotations
 
 import heapq
 import os
+import time
 from typing import Optional
 
 from .wire import Packet
@@ -49,7 +52,7 @@ class ReplicaMerge:
 
     Packets name their replica in ``meta["replica"]`` (1-based)."""
 
-    def __init__(self, n: int, live: bool = False, resume: bool = False):
+    def __init__(self, n: int, live: bool = False, resume: bool = False, hold_s: float = 0.0, clock=None):
         self.n = int(n)
         self.live = live
         self.resume = resume                # a restarted stage: the stream starts where it finds it
@@ -58,6 +61,14 @@ class ReplicaMerge:
         self.eos: dict[int, Packet] = {}
         self.last = -1                      # seq let on last
         self.dropped = 0                    # duplicates, already let on, or (live) too late
+        # live, several replicas: a frame that overtook an earlier one still being estimated
+        # waits for it at most hold_s (seconds) instead of making it late
+        self.hold_s = float(hold_s) if live and self.n > 1 else 0.0
+        self.clock = clock or time.monotonic
+        self.held: list = []                # (seq, arrival time, came late, id, packet)
+        self.current: dict[int, int] = {}   # replica -> the seq it said it started on (``taking``)
+        self.reordered = 0                  # live: frames that came after a later one and still went on
+        self.arrived = -1                   # live: the newest seq that arrived
 
     @property
     def waiting(self) -> bool:
@@ -76,16 +87,50 @@ class ReplicaMerge:
         k = int(p.meta.get("replica", 1))
         if p.is_eos:
             self.eos[k] = p
+            if self.held and len(self.eos) == self.n:      # live: the held frames go on before the end
+                return self.due(flush=True) + self._release()
         elif p.seq <= self.last or p.seq in self.seen:
             self.dropped += 1
             return []
         elif self.live:
-            self.last = p.seq
-            return [p]
+            if self.hold_s <= 0:
+                self.last = p.seq
+                return [p]
+            late = p.seq < self.arrived            # it would have been too late without the wait
+            self.arrived = max(self.arrived, p.seq)
+            heapq.heappush(self.held, (p.seq, self.clock(), late, id(p), p))
+            self.seen.add(p.seq)
+            return self.due()
         else:
             heapq.heappush(self.heaps.setdefault(k, []), (p.seq, id(p), p))
             self.seen.add(p.seq)
         return self._release()
+
+    def taking(self, replica: int, seq: int) -> None:
+        """Live: estimate replica ``replica`` has started on frame ``seq`` (from any thread)."""
+        self.current[int(replica)] = int(seq)
+
+    def _may_come(self, seq: int) -> bool:
+        """Live: frame ``seq`` is being estimated now (its replica said it started on it; a
+        replica takes its newest frame, so one it did not take never comes in time)."""
+        return self.current.get(replica_of(seq, self.n)) == seq
+
+    def due(self, flush: bool = False) -> list[Packet]:
+        """Live with ``hold_s``: the held frames that may go on now, in seq order: the next in
+        line, one that no earlier frame can still precede, or one held ``hold_s`` (``flush``:
+        all of them); call it also when nothing arrives, so that held frames' time runs out."""
+        out = []
+        now = self.clock()
+        while self.held:
+            seq, t, late, _, p = self.held[0]
+            if not flush and now - t < self.hold_s and any(self._may_come(q) for q in range(self.last + 1, seq)):
+                break
+            heapq.heappop(self.held)
+            self.seen.discard(seq)
+            self.reordered += late
+            self.last = seq
+            out.append(p)
+        return out
 
     def _release(self) -> list[Packet]:
         out = []

@@ -487,9 +487,20 @@ class StageRunner:
         merge = None
         if self.kind == "track":          # the estimates in frame order, from any number of replicas
             from .replicas import ReplicaMerge
-            merge = ReplicaMerge(self.replicas, live=self.spec.realtime, resume=bool(self.spec.extra.get("restarted")))
+            merge = ReplicaMerge(self.replicas, live=self.spec.realtime, resume=bool(self.spec.extra.get("restarted")),
+                                 hold_s=self.cfg.track.live_reorder_s)
+            if merge.hold_s > 0:             # live: which frame each estimate replica is on
+                def on_taken(smp, merge=merge):
+                    try:
+                        merge.taking(int(str(smp.key_expr).rsplit("/", 1)[1]), int(smp.payload.to_bytes()))
+                    except (ValueError, IndexError):
+                        pass
+                self._taken_sub = self.session.declare_subscriber(self.keys.taken(), on_taken)
         while not (self.stop.is_set() or self.abort.is_set()):
-            data = inbox.get(timeout=0.2)
+            data = inbox.get(timeout=0.01 if merge is not None and merge.held else 0.2)
+            if merge is not None and merge.held:          # live: held frames whose wait is over
+                for r in merge.due():
+                    self._step(obj, r, out)
             if is_sink and not finished:
                 missing_since = self._ask_again(obj.missing, missing_since, obj)
             elif merge is not None and not self.spec.realtime:
@@ -556,6 +567,8 @@ class StageRunner:
             return
         if self.kind == "estimate" and self.cfg.refine_tracking:
             self._await_feedback(obj, p.seq)
+        if self.kind == "estimate" and self.spec.realtime and self.replicas > 1 and self.cfg.track.live_reorder_s > 0:
+            self.session.put(self.keys.taken(self.replica), str(p.seq).encode())   # the track stage may wait for it
         for q in obj.step(p):
             out.put(q)
             if self.kind == "track" and self.cfg.track.publish_poses:

@@ -92,6 +92,11 @@ class Keys:
     def alive(self, stage: str = "*") -> str:
         return f"{self.base}/alive/{stage}"
 
+    def taken(self, k="*") -> str:
+        """Live, estimate replicas: the seq estimate replica k has started on (its track stage
+        waits for it before passing later frames, at most track.live_reorder_s)."""
+        return f"{self.base}/taken/{k}"
+
     @property
     def feedback(self) -> str:
         """Refine mode: the track stage's predicted poses for the next frame (JSON)."""

@@ -48,6 +48,34 @@ def test_merge_releases_in_order_drops_duplicates_and_waits_for_every_end_marker
     assert live.dropped == 1                           # frame 0 came after frame 1: too late
 
 
+def test_live_merge_waits_for_a_frame_still_being_estimated_and_only_for_it():
+    """Live with ``hold_s``: a result that overtook a frame its replica said it is on waits
+    for it (both go on, in order), at most hold_s; frames no replica is on do not hold
+    anything up; the held frames go on before the end marker."""
+    now = [0.0]
+    m = ReplicaMerge(2, live=True, hold_s=0.1, clock=lambda: now[0])
+    seqs = lambda out: [p.seq for p in out]
+    m.taking(1, 0), m.taking(2, 1)
+    assert m.push(_p(1, 2)) == []                      # frame 0 is being estimated: frame 1 waits
+    now[0] = 0.05
+    assert m.due() == [] and seqs(m.push(_p(0, 1))) == [0, 1] and m.reordered == 1
+    m.taking(2, 3)                                     # replica 1 skipped frame 2 (newest-wins)
+    assert seqs(m.push(_p(3, 2))) == [3]               # nobody is on frame 2: no wait
+    m.taking(1, 4), m.taking(2, 5)
+    now[0] = 1.0
+    assert m.push(_p(5, 2)) == []
+    now[0] = 1.09
+    assert m.due() == []
+    now[0] = 1.11
+    assert seqs(m.due()) == [5]                        # waited hold_s for frame 4: it goes on alone
+    assert m.push(_p(4, 1)) == [] and m.dropped == 1   # and frame 4, when it comes, is too late
+    m.taking(1, 6), m.taking(2, 7)
+    assert m.push(_p(7, 2)) == []
+    out = m.push(_p(9, 1, eos=True)) + m.push(_p(9, 2, eos=True))
+    assert seqs(out[:-1]) == [7] and out[-1].is_eos    # held frames first, then the end
+    assert ReplicaMerge(1, live=True, hold_s=0.1).hold_s == 0      # one replica: nothing to wait for
+
+
 def test_replica_config_errors():
     with pytest.raises(ConfigError, match="estimate.replicas"):
         load_config(overrides=["estimate.replicas=0"])
