@@ -173,12 +173,10 @@ class EstimateStage:
 
     def _odometry_needs_depth(self, p: Packet) -> bool:
         """Whether the track stage estimates the camera's motion from this frame's depth (and
-        masks), as its ``_camera_pose`` decides: with ``ego_motion = "odometry"``, or "auto"
-        on a frame without a recorded camera pose."""
-        mode = self.cfg.track.ego_motion
-        if mode == "none" or not self.cfg.track.enabled:
-            return False
-        return mode == "odometry" or (mode == "auto" and p.meta.get("gt", {}).get("T_world_cam") is None)
+        masks): :func:`pipeline.stages.track.camera_source`, the rule it applies itself."""
+        from .track import camera_source
+        return self.cfg.track.enabled and camera_source(
+            self.cfg.track.ego_motion, p.meta.get("gt", {}).get("T_world_cam") is not None) == "odometry"
 
     def _verify(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> None:
         """Keep, per object, the network hypothesis whose visible model points fit the depth best."""

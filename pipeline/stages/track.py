@@ -34,9 +34,18 @@ from recordings.catalogue import Catalogue
 from ..config import PipelineConfig
 from ..wire import Packet
 
-__all__ = ["TrackStage", "ros_covariance", "pose_messages", "track_symmetries"]
+__all__ = ["TrackStage", "camera_source", "ros_covariance", "pose_messages", "track_symmetries"]
 
 log = logging.getLogger(__name__)
+
+
+def camera_source(ego_motion: str, has_recorded_pose: bool):
+    """Where the track stage takes a frame's camera pose from: "recorded" (the recording's
+    camera pose), "odometry" (estimated from the frame's depth and masks) or None (the camera
+    frame is the world frame), for ``track.ego_motion`` and whether the frame has a recorded pose."""
+    if ego_motion in ("ground_truth", "auto") and has_recorded_pose:
+        return "recorded"
+    return "odometry" if ego_motion in ("odometry", "auto") else None
 
 
 def ros_covariance(cov_rot_trans: np.ndarray) -> list[float]:
@@ -145,13 +154,14 @@ class TrackStage:
     def _camera_pose(self, p: Packet):
         mode = self.cfg.ego_motion
         gt_T = p.meta.get("gt", {}).get("T_world_cam")
-        if mode in ("ground_truth", "auto") and gt_T is not None:
+        source = camera_source(mode, gt_T is not None)
+        if source == "recorded":
             return np.asarray(gt_T, float).reshape(4, 4)
         if mode == "ground_truth" and not self._warned:
             log.warning("track: ego_motion = ground_truth but frame %d has no recorded camera pose; "
                         "filtering in the camera frame", p.seq)
             self._warned = True
-        if mode in ("odometry", "auto"):
+        if source == "odometry":
             if self.odometry is None:
                 from tracking.odometry import CameraOdometry
                 self.odometry = CameraOdometry(self._odo_cfg)
