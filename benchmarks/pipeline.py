@@ -1,4 +1,4 @@
-"""Pipeline throughput and latency: `python -m benchmarks pipeline [--frames N] [--network CKPT] [--replicas N]`.
+"""Pipeline throughput and latency: `python -m benchmarks pipeline [--frames N] [--repeats R] [--network CKPT] [--replicas N]`.
 
 Offline: frames/s of the Zenoh pipeline (one process per stage) against the same stage
 objects called in one loop in one process, with the oracle estimator and with the CSA6D
@@ -8,13 +8,17 @@ estimate replicas against one (frame-independent estimation for all of these run
 track.mode = "estimate", estimate.verify.hold_margin = 0, as replicas need). Frames/s are the
 sinks' ``stream_fps`` in both layouts: frames between the first and the last frame written,
 so neither the loop's start-up (the network loaded, the recording opened) nor the processes'
-start and stop count (the latter reported separately). Live mode: end-to-end latency
+start and stop count (the latter reported separately). Each layout runs ``--repeats`` times,
+alternating loop and pipeline so that load from elsewhere on the machine hits both alike; the
+table gives the medians and the median of the per-pair ratios (on a shared 2-core machine one
+pair alone swings by ±30 %). Live mode: end-to-end latency
 (source publish to sink receive) median and p95 at the recorded rate.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 
 
@@ -46,6 +50,7 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--network", default=None, help="CSA6D checkpoint (default: the demo checkpoint)")
     ap.add_argument("--skip-network", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3, help="loop/pipeline pairs per estimator (medians reported)")
     ap.add_argument("--replicas", type=int, default=2, help="estimate replicas to compare with one (network)")
     args = ap.parse_args(argv)
     from pipeline.config import load_config
@@ -55,6 +60,7 @@ def main(argv=None) -> int:
     rec = _recording(os.path.join(tmp, "bench.mcap"), args.frames, args.width, args.height)
     rows = []
     replica_gain = None
+    spread = []
     variants = [("oracle", ["estimate.estimator=oracle"])]
     if not args.skip_network:
         from pipeline.model_choice import resolve_checkpoint
@@ -69,14 +75,22 @@ def main(argv=None) -> int:
                                              "track.mode=estimate", "estimate.verify.hold_margin=0"]))
     for label, sets in variants:
         cfg = load_config(overrides=sets)
-        s_in = run_inprocess(rec, os.path.join(tmp, "in.mcap"), cfg)
-        res = run_pipeline(rec, os.path.join(tmp, "z.mcap"), cfg, progress=False)
-        if res.exit_code:
-            print(f"{label}: zenoh run failed: {res.error}")
-            return 1
-        fps_in, fps_z = s_in["stream_fps"], res.summary["stream_fps"]
-        est = s_in["stage_time"].get("estimate", {}).get("median_ms", float("nan"))
-        rows.append((label, fps_in, fps_z, fps_z / fps_in, res.summary["wall_s"] - res.summary["stream_s"], est))
+        fps_in, fps_z, ratios, startstop, est = [], [], [], [], []
+        for _ in range(max(1, args.repeats)):
+            s_in = run_inprocess(rec, os.path.join(tmp, "in.mcap"), cfg)
+            res = run_pipeline(rec, os.path.join(tmp, "z.mcap"), cfg, progress=False)
+            if res.exit_code:
+                print(f"{label}: zenoh run failed: {res.error}")
+                return 1
+            fps_in.append(s_in["stream_fps"])
+            fps_z.append(res.summary["stream_fps"])
+            ratios.append(fps_z[-1] / fps_in[-1])
+            startstop.append(res.summary["wall_s"] - res.summary["stream_s"])
+            est.append(s_in["stage_time"].get("estimate", {}).get("median_ms", float("nan")))
+        fps_in, fps_z = statistics.median(fps_in), statistics.median(fps_z)
+        est = statistics.median(est)
+        rows.append((label, fps_in, fps_z, statistics.median(ratios), statistics.median(startstop), est))
+        spread.append(f"{label}: ratio per pair " + ", ".join(f"{r:.2f}" for r in ratios))
         if label.startswith("csa6d") and args.replicas > 1:
             rcfg = load_config(overrides=sets + [f"estimate.replicas={args.replicas}"])
             rr = run_pipeline(rec, os.path.join(tmp, "zr.mcap"), rcfg, progress=False)
@@ -94,6 +108,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.1f} |")
+    print("\n" + "\n".join(spread))
     if replica_gain is not None:
         print(f"\n{replica_gain[0]} estimate replicas: {replica_gain[1]:.2f}x the frames/s of one (Zenoh pipeline)")
     lat = live.get("latency", {})

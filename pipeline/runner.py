@@ -21,12 +21,14 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Optional
 
+import orjson
+
 from .config import PipelineConfig
 from .errors import PipelineError
 from .packets import catalogue_to_packet, packet_to_catalogue
 from .replicas import replica_of
 from .transport import STAGE_INPUT, STAGE_OUTPUT, STAGES, Keys, open_session, stage_kind, stage_names
-from .wire import decode_packet, encode_packet
+from .wire import decode_packet, encode_packet, json_bytes
 
 __all__ = ["StageSpec", "StageRunner", "stage_main", "fetch_catalogue"]
 
@@ -207,7 +209,7 @@ class StageRunner:
 
     def _on_feedback(self, sample) -> None:
         try:
-            fb = json.loads(sample.payload.to_bytes())
+            fb = orjson.loads(sample.payload.to_bytes())
             seq = int(fb["seq"])
         except (ValueError, KeyError, TypeError):
             return
@@ -574,13 +576,13 @@ class StageRunner:
             if self.kind == "track" and self.cfg.track.publish_poses:
                 self._publish_poses(q)
         if self.feedback_pub is not None and obj.feedback is not None:
-            self.feedback_pub.put(json.dumps(obj.feedback).encode())
+            self.feedback_pub.put(json_bytes(obj.feedback))
             obj.feedback = None
 
     def _publish_poses(self, p) -> None:
         from .stages.track import pose_messages
         for obj_name, msg in pose_messages(p, self.keys.run):
-            self.session.put(self.keys.poses(obj_name), json.dumps(msg).encode(), encoding="application/json")
+            self.session.put(self.keys.poses(obj_name), json_bytes(msg), encoding="application/json")
 
 
 def _exit_on_sigterm(signum, frame) -> None:

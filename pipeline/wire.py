@@ -13,19 +13,23 @@ The header holds ``kind`` ("frame" or "eos"), ``seq`` (0-based frame number), ``
 ``frame_id``, ``meta`` (JSON: intrinsics, masks, estimates, tracks, timings, ground truth)
 and ``arrays``: a list of {name, dtype (numpy str, e.g. "<f4"), shape, offset, nbytes}
 with offsets relative to the start of the array data. Arrays decode as read-only views
-of the payload (no copy). Any language can read it: JSON plus raw little-endian arrays.
+of the payload (no copy). Any language can read it: strict JSON plus raw little-endian
+arrays. The header is written and read with orjson (about 20x json's speed on the track
+stage's 12 KB headers; this header work was a large part of a stage's per-frame time in
+the oracle pipeline). Strict JSON has no NaN or infinity: a non-finite float in ``meta``
+arrives as null (a float array built from it with ``np.asarray(..., float)`` gets NaN back).
 """
 from __future__ import annotations
 
-import json
 import struct
 from dataclasses import dataclass, field
 
 import numpy as np
+import orjson
 
 from .errors import WireFormatError
 
-__all__ = ["Packet", "encode_packet", "decode_packet", "WIRE_VERSION", "MAGIC"]
+__all__ = ["Packet", "encode_packet", "decode_packet", "json_bytes", "WIRE_VERSION", "MAGIC"]
 
 MAGIC = b"C6DP"
 WIRE_VERSION = 1
@@ -52,8 +56,20 @@ def _pad(n: int) -> int:
     return (-n) % _ALIGN
 
 
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"packet meta holds a {type(o).__name__}, which has no JSON form")
+
+
+def json_bytes(obj) -> bytes:
+    """``obj`` as strict JSON (UTF-8), numpy scalars and arrays as numbers and lists; the
+    form of every JSON message the stages send per frame (feedback, live poses)."""
+    return orjson.dumps(obj, default=_json_default, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
+
+
 def encode_packet(p: Packet) -> bytes:
-    specs, blobs, off = [], [], 0
+    specs, arrays, off = [], [], 0
     for name, a in p.arrays.items():
         a = np.ascontiguousarray(a)
         if a.dtype.byteorder == ">" or (a.dtype.byteorder == "=" and not np.little_endian):
@@ -61,14 +77,17 @@ def encode_packet(p: Packet) -> bytes:
         if a.dtype.hasobject:
             raise WireFormatError(f"array {name!r}: object arrays cannot be sent")
         specs.append({"name": name, "dtype": a.dtype.str, "shape": list(a.shape), "offset": off, "nbytes": a.nbytes})
-        blobs.append(a.tobytes())
+        arrays.append(a)
         off += a.nbytes + _pad(a.nbytes)
-    header = json.dumps({"kind": p.kind, "seq": int(p.seq), "stamp_ns": int(p.stamp_ns), "frame_id": p.frame_id,
-                         "meta": p.meta, "arrays": specs}, separators=(",", ":")).encode()
+    try:
+        header = json_bytes({"kind": p.kind, "seq": int(p.seq), "stamp_ns": int(p.stamp_ns), "frame_id": p.frame_id,
+                             "meta": p.meta, "arrays": specs})
+    except TypeError as e:
+        raise WireFormatError(f"packet {p.seq}: {e}") from None
     head = _PREFIX.pack(MAGIC, WIRE_VERSION, 0, len(header)) + header
-    parts = [head, b"\0" * _pad(len(head))]
-    for b in blobs:
-        parts += [b, b"\0" * _pad(len(b))]
+    parts = [head, bytes(_pad(len(head)))]
+    for a in arrays:                                 # one copy of each array: into the joined payload
+        parts += [a.reshape(-1).view(np.uint8).data, bytes(_pad(a.nbytes))]
     return b"".join(parts)
 
 
@@ -81,8 +100,8 @@ def decode_packet(data: bytes | memoryview) -> Packet:
     if version != WIRE_VERSION:
         raise WireFormatError(f"wire format version {version}, this program reads version {WIRE_VERSION}")
     try:
-        h = json.loads(bytes(data[_PREFIX.size:_PREFIX.size + hlen]))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        h = orjson.loads(bytes(data[_PREFIX.size:_PREFIX.size + hlen]))
+    except orjson.JSONDecodeError as e:
         raise WireFormatError(f"packet header is not valid JSON: {e}") from None
     base = _PREFIX.size + hlen
     base += _pad(base)

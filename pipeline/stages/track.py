@@ -22,7 +22,6 @@ score), of at least ``track.live_confirm_confidence`` confirms its track at once
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import time
 from collections import deque
@@ -65,15 +64,17 @@ def pose_messages(p: Packet, run_id: str) -> list[tuple[str, dict]]:
     out = []
     sec, nsec = divmod(int(p.stamp_ns), 1_000_000_000)
     for t in p.meta.get("tracks", []):
-        T = np.asarray(t["T"], float).reshape(4, 4)
-        w, x, y, z = matrix_to_quat_wxyz(T[:3, :3])
-        msg = {"run": run_id, "object": t["name"], "track_id": t["track_id"], "status": t["status"],
-               "confidence": t.get("confidence", 0.0), "seq": p.seq,
+        T = t["T"]                       # 16 floats, row-major
+        w, x, y, z = (float(v) for v in matrix_to_quat_wxyz(np.asarray(T, float).reshape(4, 4)[:3, :3]))
+        cov, T_world = t.get("cov"), t.get("T_world")
+        msg = {"run": run_id, "object": t["name"], "track_id": int(t["track_id"]), "status": str(t["status"]),
+               "confidence": float(t.get("confidence", 0.0)), "seq": int(p.seq),
                "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": p.frame_id},
-               "pose": {"position": {"x": T[0, 3], "y": T[1, 3], "z": T[2, 3]},
+               "pose": {"position": {"x": float(T[3]), "y": float(T[7]), "z": float(T[11])},
                         "orientation": {"x": x, "y": y, "z": z, "w": w}},
-               "covariance": t.get("cov"), "T_world_obj": t.get("T_world")}
-        out.append((t["name"], json.loads(json.dumps(msg, default=float))))
+               "covariance": None if cov is None else [float(v) for v in cov],
+               "T_world_obj": None if T_world is None else [float(v) for v in T_world]}
+        out.append((t["name"], msg))
     return out
 
 
