@@ -83,7 +83,7 @@ def encode_packet(p: Packet) -> bytes:
         header = json_bytes({"kind": p.kind, "seq": int(p.seq), "stamp_ns": int(p.stamp_ns), "frame_id": p.frame_id,
                              "meta": p.meta, "arrays": specs})
     except TypeError as e:
-        raise WireFormatError(f"packet {p.seq}: {e}") from None
+        raise WireFormatError(f"packet {p.seq}: its meta cannot be sent as JSON: {e}") from None
     head = _PREFIX.pack(MAGIC, WIRE_VERSION, 0, len(header)) + header
     parts = [head, bytes(_pad(len(head)))]
     for a in arrays:                                 # one copy of each array: into the joined payload

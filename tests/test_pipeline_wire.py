@@ -51,3 +51,19 @@ def test_frame_and_catalogue_packets():
     assert back.names == cat.names
     np.testing.assert_array_equal(back.by_name("beta").points, cat.by_name("beta").points)
     assert packet_to_catalogue(decode_packet(encode_packet(catalogue_to_packet(None)))) is None
+
+
+def test_header_is_strict_json_and_floats_round_trip_exactly():
+    import json
+    rng = np.random.default_rng(3)
+    vals = rng.normal(size=50).tolist() + [1e-300, 5e-324, 1.7976931348623157e308, -0.0, 0.1 + 0.2]
+    meta = {"f": vals, "np": np.float64(0.25), "i": np.int64(-7), "k": {3: "int key"}, "nan": float("nan")}
+    data = encode_packet(Packet("frame", 1, meta=meta))
+    hlen = int.from_bytes(data[8:12], "little")
+    h = json.loads(data[12:12 + hlen], parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    assert h["meta"]["f"] == vals                         # every float bit-exact (shortest round-trip form)
+    q = decode_packet(data).meta
+    assert (q["np"], q["i"], q["k"], q["nan"]) == (0.25, -7, {"3": "int key"}, None)
+    assert np.isnan(np.asarray([q["nan"]], float)[0])     # a float array built from it gets NaN back
+    with pytest.raises(WireFormatError, match="packet 1: .*object"):
+        encode_packet(Packet("frame", 1, meta={"bad": object()}))
