@@ -57,9 +57,11 @@ def _pad(n: int) -> int:
 
 
 def _json_default(o):
+    """What orjson does not write itself (numpy scalars it lacks); anything else is refused
+    (orjson then raises its own TypeError naming the type)."""
     if isinstance(o, np.generic):
         return o.item()
-    raise TypeError(f"packet meta holds a {type(o).__name__}, which has no JSON form")
+    raise TypeError
 
 
 def json_bytes(obj) -> bytes:
