@@ -87,6 +87,7 @@ class TrackConfig(Section, path="track", error=ConfigError):
     ego_motion: Literal["auto", "none", "odometry", "ground_truth"] = "auto"   # auto: recorded camera pose if any, else odometry
     backfill: bool = True           # offline: hold n_init - 1 frames back and write the hits that confirmed a track as part of it
     smooth_backfill: bool = True    # ... those frames RTS-smoothed over the hits that confirmed the track (backfill only)
+    smooth_lag: int = Field(5, ge=0)   # offline: each frame leaves the track stage this many frames late with its tracks RTS-smoothed over the measurements up to then (fixed-lag smoothing; 0 = causal, as live runs are)
     live_reorder_s: float = Field(0.1, ge=0, description="seconds")   # live, estimate replicas: a result that overtook one still being estimated waits for it at most this long (0 = never)
     live_confirm_confidence: float = Field(0.5, ge=0, le=1)   # live mode: a first detection this confident, or with a depth fit (verification score, 0-1) this good, confirms its track at once (0 = never)
     near_symmetry_m: float = 0.01   # principal-axis turns moving the model points less than this (and, unless the object is declared symmetric, 3 % of the diameter) count as symmetries in association (0 = off)

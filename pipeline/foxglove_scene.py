@@ -94,10 +94,10 @@ def points_bytes(uv: np.ndarray) -> bytes:
     uv = np.asarray(uv).reshape(-1, 2)
     if len(uv) > len(pb.point_field):
         pb.point_field = np.resize(pb.point_field, (2 * len(uv), 20))       # the headers repeat
-    a = pb.point_field[:len(uv)].copy()
+    a = pb.point_field                               # its headers stay; x and y are overwritten
     for col, off in ((0, 3), (1, 12)):              # the doubles, unaligned in the rows
         np.ndarray((len(uv),), "<f8", a, offset=off, strides=(20,))[:] = uv[:, col]
-    return a.tobytes()
+    return a[:len(uv)].tobytes()
 
 
 def _text_position(x: float, y: float) -> bytes:
@@ -192,14 +192,14 @@ class SceneBuilder:
         return self._outline[name]
 
     def _stacked(self, names: tuple) -> np.ndarray:
-        """(n, 4, M) the annotated points of these objects in homogeneous coordinates, one
-        column per point, the outlines padded to one length by repeating their last point, the
-        8 box corners last (cached per set of names)."""
+        """(n, 4, M) float32: the annotated points of these objects in homogeneous coordinates,
+        one column per point: the outline candidates padded to one length by repeating their last
+        point, then the 8 box corners (cached for the last set of names)."""
         if names not in self._stacks:
             P = [self._annotated_points(n) for n in names]
             m = max(len(p) for p in P)
             P = [p if len(p) == m else np.vstack([p[:-8], np.repeat(p[-9:-8], m - len(p), 0), p[-8:]]) for p in P]
-            self._stacks = {names: np.stack([np.vstack([p.T, np.ones(m)]) for p in P])}
+            self._stacks = {names: np.stack([np.vstack([p.T, np.ones(m)]) for p in P]).astype(np.float32)}
         return self._stacks[names]
 
     def glb(self, name: str) -> Optional[bytes]:
@@ -340,59 +340,54 @@ class SceneBuilder:
 
     def annotations_bytes(self, stamp_ns: int, frame_id: str, tracks: list[dict], K: np.ndarray,
                           width: int, height: int) -> bytes:
-        """ImageAnnotations of one frame on the colour image (pixels; points behind the camera
-        are left out) in wire form. Composed from serialised parts (a protobuf message is the
-        concatenation of its fields): the per-track constants once, this frame's points in one
-        buffer."""
+        """ImageAnnotations of one frame on the colour image (pixels, float32 arithmetic; points
+        behind the camera are left out, the rest clipped to the image) in wire form. Composed from
+        serialised parts (a protobuf message is the concatenation of its fields): the per-track
+        constants once, this frame's points in one buffer. Written for few numpy calls per frame:
+        in the sink each costs several times what it does in a tight loop."""
         import cv2
         live = [t for t in tracks if t.get("status", "confirmed") == "confirmed"]
         if not live:
             return b""
-        K = np.asarray(K, float).reshape(3, 3)
         ts = _field(1, _ts_bytes(stamp_ns))             # timestamp: field 1 of both annotation kinds
         # all tracks' points projected at once, the outlines padded by repeating a track's last
-        # point (a repeated point changes neither the hull nor the minimum)
-        Q = self._stacked(tuple(t["name"] for t in live))      # (n, 4, N + 8): homogeneous, point last
+        # point (a repeated point changes neither the hull nor the minimum); u and v in rows of
+        # their own while they are computed (3-5x faster than (point, 2) rows at these sizes)
+        Q = self._stacked(tuple(t["name"] for t in live))      # (n, 4, N + 8): homogeneous, box corners last
         n_out = Q.shape[2] - 8
-        T = np.asarray([t["T"] for t in live], float).reshape(-1, 4, 4)
-        h = (K @ T[:, :3, :]) @ Q                              # pixels: K [R | t] [p; 1], (n, 3, N + 8)
-        z = h[:, 2:]
-        ok = z[:, 0] > 1e-3                                   # points behind the camera are left out below
-        uv = (h[:, :2] / np.maximum(z, 1e-3)).transpose(0, 2, 1).astype(np.float32)   # (n, N + 8, 2)
-        if ok.all():                                           # the usual case: one test for all tracks
-            all_ok = box_ok = [True] * len(live)
+        P = np.asarray(K, np.float32).reshape(3, 3) @ np.asarray([t["T"] for t in live], np.float32).reshape(-1, 4, 4)[:, :3]
+        h = P @ Q                                              # pixels: K [R | t] [p; 1], (n, 3, N + 8)
+        every = bool(h[:, 2].min() > 1e-3)                     # the usual case: all in front of the camera
+        if every:
+            uv = h[:, :2] / h[:, 2:]
         else:
-            all_ok, box_ok = ok.all(axis=1).tolist(), ok[:, n_out:].all(axis=1).tolist()
-        boxes = uv[:, n_out + _BOX_EDGE_INDEX]                  # (n, 24, 2): every track's box edges at once
-        n_box = len(_BOX_EDGE_INDEX)
-        parts, heads, hulls, count = [], [], [], 0
+            front = h[:, 2] > 1e-3
+            uv = h[:, :2] / np.maximum(h[:, 2:], 1e-3)
+        np.maximum(uv, 0, out=uv)                              # kept inside the image
+        np.minimum(uv, np.array([[[width - 1], [height - 1]]], np.float32), out=uv)
+        corner = uv[:, :, :n_out].min(axis=2).tolist() if every else None    # labels: each outline's top left
+        uv = uv.transpose(0, 2, 1).copy()                      # (n, N + 8, 2), as the hull and the wire take them
+        parts, heads = [uv[:, n_out + _BOX_EDGE_INDEX].reshape(-1, 1, 2)], []   # every track's box edges first
         for k, t in enumerate(live):
             loop, box, label = self._static_parts(int(t["track_id"]), t["name"])
-            seen = uv[k, :n_out] if all_ok[k] else uv[k, :n_out][ok[k, :n_out]]
-            if len(seen) >= 3:
-                hull = cv2.convexHull(seen)[:, 0]
-                hulls.append(count)                                 # where this outline starts
+            seen = uv[k, :n_out] if every else uv[k, :n_out][front[k, :n_out]]
+            hull = cv2.convexHull(seen) if len(seen) >= 3 else None        # (m, 1, 2)
+            if hull is not None:
                 parts.append(hull)
-                count += len(hull)
-                heads.append((ts + loop, len(hull), label))
-            if box_ok[k]:
-                parts.append(boxes[k])
-                heads.append((ts + box, n_box, None))
-                count += n_box
-        if not parts:
-            return b""
-        allp = np.concatenate(parts)
-        np.maximum(allp, 0, out=allp)                            # kept inside the image
-        np.minimum(allp, np.array([width - 1, height - 1], np.float32), out=allp)
-        corner = np.minimum.reduceat(allp, hulls, axis=0).tolist() if hulls else []   # labels: each outline's top left
-        wire = points_bytes(allp)
-        size = len(wire) // len(allp)
+                xy = corner[k] if every else hull.min(axis=(0, 1)).tolist()
+                text = ts + _text_position(*xy) + label
+            heads.append((ts + loop, 0 if hull is None else len(hull), text if hull is not None else None,
+                          ts + box if every or front[k, n_out:].all() else None))
+        wire = points_bytes(np.concatenate(parts))
+        size = len(wire) // sum(len(a) for a in parts)        # bytes per point
+        n_box = len(_BOX_EDGE_INDEX) * size
         points, texts = bytearray(), bytearray()
-        off = 0
-        labels = iter(corner)
-        for head, n, label in heads:
-            points += _field(_IA_POINTS, head + wire[off:off + n * size])
-            off += n * size
-            if label is not None:
-                texts += _field(_IA_TEXTS, ts + _text_position(*next(labels)) + label)
+        off = len(live) * n_box                               # the outlines follow the boxes
+        for k, (loop, n, text, box) in enumerate(heads):
+            if text is not None:
+                points += _field(_IA_POINTS, loop + wire[off:off + n * size])
+                texts += _field(_IA_TEXTS, text)
+                off += n * size
+            if box is not None:
+                points += _field(_IA_POINTS, box + wire[k * n_box:(k + 1) * n_box])
         return bytes(points + texts)

@@ -126,3 +126,53 @@ def test_annotations_composed_from_wire_parts_decode_as_the_schema_says():
     a = PointsAnnotation(thickness=2)
     a.MergeFromString(points_bytes(uv))
     assert [(p.x, p.y) for p in a.points] == [tuple(r) for r in uv.tolist()] and a.thickness == 2
+
+
+def test_annotation_outline_is_the_hull_of_the_projected_points_and_the_box_its_corners():
+    """Against an independent projection (float64, scipy's hull): the outline's vertices are
+    hull vertices of the object's projected outline candidates, in order, with the same area; the
+    box's 12 edges join the projected corners; a track partly behind the camera keeps only the
+    outline of its points in front and loses its box; labels sit at each outline's top left."""
+    from scipy.spatial import ConvexHull
+    from pipeline.foxglove_scene import SceneBuilder
+    from recordings.catalogue import Catalogue, ObjectInfo
+    rng = np.random.default_rng(3)
+    cat = Catalogue([ObjectInfo(1, "blob", 0.2, points=rng.normal(0, 0.04, (400, 3)) * [1.0, 0.6, 0.3]),
+                     ObjectInfo(2, "rod", 0.3, points=rng.uniform(-1, 1, (300, 3)) * [0.12, 0.01, 0.01])])
+    b = SceneBuilder(cat, max_outline_points=60)
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+
+    def pose(angle, t):
+        c, s = np.cos(angle), np.sin(angle)
+        T = np.eye(4)
+        T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+        T[:3, 3] = t
+        return T
+
+    tracks = [{"track_id": 1, "name": "blob", "T": pose(0.7, [0.05, -0.02, 0.6]).ravel().tolist()},
+              {"track_id": 2, "name": "rod", "T": pose(1.3, [-0.1, 0.03, 0.8]).ravel().tolist()},
+              {"track_id": 3, "name": "rod", "T": pose(np.pi / 2, [0.0, 0.0, 0.05]).ravel().tolist()}]   # across z = 0
+    for some in (tracks[:2], tracks):          # all in front (one test for all), one partly behind
+        a = b.annotations(7, "cam", some, K, 640, 480)
+        loops = [p for p in a.points if p.type == p.LINE_LOOP]
+        boxes = [p for p in a.points if p.type == p.LINE_LIST]
+        assert len(loops) == len(some) and len(boxes) == 2 and len(a.texts) == len(some)
+        for t, loop, text in zip(some, loops, a.texts):
+            cand = b._annotated_points(t["name"])[:-8]
+            x = (K @ (np.asarray(t["T"]).reshape(4, 4) @ np.c_[cand, np.ones(len(cand))].T)[:3]).T
+            x = np.clip(x[x[:, 2] > 1e-3][:, :2] / x[x[:, 2] > 1e-3][:, 2:], 0, [639, 479])
+            ref = x[ConvexHull(x).vertices]
+            got = np.array([[q.x, q.y] for q in loop.points])
+            d = np.abs(got[:, None] - ref[None]).max(axis=2)           # each outline vertex is a hull vertex
+            assert d.min(axis=1).max() < 1e-3 * max(1.0, np.abs(ref).max()), t["track_id"]
+            order = d.argmin(axis=1)                                   # ... visited in turn around the hull
+            steps = np.diff(np.r_[order, order[0]]) % len(ref)
+            assert len(got) == len(ref) and (steps == steps[0]).all() and steps[0] in (1, len(ref) - 1)
+            assert (text.position.x, text.position.y) == pytest.approx(tuple(got.min(axis=0)), abs=1e-3)
+        for t, box in zip(some, boxes):
+            c = b.corners(t["name"])
+            x = (K @ (np.asarray(t["T"]).reshape(4, 4) @ np.c_[c, np.ones(8)].T)[:3]).T
+            x = np.clip(x[:, :2] / x[:, 2:], 0, [639, 479])
+            got = np.array([[q.x, q.y] for q in box.points])
+            edges = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+            assert got == pytest.approx(x[np.array(edges).ravel()], abs=1e-3)

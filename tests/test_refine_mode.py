@@ -66,7 +66,7 @@ def test_reinit_every_runs_the_network_on_those_frames(moving, tmp_path):
 def test_refine_mode_through_zenoh_is_deterministic(moving, runs, tmp_path):
     """Offline: the estimate stage waits for the track stage's poses of the previous frame,
     so the Zenoh pipeline gives exactly the in-process result."""
-    cfg = load_config(overrides=["track.mode=refine", "track.reinit_every=0", "source.max_in_flight=3"])
+    cfg = load_config(overrides=["track.mode=refine", "track.reinit_every=0", "source.max_in_flight=7"])   # 6 held (track.smooth_lag 5) + 1
     res = run_pipeline(moving, str(tmp_path / "z.mcap"), cfg, progress=False)
     assert res.exit_code == 0, res.error
     assert res.summary["estimates_by"] == runs["refine"][1]["estimates_by"]

@@ -24,7 +24,7 @@ def _run(src, out, *sets):
 
 def test_backfill_loses_no_instance_at_track_start(ten_frames, tmp_path):
     r = _run(ten_frames, tmp_path / "bf.mcap")
-    old = _run(ten_frames, tmp_path / "old.mcap", "track.backfill=false")
+    old = _run(ten_frames, tmp_path / "old.mcap", "track.backfill=false", "track.smooth_lag=0")
     names = [k for k in r if k != "all" and not k.startswith("_")]
     assert names
     for n in names + ["all"]:
@@ -49,7 +49,7 @@ def test_backfilled_frames_keep_order_and_ids(ten_frames, tmp_path):
     assert first_ids == sorted(d.id for d in tracks[-1][1])         # and by the same track throughout
     # without start smoothing the first frame of each track is its first detection (the filter starts there)
     raw = tmp_path / "raw.mcap"
-    run_inprocess(ten_frames, str(raw), load_config(overrides=ORACLE + ["track.smooth_backfill=false"]))
+    run_inprocess(ten_frames, str(raw), load_config(overrides=ORACLE + ["track.smooth_backfill=false", "track.smooth_lag=0"]))
     e0 = {d.name: d.T_cam_obj for d in ests[0][1]}
     for d in read_detections(str(raw), topics.TRACKS)[0][1]:
         np.testing.assert_allclose(d.T_cam_obj, e0[d.name], atol=1e-9)
@@ -66,7 +66,7 @@ def test_smoothed_track_start_is_closer_to_the_truth(ten_frames, tmp_path):
     errs = {}
     for smooth in ("true", "false"):
         out = tmp_path / f"{smooth}.mcap"
-        run_inprocess(ten_frames, str(out), load_config(overrides=ORACLE + [f"track.smooth_backfill={smooth}"]))
+        run_inprocess(ten_frames, str(out), load_config(overrides=ORACLE + [f"track.smooth_backfill={smooth}", "track.smooth_lag=0"]))
         errs[smooth] = [np.linalg.norm(d.T_cam_obj[:3, 3] - gt[s][d.name][:3, 3])
                         for s, ds in read_detections(str(out), topics.TRACKS)[:2] for d in ds]
     assert len(errs["true"]) == len(errs["false"]) >= 4
@@ -75,12 +75,13 @@ def test_smoothed_track_start_is_closer_to_the_truth(ten_frames, tmp_path):
 
 def test_backfill_is_limited_by_the_frames_in_flight(caplog):
     from pipeline.stages.track import TrackStage
-    assert TrackStage(load_config(overrides=["source.max_in_flight=4"]), None).hold == 2
-    assert TrackStage(load_config(overrides=["source.max_in_flight=2"]), None).hold == 1
+    no_lag = ["track.smooth_lag=0"]
+    assert TrackStage(load_config(overrides=no_lag + ["source.max_in_flight=4"]), None).hold == 2
+    assert TrackStage(load_config(overrides=no_lag + ["source.max_in_flight=2"]), None).hold == 1
     assert "source.max_in_flight = 2 limits it" in caplog.text
-    assert TrackStage(load_config(overrides=["source.max_in_flight=1"]), None).hold == 0
+    assert TrackStage(load_config(overrides=no_lag + ["source.max_in_flight=1"]), None).hold == 0
     assert TrackStage(load_config(), None, realtime=True).hold == 0
-    assert TrackStage(load_config(overrides=["track.backfill=false"]), None).hold == 0
+    assert TrackStage(load_config(overrides=no_lag + ["track.backfill=false"]), None).hold == 0
     with pytest.raises(ConfigError, match="track.live_confirm_confidence"):
         load_config(overrides=["track.live_confirm_confidence=2"])
 
@@ -103,7 +104,7 @@ def test_a_bad_pose_is_rejected_and_the_track_survives(caplog):
     estimator: counted, warned, the others tracked."""
     from pipeline.stages.track import TrackStage
     from pipeline.wire import Packet
-    stage = TrackStage(load_config(overrides=["track.backfill=false", "track.ego_motion=none"]), None)
+    stage = TrackStage(load_config(overrides=["track.backfill=false", "track.smooth_lag=0", "track.ego_motion=none"]), None)
     good = np.eye(4)
     good[2, 3] = 0.8
     nan, skew = good.copy(), good.copy()
@@ -192,5 +193,86 @@ def test_live_a_good_depth_fit_confirms_a_track_at_once():
     assert [t["status"] for t in out[0].meta["tracks"]] == ["confirmed"]
     poor = TrackStage(load_config(overrides=["track.ego_motion=none"]), None, realtime=True)
     assert poor.step(Packet("frame", 0, stamp_ns=0, meta={"estimates": [e(0.3)]}))[0].meta["tracks"] == []
-    offline = TrackStage(load_config(overrides=["track.ego_motion=none", "track.backfill=false"]), None)
+    offline = TrackStage(load_config(overrides=["track.ego_motion=none", "track.backfill=false", "track.smooth_lag=0"]), None)
     assert offline.step(Packet("frame", 0, stamp_ns=0, meta={"estimates": [e(0.8)]}))[0].meta["tracks"] == []
+
+
+def _moving_stage_run(lag: int, frames: int = 30, seed: int = 2, speed: float = 0.066, sigma: float = 0.001,
+                      confidence: float = 0.14):
+    """Noisy detections (``sigma`` m per axis, at ``confidence``: as the demo network's of the
+    synthetic box) of one object sliding at ``speed`` m/s through the track stage (camera =
+    world); returns (true positions, [(seq, tracks entry)] in the order they left, the stage,
+    the packets out)."""
+    from pipeline.stages.track import TrackStage
+    from pipeline.wire import Packet
+    stage = TrackStage(load_config(overrides=["track.ego_motion=none", f"track.smooth_lag={lag}"]), None)
+    rng = np.random.default_rng(seed)
+    dt = 1 / 30
+    truth, out = [], []
+    for k in range(frames):
+        T = np.eye(4)
+        T[:3, 3] = [speed * k * dt, 0.0, 0.8]
+        Z = T.copy()
+        Z[:3, 3] += rng.normal(0, sigma, 3)
+        truth.append(T[:3, 3])
+        out += stage.step(Packet("frame", k, stamp_ns=round(k * dt * 1e9), meta={"estimates": [
+            {"name": "a", "T": list(Z.ravel()), "confidence": confidence}]}))
+    out += stage.step(Packet("eos", frames, stamp_ns=0, meta={}))
+    return np.array(truth), [(q.seq, t) for q in out if not q.is_eos for t in q.meta["tracks"]], stage, out
+
+
+def _det(out, k):
+    return np.asarray(out[k].meta["estimates"][0]["T"], float).reshape(4, 4)
+
+
+def test_fixed_lag_smoothing_is_the_rts_smoother_over_the_frames_up_to_the_lag():
+    """track.smooth_lag = L: each frame leaves L frames late (in order, none lost) with the pose
+    the RTS smoother gives over the filter's records from that frame to L frames later, as they
+    stood then (the last L frames: up to the end), computed here independently with tracking's
+    own filter stepped alongside."""
+    from tracking.config import FilterConfig, TrackerConfig
+    from tracking.pose_filter import smooth_track
+    from tracking.tracker import Detection, Tracker
+    L = 4
+    truth, got, stage, out = _moving_stage_run(L)
+    assert [q.seq for q in out] == list(range(31)) and stage.hold == L and stage.lag == L
+    cfg = load_config()
+    ref = Tracker(TrackerConfig.from_dict(dict(cfg.track.tracker, keep_history=True), "track.tracker"),
+                  FilterConfig.from_dict(cfg.track.filter, "track.filter"))
+    want = {}
+    for k in range(30):
+        stamp = round(k / 30 * 1e9)
+        ref.step([Detection("a", T_world_obj=_det(out, k), confidence=0.14, stamp_ns=stamp)], stamp)
+        if k >= L:
+            want[k - L] = smooth_track(ref.history(1)[k - L:k + 1]).T_world_obj[0]
+    for j in range(30 - L, 30):
+        want[j] = smooth_track(ref.history(1)[j:]).T_world_obj[0]
+    assert [s for s, _ in got] == list(range(30)) and all(e.get("smoothed") for _, e in got[:-1])
+    for seq, e in got:
+        np.testing.assert_allclose(np.asarray(e["T"]).reshape(4, 4), want[seq], atol=1e-9, err_msg=str(seq))
+    assert stage.lag_smoothed == 29              # every frame but the last, which has nothing after it
+
+
+def test_fixed_lag_smoothing_takes_the_lag_out_of_a_moving_track():
+    """A box sliding at 66 mm/s (as in the synthetic moving sequence): the causal track trails
+    its detections; smoothed over 5 frames ahead its mean position error is lower than both the
+    causal track's and the detections' (frames 5-39, four seeds)."""
+    errs = {0: [], 5: [], "det": []}
+    for seed in range(4):
+        for L in (0, 5):
+            truth, got, _, out = _moving_stage_run(L, 40, seed=seed)
+            p = np.array([np.asarray(e["T"]).reshape(4, 4)[:3, 3] for _, e in got])
+            assert [s for s, _ in got] == list(range(40))
+            errs[L].append(np.linalg.norm(p[5:] - truth[5:], axis=1).mean())
+        errs["det"].append(np.mean([np.linalg.norm(_det(out, k)[:3, 3] - truth[k]) for k in range(5, 40)]))
+    m = {k: float(np.mean(v)) for k, v in errs.items()}
+    assert m[5] < 0.8 * m[0] and m[5] < 0.8 * m["det"], m
+
+
+def test_fixed_lag_smoothing_is_offline_only_and_bounded_by_the_frames_in_flight(caplog):
+    from pipeline.stages.track import TrackStage
+    assert TrackStage(load_config(overrides=["track.smooth_lag=5"]), None, realtime=True).lag == 0
+    st = TrackStage(load_config(overrides=["track.smooth_lag=8", "source.max_in_flight=6"]), None)
+    assert (st.hold, st.lag) == (5, 5) and "track.smooth_lag" in caplog.text
+    with pytest.raises(ConfigError, match="track.smooth_lag"):
+        load_config(overrides=["track.smooth_lag=-1"])

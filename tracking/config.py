@@ -62,6 +62,7 @@ class FilterConfig(Section, path="track.filter", error=ConfigError):
     rest_mode: bool = True                           # an IMM of the moving model and one "at rest" (pose held, velocity 0)
     rest_switch_prob: float = Field(0.05, gt=0, lt=1)  # rest mode: per-step probability of switching between rest and motion
     rest_sigma_scale: float = Field(0.1, ge=0)       # rest mode: its process noise, a fraction of the moving model's sigma
+    steady_sigma_scale: float = Field(0.0, ge=0, lt=1)   # rest mode: > 0 adds a third model, constant velocity with this fraction of the moving model's sigma (slow, steady motion); 0 = two models
 
     def __post_init__(self) -> None:
         self.check("noise_scale_max", self.noise_scale_max >= self.noise_scale_min,

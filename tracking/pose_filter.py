@@ -213,7 +213,11 @@ class PoseFilter:
         self.history: list[FilterRecord] = []
         self._k2 = np.ones(2)      # adaptive: squared factors on R's [rotation, translation] blocks
         self._n_adapt = 0          # ... measurements they have learned from
-        self._modes = None         # rest_mode: the models' [rest, moving] error-state offsets from the nominal (2, 12) and covariances (2, 12, 12)
+        self._modes = None         # rest_mode: the models' [rest, (steady,) moving] error-state offsets from the nominal (M, 12) and covariances (M, 12, 12)
+        # rest_mode: each model's process noise, a factor on the moving model's sigma (the first holds the pose)
+        self._mode_sigma = np.array([config.rest_sigma_scale] + ([config.steady_sigma_scale] if config.steady_sigma_scale > 0 else [])
+                                    + [1.0])
+        self._n_modes = len(self._mode_sigma) if config.rest_mode else 2
         self._warm: Optional[list] = None    # adapt_warmup: the track's steps since (re)start, to re-filter
         self._replaying = False
         self.restart(T_world_obj, stamp_ns, confidence)
@@ -226,7 +230,7 @@ class PoseFilter:
         self._T = check_pose(T_world_obj, "initial pose").copy()
         self._xi = np.zeros(6)
         self._stamp = _as_stamp(stamp_ns)
-        self._mu = np.array([0.5, 0.5])      # rest_mode: probabilities of [at rest, moving]
+        self._mu = np.full(self._n_modes, 1.0 / self._n_modes)   # rest_mode: probabilities of [at rest, (steady,) moving]
         self._modes = None
         if not self._replaying:
             self._warm = [(self._T.copy(), self._stamp, confidence)] if self._warming() else None
@@ -386,7 +390,7 @@ class PoseFilter:
         dt = min(max(float(dt), 0.0), self.config.max_dt)
         if self._modes is None:
             return self._motion(dt)[0].copy()
-        d = self._modes[0][1]
+        d = self._modes[0][-1]
         return self._motion(dt, self._xi + d[6:], self._T @ se3_exp(d[:6]))[0].copy()
 
     def predict(self, stamp_ns: int) -> None:
@@ -430,39 +434,37 @@ class PoseFilter:
 
     def _predict_modes(self, T_next: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``rest_mode`` prediction (IMM, see the module docstring): mixing, each mode's prediction
-        (moving: ``F``, ``Q``; at rest: pose held, velocity 0), their combination, about which the
-        nominal is re-centred. Returns (nominal pose, the moving model's transition, for the
-        smoother); sets P, the modes' offsets and covariances, and their prior probabilities."""
+        (at rest: pose held, velocity 0; the others: ``F`` with their share of ``Q``), their
+        combination, about which the nominal is re-centred. Returns (nominal pose, the moving
+        model's transition, for the smoother); sets P, the modes' offsets and covariances, and
+        their prior probabilities."""
         kf = self._kf
+        n = self._n_modes
         if self._modes is None:
-            D, Ps = np.zeros((2, 12)), np.broadcast_to(kf.P, (2, 12, 12))
+            D, Ps = np.zeros((n, 12)), np.broadcast_to(kf.P, (n, 12, 12))
         else:
             D, Ps = self._modes
         p = self.config.rest_switch_prob
-        m0, m1 = self._mu.tolist()
-        c0, c1 = (1 - p) * m0 + p * m1, p * m0 + (1 - p) * m1          # prior probabilities [rest, moving]
-        Wt = np.array([[(1 - p) * m0 / c0, p * m1 / c0],                  # Wt[j, i] = P(mode i before | mode j now)
-                       [p * m0 / c1, (1 - p) * m1 / c1]])
-        # mixing, two models: sum_i w_ij (P_i + e_i e_i^T), e_i = d_i - d_mix, is
-        # sum_i w_ij P_i + w_0j w_1j (d_0 - d_1)(d_0 - d_1)^T
-        delta = D[0] - D[1]
-        dm = Wt @ D
-        Pm = (Wt @ Ps.reshape(2, 144)).reshape(2, 12, 12)
+        Pi = np.full((n, n), p / (n - 1))                 # Pi[i, j] = P(mode j now | mode i before)
+        np.fill_diagonal(Pi, 1 - p)
+        c = self._mu @ Pi                                  # prior probabilities now
+        W = (Pi * self._mu[:, None]).T / c[:, None]        # W[j, i] = P(mode i before | mode j now)
+        dm = W @ D                                         # mixed offsets (n, 12)
+        E = D[None, :, :] - dm[:, None, :]                 # (j, i, 12): each before-mode about mode j's mix
+        Pm = np.einsum("ji,ikl->jkl", W, Ps) + np.einsum("ji,jik,jil->jkl", W, E, E)
+        pred_D, pred_P = np.empty((n, 12)), np.empty((n, 12, 12))
         F66 = F[:6, :6]                                  # at rest: pose held, velocity 0
-        pred_D, pred_P = np.empty((2, 12)), np.empty((2, 12, 12))
         pred_D[0, :6] = F66 @ dm[0, :6] + se3_log(se3_inv(T_next) @ self._T)
         pred_D[0, 6:] = -self._xi                        # relative to the moving nominal
-        pred_P[0] = Q * self.config.rest_sigma_scale ** 2
-        pred_P[0, :6, :6] += F66 @ (Pm[0, :6, :6] + (Wt[0, 0] * Wt[0, 1]) * np.outer(delta[:6], delta[:6])) @ F66.T
-        pred_D[1] = F @ dm[1]
-        pred_P[1] = F @ (Pm[1] + (Wt[1, 0] * Wt[1, 1]) * np.outer(delta, delta)) @ F.T + Q
-        c = np.array([c0, c1])
+        pred_P[0] = Q * self._mode_sigma[0] ** 2
+        pred_P[0, :6, :6] += F66 @ Pm[0, :6, :6] @ F66.T
+        pred_D[1:] = dm[1:] @ F.T
+        pred_P[1:] = F @ Pm[1:] @ F.T + Q[None] * (self._mode_sigma[1:] ** 2)[:, None, None]
         d = c @ pred_D
-        e = pred_D[0] - pred_D[1]
-        P = (c @ pred_P.reshape(2, 144)).reshape(12, 12) + (c0 * c1) * np.outer(e, e)
+        e = pred_D - d
+        P = np.einsum("j,jkl->kl", c, pred_P) + np.einsum("j,jk,jl->kl", c, e, e)
         kf.F, kf.Q, kf.P = F, Q, 0.5 * (P + P.T)
-        pred_D -= d
-        self._modes = (pred_D, pred_P)
+        self._modes = (e, pred_P)
         self._mu = c
         self._xi = self._xi + d[6:]
         return T_next @ se3_exp(d[:6]), F
@@ -470,26 +472,26 @@ class PoseFilter:
     def _update_modes(self, inn: "Innovation") -> np.ndarray:
         """``rest_mode`` update: each mode's Kalman update and likelihood, the mode probabilities,
         their combination into P; the modes' offsets re-centred on it. Returns the correction dx (12,)."""
-        D, Ps = self._modes                              # both models at once, stacked (2, ...)
+        D, Ps = self._modes                              # all models at once, stacked (M, ...)
+        n = len(D)
         R = inn.R
         Y = inn.y[None, :] - D[:, :6]
         S = Ps[:, :6, :6] + R
         S_inv = inn.mode_S_inv if inn.mode_S_inv is not None else np.linalg.inv(S)
-        K = Ps[:, :, :6] @ S_inv                          # (2, 12, 6)
+        K = Ps[:, :, :6] @ S_inv                          # (M, 12, 6)
         dxs = D + (K @ Y[:, :, None])[:, :, 0]
-        A = np.broadcast_to(_I12, (2, 12, 12)).copy()
+        A = np.broadcast_to(_I12, (n, 12, 12)).copy()
         A[:, :, :6] -= K
         Kt = K.transpose(0, 2, 1)
         Pn = A @ Ps @ A.transpose(0, 2, 1) + K @ R @ Kt
         logl = -0.5 * ((Y[:, None, :] @ S_inv @ Y[:, :, None])[:, 0, 0] + np.linalg.slogdet(S)[1])
         w = self._mu * np.exp(logl - logl.max())
         self._mu = np.clip(w / w.sum(), 1e-6, 1 - 1e-6)
-        m0, m1 = self._mu.tolist()
-        dx = m0 * dxs[0] + m1 * dxs[1]
-        e = dxs[0] - dxs[1]
-        P = m0 * Pn[0] + m1 * Pn[1] + (m0 * m1) * np.outer(e, e)   # sum_j m_j (P_j + e_j e_j^T), two models
+        dx = self._mu @ dxs
+        e = dxs - dx
+        P = np.einsum("j,jkl->kl", self._mu, Pn) + np.einsum("j,jk,jl->kl", self._mu, e, e)   # sum_j m_j (P_j + e_j e_j^T)
         self._kf.P, self._kf.R = 0.5 * (P + P.T), R
-        self._modes = (dxs - dx, Pn)
+        self._modes = (e, Pn)
         return dx
 
     # --- update -----------------------------------------------------------------------------
@@ -532,7 +534,7 @@ class PoseFilter:
                 self.history[-1].d2 = inn.d2
             return False, inn
         if self.adaptive:      # rest_mode: the moving model's innovation (a lagging rest model's would inflate R)
-            self._adapt(inn.y if self._modes is None else inn.y - self._modes[0][1, :6], confidence)
+            self._adapt(inn.y if self._modes is None else inn.y - self._modes[0][-1, :6], confidence)
             if self._warm is not None and not self._warming():
                 self._warm = None                # warm-up over: the steps are no longer needed
             elif self._warm is not None:

@@ -122,9 +122,12 @@ class TrackStage:
         self.cfg = cfg.track
         syms = track_symmetries(catalogue, self.cfg.near_symmetry_m) if catalogue is not None else {}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
-        want = tcfg.n_init - 1 if (self.cfg.backfill and not realtime and self.cfg.enabled) else 0
+        offline = not realtime and self.cfg.enabled
+        want = max(tcfg.n_init - 1 if self.cfg.backfill else 0, self.cfg.smooth_lag) if offline else 0
         hold = min(want, cfg.source.max_in_flight - 1)     # held frames take credits: one is left for the sink
-        smooth = bool(hold) and self.cfg.smooth_backfill
+        self.lag = min(self.cfg.smooth_lag, hold) if offline else 0
+        self._backfill = bool(hold) and offline and self.cfg.backfill    # tentative states held for backfilling
+        smooth = bool(hold) and ((self.cfg.smooth_backfill and self.cfg.backfill) or self.lag > 0)
         own_history = "keep_history" not in self.cfg.tracker
         if own_history:        # records: only what the start smoothing needs (flat memory on long runs)
             tcfg = dataclasses.replace(tcfg, keep_history=smooth, max_history=max(2, hold + 1))
@@ -137,10 +140,11 @@ class TrackStage:
         # offline track start: frames held back, each with the tentative track entries of that frame
         self.hold = hold
         if hold < want:
-            log.warning("track: backfill holds %d frame(s), not n_init - 1 = %d: source.max_in_flight = %d limits it",
-                        hold, want, cfg.source.max_in_flight)
+            log.warning("track: the stage holds %d frame(s), not %d (track.backfill: n_init - 1, track.smooth_lag): "
+                        "source.max_in_flight = %d limits it", hold, want, cfg.source.max_in_flight)
         self._pending: deque = deque()
         self.backfilled = 0
+        self.lag_smoothed = 0       # track entries given their fixed-lag smoothed pose (track.smooth_lag)
         self.rejected = 0           # estimates the filters refused (NaN, not rigid, bad confidence)
         self._announce_reset = restarted   # a restarted stage starts new tracks: the first frame out says so
         self._odo_cfg = OdometryConfig.from_dict(self.cfg.odometry, "track.odometry")
@@ -185,7 +189,7 @@ class TrackStage:
         if p.seq <= self.last_seq and not p.is_eos:
             return []          # a frame sent again after a stage restart: already filtered
         if p.is_eos:
-            out = [q for q, _ in self._pending]
+            out = [self._smoothed_late(q) for q, _ in self._pending]
             self._pending.clear()
             return out + [p]
         self.last_seq = p.seq
@@ -225,9 +229,9 @@ class TrackStage:
                 e["track_id"] = int(m[0])
                 e["match"] = str(getattr(m[1], "value", m[1]))
         tracks, tentative = [], {}
-        for s in self.tracker.states(T_world_cam, include_tentative=bool(self.hold) or None):
+        for s in self.tracker.states(T_world_cam, include_tentative=self._backfill or None):
             entry = _entry(s)
-            if s.status.value == "tentative" and self.hold and not self.tracker.config.report_tentative:
+            if s.status.value == "tentative" and self._backfill and not self.tracker.config.report_tentative:
                 tentative[int(s.track_id)] = entry
             else:
                 tracks.append(entry)
@@ -292,8 +296,39 @@ class TrackStage:
         self._pending.append((p, tentative))
         out = []
         while len(self._pending) > self.hold:
-            out.append(self._pending.popleft()[0])
+            out.append(self._smoothed_late(self._pending.popleft()[0]))
         return out
+
+    def _smoothed_late(self, q: Packet) -> Packet:
+        """Fixed-lag smoothing (``track.smooth_lag``): give each track entry of a frame that
+        leaves the stage the RTS-smoothed pose and covariance over its filter's records from
+        that frame to now (exact: the backward pass needs nothing before the frame), when that
+        frame lies in the filter's current segment; an entry from before a re-seed keeps its
+        revised pose, one whose track's records are gone keeps the causal one."""
+        if not self.lag:
+            return q
+        from tracking.pose_filter import smooth_track
+        stamp = int(q.stamp_ns)
+        for e in q.meta.get("tracks", []):
+            try:
+                hist = self.tracker.history(int(e["track_id"]))
+            except KeyError:
+                continue
+            for i in range(len(hist) - 1, -1, -1):          # newest first: the frame is at most hold back
+                if hist[i].stamp_ns == stamp:
+                    break
+                if hist[i].F is None:                       # the segment starts after the frame
+                    i = -1
+                    break
+            else:
+                i = -1
+            if i < 0 or i == len(hist) - 1:
+                continue
+            sm = smooth_track(hist[i:])
+            _move_to(e, sm.T_world_obj[0].ravel().tolist(), q.meta.get("T_world_cam"), "smoothed")
+            e["cov"] = ros_covariance(sm.covariance[0])
+            self.lag_smoothed += 1
+        return q
 
     def close(self) -> None:
         pass
