@@ -213,6 +213,35 @@ def run_moving(frames: int = 150, seed: int = 1, sigma_t: float = 0.005, sigma_r
             "rms_err_mm": 1000 * float(np.sqrt(np.nanmean(np.sum((est[:, :3, 3] - T_gt[:, :3, 3]) ** 2, 1))))}
 
 
+def run_picked_up(speed: float, sigma_t: float = 0.005, confidence: float = 1.0, seed: int = 0, frames: int = 70,
+                  rest_frames: int = 20, ramp_s: float = 0.3, filter_config: FilterConfig = FilterConfig()) -> dict:
+    """One object at rest for ``rest_frames`` frames, then picked up: it accelerates evenly to
+    ``speed`` m/s over ``ramp_s`` seconds and goes on in a straight line (static camera, 30 Hz,
+    detections with ``sigma_t`` m per axis and 1 deg noise at ``confidence``). Mean position
+    error of the confirmed track and of the detections after the onset (mm), while at rest
+    (frames 8 to the onset), the share of detections that did not update a track, track ids."""
+    rng = np.random.default_rng(seed)
+    t = np.maximum(0.0, (np.arange(frames) - rest_frames) / 30.0)
+    x = np.where(t < ramp_s, 0.5 * speed / ramp_s * t ** 2, 0.5 * speed * ramp_s + speed * (t - ramp_s))
+    tracker = Tracker(TrackerConfig(), filter_config)
+    err, raw_err, ids, missed = np.full(frames, np.nan), np.empty(frames), set(), 0
+    for k in range(frames):
+        T = np.eye(4)
+        T[:3, 3] = [x[k], 0.0, 0.8]
+        Z = _noisy(T, rng, sigma_t, math.radians(1.0))
+        raw_err[k] = np.linalg.norm(Z[:3, 3] - T[:3, 3])
+        states = tracker.step([Detection("obj", Z, confidence, k * _NS)], k * _NS)
+        missed += k > 0 and tracker.last_matches[0][1] != MatchKind.UPDATED
+        for s in states:
+            if s.status == TrackStatus.CONFIRMED:
+                err[k] = np.linalg.norm(s.T_world_obj[:3, 3] - T[:3, 3])
+                ids.add(s.track_id)
+    moving = slice(rest_frames, frames)
+    return {"err_mm": 1000 * float(np.nanmean(err[moving])), "raw_mm": 1000 * float(raw_err[moving].mean()),
+            "rest_mm": 1000 * float(np.nanmean(err[8:rest_frames])), "not_updated": missed / (frames - 1),
+            "track_ids": len(ids)}
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks tracking", description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300)
@@ -268,7 +297,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     rest = {"rest_mode": not FilterConfig().rest_mode}      # a last row: the default with rest mode switched
     rows = [(m, lab, f, {}) for m in ("body_twist", "decoupled") for lab, f in (("default", 1.0), ("low", 0.3))]
     for mm, label, f, extra in rows + [("body_twist", f"rest {'on' if rest['rest_mode'] else 'off'}", 1.0, rest)]:
-        fc = FilterConfig(motion_model=mm, sigma_acc_trans=0.2 * f, sigma_acc_rot=1.0 * f, **extra)
+        fc = FilterConfig(motion_model=mm, sigma_acc_trans=FilterConfig().sigma_acc_trans * f,
+                          sigma_acc_rot=FilterConfig().sigma_acc_rot * f, **extra)
         st = run_static(args.frames, seed=0, filter_config=fc)["filter"]
         m1, m6 = run_moving(filter_config=fc), run_moving(filter_config=fc, spin=6.0)
         cell = lambda m: f"{m['track_ids']:>3d} {m['lag_filter']:>5.2f} {m['rms_err_mm']:>6.1f}"
@@ -276,6 +306,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if mm == "decoupled":
             checks[f"decoupled ({label} noise): one track through spin 6 rad/s + turn, lag <= 1"] = \
                 m6["track_ids"] <= (1 if label == "default" else 2) and abs(m6["lag_filter"]) <= 1.0
+    print()
+    before = FilterConfig(sigma_acc_trans=0.2, steady_sigma_scale=0.0)
+    print("Picked up (at rest 20 frames, then to the speed within 0.3 s, straight on; static camera): mean error of the "
+          "track after the onset / of the detections (mm), at rest (mm), detections not updating a track, track ids; "
+          "3 seeds. 'two models': the rest-mode IMM of the stop before (moving model 0.2 m/s^2/sqrt(Hz))")
+    hdr4 = f"{'noise, confidence':<18} {'filter':<11} " + " ".join(f"{f'{v:g} m/s':>24}" for v in (0.066, 0.3, 0.6, 1.0))
+    print(hdr4)
+    print("-" * len(hdr4))
+    for sigma_t, conf in ((0.005, 1.0), (0.002, 0.9), (0.001, 0.14)):
+        for label, fc in (("default", FilterConfig()), ("two models", before)):
+            cells = []
+            for v in (0.066, 0.3, 0.6, 1.0):
+                r = [run_picked_up(v, sigma_t, conf, seed=s, filter_config=fc) for s in range(3)]
+                m = {k: float(np.mean([x[k] for x in r])) for k in r[0]}
+                cells.append(f"{m['err_mm']:.1f}/{m['raw_mm']:.1f} {m['rest_mm']:.2f} {100 * m['not_updated']:.0f}% {max(x['track_ids'] for x in r)}")
+                if label == "default":
+                    checks[f"picked up at {v:g} m/s, {1000 * sigma_t:g} mm: track closer than the detections, all updated"] = \
+                        m["err_mm"] < m["raw_mm"] and m["not_updated"] == 0
+            print(f"{f'{1000 * sigma_t:g} mm, {conf:g}':<18} {label:<11} " + " ".join(f"{c:>24}" for c in cells))
     print()
     for k, ok in checks.items():
         print(f"[{'PASS' if ok else 'FAIL'}] {k}")

@@ -163,8 +163,8 @@ def test_continuous_symmetry_aligns_measurement_about_axis():
 @pytest.mark.parametrize("model", ["inverse", "adaptive"])
 def test_low_confidence_measurements_weigh_less(model):
     # the confidence weighting alone (rest mode and the warm-up would gate the 4 mm step after 29
-    # exact measurements as an outlier)
-    cfg = FilterConfig(noise_model=model, rest_mode=False, adapt_warmup=False)
+    # exact measurements as an outlier; a low process noise, so that the prediction has weight)
+    cfg = FilterConfig(noise_model=model, rest_mode=False, adapt_warmup=False, sigma_acc_trans=0.2)
     assert np.allclose(measurement_noise(cfg, 0.5), measurement_noise(cfg, 1.0) * 4)
     assert np.allclose(measurement_noise(cfg, 1e-6), measurement_noise(cfg, 1.0) * cfg.noise_scale_max ** 2)
     assert np.allclose(measurement_noise(cfg, 100.0), measurement_noise(cfg, 1.0) * cfg.noise_scale_min ** 2)
@@ -458,3 +458,38 @@ def test_warmup_refilter_keeps_the_velocity_prior_of_a_moving_object(monkeypatch
     err = np.array([np.linalg.norm(out[k][:3, 3] - gt[k][:3, 3]) for k in range(10)])
     assert err[2:].mean() < 0.0008, err
     assert abs(f.velocity[3:] @ (f.T[:3, :3].T @ v) / (v @ v) - 1.0) < 0.15, f.velocity
+
+
+def _picked_up(vmax: float, sigma_t: float, rng, n: int = 70, start: int = 20, ramp_s: float = 0.3,
+               sigma_r: float = math.radians(1)):
+    """An object at rest for ``start`` frames, then accelerating evenly to ``vmax`` m/s over
+    ``ramp_s`` and going on at that speed (30 Hz); ground truth and noisy measurements."""
+    t = np.maximum(0.0, (np.arange(n) - start) / 30)
+    x = np.where(t < ramp_s, 0.5 * vmax / ramp_s * t ** 2, 0.5 * vmax * ramp_s + vmax * (t - ramp_s))
+    gt = np.repeat(np.eye(4)[None], n, axis=0)
+    gt[:, :3, 3] = np.c_[x, np.zeros(n), np.full(n, 0.8)]
+    return gt, np.stack([noisy(T, rng, sigma_t, sigma_r) for T in gt])
+
+
+@pytest.mark.parametrize("sigma_t, conf, sigma_r", [(0.005, 1.0, math.radians(1)), (0.002, 0.9, math.radians(1)),
+                                                     (0.001, 0.14, math.radians(1)), (0.002, 0.9, 0.0)])
+def test_an_object_picked_up_is_followed_at_every_speed(sigma_t, conf, sigma_r):
+    """Default filter: an object at rest that is picked up (0.066-1 m/s within 0.3 s) is never
+    lost (every measurement accepted) and its track stays closer to the truth than the
+    measurements after the onset; at rest it stays steadier than them. The two-model IMM of the
+    stop before (moving model 0.2 m/s^2/sqrt(Hz)) lost it at 1 m/s, and with a rotation measured
+    without noise (its learned noise at the floor) held it back from 66 mm/s on (16 mm behind
+    at 2 mm noise): the rest model's pose-only prediction beat the moving model's, uncertain in
+    all six velocities, on every frame."""
+    for vmax in (0.066, 0.3, 0.6, 1.0):
+        errs, meas, rest = [], [], []
+        for seed in range(3):
+            gt, Z = _picked_up(vmax, sigma_t, np.random.default_rng(seed), sigma_r=sigma_r)
+            _, est, acc = run(FilterConfig(), Z, np.arange(len(Z)) * NS, conf=np.full(len(Z), conf))
+            assert acc.all(), (vmax, seed)
+            e = np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1)
+            errs.append(e[20:].mean())
+            meas.append(np.linalg.norm(Z[20:, :3, 3] - gt[20:, :3, 3], axis=1).mean())
+            rest.append(e[8:19].mean())
+        assert np.mean(errs) < np.mean(meas), (vmax, np.mean(errs), np.mean(meas))
+        assert np.mean(rest) < 0.5 * np.mean(meas), (vmax, np.mean(rest), np.mean(meas))

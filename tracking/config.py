@@ -42,7 +42,7 @@ class FilterConfig(Section, path="track.filter", error=ConfigError):
     acceleration, per axis Q = sigma_acc^2 [dt^3/3, dt^2/2; dt^2/2, dt]."""
     motion_model: MotionModel = MotionModel.BODY_TWIST
     sigma_acc_rot: float = Field(1.0, ge=0)          # rad/s^2/sqrt(Hz)
-    sigma_acc_trans: float = Field(0.2, ge=0)        # m/s^2/sqrt(Hz)
+    sigma_acc_trans: float = Field(0.8, ge=0)        # m/s^2/sqrt(Hz) (0.2 before the steady model: an object picked up fast was lost)
     meas_sigma_t: float = Field(0.005, gt=0)         # m, measurement std per axis
     meas_sigma_rot: float = Field(0.05, gt=0)        # rad (~2.9 deg), per axis of the rotation vector
     noise_model: NoiseModel = NoiseModel.ADAPTIVE    # how confidence scales the measurement noise
@@ -60,9 +60,9 @@ class FilterConfig(Section, path="track.filter", error=ConfigError):
     max_dt: float = Field(1.0, gt=0)                 # s, longer prediction gaps are clipped (covariance still grows)
     use_filterpy_update: bool = False                # run predict/update through filterpy (slower, same numbers)
     rest_mode: bool = True                           # an IMM of the moving model and one "at rest" (pose held, velocity 0)
-    rest_switch_prob: float = Field(0.05, gt=0, lt=1)  # rest mode: per-step probability of switching between rest and motion
+    rest_switch_prob: float = Field(0.05, gt=0, lt=1)  # rest mode: per-step probability of switching to another model (shared evenly among them)
     rest_sigma_scale: float = Field(0.1, ge=0)       # rest mode: its process noise, a fraction of the moving model's sigma
-    steady_sigma_scale: float = Field(0.0, ge=0, lt=1)   # rest mode: > 0 adds a third model, constant velocity with this fraction of the moving model's sigma (slow, steady motion); 0 = two models
+    steady_sigma_scale: float = Field(0.15, ge=0, lt=1)  # rest mode: > 0 adds a third model, constant velocity with this fraction of the moving model's sigma (slow, steady motion); 0 = rest and moving only
 
     def __post_init__(self) -> None:
         self.check("noise_scale_max", self.noise_scale_max >= self.noise_scale_min,

@@ -57,20 +57,28 @@ travels in a straight line instead of a screw. Same error state (dv in the world
 with the translation block of Q rotated accordingly (Q_pv = q dt^2/2 R_k+1^T).
 
 Rest mode (``rest_mode = true``): an interacting multiple model (IMM; Bar-Shalom, Li and
-Kirubarajan, *Estimation with Applications to Tracking and Navigation*, ch. 11) of two models,
-the constant-velocity one above ("moving") and one "at rest" (pose held, velocity 0, its process
-noise ``rest_sigma_scale`` times the moving one's), switching with probability
-``rest_switch_prob`` per step. Both share the nominal state; each keeps its own error-state mean
-(an offset from the nominal, 12,) and covariance. Per step: mixing (each model starts from the
-probability-weighted blend of both), prediction per model, the combination (mean and spread)
-into P, about which the nominal is re-centred; the update runs per model, the probabilities
-follow the likelihoods N(y - d_j; 0, S_j), and the combination is injected. The gate takes a
-measurement plausible under either model (the smaller d^2); the adaptive noise learns from the
-moving model's innovation. For objects at rest in the world frame (YCB-Video: a moving camera
-over a still table) the rest model wins and holds the pose still; for a moving object the moving
-model wins and nothing lags. The smoother runs with the moving model's transition (with the
-combination's mean transition the smoothed velocity decayed across a gap: 26 mm off in the middle
-of a 10-frame gap, 3 mm now). Rest mode always takes the numpy path (not ``use_filterpy_update``).
+Kirubarajan, *Estimation with Applications to Tracking and Navigation*, ch. 11) of the
+constant-velocity model above ("moving"), one "at rest" (pose held, velocity 0, its process
+noise ``rest_sigma_scale`` times the moving one's) and, with ``steady_sigma_scale`` > 0 (the
+default), a third between them: constant velocity with that fraction of the moving model's
+process noise ("steady", an object sliding or carried evenly). Each step a model switches to each
+other with probability ``rest_switch_prob / (M - 1)``. All share the nominal state; each keeps its
+own error-state mean (an offset from the nominal, 12,) and covariance. Per step: mixing (each
+model starts from the probability-weighted blend of all), prediction per model, the combination
+(mean and spread) into P, about which the nominal is re-centred; the update runs per model, the
+probabilities follow the likelihoods N(y - d_j; 0, S_j), and the combination is injected. The
+gate takes a measurement plausible under any model (the smallest d^2); the adaptive noise learns
+from the moving model's innovation. For objects at rest in the world frame (YCB-Video: a moving
+camera over a still table) the rest model wins and holds the pose still; for a moving object a
+moving one does and nothing lags. With only the rest and moving models (``steady_sigma_scale =
+0``, the stop before), the rest model's pose-only prediction beat the moving model's, uncertain
+in all six velocities, on every frame of a slow or newly started motion: an object picked up was
+held back (16 mm behind at 66 mm/s with 2 mm noise and an exactly measured rotation) or lost (at
+1 m/s reached within 0.3 s); the steady model, certain of its velocity once it has seen it, takes
+such motions from the rest model (``tests/test_tracking_filter.py``, ``python -m benchmarks
+tracking``). The smoother runs with the moving model's transition (with the combination's mean
+transition the smoothed velocity decayed across a gap: 26 mm off in the middle of a 10-frame
+gap, 3 mm now). Rest mode always takes the numpy path (not ``use_filterpy_update``).
 ``adapt_warmup``: the learned noise factors average the first measurements evenly (weight
 1/(n+1)), then forget at ``adapt_rate``; the confidences' scale is learned within a few frames
 instead of a few dozen. While they average evenly (from the second innovation on), the track
@@ -165,7 +173,7 @@ class Innovation:
     d2: float
     R: np.ndarray
     Z_aligned: np.ndarray
-    mode_S_inv: Optional[np.ndarray] = None    # rest_mode: (2, 6, 6) each model's S^-1 for this R
+    mode_S_inv: Optional[np.ndarray] = None    # rest_mode: (M, 6, 6) each model's S^-1 for this R
 
 
 @dataclass
@@ -451,7 +459,7 @@ class PoseFilter:
         W = (Pi * self._mu[:, None]).T / c[:, None]        # W[j, i] = P(mode i before | mode j now)
         dm = W @ D                                         # mixed offsets (n, 12)
         E = D[None, :, :] - dm[:, None, :]                 # (j, i, 12): each before-mode about mode j's mix
-        Pm = np.einsum("ji,ikl->jkl", W, Ps) + np.einsum("ji,jik,jil->jkl", W, E, E)
+        Pm = (W @ Ps.reshape(n, 144)).reshape(n, 12, 12) + (E.transpose(0, 2, 1) * W[:, None, :]) @ E
         pred_D, pred_P = np.empty((n, 12)), np.empty((n, 12, 12))
         F66 = F[:6, :6]                                  # at rest: pose held, velocity 0
         pred_D[0, :6] = F66 @ dm[0, :6] + se3_log(se3_inv(T_next) @ self._T)
@@ -462,7 +470,7 @@ class PoseFilter:
         pred_P[1:] = F @ Pm[1:] @ F.T + Q[None] * (self._mode_sigma[1:] ** 2)[:, None, None]
         d = c @ pred_D
         e = pred_D - d
-        P = np.einsum("j,jkl->kl", c, pred_P) + np.einsum("j,jk,jl->kl", c, e, e)
+        P = (c @ pred_P.reshape(n, 144)).reshape(12, 12) + (e.T * c) @ e
         kf.F, kf.Q, kf.P = F, Q, 0.5 * (P + P.T)
         self._modes = (e, pred_P)
         self._mu = c
@@ -489,7 +497,7 @@ class PoseFilter:
         self._mu = np.clip(w / w.sum(), 1e-6, 1 - 1e-6)
         dx = self._mu @ dxs
         e = dxs - dx
-        P = np.einsum("j,jkl->kl", self._mu, Pn) + np.einsum("j,jk,jl->kl", self._mu, e, e)   # sum_j m_j (P_j + e_j e_j^T)
+        P = (self._mu @ Pn.reshape(n, 144)).reshape(12, 12) + (e.T * self._mu) @ e   # sum_j m_j (P_j + e_j e_j^T)
         self._kf.P, self._kf.R = 0.5 * (P + P.T), R
         self._modes = (e, Pn)
         return dx
@@ -511,7 +519,7 @@ class PoseFilter:
         y = se3_log(se3_inv(self._T) @ Z)
         d2 = float(y @ S_inv @ y)
         mode_S_inv = None
-        if self._modes is not None:       # rest_mode: plausible under either model (the union of their gates)
+        if self._modes is not None:       # rest_mode: plausible under any model (the union of their gates)
             D, Ps = self._modes
             mode_S_inv = np.linalg.inv(Ps[:, :6, :6] + R)
             Y = y[None, :] - D[:, :6]

@@ -18,6 +18,13 @@ track re-seeded by a superseding estimate (``tracking.Tracker``) takes its new p
 frames as well (``"revised": true``): the twin it turned away from was wrong there too.
 Live runs cannot wait: there a first detection with confidence, or depth fit (the verification's
 score), of at least ``track.live_confirm_confidence`` confirms its track at once.
+
+Fixed-lag smoothing (``track.smooth_lag``, offline runs, default 5 frames): the stage holds that
+many frames back (with the backfill, the larger of the two, at most ``source.max_in_flight - 1``)
+and a frame that leaves gets each track's RTS-smoothed pose and covariance over the filter's
+records from that frame to the newest (``"smoothed": true``): the pose a smoother gives with
+the measurements of the next frames, which takes the causal filter's lag out of moving objects'
+tracks. The feedback of refine mode stays the causal prediction, sent as each frame is filtered.
 """
 from __future__ import annotations
 
