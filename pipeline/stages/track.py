@@ -109,6 +109,17 @@ def _entry(s) -> dict:
             "updated": bool(s.updated)}
 
 
+def _segment_index(history: list, stamp_ns: int):
+    """Index of the record at ``stamp_ns`` in the filter's current segment (none of the records
+    after it starts a new one), searched from the newest; None when there is none."""
+    for i in range(len(history) - 1, -1, -1):
+        if history[i].stamp_ns == stamp_ns:
+            return i
+        if history[i].F is None:                 # the segment starts after that stamp
+            return None
+    return None
+
+
 def _move_to(entry: dict, T_world: list, T_world_cam, why: str = "revised") -> None:
     """Give a track entry the world pose ``T_world`` (16 floats), seen from its frame's camera
     (``T_world_cam``, 16 floats, None: world = camera); ``entry[why] = True``."""
@@ -315,21 +326,13 @@ class TrackStage:
         if not self.lag:
             return q
         from tracking.pose_filter import smooth_track
-        stamp = int(q.stamp_ns)
         for e in q.meta.get("tracks", []):
             try:
                 hist = self.tracker.history(int(e["track_id"]))
             except KeyError:
                 continue
-            for i in range(len(hist) - 1, -1, -1):          # newest first: the frame is at most hold back
-                if hist[i].stamp_ns == stamp:
-                    break
-                if hist[i].F is None:                       # the segment starts after the frame
-                    i = -1
-                    break
-            else:
-                i = -1
-            if i < 0 or i == len(hist) - 1:
+            i = _segment_index(hist, int(q.stamp_ns))
+            if i is None or i == len(hist) - 1:             # not in the current segment, or nothing after it
                 continue
             sm = smooth_track(hist[i:])
             _move_to(e, sm.T_world_obj[0].ravel().tolist(), q.meta.get("T_world_cam"), "smoothed")
