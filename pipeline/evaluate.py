@@ -143,15 +143,15 @@ def _smoothed(result_path: str, est, tracks, cams, catalogue: Catalogue) -> list
     from tracking.pose_filter import PoseFilter
     from tracking.symmetry import as_symmetry
     from .config import TrackConfig
-    from .stages.track import track_symmetries
+    from .stages.track import held_frames, track_symmetries
     md = read_metadata(result_path, "csa6d.config")
     cfg = json.loads(md["toml_json"]) if md else {}
     track_cfg = cfg.get("track", {})
     fcfg = FilterConfig.from_dict(track_cfg.get("filter", {}), "track.filter")
-    offline = not cfg.get("source", {}).get("realtime", False)     # the frames the track stage held back, as it counts them
-    backfill = int(track_cfg.get("tracker", {}).get("n_init", TrackerConfig().n_init)) - 1 if track_cfg.get("backfill", False) else 0
-    in_flight = int(cfg.get("source", {}).get("max_in_flight", 16))
-    hold = min(max(backfill, int(track_cfg.get("smooth_lag", 0))), in_flight - 1) if offline else 0
+    src = cfg.get("source", {})
+    hold = held_frames(int(track_cfg.get("tracker", {}).get("n_init", TrackerConfig().n_init)),   # as the track stage held them
+                       bool(track_cfg.get("backfill", False)), int(track_cfg.get("smooth_lag", 0)),
+                       int(src.get("max_in_flight", 16)), not src.get("realtime", False))[0]
     tol = float(track_cfg.get("near_symmetry_m", TrackConfig().near_symmetry_m))
     syms = {k: as_symmetry(v) for k, v in track_symmetries(catalogue, tol).items()}
     written: dict[str, set] = {}                   # track id -> stamps it was written at

@@ -94,10 +94,10 @@ def points_bytes(uv: np.ndarray) -> bytes:
     uv = np.asarray(uv).reshape(-1, 2)
     if len(uv) > len(pb.point_field):
         pb.point_field = np.resize(pb.point_field, (2 * len(uv), 20))       # the headers repeat
-    a = pb.point_field                               # its headers stay; x and y are overwritten
+    a = pb.point_field[:len(uv)].copy()
     for col, off in ((0, 3), (1, 12)):              # the doubles, unaligned in the rows
         np.ndarray((len(uv),), "<f8", a, offset=off, strides=(20,))[:] = uv[:, col]
-    return a[:len(uv)].tobytes()
+    return a.tobytes()
 
 
 def _text_position(x: float, y: float) -> bytes:

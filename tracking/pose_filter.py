@@ -225,7 +225,7 @@ class PoseFilter:
         # rest_mode: each model's process noise, a factor on the moving model's sigma (the first holds the pose)
         self._mode_sigma = np.array([config.rest_sigma_scale] + ([config.steady_sigma_scale] if config.steady_sigma_scale > 0 else [])
                                     + [1.0])
-        self._n_modes = len(self._mode_sigma) if config.rest_mode else 2
+        self._n_modes = len(self._mode_sigma)
         self._warm: Optional[list] = None    # adapt_warmup: the track's steps since (re)start, to re-filter
         self._replaying = False
         self.restart(T_world_obj, stamp_ns, confidence)

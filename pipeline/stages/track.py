@@ -40,7 +40,7 @@ from recordings.catalogue import Catalogue
 from ..config import PipelineConfig
 from ..wire import Packet
 
-__all__ = ["TrackStage", "camera_source", "ros_covariance", "pose_messages", "track_symmetries"]
+__all__ = ["TrackStage", "camera_source", "held_frames", "ros_covariance", "pose_messages", "track_symmetries"]
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +109,15 @@ def _entry(s) -> dict:
             "updated": bool(s.updated)}
 
 
+def held_frames(n_init: int, backfill: bool, smooth_lag: int, max_in_flight: int, offline: bool) -> tuple[int, int, int]:
+    """(frames the track stage holds back, the fixed lag it smooths with, the frames it would
+    hold if ``max_in_flight`` allowed): offline the larger of the backfill's ``n_init - 1`` and
+    ``smooth_lag``, leaving the sink one credit; live nothing."""
+    want = max(n_init - 1 if backfill else 0, smooth_lag) if offline else 0
+    hold = min(want, max_in_flight - 1)
+    return hold, min(smooth_lag, hold) if offline else 0, want
+
+
 def _segment_index(history: list, stamp_ns: int):
     """Index of the record at ``stamp_ns`` in the filter's current segment (none of the records
     after it starts a new one), searched from the newest; None when there is none."""
@@ -141,15 +150,14 @@ class TrackStage:
         syms = track_symmetries(catalogue, self.cfg.near_symmetry_m) if catalogue is not None else {}
         tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
         offline = not realtime and self.cfg.enabled
-        want = max(tcfg.n_init - 1 if self.cfg.backfill else 0, self.cfg.smooth_lag) if offline else 0
-        hold = min(want, cfg.source.max_in_flight - 1)     # held frames take credits: one is left for the sink
-        self.lag = min(self.cfg.smooth_lag, hold) if offline else 0
+        hold, self.lag, want = held_frames(tcfg.n_init, self.cfg.backfill, self.cfg.smooth_lag,
+                                           cfg.source.max_in_flight, offline)   # held frames take credits
         self._backfill = bool(hold) and offline and self.cfg.backfill    # tentative states held for backfilling
         smooth = bool(hold) and ((self.cfg.smooth_backfill and self.cfg.backfill) or self.lag > 0)
         own_history = "keep_history" not in self.cfg.tracker
         if own_history:        # records: only what the start smoothing needs (flat memory on long runs)
             tcfg = dataclasses.replace(tcfg, keep_history=smooth, max_history=max(2, hold + 1))
-        self.smooth_start = smooth and tcfg.keep_history
+        self.smooth_start = smooth and tcfg.keep_history and not self.lag   # with the lag, frames are smoothed as they leave
         self._forget = own_history and smooth
         if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
             tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
