@@ -3,8 +3,9 @@
 Offline: frames/s of the Zenoh pipeline (one process per stage) against the same stage
 objects called in one loop in one process, with the oracle estimator and with the CSA6D
 network (the demo checkpoint; without one, a randomly initialised small model, which
-times the same computation); with the network also the Zenoh pipeline with ``--replicas``
-estimate replicas against one (frame-independent estimation for all of these runs:
+times the same computation), with the verification search on the default worker processes
+and in the estimate process (``estimate.verify_workers = 1``); with the network also the Zenoh
+pipeline with ``--replicas`` estimate replicas against one (frame-independent estimation for all of these runs:
 track.mode = "estimate", estimate.verify.hold_margin = 0, as replicas need). Frames/s are the
 sinks' ``stream_fps`` in both layouts: frames between the first and the last frame written,
 so neither the loop's start-up (the network loaded, the recording opened) nor the processes'
@@ -60,6 +61,7 @@ def main(argv=None) -> int:
     rec = _recording(os.path.join(tmp, "bench.mcap"), args.frames, args.width, args.height)
     rows = []
     replica_gain = None
+    zenoh_fps = {}
     spread = []
     variants = [("oracle", ["estimate.estimator=oracle"])]
     if not args.skip_network:
@@ -71,8 +73,12 @@ def main(argv=None) -> int:
         note = "demo checkpoint"
         if not os.path.isfile(ck):
             ck, note = _random_checkpoint(os.path.join(tmp, "random.pt")), "untrained small model"
-        variants.append((f"csa6d ({note})", ["estimate.estimator=csa6d", f'estimate.csa6d.checkpoint="{ck}"',
-                                             "track.mode=estimate", "estimate.verify.hold_margin=0"]))
+        net = ["estimate.estimator=csa6d", f'estimate.csa6d.checkpoint="{ck}"', "track.mode=estimate",
+               "estimate.verify.hold_margin=0"]
+        variants.append((f"csa6d ({note})", net))
+        # the search in the estimate process (no verification workers): one core's worth of
+        # estimation, what estimate replicas are measured against
+        variants.append((f"csa6d ({note}), verify_workers = 1", net + ["estimate.verify_workers=1"]))
     for label, sets in variants:
         cfg = load_config(overrides=sets)
         fps_in, fps_z, ratios, startstop, est = [], [], [], [], []
@@ -90,9 +96,10 @@ def main(argv=None) -> int:
         fps_in, fps_z = statistics.median(fps_in), statistics.median(fps_z)
         est = statistics.median(est)
         rows.append((label, fps_in, fps_z, statistics.median(ratios), statistics.median(startstop), est))
+        zenoh_fps[label] = fps_z
         spread.append(f"{label}: ratio per pair " + ", ".join(f"{r:.2f}" for r in ratios))
-        if label.startswith("csa6d") and args.replicas > 1:
-            rcfg = load_config(overrides=sets + [f"estimate.replicas={args.replicas}"])
+        if label.endswith("verify_workers = 1") and args.replicas > 1:      # replicas: their share of the cores each
+            rcfg = load_config(overrides=sets[:-1] + [f"estimate.replicas={args.replicas}"])   # workers: cores / replicas
             rr = run_pipeline(rec, os.path.join(tmp, "zr.mcap"), rcfg, progress=False)
             if rr.exit_code:
                 print(f"{label}: zenoh run with {args.replicas} replicas failed: {rr.error}")
@@ -100,7 +107,7 @@ def main(argv=None) -> int:
             fps_r = rr.summary["stream_fps"]
             rows.append((f"{label}, {args.replicas} estimate replicas", fps_in, fps_r, fps_r / fps_in,
                          rr.summary["wall_s"] - rr.summary["stream_s"], est))
-            replica_gain = (args.replicas, fps_r / fps_z)
+            replica_gain = (args.replicas, fps_r / fps_z, fps_r / zenoh_fps[f"csa6d ({note})"])
     live_cfg = load_config(overrides=["estimate.estimator=oracle"])
     live = run_pipeline(rec, os.path.join(tmp, "live.mcap"), live_cfg, realtime=True, progress=False).summary
     print(f"recording: {args.frames} frames {args.width}x{args.height}, {os.cpu_count()} CPU cores\n")
@@ -110,7 +117,8 @@ def main(argv=None) -> int:
         print(f"| {r[0]} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.2f} | {r[4]:.1f} | {r[5]:.1f} |")
     print("\n" + "\n".join(spread))
     if replica_gain is not None:
-        print(f"\n{replica_gain[0]} estimate replicas: {replica_gain[1]:.2f}x the frames/s of one (Zenoh pipeline)")
+        print(f"\n{replica_gain[0]} estimate replicas: {replica_gain[1]:.2f}x the frames/s of one estimate process "
+              f"searching in itself, {replica_gain[2]:.2f}x one with the default verification workers (Zenoh pipeline)")
     lat = live.get("latency", {})
     print(f"\nlive mode (oracle, 1x): {live.get('frames')} frames written, drops {live.get('drops')}, "
           f"end-to-end latency median {lat.get('median_ms', float('nan')):.1f} ms, p95 {lat.get('p95_ms', float('nan')):.1f} ms")

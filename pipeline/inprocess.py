@@ -48,5 +48,9 @@ def run_inprocess(input_path: str, output_path: str, cfg: PipelineConfig, serial
             if progress is not None and not p.is_eos:
                 progress(1)
     finally:
-        summary = sink.close({"wall_s": time.perf_counter() - t0, "layout": "in-process"})
+        try:
+            for st in stages:
+                st.close()            # the estimate stage's verification workers
+        finally:
+            summary = sink.close({"wall_s": time.perf_counter() - t0, "layout": "in-process"})
     return summary

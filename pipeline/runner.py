@@ -330,6 +330,11 @@ class StageRunner:
                 pass
             return 1
         finally:
+            if obj is not None and self.kind not in ("sink", "source"):
+                try:
+                    obj.close()             # the estimate stage's verification workers
+                except Exception as e:
+                    log.error("%s: close failed: %s", self.name, e)
             if obj is not None and self.kind == "sink" and not obj.closed:
                 try:
                     summ = obj.close({"aborted": True})

@@ -56,11 +56,24 @@ def _posed(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
+def _median(x: np.ndarray, axis: Optional[int] = None):
+    """np.median of finite ``x`` (flattened, or along ``axis``), the same values: the middle
+    element(s) by a partial sort, without np.median's wrapping (a tenth of its time at the few
+    hundred points the search takes medians of, thousands of times per frame)."""
+    x = np.asarray(x)
+    if axis is None:
+        x, axis = x.ravel(), 0
+    n = x.shape[axis]
+    k = n // 2
+    part = np.partition(x, k if n % 2 else (k - 1, k), axis=axis)
+    return part.take(k, axis) if n % 2 else (part.take(k - 1, axis) + part.take(k, axis)) / 2.0
+
+
 def point_spacing(model_points: np.ndarray) -> float:
     """Median nearest-neighbour distance of the model points (m)."""
     pts = np.asarray(model_points, float)
     d, _ = cKDTree(pts).query(pts, k=2)
-    return float(np.median(d[:, 1]))
+    return float(_median(d[:, 1]))
 
 
 def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -> np.ndarray:
@@ -69,18 +82,22 @@ def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -
     nearest counts as visible. Cheaper than hidden-point removal (a convex hull per pose)."""
     z = p[:, 2]
     ok = z > 1e-3
-    if not ok.any():
+    every = bool(ok.all())                  # the usual case: no indexing by ok
+    if not every and not ok.any():
         return ok
-    cell = max(1.0, 2.0 * K[0, 0] * spacing / float(np.median(z[ok])))
-    u = np.floor((K[0, 0] * p[ok, 0] / z[ok] + K[0, 2]) / cell).astype(np.int64)
-    v = np.floor((K[1, 1] * p[ok, 1] / z[ok] + K[1, 2]) / cell).astype(np.int64)
+    x, y, z = (p[:, 0], p[:, 1], z) if every else (p[ok, 0], p[ok, 1], z[ok])
+    cell = max(1.0, 2.0 * K[0, 0] * spacing / float(_median(z)))
+    u = np.floor((K[0, 0] * x / z + K[0, 2]) / cell).astype(np.int64)
+    v = np.floor((K[1, 1] * y / z + K[1, 2]) / cell).astype(np.int64)
     u -= u.min()
     v -= v.min()
     key = v * (int(u.max()) + 1) + u
     zmin = np.full(int(key.max()) + 1, np.inf)
-    np.minimum.at(zmin, key, z[ok])
+    np.minimum.at(zmin, key, z)
+    if every:
+        return z <= zmin[key] + depth_slack
     out = np.zeros(len(p), bool)
-    out[np.flatnonzero(ok)] = z[ok] <= zmin[key] + depth_slack
+    out[np.flatnonzero(ok)] = z <= zmin[key] + depth_slack
     return out
 
 
@@ -173,7 +190,7 @@ def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.
         if len(vis) == 0:
             break
         _, j = cKDTree(vis).query(observed_cam, k=1)
-        step = np.median(observed_cam - vis[j], axis=0)
+        step = _median(observed_cam - vis[j], axis=0)
         n = float(np.linalg.norm(step))
         T[:3, 3] += step * min(1.0, max_step / n) if n > 0 else 0.0
     return T

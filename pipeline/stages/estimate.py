@@ -65,6 +65,9 @@ class EstimateStage:
         self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0}
+        from ..verify_pool import VerifyPool, verify_workers
+        self.verify_pool = VerifyPool(verify_workers(cfg.estimate.verify_workers, cfg.estimate.replicas)
+                                      if self.kind != "oracle" and self.verify_cfg.enabled else 1)
 
     def feedback(self, fb: dict, replace: bool = False) -> None:
         """Refine mode: the track stage's predicted poses after frame ``fb["seq"]`` (see
@@ -201,9 +204,8 @@ class EstimateStage:
         the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
         (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
         from tracking.lie import rotation_angle
-        from tracking.verify import verify_pose
         refine = self.refine_cfg if self.refine_cfg.enabled else None
-        out = {}
+        todo, jobs = [], []
         for r in results:
             pts = self._points(r.name) if r.ok else None
             if pts is None:
@@ -212,8 +214,12 @@ class EstimateStage:
             cp, cc = self._colours(r.name)
             previous = (self._kept.get(r.name) if self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0
                         else None)
-            v = verify_pose(cands, depth, K, masks[r.name], pts, self.verify_cfg, refine,
-                            previous=previous, rgb=rgb, colour_points=cp, colours=cc)
+            todo.append((r, previous))
+            jobs.append(((cands, depth, K, masks[r.name], pts, self.verify_cfg, refine),
+                         {"previous": previous, "rgb": rgb, "colour_points": cp, "colours": cc}))
+        found = self.verify_pool.search(jobs, [int(masks[r.name].sum()) for r, _ in todo])
+        out = {}
+        for (r, previous), v in zip(todo, found):
             if v is None:
                 continue
             r.T_cam_obj = v.T_cam_obj
@@ -252,4 +258,4 @@ class EstimateStage:
                 e["T"] = [float(v) for v in np.asarray(r.T_cam_obj).ravel()]
 
     def close(self) -> None:
-        pass
+        self.verify_pool.close()

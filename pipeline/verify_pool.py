@@ -1,0 +1,93 @@
+"""The verification search of one frame's objects on several cores.
+
+The search (:func:`tracking.verify.verify_pose`) is most of the estimate stage's time with the
+network (about 0.3 s per object on these CPUs against 0.03 s for the network) and holds the GIL
+(threads gave 1.09x on 2 cores), so :class:`VerifyPool` runs one object per worker process. The
+search is a pure function of its inputs: the results are identical to running it in the stage's
+own process (test ``test_verify_workers_give_the_same_output``).
+
+Workers start on the first frame with two objects to search (a ``forkserver`` where the OS has
+one, which has imported the search once; ``spawn`` elsewhere), are told to use one thread each
+for OpenMP / BLAS, and take the largest masks first. A worker that dies is not retried: that
+frame's search and every later one run in the stage's own process, with a warning.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+from typing import Optional
+
+__all__ = ["VerifyPool", "verify_workers"]
+
+log = logging.getLogger(__name__)
+
+
+def verify_workers(configured: int, replicas: int = 1) -> int:
+    """Worker processes for the search: ``configured`` when set (1: none, in the stage), else
+    (0) the stage's share of the cores: usable cores / estimate replicas."""
+    if configured:
+        return int(configured)
+    from .replicas import usable_cores
+    return max(1, usable_cores() // max(1, int(replicas)))
+
+
+def _search(job: tuple):
+    """One object's search in a worker: (args, kwargs) of verify_pose."""
+    from tracking.verify import verify_pose
+    args, kwargs = job
+    return verify_pose(*args, **kwargs)
+
+
+def _single_threaded() -> None:
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[k] = "1"
+
+
+class VerifyPool:
+    """``n`` worker processes for the objects' searches of a frame (n <= 1: none)."""
+
+    def __init__(self, n: int):
+        self.n = int(n)
+        self._ex = None
+        self.broken: Optional[str] = None
+
+    @property
+    def parallel(self) -> bool:
+        return self.n > 1 and self.broken is None
+
+    def _executor(self):
+        if self._ex is None:
+            from concurrent.futures import ProcessPoolExecutor
+            method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+            ctx = mp.get_context(method)
+            if method == "forkserver":
+                ctx.set_forkserver_preload(["tracking.verify"])
+            self._ex = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_single_threaded)
+        return self._ex
+
+    def search(self, jobs: list[tuple], sizes: Optional[list[int]] = None) -> list:
+        """verify_pose(*args, **kwargs) for each (args, kwargs) of ``jobs``, in their order;
+        ``sizes``: the work of each (e.g. mask pixels), the largest sent first."""
+        from tracking.verify import verify_pose
+        if not self.parallel or len(jobs) < 2:
+            return [verify_pose(*a, **k) for a, k in jobs]
+        order = sorted(range(len(jobs)), key=lambda i: -(sizes[i] if sizes else 0))
+        try:
+            ex = self._executor()
+            futures = {i: ex.submit(_search, jobs[i]) for i in order}
+            return [futures[i].result() for i in range(len(jobs))]
+        except Exception as e:          # a worker died (BrokenProcessPool) or could not start
+            from concurrent.futures.process import BrokenProcessPool
+            if not isinstance(e, (BrokenProcessPool, OSError)):
+                raise                   # an error of the search itself: as without workers
+            self.broken = f"{type(e).__name__}: {e}"
+            log.warning("estimate: the verification's %d worker processes failed (%s); the search runs in "
+                        "the estimate process from now on", self.n, self.broken)
+            self.close()
+            return [verify_pose(*a, **k) for a, k in jobs]
+
+    def close(self) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+            self._ex = None

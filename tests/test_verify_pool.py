@@ -1,0 +1,88 @@
+"""The verification search on worker processes (estimate.verify_workers): the same output as
+in the estimate process, and a pool whose workers die falls back to the estimate process."""
+import logging
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.errors import ConfigError
+from pipeline.verify_pool import VerifyPool, verify_workers
+from tests.helpers import write_synth_recording
+
+
+def test_verify_workers_config_and_auto():
+    assert verify_workers(3) == 3 and verify_workers(1) == 1
+    cores = len(os.sched_getaffinity(0))
+    assert verify_workers(0) == cores and verify_workers(0, replicas=cores) == 1
+    assert verify_workers(0, replicas=2 * cores) == 1
+    with pytest.raises(ConfigError, match="estimate.verify_workers"):
+        load_config(overrides=["estimate.verify_workers=-1"])
+
+
+def test_verify_workers_give_the_output_of_the_estimate_process(tmp_path):
+    from pipeline.inprocess import run_inprocess
+    from recordings.results import read_detections
+    from tests.test_pipeline_e2e import same_results
+    rec = write_synth_recording(tmp_path / "s.mcap", 3, 5, 160, 120)
+    base = ["track.mode=estimate", "estimate.csa6d.hypotheses=2"]
+    for w in (1, 2):
+        s = run_inprocess(rec, str(tmp_path / f"w{w}.mcap"), load_config(overrides=base + [f"estimate.verify_workers={w}"]))
+        assert s["frames"] == 3
+    same_results(str(tmp_path / "w1.mcap"), str(tmp_path / "w2.mcap"))
+    per_frame = [len(d) for _, d in read_detections(tmp_path / "w2.mcap", "/csa6d/estimates")]
+    assert per_frame and max(per_frame) >= 2          # frames with several objects: searched side by side
+
+
+def _jobs(n=3, seed=0):
+    """Verification problems with a known answer: a box's depth rendered at a pose, the
+    candidates the pose, a wrong turn of it and a far-off one."""
+    from tracking.config import VerifyConfig
+    rng = np.random.default_rng(seed)
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    jobs, truth = [], []
+    for k in range(n):
+        g = np.stack(np.meshgrid(*[np.linspace(-h, h, 12) for h in (0.03, 0.02, 0.01)]), -1).reshape(-1, 3)
+        pts = g[np.abs(g).max(1) >= 0.0099]                  # a box's surface-ish points
+        T = np.eye(4)
+        T[:3, 3] = [0.02 * k - 0.02, 0.0, 0.5 + 0.05 * rng.random()]
+        p = pts @ T[:3, :3].T + T[:3, 3]
+        u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(int)
+        v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(int)
+        depth = np.zeros((120, 160), np.float32)
+        order = np.argsort(-p[:, 2])                          # nearest written last
+        depth[v[order], u[order]] = p[order, 2]
+        mask = depth > 0
+        wrong = T.copy()
+        wrong[:3, 3] += [0.0, 0.01, 0.0]
+        jobs.append((([wrong, T], depth, K, mask, pts, VerifyConfig(enabled=True, axis_flips=False)), {}))
+        truth.append(T)
+    return jobs, truth
+
+
+def test_a_pool_gives_the_search_of_the_process_and_survives_its_workers_dying(caplog):
+    from tracking.verify import verify_pose
+    jobs, truth = _jobs()
+    inline = [verify_pose(*a, **k) for a, k in jobs]
+    for r, T in zip(inline, truth):                      # the rendered pose, not the one 1 cm off
+        assert r.index == 1 and np.abs(r.T_cam_obj - T).max() < 1e-3
+    pool = VerifyPool(2)
+    try:
+        got = pool.search(jobs, sizes=[1, 3, 2])
+        for a, b in zip(inline, got):
+            np.testing.assert_array_equal(a.T_cam_obj, b.T_cam_obj)
+            assert a.score == b.score and a.index == b.index
+        for pid in list(pool._ex._processes):            # the workers die between frames
+            os.kill(pid, signal.SIGKILL)
+        time.sleep(0.5)
+        with caplog.at_level(logging.WARNING, logger="pipeline.verify_pool"):
+            again = pool.search(jobs)
+        assert pool.broken and not pool.parallel and "worker processes failed" in caplog.text
+        for a, b in zip(inline, again):
+            np.testing.assert_array_equal(a.T_cam_obj, b.T_cam_obj)
+    finally:
+        pool.close()
+    assert VerifyPool(1).search(jobs[:1])[0].score == inline[0].score     # no workers: in this process
