@@ -79,7 +79,7 @@ class EstimateConfig(Section, path="estimate", error=ConfigError):
     csa6d: Csa6dEstimatorConfig
     oracle: OracleConfig
     replicas: int = Field(1, ge=1)  # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
-    verify_workers: int = Field(0, ge=0, description="0 = the process's share of the cores")   # processes the verification search of a frame's objects runs on (an object each); 1 = in the estimate process
+    verify_workers: int = Field(0, ge=0, description="0 = twice the process's share of the cores (none on one core)")   # processes the verification search of a frame's objects runs on (an object each); 1 = in the estimate process
 
 
 class TrackConfig(Section, path="track", error=ConfigError):

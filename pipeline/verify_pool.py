@@ -25,11 +25,15 @@ log = logging.getLogger(__name__)
 
 def verify_workers(configured: int, replicas: int = 1) -> int:
     """Worker processes for the search: ``configured`` when set (1: none, in the stage), else
-    (0) the stage's share of the cores: usable cores / estimate replicas."""
+    (0) twice the stage's share of the cores (usable cores / estimate replicas), none when the
+    share is one core. More workers than cores let the OS even out a frame's objects, whose
+    searches differ in length: 3 objects on 2 cores took 1.70-1.95x less time with 3 workers,
+    1.31-1.69x with 2. Workers start as frames need them (at most one per object)."""
     if configured:
         return int(configured)
     from .replicas import usable_cores
-    return max(1, usable_cores() // max(1, int(replicas)))
+    share = usable_cores() // max(1, int(replicas))
+    return 2 * share if share >= 2 else 1
 
 
 def _search(job: tuple):

@@ -17,7 +17,7 @@ from tests.helpers import write_synth_recording
 def test_verify_workers_config_and_auto():
     assert verify_workers(3) == 3 and verify_workers(1) == 1
     cores = len(os.sched_getaffinity(0))
-    assert verify_workers(0) == cores and verify_workers(0, replicas=cores) == 1
+    assert verify_workers(0) == (2 * cores if cores >= 2 else 1) and verify_workers(0, replicas=cores) == 1
     assert verify_workers(0, replicas=2 * cores) == 1
     with pytest.raises(ConfigError, match="estimate.verify_workers"):
         load_config(overrides=["estimate.verify_workers=-1"])
