@@ -4,18 +4,17 @@ The search (:func:`tracking.verify.verify_pose`) is most of the estimate stage's
 network (about 0.3 s per object on these CPUs against 0.03 s for the network) and holds the GIL
 (threads gave 1.09x on 2 cores), so :class:`VerifyPool` runs one object per worker process. The
 search is a pure function of its inputs: the results are identical to running it in the stage's
-own process (test ``test_verify_workers_give_the_same_output``).
+own process (test ``test_verify_workers_give_the_output_of_the_estimate_process``).
 
-Workers start on the first frame with two objects to search (a ``forkserver`` where the OS has
-one, which has imported the search once; ``spawn`` elsewhere), are told to use one thread each
-for OpenMP / BLAS, and take the largest masks first. A worker that dies is not retried: that
-frame's search and every later one run in the stage's own process, with a warning.
+Workers start as frames need them, from the first frame with two objects to search (from a
+``forkserver`` where the OS has one, which has imported the search once; ``spawn`` elsewhere),
+and take the largest masks first. A worker that dies is not replaced: that frame's search and
+every later one run in the stage's own process, with a warning.
 """
 from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import os
 from typing import Optional
 
 __all__ = ["VerifyPool", "verify_workers"]
@@ -43,11 +42,6 @@ def _search(job: tuple):
     return verify_pose(*args, **kwargs)
 
 
-def _single_threaded() -> None:
-    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[k] = "1"
-
-
 class VerifyPool:
     """``n`` worker processes for the objects' searches of a frame (n <= 1: none)."""
 
@@ -67,7 +61,7 @@ class VerifyPool:
             ctx = mp.get_context(method)
             if method == "forkserver":
                 ctx.set_forkserver_preload(["tracking.verify"])
-            self._ex = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_single_threaded)
+            self._ex = ProcessPoolExecutor(self.n, mp_context=ctx)
         return self._ex
 
     def search(self, jobs: list[tuple], sizes: Optional[list[int]] = None) -> list:
