@@ -223,3 +223,14 @@ def test_the_previous_frame_s_pose_is_a_candidate_when_the_network_is_lost(scene
     v0 = verify_pose([lost], depth, K, mask, pts, VerifyConfig(enabled=True, axis_flips=False, hold_margin=0.0),
                      RefineConfig(enabled=True), previous=prev)
     assert v0.index == 0 and np.degrees(rotation_angle(T_gt[:3, :3].T @ v0.T_cam_obj[:3, :3])) > 45
+
+
+def test_the_searchs_median_is_numpys():
+    from tracking.verify import _median
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4, 499, 500):
+        a, b = rng.normal(size=n), rng.normal(size=(n, 3))
+        assert _median(a) == np.median(a)
+        np.testing.assert_array_equal(_median(b, axis=0), np.median(b, axis=0))
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        assert np.isnan(_median(np.zeros(0)))

@@ -64,6 +64,8 @@ def _median(x: np.ndarray, axis: Optional[int] = None):
     if axis is None:
         x, axis = x.ravel(), 0
     n = x.shape[axis]
+    if n == 0:
+        return np.median(x, axis=axis)          # NaN, as np.median gives
     k = n // 2
     part = np.partition(x, k if n % 2 else (k - 1, k), axis=axis)
     return part.take(k, axis) if n % 2 else (part.take(k - 1, axis) + part.take(k, axis)) / 2.0
