@@ -70,16 +70,14 @@ class VerifyPool:
         from tracking.verify import verify_pose
         if not self.parallel or len(jobs) < 2:
             return [verify_pose(*a, **k) for a, k in jobs]
+        from concurrent.futures.process import BrokenProcessPool
         order = sorted(range(len(jobs)), key=lambda i: -(sizes[i] if sizes else 0))
         try:
             ex = self._executor()
             futures = {i: ex.submit(_search, jobs[i]) for i in order}
             return [futures[i].result() for i in range(len(jobs))]
-        except Exception as e:          # a worker died (BrokenProcessPool) or could not start
-            from concurrent.futures.process import BrokenProcessPool
-            if not isinstance(e, (BrokenProcessPool, OSError)):
-                raise                   # an error of the search itself: as without workers
-            self.broken = f"{type(e).__name__}: {e}"
+        except (BrokenProcessPool, OSError) as e:       # a worker died or could not start; errors of
+            self.broken = f"{type(e).__name__}: {e}"     # the search itself are raised as without workers
             log.warning("estimate: the verification's %d worker processes failed (%s); the search runs in "
                         "the estimate process from now on", self.n, self.broken)
             self.close()

@@ -217,7 +217,8 @@ class EstimateStage:
             todo.append((r, previous))
             jobs.append(((cands, depth, K, masks[r.name], pts, self.verify_cfg, refine),
                          {"previous": previous, "rgb": rgb, "colour_points": cp, "colours": cc}))
-        found = self.verify_pool.search(jobs, [int(masks[r.name].sum()) for r, _ in todo])
+        sizes = [int(masks[r.name].sum()) for r, _ in todo] if self.verify_pool.parallel else None
+        found = self.verify_pool.search(jobs, sizes)
         out = {}
         for (r, previous), v in zip(todo, found):
             if v is None:
