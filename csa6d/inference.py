@@ -104,6 +104,18 @@ class Estimator:
         ck = load_checkpoint(path, device=device)
         return cls(ck.model, ck.catalogue.names, device=device, catalogue=ck.catalogue, **kwargs)
 
+    def warm_up(self, sides: Sequence[int] = (120, 160)) -> None:
+        """One forward on blank crops of these sides (pixels, square; one crop each), so that
+        the first frame does not pay the one-time costs of the first call (TorchScript's
+        profiling run, oneDNN's kernel choice: 133 ms against 62 for the demo network's first
+        frame on one thread). Touches neither the point sampling's random state nor anything
+        a later result depends on."""
+        n = self.n_points
+        crops = [ObjectCrop(self.names[0], Box(0, s, 0, s), np.zeros((3, s, s), np.float32),
+                            np.tile(np.array([[0.0, 0.0, 0.5]], np.float32), (n, 1)),
+                            (np.arange(n) * 7919) % (s * s), n) for s in sides]
+        self._run(crops)
+
     def prepare(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, name: str, mask: np.ndarray) -> ObjectCrop:
         """Network inputs of one object; raises TooFewPointsError to skip it."""
         return prepare_crop(rgb, depth, K, mask, n_points=self.n_points, sampling=self.sampling,

@@ -208,6 +208,20 @@ def test_estimator_shapes_rigid_and_batching(refiner, tmp_path):
         loaded.estimate(rgb, depth, K, {"nope": masks["obj0"]})
 
 
+@pytest.mark.parametrize("refiner", [False, True])
+def test_warm_up_leaves_sampling_and_results_as_they_were(refiner):
+    torch.manual_seed(0)
+    model = build_model(tiny_config(refiner=refiner))
+    rgb, depth, masks = frame()
+    warm, cold = (Estimator(model, ["obj0", "obj1", "obj2"], seed=3) for _ in range(2))
+    warm.warm_up()
+    assert warm.rng.bit_generator.state == cold.rng.bit_generator.state
+    for a, b in zip(warm.estimate(rgb, depth, K, masks), cold.estimate(rgb, depth, K, masks)):
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.T_cam_obj, b.T_cam_obj, atol=1e-6)
+        assert a.confidence == pytest.approx(b.confidence, abs=1e-6)
+
+
 def test_estimator_bf16_runs():
     model = build_model(tiny_config())
     rgb, depth, masks = frame()

@@ -44,6 +44,7 @@ class EstimateStage:
             kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
             self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels,
                                                        bf16=c.precision == "bf16", hypotheses=c.hypotheses, **kw)
+            self.estimator.warm_up()        # before the stage reports ready: live, the first frames are not lost to it
             if catalogue is not None:
                 unknown = [n for n in catalogue.names if n not in self.estimator.names]
                 if len(unknown) == len(catalogue.names):
