@@ -387,7 +387,8 @@ class StageRunner:
             return SegmentStage(cfg, catalogue)
         if self.kind == "estimate":
             from .stages.estimate import EstimateStage
-            return EstimateStage(cfg, catalogue, realtime=self.spec.realtime)
+            return EstimateStage(cfg, catalogue, realtime=self.spec.realtime,
+                                 standalone=bool(self.spec.extra.get("standalone")))
         if self.kind == "track":
             from .stages.track import TrackStage
             return TrackStage(cfg, catalogue, realtime=self.spec.realtime,

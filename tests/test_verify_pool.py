@@ -23,6 +23,23 @@ def test_verify_workers_config_and_auto():
         load_config(overrides=["estimate.verify_workers=-1"])
 
 
+def test_a_replica_started_by_hand_counts_on_its_machine_s_cores():
+    """Side by side (csa6d run) replicas share the cores; one started by hand on a machine of its
+    own (csa6d stage estimate --replica K/N) gets the workers of a single estimate process."""
+    from pipeline.stages.estimate import EstimateStage
+    cores = len(os.sched_getaffinity(0))
+    from recordings.synth import OBJECT_NAMES, procedural_catalogue
+    cfg = load_config(overrides=["estimate.replicas=2", "track.mode=estimate", "estimate.verify.hold_margin=0"])
+    for standalone, expected in ((False, verify_workers(0, 2)), (True, verify_workers(0, 1))):
+        st = EstimateStage(cfg, procedural_catalogue(list(OBJECT_NAMES)), standalone=standalone)
+        try:
+            assert st.verify_pool.n == expected
+        finally:
+            st.close()
+    assert cores < 2 or verify_workers(0, 1) == 2 * cores    # the two differ wherever there are cores to share
+    assert cores < 4 or verify_workers(0, 2) == cores
+
+
 def test_verify_workers_give_the_output_of_the_estimate_process(tmp_path):
     from pipeline.inprocess import run_inprocess
     from recordings.results import read_detections

@@ -29,7 +29,8 @@ SUPERSEDE_RAD = np.radians(20.0)   # the verification's hypotheses are at least 
 class EstimateStage:
     name = "estimate"
 
-    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False):
+    def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False,
+                 standalone: bool = False):
         self.cfg = cfg
         self.cfg_realtime = realtime
         self.kind = cfg.estimate.estimator
@@ -67,7 +68,10 @@ class EstimateStage:
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0}
         from ..verify_pool import VerifyPool, verify_workers
-        self.verify_pool = VerifyPool(verify_workers(cfg.estimate.verify_workers, cfg.estimate.replicas)
+        # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
+        # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
+        share = 1 if standalone else cfg.estimate.replicas
+        self.verify_pool = VerifyPool(verify_workers(cfg.estimate.verify_workers, share)
                                       if self.kind != "oracle" and self.verify_cfg.enabled else 1)
 
     def feedback(self, fb: dict, replace: bool = False) -> None:
