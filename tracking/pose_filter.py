@@ -95,6 +95,8 @@ Two numerically identical paths: by default predict/update run as explicit 12x12
 """
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -111,6 +113,24 @@ __all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_
 
 _H = np.hstack([np.eye(6), np.zeros((6, 6))])
 _I12 = np.eye(12)
+_DIAG3 = np.arange(3)
+
+
+@functools.lru_cache(maxsize=8)
+def _identities(n: int) -> np.ndarray:
+    """(n, 12, 12) identity matrices (read-only: copy before writing)."""
+    a = np.broadcast_to(_I12, (n, 12, 12)).copy()
+    a.flags.writeable = False
+    return a
+
+
+@functools.lru_cache(maxsize=8)
+def _switch_matrix(n: int, p: float) -> np.ndarray:
+    """IMM mode transitions (n, n): stay with 1 - p, switch to each other mode with p / (n - 1) (read-only)."""
+    Pi = np.full((n, n), p / (n - 1))
+    np.fill_diagonal(Pi, 1 - p)
+    Pi.flags.writeable = False
+    return Pi
 _I3 = np.eye(3)
 
 
@@ -287,7 +307,9 @@ class PoseFilter:
         if self.adaptive:
             k_r, k_t = self._k2.tolist()
             r2, t2 = r2 * k_r, t2 * k_t
-        return np.diag([r2, r2, r2, t2, t2, t2])
+        R = np.zeros((6, 6))
+        R[_DIAG3, _DIAG3], R[_DIAG3 + 3, _DIAG3 + 3] = r2, t2       # np.diag's matrix, without building its list
+        return R
 
     def _adapt(self, y: np.ndarray, confidence: float) -> None:
         """Move the factors towards this innovation's size relative to the confidence-scaled
@@ -452,9 +474,7 @@ class PoseFilter:
             D, Ps = np.zeros((n, 12)), np.broadcast_to(kf.P, (n, 12, 12))
         else:
             D, Ps = self._modes
-        p = self.config.rest_switch_prob
-        Pi = np.full((n, n), p / (n - 1))                 # Pi[i, j] = P(mode j now | mode i before)
-        np.fill_diagonal(Pi, 1 - p)
+        Pi = _switch_matrix(n, self.config.rest_switch_prob)   # Pi[i, j] = P(mode j now | mode i before)
         c = self._mu @ Pi                                  # prior probabilities now
         W = (Pi * self._mu[:, None]).T / c[:, None]        # W[j, i] = P(mode i before | mode j now)
         dm = W @ D                                         # mixed offsets (n, 12)
@@ -488,13 +508,13 @@ class PoseFilter:
         S_inv = inn.mode_S_inv if inn.mode_S_inv is not None else np.linalg.inv(S)
         K = Ps[:, :, :6] @ S_inv                          # (M, 12, 6)
         dxs = D + (K @ Y[:, :, None])[:, :, 0]
-        A = np.broadcast_to(_I12, (n, 12, 12)).copy()
+        A = _identities(n).copy()
         A[:, :, :6] -= K
         Kt = K.transpose(0, 2, 1)
         Pn = A @ Ps @ A.transpose(0, 2, 1) + K @ R @ Kt
         logl = -0.5 * ((Y[:, None, :] @ S_inv @ Y[:, :, None])[:, 0, 0] + np.linalg.slogdet(S)[1])
         w = self._mu * np.exp(logl - logl.max())
-        self._mu = np.clip(w / w.sum(), 1e-6, 1 - 1e-6)
+        self._mu = np.minimum(np.maximum(w / w.sum(), 1e-6), 1 - 1e-6)     # np.clip's values, a fifth of its time
         dx = self._mu @ dxs
         e = dxs - dx
         P = (self._mu @ Pn.reshape(n, 144)).reshape(12, 12) + (e.T * self._mu) @ e   # sum_j m_j (P_j + e_j e_j^T)
@@ -512,16 +532,19 @@ class PoseFilter:
         else:
             R = self._noise(confidence)
         S = self._kf.P[:6, :6] + R
-        S_inv = np.linalg.inv(S)
+        mode_S_inv = None
+        if self._modes is not None:       # rest_mode: every model's S inverted in the same call
+            D, Ps = self._modes
+            inv = np.linalg.inv(np.concatenate([S[None], Ps[:, :6, :6] + R]))
+            S_inv, mode_S_inv = inv[0], inv[1:]
+        else:
+            S_inv = np.linalg.inv(S)
         Z = np.asarray(Z_world_obj, float)
         if self.symmetry.symmetric:
             Z = self.symmetry.closest(self._T, Z, S_inv)
         y = se3_log(se3_inv(self._T) @ Z)
         d2 = float(y @ S_inv @ y)
-        mode_S_inv = None
-        if self._modes is not None:       # rest_mode: plausible under any model (the union of their gates)
-            D, Ps = self._modes
-            mode_S_inv = np.linalg.inv(Ps[:, :6, :6] + R)
+        if mode_S_inv is not None:        # rest_mode: plausible under any model (the union of their gates)
             Y = y[None, :] - D[:, :6]
             d2 = min(d2, float((Y[:, None, :] @ mode_S_inv @ Y[:, :, None]).min()))
         return Innovation(y, S, S_inv, d2, R, Z, mode_S_inv)
