@@ -4,8 +4,9 @@ Offline: frames/s of the Zenoh pipeline (one process per stage) against the same
 objects called in one loop in one process, with the oracle estimator and with the CSA6D
 network (the demo checkpoint; without one, a randomly initialised small model, which
 times the same computation), with the verification search on the default worker processes
-and in the estimate process (``estimate.verify_workers = 1``); with the network also the Zenoh
-pipeline with ``--replicas`` estimate replicas against one (frame-independent estimation for all of these runs:
+and in the estimate process (``estimate.verify_workers = 1``), and the network alone as live
+runs it (one hypothesis, no verification search, no ICP); with the network also the Zenoh
+pipeline with ``--replicas`` estimate replicas against one, for the last two (frame-independent estimation for all of these runs:
 track.mode = "estimate", estimate.verify.hold_margin = 0, as replicas need). Frames/s are the
 sinks' ``stream_fps`` in both layouts: frames between the first and the last frame written,
 so neither the loop's start-up (the network loaded, the recording opened) nor the processes'
@@ -60,7 +61,7 @@ def main(argv=None) -> int:
     tmp = tempfile.mkdtemp(prefix="csa6d-bench-")
     rec = _recording(os.path.join(tmp, "bench.mcap"), args.frames, args.width, args.height)
     rows = []
-    replica_gain = None
+    replica_gain = replica_gain_alone = None
     zenoh_fps = {}
     spread = []
     variants = [("oracle", ["estimate.estimator=oracle"])]
@@ -79,6 +80,10 @@ def main(argv=None) -> int:
         # the search in the estimate process (no verification workers): one core's worth of
         # estimation, what estimate replicas are measured against
         variants.append((f"csa6d ({note}), verify_workers = 1", net + ["estimate.verify_workers=1"]))
+        # the network alone (as live runs it): no verification search, no ICP, one hypothesis;
+        # one estimate process takes the machine's threads, a replica its share of them
+        variants.append((f"csa6d ({note}), network alone", net + [
+            "estimate.csa6d.hypotheses=1", "estimate.verify.enabled=false", "estimate.icp_refine.enabled=false"]))
     for label, sets in variants:
         cfg = load_config(overrides=sets)
         fps_in, fps_z, ratios, startstop, est = [], [], [], [], []
@@ -98,8 +103,10 @@ def main(argv=None) -> int:
         rows.append((label, fps_in, fps_z, statistics.median(ratios), statistics.median(startstop), est))
         zenoh_fps[label] = fps_z
         spread.append(f"{label}: ratio per pair " + ", ".join(f"{r:.2f}" for r in ratios))
-        if label.endswith("verify_workers = 1") and args.replicas > 1:      # replicas: their share of the cores each
-            rcfg = load_config(overrides=sets[:-1] + [f"estimate.replicas={args.replicas}"])   # workers: cores / replicas
+        alone = label.endswith("network alone")
+        if (label.endswith("verify_workers = 1") or alone) and args.replicas > 1:   # replicas: their share of the cores each
+            rsets = sets if alone else sets[:-1]                                    # workers: cores / replicas
+            rcfg = load_config(overrides=rsets + [f"estimate.replicas={args.replicas}"])
             rr = run_pipeline(rec, os.path.join(tmp, "zr.mcap"), rcfg, progress=False)
             if rr.exit_code:
                 print(f"{label}: zenoh run with {args.replicas} replicas failed: {rr.error}")
@@ -107,7 +114,10 @@ def main(argv=None) -> int:
             fps_r = rr.summary["stream_fps"]
             rows.append((f"{label}, {args.replicas} estimate replicas", fps_in, fps_r, fps_r / fps_in,
                          rr.summary["wall_s"] - rr.summary["stream_s"], est))
-            replica_gain = (args.replicas, fps_r / fps_z, fps_r / zenoh_fps[f"csa6d ({note})"])
+            if alone:
+                replica_gain_alone = (args.replicas, fps_r / fps_z, fps_r / fps_in)
+            else:
+                replica_gain = (args.replicas, fps_r / fps_z, fps_r / zenoh_fps[f"csa6d ({note})"])
     live_cfg = load_config(overrides=["estimate.estimator=oracle"])
     live = run_pipeline(rec, os.path.join(tmp, "live.mcap"), live_cfg, realtime=True, progress=False).summary
     print(f"recording: {args.frames} frames {args.width}x{args.height}, {os.cpu_count()} CPU cores\n")
@@ -119,6 +129,10 @@ def main(argv=None) -> int:
     if replica_gain is not None:
         print(f"\n{replica_gain[0]} estimate replicas: {replica_gain[1]:.2f}x the frames/s of one estimate process "
               f"searching in itself, {replica_gain[2]:.2f}x one with the default verification workers (Zenoh pipeline)")
+    if replica_gain_alone is not None:
+        print(f"network alone: {replica_gain_alone[0]} estimate replicas {replica_gain_alone[1]:.2f}x one estimate "
+              f"process (the machine's threads), {replica_gain_alone[2]:.2f}x the in-process loop (in-process "
+              f"medians of the pairs; that row's ratio is the same figure)")
     lat = live.get("latency", {})
     print(f"\nlive mode (oracle, 1x): {live.get('frames')} frames written, drops {live.get('drops')}, "
           f"end-to-end latency median {lat.get('median_ms', float('nan')):.1f} ms, p95 {lat.get('p95_ms', float('nan')):.1f} ms")
