@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import heapq
 import os
+import threading
 import time
 from typing import Optional
 
@@ -66,7 +67,9 @@ class ReplicaMerge:
         self.hold_s = float(hold_s) if live and self.n > 1 else 0.0
         self.clock = clock or time.monotonic
         self.held: list = []                # (seq, arrival time, came late, id, packet)
-        self.current: dict[int, int] = {}   # replica -> the seq it said it started on (``taking``)
+        self.current: dict[int, int] = {}   # replica -> the seq it said it started on last (``taking``)
+        self.started: set[int] = set()      # live: seqs a replica started on whose result has not come
+        self._lock = threading.Lock()       # ``taking`` runs on a Zenoh callback thread
         self.reordered = 0                  # live: frames that came after a later one and still went on
         self.arrived = -1                   # live: the newest seq that arrived
 
@@ -96,6 +99,8 @@ class ReplicaMerge:
             if self.hold_s <= 0:
                 self.last = p.seq
                 return [p]
+            with self._lock:
+                self.started.discard(p.seq)
             late = p.seq < self.arrived            # it would have been too late without the wait
             self.arrived = max(self.arrived, p.seq)
             heapq.heappush(self.held, (p.seq, self.clock(), late, id(p), p))
@@ -108,12 +113,20 @@ class ReplicaMerge:
 
     def taking(self, replica: int, seq: int) -> None:
         """Live: estimate replica ``replica`` has started on frame ``seq`` (from any thread)."""
-        self.current[int(replica)] = int(seq)
+        with self._lock:
+            self.current[int(replica)] = int(seq)
+            if int(seq) > self.last:
+                self.started.add(int(seq))
+            if len(self.started) > 8 * self.n:          # results that never came (a replica that died)
+                self.started = {s for s in self.started if s > self.last}
 
     def _may_come(self, seq: int) -> bool:
-        """Live: frame ``seq`` is being estimated now (its replica said it started on it; a
-        replica takes its newest frame, so one it did not take never comes in time)."""
-        return self.current.get(replica_of(seq, self.n)) == seq
+        """Live: frame ``seq`` is on its way: a replica said it started on it and its result has
+        not come yet (it may be estimated still, or be in flight while that replica already
+        started its next frame). A replica takes its newest frame, so one it did not take never
+        comes in time."""
+        with self._lock:
+            return seq in self.started
 
     def due(self, flush: bool = False) -> list[Packet]:
         """Live with ``hold_s``: the held frames that may go on now, in seq order: the next in

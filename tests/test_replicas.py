@@ -76,6 +76,22 @@ def test_live_merge_waits_for_a_frame_still_being_estimated_and_only_for_it():
     assert ReplicaMerge(1, live=True, hold_s=0.1).hold_s == 0      # one replica: nothing to wait for
 
 
+def test_live_merge_waits_for_a_result_in_flight_while_its_replica_is_on_the_next_frame():
+    """Replica 1 finished frame 0 and started frame 2 before its result for frame 0 was taken
+    from the track stage's inbox: frame 1 (replica 2) still waits for frame 0, which then goes on
+    first; a frame a replica never started (skipped as stale) holds nothing up."""
+    now = [0.0]
+    m = ReplicaMerge(2, live=True, hold_s=0.1, clock=lambda: now[0])
+    seqs = lambda out: [p.seq for p in out]
+    m.taking(1, 0), m.taking(2, 1), m.taking(1, 2)
+    assert m.push(_p(1, 2)) == []
+    assert seqs(m.push(_p(0, 1))) == [0, 1] and m.dropped == 0
+    m.taking(2, 5)                                     # replica 1 is on 2; nobody started 3 or 4
+    assert m.push(_p(5, 2)) == []                      # frame 2 is on its way: frame 5 waits
+    assert seqs(m.push(_p(2, 1))) == [2, 5]            # 3 and 4 will never come: no wait for them
+    assert m.dropped == 0 and not m.started
+
+
 def test_replica_config_errors():
     with pytest.raises(ConfigError, match="estimate.replicas"):
         load_config(overrides=["estimate.replicas=0"])
