@@ -11,8 +11,9 @@
   on when every replica has sent its own (upstream stages' drop counts, the same in every
   copy, once; each replica's own). Live runs do not wait for lost frames: a frame older than
   the newest one let on is dropped and counted. With several replicas, each says which frame it
-  starts on (``taken/<k>``); a result that overtook a frame still being estimated waits for it
-  at most ``track.live_reorder_s``, so that both go on, in order.
+  starts on (``taken/<k>``); a result that overtook a frame a replica started on (still being
+  estimated, or its result on the way) waits for it at most ``track.live_reorder_s``, so that
+  both go on, in order.
 """
 from __future__ import annotations
 
