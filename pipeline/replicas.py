@@ -68,7 +68,6 @@ class ReplicaMerge:
         self.hold_s = float(hold_s) if live and self.n > 1 else 0.0
         self.clock = clock or time.monotonic
         self.held: list = []                # (seq, arrival time, came late, id, packet)
-        self.current: dict[int, int] = {}   # replica -> the seq it said it started on last (``taking``)
         self.started: set[int] = set()      # live: seqs a replica started on whose result has not come
         self._lock = threading.Lock()       # ``taking`` runs on a Zenoh callback thread
         self.reordered = 0                  # live: frames that came after a later one and still went on
@@ -115,7 +114,6 @@ class ReplicaMerge:
     def taking(self, replica: int, seq: int) -> None:
         """Live: estimate replica ``replica`` has started on frame ``seq`` (from any thread)."""
         with self._lock:
-            self.current[int(replica)] = int(seq)
             if int(seq) > self.last:
                 self.started.add(int(seq))
             if len(self.started) > 8 * self.n:          # results that never came (a replica that died)

@@ -27,8 +27,8 @@ def test_a_replica_started_by_hand_counts_on_its_machine_s_cores():
     """Side by side (csa6d run) replicas share the cores; one started by hand on a machine of its
     own (csa6d stage estimate --replica K/N) gets the workers of a single estimate process."""
     from pipeline.stages.estimate import EstimateStage
-    cores = len(os.sched_getaffinity(0))
     from recordings.synth import OBJECT_NAMES, procedural_catalogue
+    cores = len(os.sched_getaffinity(0))
     cfg = load_config(overrides=["estimate.replicas=2", "track.mode=estimate", "estimate.verify.hold_margin=0"])
     for standalone, expected in ((False, verify_workers(0, 2)), (True, verify_workers(0, 1))):
         st = EstimateStage(cfg, procedural_catalogue(list(OBJECT_NAMES)), standalone=standalone)

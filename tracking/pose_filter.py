@@ -96,7 +96,6 @@ Two numerically identical paths: by default predict/update run as explicit 12x12
 from __future__ import annotations
 
 import functools
-
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -113,6 +112,7 @@ __all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_
 
 _H = np.hstack([np.eye(6), np.zeros((6, 6))])
 _I12 = np.eye(12)
+_I3 = np.eye(3)
 _DIAG3 = np.arange(3)
 
 
@@ -131,7 +131,6 @@ def _switch_matrix(n: int, p: float) -> np.ndarray:
     np.fill_diagonal(Pi, 1 - p)
     Pi.flags.writeable = False
     return Pi
-_I3 = np.eye(3)
 
 
 def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
