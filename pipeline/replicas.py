@@ -119,13 +119,13 @@ class ReplicaMerge:
             if len(self.started) > 8 * self.n:          # results that never came (a replica that died)
                 self.started = {s for s in self.started if s > self.last}
 
-    def _may_come(self, seq: int) -> bool:
-        """Live: frame ``seq`` is on its way: a replica said it started on it and its result has
-        not come yet (it may be estimated still, or be in flight while that replica already
-        started its next frame). A replica takes its newest frame, so one it did not take never
-        comes in time."""
+    def _may_come_before(self, seq: int) -> bool:
+        """Live: a frame between the last one let on and ``seq`` is on its way: a replica said it
+        started on it and its result has not come yet (it may be estimated still, or be in flight
+        while that replica already started its next frame). A replica takes its newest frame, so
+        one it did not take never comes in time."""
         with self._lock:
-            return seq in self.started
+            return not self.started.isdisjoint(range(self.last + 1, seq))
 
     def due(self, flush: bool = False) -> list[Packet]:
         """Live with ``hold_s``: the held frames that may go on now, in seq order: the next in
@@ -135,7 +135,7 @@ class ReplicaMerge:
         now = self.clock()
         while self.held:
             seq, t, late, _, p = self.held[0]
-            if not flush and now - t < self.hold_s and any(self._may_come(q) for q in range(self.last + 1, seq)):
+            if not flush and now - t < self.hold_s and self._may_come_before(seq):
                 break
             heapq.heappop(self.held)
             self.seen.discard(seq)
