@@ -148,13 +148,16 @@ class PSPNet(nn.Module):
         """Trace and freeze (TorchScript) everything before the last upsampling for inference
         in float32 on ``example``'s device, used by :meth:`at` while the module is in eval
         mode and fed float32 on that device (any crop size; 11 % less time per frame for the
-        demo network on CPU, the same outputs). Leaves the module in eval mode. Kept outside its
+        demo network on CPU, the same outputs). Leaves the module in eval mode, its convolution
+        weights channels-last when its inputs are. Kept outside its
         registered children: parameters, state dict and counts are unchanged. The frozen graph
         uses the module's weight tensors, but what freezing folds into constants would not follow
         later changes, so ``train()`` and loading a state dict drop it (call this again after
         changing the weights otherwise)."""
         import warnings
         self.eval()
+        if self.channels_last:      # weights in the inputs' layout: oneDNN and the native convolutions
+            self.to(memory_format=torch.channels_last)      # otherwise reorder them at every call (5 % of a frame)
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")         # TracerWarnings: no shape-dependent branches are left in _half
             frozen = torch.jit.freeze(torch.jit.trace(_Half(self).eval(), example, check_trace=False))

@@ -235,18 +235,21 @@ def test_embedding_at_the_chosen_pixels_equals_the_full_map_gathered(train):
 
 def test_frozen_appearance_branch_gives_the_same_embedding_and_is_dropped_by_training():
     """PSPNet.freeze_for_inference (what the Estimator does on CPU): the same embedding at
-    any crop size, parameters and state dict untouched; train() or new weights drop it."""
+    any crop size, parameters and state dict values untouched (the convolution weights
+    channels-last); train() or new weights drop it."""
     torch.manual_seed(3)
     model = build_model(ModelConfig.small(n_objects=3)).eval()
     app = model.pose.appearance
-    n_params, keys = count_parameters(model), set(model.state_dict())
+    n_params, state = count_parameters(model), {k: v.clone() for k, v in model.state_dict().items()}
     rgb, choose = torch.randn(2, 3, 48, 64), torch.randint(0, 48 * 64, (2, 100))
     with torch.no_grad():
         eager = app.at(rgb, choose)
         app.freeze_for_inference(torch.zeros(1, 3, 32, 32))
         assert "_frozen_half" in app.__dict__
         torch.testing.assert_close(app.at(rgb, choose), eager, atol=1e-5, rtol=1e-5)
-    assert count_parameters(model) == n_params and set(model.state_dict()) == keys
+    assert count_parameters(model) == n_params and set(model.state_dict()) == set(state)
+    assert all(torch.equal(v, state[k]) for k, v in model.state_dict().items())      # the values; only the layout moved
+    assert app.up2.conv.weight.is_contiguous(memory_format=torch.channels_last)      # as the crops are: no reorder per call
     model.train()
     assert "_frozen_half" not in app.__dict__
     model.eval()
