@@ -146,10 +146,18 @@ def _pad16(h: int, w: int) -> tuple[int, int]:
 
 
 class Segmenter:
-    """Inference wrapper: a trained :class:`SegNet` and its object names."""
+    """Inference wrapper: a trained :class:`SegNet` and its object names. ``channels_last``:
+    the network's weights and input in NHWC layout (oneDNN's faster convolutions on CPU: the
+    shipped networks' forward 1.1-1.6x faster on a 2-core test machine; the weights are changed
+    in place, so :meth:`from_checkpoint` sets it on CPU, training's validation does not)."""
 
-    def __init__(self, model, names: Sequence[str], scale: float = 1.0, device: str = "cpu", focal_px: float = 0.0):
+    def __init__(self, model, names: Sequence[str], scale: float = 1.0, device: str = "cpu", focal_px: float = 0.0,
+                 channels_last: bool = False):
         self.model = model.to(device).eval()
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            import torch
+            self.model.to(memory_format=torch.channels_last)
         self.names = list(names)
         self.scale = float(scale)
         self.focal_px = float(focal_px)     # fx the network was trained at; frames with K are resized to it
@@ -178,7 +186,8 @@ class Segmenter:
             model.load_state_dict(ck["state_dict"], strict=True)
         except RuntimeError as e:
             raise CheckpointError(f"{path}: weights do not match the config: {e}") from None
-        return cls(model, ck["names"], float(c.get("scale", 1.0)), device, float(c.get("focal_px", 0.0)))
+        return cls(model, ck["names"], float(c.get("scale", 1.0)), device, float(c.get("focal_px", 0.0)),
+                   channels_last=torch.device(device).type == "cpu")
 
     def input_scale(self, K: Optional[np.ndarray] = None) -> float:
         """Resize factor for a frame with intrinsics ``K``: to the training focal length when
@@ -193,10 +202,13 @@ class Segmenter:
         """Whether the network also takes the depth image (trained with ``seg.depth``)."""
         return getattr(self.model, "in_channels", 3) > 3
 
-    def logits(self, rgb: np.ndarray, K: Optional[np.ndarray] = None, depth: Optional[np.ndarray] = None):
+    def logits(self, rgb: np.ndarray, K: Optional[np.ndarray] = None, depth: Optional[np.ndarray] = None,
+               classes_innermost: bool = False):
         """(H, W, 3) uint8 -> (n_classes, H, W) float tensor (torch); ``K`` (3x3) lets the
         frame be resized to the training focal length; ``depth`` (H, W) metres, required by a
-        network that uses depth."""
+        network that uses depth. ``classes_innermost``: stored channels-last, a pixel's classes
+        side by side (what the per-pixel argmax wants: 10x faster than over planes at 640x480 and
+        22 classes); else one contiguous plane per class (what the softmax over classes wants)."""
         import cv2
         import torch
         import torch.nn.functional as F
@@ -228,11 +240,14 @@ class Segmenter:
         import contextlib
         amp = torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16) if self.bf16 \
             else contextlib.nullcontext()
+        if self.channels_last:
+            t = t.contiguous(memory_format=torch.channels_last)
         with torch.inference_mode(), amp:
-            out = self.model(t)[0, :, :t.shape[2] - ph, :t.shape[3] - pw].float()
-            if out.shape[1:] != (h, w):
-                out = F.interpolate(out[None], size=(h, w), mode="bilinear", align_corners=False)[0]
-        return out
+            out = self.model(t)[:, :, :t.shape[2] - ph, :t.shape[3] - pw].float().contiguous(
+                memory_format=torch.channels_last if classes_innermost else torch.contiguous_format)
+            if out.shape[2:] != (h, w):
+                out = F.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
+        return out[0]
 
     def probabilities(self, rgb: np.ndarray, K: Optional[np.ndarray] = None,
                       depth: Optional[np.ndarray] = None) -> np.ndarray:
@@ -244,7 +259,8 @@ class Segmenter:
                 depth: Optional[np.ndarray] = None) -> np.ndarray:
         """(H, W, 3) uint8 RGB (+ depth, metres, for a network that uses it) -> (H, W) uint8:
         0 background, k = names[k - 1]."""
-        return self.logits(rgb, K, depth).argmax(dim=0).to(dtype=__import__("torch").uint8).cpu().numpy()
+        logits = self.logits(rgb, K, depth, classes_innermost=True)
+        return logits.argmax(dim=0).to(dtype=__import__("torch").uint8).cpu().numpy()
 
     def masks(self, rgb: np.ndarray, min_pixels: int = 1, K: Optional[np.ndarray] = None,
               depth: Optional[np.ndarray] = None) -> dict:

@@ -56,6 +56,31 @@ def test_segmenter_api_and_weights_only_checkpoint(tmp_path):
         Segmenter.from_checkpoint(tmp_path / "missing.pt")
 
 
+def test_loaded_segmenter_runs_channels_last_with_the_trained_network_s_results(tmp_path):
+    """A checkpoint loaded for inference on CPU runs its convolutions channels-last and
+    resizes its logits with the classes innermost; the labels and probabilities are those of
+    the network as trained (NCHW, the module the training's validation wraps), up to rounding."""
+    torch.manual_seed(1)
+    model = SegNet((16, 16, 16, 16), len(NAMES) + 1)
+    save_segmenter(tmp_path / "s.pt", model, NAMES, scale=0.5)          # logits resized 2x to the frame
+    seg = Segmenter.from_checkpoint(tmp_path / "s.pt")
+    ref = Segmenter(model, NAMES, 0.5)
+    assert seg.channels_last and not ref.channels_last
+    assert seg.model.down[0][0].weight.is_contiguous(memory_format=torch.channels_last)
+    assert model.down[0][0].weight.is_contiguous()                      # the wrapped module is left as it was
+    rgb = np.random.default_rng(1).integers(0, 256, (120, 150, 3), dtype=np.uint8)
+    z = seg.logits(rgb, classes_innermost=True)
+    assert z.shape == (len(NAMES) + 1, 120, 150) and z.stride(0) == 1   # a pixel's classes side by side
+    P, P_ref = seg.probabilities(rgb), ref.probabilities(rgb)
+    assert P.flags["C_CONTIGUOUS"] and P.shape == P_ref.shape
+    np.testing.assert_allclose(P, P_ref, atol=1e-4)
+    label, label_ref = seg.predict(rgb), ref.predict(rgb)
+    top2 = np.sort(P_ref, axis=0)[-2:]
+    clear = top2[1] - top2[0] > 1e-3                                     # no near tie the rounding could flip
+    assert clear.mean() > 0.9 and np.array_equal(label[clear], label_ref[clear])
+    assert np.array_equal(label[clear], P.argmax(axis=0)[clear])
+
+
 def test_iou_ignores_classes_absent_from_ground_truth():
     gt = np.array([0, 0, 1, 1, 2, 2])
     pred = np.array([0, 3, 1, 1, 2, 0])
