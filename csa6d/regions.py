@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 import numpy as np
+from scipy.ndimage import find_objects
 from pydantic import Field
 
 from configuration import Section
@@ -74,20 +75,23 @@ def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = Reg
     if len(pts) < 50:
         return None
     rng = np.random.default_rng(config.seed)
-    best, best_n = None, 0
-    tri = rng.integers(0, len(pts), size=(config.plane_iterations, 3))
-    for a, b, c in pts[tri]:
-        nrm = np.cross(b - a, c - a)
-        s = float(np.linalg.norm(nrm))
-        if s < 1e-12:
-            continue
-        nrm /= s
-        k = int((np.abs((pts - a) @ nrm) < config.plane_inlier_m).sum())
-        if k > best_n:
-            best_n, best = k, (nrm, a)
-    if best is None or best_n < config.min_plane_fraction * len(pts):
+    tri = pts[rng.integers(0, len(pts), size=(config.plane_iterations, 3))]      # (I, 3 points, 3)
+    A = tri[:, 0]
+    N = np.cross(tri[:, 1] - A, tri[:, 2] - A)
+    s = np.linalg.norm(N, axis=1)
+    ok = s >= 1e-12                                       # not three points on a line
+    N[ok] /= s[ok, None]
+    counts = np.full(len(tri), -1)
+    chunk = max(1, 250_000 // len(pts))                 # hypotheses scored together (memory bounded)
+    for i in range(0, len(tri), chunk):
+        j = np.flatnonzero(ok[i:i + chunk]) + i
+        if len(j):      # |(x - a) . n| for every point and hypothesis, as one matrix product
+            dist = np.abs(pts @ N[j].T - np.einsum("ij,ij->i", A[j], N[j]))
+            counts[j] = (dist < config.plane_inlier_m).sum(axis=0)
+    best = int(np.argmax(counts))                         # the first of the most inliers
+    if counts[best] <= 0 or counts[best] < config.min_plane_fraction * len(pts):
         return None
-    nrm, a = best
+    nrm, a = N[best], A[best]
     inl = pts[np.abs((pts - a) @ nrm) < config.plane_inlier_m]
     c = inl.mean(axis=0)
     nrm = np.linalg.svd(inl - c, full_matrices=False)[2][2]         # least-squares refit
@@ -204,15 +208,17 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
         gate[:] = 0.0
         gate[[k - 1 for k in allowed if 1 <= k < C]] = 1.0
     S = np.zeros((n_regions + 1, C - 1))
-    for j in range(1, n_regions + 1):
-        m = regions == j
-        q = prob[1:, m].astype(np.float32)
+    for j, box in enumerate(find_objects(regions, n_regions), start=1):
+        if box is None:                          # no pixel of region j
+            box = (slice(0, 0), slice(0, 0))
+        m = regions[box] == j                    # the region within its bounding box: the same pixels in
+        q = prob[(slice(1, None),) + box][:, m].astype(np.float32)       # the same order, fewer to look at
         if allowed is not None:                 # conditioned on the known objects (and background)
             q = q * gate[:, None]
-            q = q / np.maximum(q.sum(axis=0) + prob[0, m], 1e-6)
-        s = q.mean(axis=1) * size_prior(extents(points[m]), model_extents) * gate
+            q = q / np.maximum(q.sum(axis=0) + prob[(0,) + box][m], 1e-6)
+        s = q.mean(axis=1) * size_prior(extents(points[box][m]), model_extents) * gate
         if heights is not None:
-            s = s * height_prior(float(np.percentile(heights[m], 98)), model_extents, config.height_tol_m
+            s = s * height_prior(float(np.percentile(heights[box][m], 98)), model_extents, config.height_tol_m
                                  if resting is not None else 0.01, resting, config.height_low)
         S[j] = s
     owner: dict = {}

@@ -70,6 +70,41 @@ def test_support_plane_and_depth_regions_find_the_boxes():
         assert iou > 0.8, (cls, iou)
 
 
+def test_support_plane_keeps_the_first_hypothesis_with_the_most_inliers():
+    """The RANSAC scores all its hypotheses at once; the plane is the one a loop over them,
+    keeping the first with the most inliers, would pick (the same samples from the seed): on
+    the table scene with stray depth, and on a scene without a dominant plane."""
+    from csa6d.regions import _backproject
+    depth, _, _ = table_scene()
+    rng = np.random.default_rng(5)
+    noisy = depth + rng.normal(0, 0.004, depth.shape).astype(np.float32) * (depth > 0)   # each sample a plane of its own
+    stray = rng.random(depth.shape) < 0.2
+    noisy[stray] = rng.uniform(0.3, 1.5, stray.sum())
+    blob = rng.uniform(0.4, 1.6, (H, W)).astype(np.float32)        # no plane holds a fifth of it
+    cfg = RegionConfig()
+    for d in (noisy, blob):
+        pts = _backproject(d.astype(np.float64), K, 4).reshape(-1, 3)
+        pts = pts[pts[:, 2] > 0.05]
+        r = np.random.default_rng(cfg.seed)
+        best, best_n = None, 0
+        for a, b, c in pts[r.integers(0, len(pts), size=(cfg.plane_iterations, 3))]:
+            nrm = np.cross(b - a, c - a)
+            if np.linalg.norm(nrm) < 1e-12:
+                continue
+            nrm = nrm / np.linalg.norm(nrm)
+            k = int((np.abs((pts - a) @ nrm) < cfg.plane_inlier_m).sum())
+            best, best_n = ((nrm, a), k) if k > best_n else (best, best_n)
+        got = support_plane(d, K, cfg)
+        if best_n < cfg.min_plane_fraction * len(pts):
+            assert got is None and d is blob
+            continue
+        nrm, a = best
+        inl = pts[np.abs((pts - a) @ nrm) < cfg.plane_inlier_m]
+        ref = np.linalg.svd(inl - inl.mean(axis=0), full_matrices=False)[2][2]
+        assert d is noisy and got is not None and abs(got[0] @ ref) > 1 - 1e-9
+        assert got[1] == pytest.approx(abs(ref @ inl.mean(axis=0)), abs=1e-9)
+
+
 def test_size_and_height_priors_rule_out_what_cannot_fit():
     tall = np.array([0.12, 0.085, 0.0])            # a box face seen: 12 x 8.5 cm
     p = size_prior(tall, MODELS)
