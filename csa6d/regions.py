@@ -24,7 +24,6 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 import numpy as np
-from scipy.ndimage import find_objects
 from pydantic import Field
 
 from configuration import Section
@@ -207,6 +206,7 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
     if allowed is not None:
         gate[:] = 0.0
         gate[[k - 1 for k in allowed if 1 <= k < C]] = 1.0
+    from scipy.ndimage import find_objects      # not at the top: pipeline.config imports this module
     S = np.zeros((n_regions + 1, C - 1))
     for j, box in enumerate(find_objects(regions, n_regions), start=1):
         if box is None:                          # no pixel of region j

@@ -65,6 +65,7 @@ class SegmentStage:
             known = set(self.cfg.objects) or set(self._index_of)
             self._allowed = [k for k, n in enumerate(self.network.names, start=1) if n in known]
             from csa6d.regions import model_extents, model_resting_heights
+            import scipy.ndimage  # noqa: F401  (csa6d.regions' per-frame scoring uses it: loaded before the first frame)
             self._extents = model_extents(self.network.names, catalogue)
             self._resting = model_resting_heights(self.network.names, catalogue) if self.cfg.regions.enabled else None
 
