@@ -194,6 +194,7 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
                        dynamic_ncols=True, mininterval=0.5)
         send("start")
         t_stream = time.perf_counter()
+        summary["start_s"] = t_stream - t_launch          # launching the stage processes until all are ready
         last_progress, last_count = time.monotonic(), 0
         killed = False
         while True:

@@ -13,7 +13,9 @@ def format_summary(s: dict, output: str = "") -> str:
     wall = s.get("stream_s") or s.get("wall_s") or s.get("sink_wall_s")
     if s.get("stream_fps"):             # first to last frame written: the same measure in every layout
         lines.append(f"  throughput       {s['stream_fps']:.1f} frames/s over the stream"
-                     + (f" ({s['wall_s']:.1f} s in all, start and stop included)" if s.get("wall_s") else ""))
+                     + (f" ({s['wall_s']:.1f} s in all, start and stop included"
+                        + (f"; {s['start_s']:.1f} s until every stage was ready" if s.get("start_s") else "") + ")"
+                        if s.get("wall_s") else ""))
     elif wall and s.get("frames"):
         lines.append(f"  throughput       {s['frames'] / wall:.1f} frames/s over {wall:.1f} s"
                      + (f" (plus {s['wall_s'] - s['stream_s']:.1f} s to start and stop the stages)"

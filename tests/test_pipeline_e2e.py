@@ -12,6 +12,7 @@ import pytest
 from pipeline.config import load_config
 from pipeline.inprocess import run_inprocess
 from pipeline.orchestrator import run_pipeline
+from pipeline.report import format_summary
 from recordings.reader import open_recording
 from recordings.results import read_detections, read_metadata
 from tests.helpers import THIRD_PARTY, write_synth_recording
@@ -42,6 +43,8 @@ def test_offline_run_equals_sequential_in_process_run(recording, tmp_path):
     res = run_pipeline(recording, str(tmp_path / "z.mcap"), cfg, progress=False)
     assert res.exit_code == 0, res.error
     assert res.summary["frames"] == 16 and res.summary["duplicates"] == 0
+    assert 0 < res.summary["start_s"] < res.summary["wall_s"] - res.summary["stream_s"]    # until every stage was ready
+    assert f"{res.summary['start_s']:.1f} s until every stage was ready" in format_summary(res.summary)
     run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
     same_results(str(tmp_path / "z.mcap"), str(tmp_path / "p.mcap"))
     stamps = [s for s, _ in read_detections(tmp_path / "z.mcap", "/csa6d/estimates")]
