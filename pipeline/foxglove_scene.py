@@ -141,6 +141,7 @@ class SceneBuilder:
     recordings.catalogue.Catalogue (meshes, evaluation points)."""
 
     def __init__(self, catalogue, max_outline_points: int = 120, label_every: int = 10):
+        import trimesh  # noqa: F401  (the GLBs of tracks that appear: imported now, not on a frame)
         self.catalogue = catalogue
         self.live: dict[int, str] = {}          # track id -> entity frame id
         self._glb: dict[str, Optional[bytes]] = {}

@@ -189,10 +189,28 @@ def ply_to_points(data: bytes) -> np.ndarray:
 
 
 def mesh_to_ply(vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.ndarray] = None) -> bytes:
-    import trimesh
-    m = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False,
-                        vertex_colors=None if colors is None else np.asarray(colors, np.uint8))
-    return trimesh.exchange.ply.export_ply(m, encoding="binary")
+    """A triangle mesh -> binary PLY bytes in the layout trimesh writes: vertices float32 x, y,
+    z (+ uchar red, green, blue, alpha 255 with ``colors`` (N, 3) uint8), faces as ``list uchar
+    int``. Written with numpy: importing trimesh costs a stage process 0.6-1 s at start-up."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"mesh_to_ply: vertices (N, 3) and triangles (M, 3) expected, got {v.shape} and {f.shape}")
+    props = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        props += [("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
+    rec = np.zeros(len(v), np.dtype(props))
+    rec["x"], rec["y"], rec["z"] = v[:, 0], v[:, 1], v[:, 2]
+    if colors is not None:
+        c = np.asarray(colors, np.uint8).reshape(len(v), -1)
+        rec["red"], rec["green"], rec["blue"], rec["alpha"] = c[:, 0], c[:, 1], c[:, 2], 255
+    tri = np.zeros(len(f), np.dtype([("n", "u1"), ("i", "<i4", 3)]))
+    tri["n"], tri["i"] = 3, f
+    names = {"<f4": "float", "u1": "uchar"}
+    head = ("ply\nformat binary_little_endian 1.0\n" f"element vertex {len(v)}\n"
+            + "".join(f"property {names[t]} {k}\n" for k, t in props)
+            + f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
+    return head.encode() + rec.tobytes() + tri.tobytes()
 
 
 def ply_to_mesh(data: bytes):

@@ -198,6 +198,9 @@ def test_binary_ply_reader_gives_what_trimesh_gives_and_leaves_other_files_to_it
             np.testing.assert_array_equal(fast[1], np.asarray(m.faces))
             np.testing.assert_array_equal(fast[2], np.asarray(m.visual.vertex_colors)[:, :3])
     np.testing.assert_array_equal(_read_binary_ply(files[0])[2], C)
+    for c in (C, None):          # written with numpy: trimesh's own bytes, but for its comment line
+        theirs = trimesh.exchange.ply.export_ply(trimesh.Trimesh(V, F, process=False, vertex_colors=c), encoding="binary")
+        assert mesh_to_ply(V, F, c) == theirs.replace(b"comment https://github.com/mikedh/trimesh\n", b"")
     ascii_ply = trimesh.exchange.ply.export_ply(trimesh.Trimesh(V, F, process=False), encoding="ascii")
     quads = (b"ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
              b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
