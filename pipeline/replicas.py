@@ -25,7 +25,7 @@ from typing import Optional
 
 from .wire import Packet
 
-__all__ = ["replica_of", "usable_cores", "stage_threads", "ReplicaMerge"]
+__all__ = ["replica_of", "usable_cores", "network_processes", "stage_threads", "ReplicaMerge"]
 
 
 def usable_cores() -> int:
@@ -33,15 +33,28 @@ def usable_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def network_processes(cfg) -> int:
+    """The processes of a run that run a network side by side on this machine: the estimate
+    replicas with the CSA6D estimator, the segment replicas with the segmentation network."""
+    return ((cfg.estimate.replicas if cfg.estimate.estimator == "csa6d" else 0)
+            + (cfg.segment.replicas if cfg.segment.segmenter == "network" else 0))
+
+
 def stage_threads(kind: str, cfg, standalone: bool = False) -> Optional[int]:
     """Threads (torch, OpenMP, BLAS) of one process of stage ``kind``: for the estimate stage
-    ``estimate.csa6d.threads`` when set; for replicas started side by side (estimate or
-    segment, not ``standalone`` on a machine of their own) their share of this machine's cores;
-    None: the libraries' defaults."""
-    n = {"estimate": cfg.estimate.replicas, "segment": cfg.segment.replicas}.get(kind, 1)
+    ``estimate.csa6d.threads`` when set; for a network process that shares this machine with
+    others (:func:`network_processes`: estimate replicas, the segmentation network beside the
+    estimator; not ``standalone`` on a machine of its own) its share of the cores, at least 1;
+    None: the libraries' defaults (one network process, or a stage without one). Each process's
+    OpenMP threads wait for one another at every parallel region, spinning: more of them than
+    cores starve the processes beside them (the demo live with the segmentation network and two
+    estimate replicas on 2 cores: 6-8 frames/s with the defaults, 12-14 with a thread each)."""
     if kind == "estimate" and cfg.estimate.csa6d.threads:
         return cfg.estimate.csa6d.threads
-    return max(1, usable_cores() // n) if n > 1 and not standalone else None
+    runs_network = (kind == "estimate" and cfg.estimate.estimator == "csa6d") or \
+        (kind == "segment" and cfg.segment.segmenter == "network")
+    n = network_processes(cfg)
+    return max(1, usable_cores() // n) if runs_network and n > 1 and not standalone else None
 
 
 def replica_of(seq: int, n: int) -> int:

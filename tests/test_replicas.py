@@ -163,3 +163,27 @@ def test_segment_replicas_give_the_output_of_one_and_survive_a_killed_replica(tm
     res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, kill_after=("segment-2", 3))
     assert res.exit_code == 0, res.error
     same_results(str(tmp_path / "one.mcap"), str(tmp_path / "k.mcap"))
+
+
+def test_network_processes_sharing_the_machine_get_a_share_of_its_cores_each(monkeypatch):
+    """Torch threads (and the OpenMP / BLAS pools) per stage process: the defaults for a
+    single network process; with several side by side (estimate replicas, the segmentation
+    network beside the estimator) each its share, at least one; none for stages without a
+    network; estimate.csa6d.threads and a replica started by hand on its own machine as before."""
+    import pipeline.replicas as R
+    monkeypatch.setattr(R, "usable_cores", lambda: 2)
+
+    def threads(*sets, standalone=False):
+        cfg = load_config(overrides=list(sets))
+        return R.network_processes(cfg), R.stage_threads("estimate", cfg, standalone), R.stage_threads("segment", cfg)
+
+    assert threads() == (1, None, None)                                      # label masks, one estimator
+    assert threads("segment.segmenter='network'") == (2, 1, 1)               # was 2 + 2 threads on 2 cores
+    assert threads("estimate.replicas=2", "track.mode='estimate'", "estimate.verify.hold_margin=0") == (2, 1, None)
+    assert threads("estimate.estimator='oracle'", "estimate.replicas=2", "track.mode='estimate'",
+                   "estimate.verify.hold_margin=0") == (0, None, None)       # the oracle runs no network
+    assert threads("segment.segmenter='network'", "estimate.csa6d.threads=3") == (2, 3, 1)
+    assert threads("segment.segmenter='network'", standalone=True)[1] is None
+    monkeypatch.setattr(R, "usable_cores", lambda: 8)
+    assert threads("segment.segmenter='network'", "estimate.replicas=2", "track.mode='estimate'",
+                   "estimate.verify.hold_margin=0") == (3, 2, 2)
