@@ -48,7 +48,7 @@ def stage_threads(kind: str, cfg, standalone: bool = False) -> Optional[int]:
     None: the libraries' defaults (one network process, or a stage without one). Each process's
     OpenMP threads wait for one another at every parallel region, spinning: more of them than
     cores starve the processes beside them (the demo live with the segmentation network and two
-    estimate replicas on 2 cores: 6-8 frames/s with the defaults, 12-14 with a thread each)."""
+    estimate replicas on 2 cores: 6-8 frames/s with the defaults, 10-12 with a thread each)."""
     if kind == "estimate" and cfg.estimate.csa6d.threads:
         return cfg.estimate.csa6d.threads
     runs_network = (kind == "estimate" and cfg.estimate.estimator == "csa6d") or \

@@ -194,6 +194,8 @@ def mesh_to_ply(vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.nda
     int``. Written with numpy: importing trimesh costs a stage process 0.6-1 s at start-up."""
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
+    if f.size == 0:
+        f = f.reshape(0, 3)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
         raise ValueError(f"mesh_to_ply: vertices (N, 3) and triangles (M, 3) expected, got {v.shape} and {f.shape}")
     props = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
