@@ -1,11 +1,13 @@
-"""Pipeline throughput and latency: `python -m benchmarks pipeline [--frames N] [--repeats R] [--network CKPT] [--replicas N]`.
+"""Pipeline throughput and latency: `python -m benchmarks pipeline [--frames N] [--repeats R] [--network CKPT] [--replicas N] [--only TEXT]`.
 
 Offline: frames/s of the Zenoh pipeline (one process per stage) against the same stage
 objects called in one loop in one process, with the oracle estimator and with the CSA6D
 network (the demo checkpoint; without one, a randomly initialised small model, which
 times the same computation), with the verification search on the default worker processes
 and in the estimate process (``estimate.verify_workers = 1``), and the network alone as live
-runs it (one hypothesis, no verification search, no ICP); with the network also the Zenoh
+runs it (one hypothesis, no verification search, no ICP), and the network with the
+segmentation network instead of the recording's label masks (what a recording without ground
+truth needs; the demo checkpoints only); with the network also the Zenoh
 pipeline with ``--replicas`` estimate replicas against one, for the last two (frame-independent estimation for all of these runs:
 track.mode = "estimate", estimate.verify.hold_margin = 0, as replicas need). Frames/s are the
 sinks' ``stream_fps`` in both layouts: frames between the first and the last frame written,
@@ -54,6 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-network", action="store_true")
     ap.add_argument("--repeats", type=int, default=3, help="loop/pipeline pairs per estimator (medians reported)")
     ap.add_argument("--replicas", type=int, default=2, help="estimate replicas to compare with one (network)")
+    ap.add_argument("--only", default="", help="run only the variants whose name contains this text")
     args = ap.parse_args(argv)
     from pipeline.config import load_config
     from pipeline.inprocess import run_inprocess
@@ -84,6 +87,9 @@ def main(argv=None) -> int:
         # one estimate process takes the machine's threads, a replica its share of them
         variants.append((f"csa6d ({note}), network alone", net + [
             "estimate.csa6d.hypotheses=1", "estimate.verify.enabled=false", "estimate.icp_refine.enabled=false"]))
+        if note == "demo checkpoint":   # the segment stage runs a network too: two side by side
+            variants.append((f"csa6d ({note}), segmentation network", net + ["segment.segmenter=network"]))
+    variants = [v for v in variants if args.only in v[0]]
     for label, sets in variants:
         cfg = load_config(overrides=sets)
         fps_in, fps_z, ratios, startstop, est = [], [], [], [], []
