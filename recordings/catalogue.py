@@ -198,19 +198,18 @@ def mesh_to_ply(vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.nda
         f = f.reshape(0, 3)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
         raise ValueError(f"mesh_to_ply: vertices (N, 3) and triangles (M, 3) expected, got {v.shape} and {f.shape}")
-    props = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    props = [("x", "float"), ("y", "float"), ("z", "float")]          # (name, PLY type)
     if colors is not None:
-        props += [("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
-    rec = np.zeros(len(v), np.dtype(props))
+        props += [("red", "uchar"), ("green", "uchar"), ("blue", "uchar"), ("alpha", "uchar")]
+    rec = np.zeros(len(v), np.dtype([(k, _PLY_TYPES[t]) for k, t in props]))
     rec["x"], rec["y"], rec["z"] = v[:, 0], v[:, 1], v[:, 2]
     if colors is not None:
         c = np.asarray(colors, np.uint8).reshape(len(v), -1)
         rec["red"], rec["green"], rec["blue"], rec["alpha"] = c[:, 0], c[:, 1], c[:, 2], 255
     tri = np.zeros(len(f), np.dtype([("n", "u1"), ("i", "<i4", 3)]))
     tri["n"], tri["i"] = 3, f
-    names = {"<f4": "float", "u1": "uchar"}
     head = ("ply\nformat binary_little_endian 1.0\n" f"element vertex {len(v)}\n"
-            + "".join(f"property {names[t]} {k}\n" for k, t in props)
+            + "".join(f"property {t} {k}\n" for k, t in props)
             + f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
     return head.encode() + rec.tobytes() + tri.tobytes()
 
