@@ -11,8 +11,9 @@ box on the colour image (protobuf, foxglove-schemas-protobuf).
   billboard text "name #id score") is sent with it, then again when its text changed and it is
   ``label_every`` frames old. Tracks that end are deleted (both entities).
 * annotations (``/csa6d/annotations``, on the colour image's frame and stamp): per confirmed
-  track the convex outline of its projected model points (LINE_LOOP), its projected 3D bounding
-  box (LINE_LIST, 12 edges) and its name, in the track's colour.
+  track the convex outline of its projected model points (LINE_LOOP: their extreme points in 64
+  image directions, in turn), its projected 3D bounding box (LINE_LIST, 12 edges) and its name,
+  in the track's colour.
 
 Colours: one per track id from a fixed palette (alpha 1; estimates, when drawn, 0.4).
 """
@@ -22,7 +23,7 @@ import functools
 import io
 import logging
 import struct
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -69,7 +70,6 @@ class _Pb:
             from foxglove_schemas_protobuf.Point2_pb2 import Point2
             cls.Timestamp, cls.Color, cls.ImageAnnotations = Timestamp, Color, ImageAnnotations
             cls.PointsAnnotation, cls.TextAnnotation, cls.Point2 = PointsAnnotation, TextAnnotation, Point2
-            cls.point_field = None
             cls._done = True
         return cls
 
@@ -80,24 +80,6 @@ def _point2_template(field_number: int, x_number: int, y_number: int, n: int = 2
     t = np.zeros((n, 20), np.uint8)
     t[:, 0], t[:, 1], t[:, 2], t[:, 11] = field_number << 3 | 2, 18, x_number << 3 | 1, y_number << 3 | 1
     return t
-
-
-def points_bytes(uv: np.ndarray) -> bytes:
-    """The ``points`` field of a ``foxglove.PointsAnnotation`` holding the pixels ``uv`` (N, 2),
-    in protobuf wire form, for ``MergeFromString``: one buffer instead of N Python calls (the
-    annotations cost 2.5 ms per frame for 4 tracks point by point)."""
-    pb = _Pb.load()
-    if pb.point_field is None:
-        xs = pb.Point2.DESCRIPTOR.fields_by_name
-        pb.point_field = _point2_template(pb.PointsAnnotation.DESCRIPTOR.fields_by_name["points"].number,
-                                          xs["x"].number, xs["y"].number)
-    uv = np.asarray(uv).reshape(-1, 2)
-    if len(uv) > len(pb.point_field):
-        pb.point_field = np.resize(pb.point_field, (2 * len(uv), 20))       # the headers repeat
-    a = pb.point_field[:len(uv)].copy()
-    for col, off in ((0, 3), (1, 12)):              # the doubles, unaligned in the rows
-        np.ndarray((len(uv),), "<f8", a, offset=off, strides=(20,))[:] = uv[:, col]
-    return a.tobytes()
 
 
 def _text_position(x: float, y: float) -> bytes:
@@ -140,7 +122,8 @@ class SceneBuilder:
     """Per-frame Foxglove messages of the tracks (see the module docstring); ``catalogue``:
     recordings.catalogue.Catalogue (meshes, evaluation points)."""
 
-    def __init__(self, catalogue, max_outline_points: int = 120, label_every: int = 10):
+    def __init__(self, catalogue, max_outline_points: int = 120, label_every: int = 10,
+                 outline_directions: int = 64):
         import trimesh  # noqa: F401  (the GLBs of tracks that appear: imported now, not on a frame)
         self.catalogue = catalogue
         self.live: dict[int, str] = {}          # track id -> entity frame id
@@ -153,8 +136,14 @@ class SceneBuilder:
         self._warned: set[str] = set()
         self.max_outline_points = max_outline_points
         self.label_every = label_every
-        self._label_sent: dict[int, tuple[int, bytes]] = {}   # track id -> (frames since its label was sent, text)
+        self._label_sent: dict[int, tuple] = {}      # track id -> (frames since its label was sent, text, score)
         self.meshes_sent = 0
+        if outline_directions < 4 or outline_directions % 4:
+            raise ValueError(f"outline_directions: expected a positive multiple of 4, got {outline_directions}")
+        a = 2 * np.pi * np.arange(outline_directions) / outline_directions    # 0: +x; D/2: -x, 3D/4: -y (up)
+        self._directions = np.stack([np.cos(a), np.sin(a)], axis=1).astype(np.float32)   # (D, 2)
+        self._templates: dict[tuple, _Template] = {}
+        self._limits: tuple = (None, None)
 
     # --- per object ------------------------------------------------------------------------
     def _object(self, name: str):
@@ -274,15 +263,16 @@ class SceneBuilder:
         (the entity stays until replaced: a label per frame cost more than the annotations'
         outline of the track)."""
         name, tid = t["name"], int(t["track_id"])
-        age, shown = self._label_sent.get(tid, (self.label_every, b""))
-        if age + 1 < self.label_every:                  # not due: the text is not even formatted
-            self._label_sent[tid] = (age + 1, shown)
+        age, shown, score = self._label_sent.get(tid, (self.label_every, b"", None))
+        confidence = float(t.get("confidence", 0.0))
+        if age + 1 < self.label_every or confidence == score:     # not due, or the same score: not formatted
+            self._label_sent[tid] = (age + 1, shown, score)
             return b""
-        label = f"{name} #{tid} {float(t.get('confidence', 0.0)):.2f}".encode()
+        label = f"{name} #{tid} {confidence:.2f}".encode()
         if label == shown:
-            self._label_sent[tid] = (age + 1, shown)
+            self._label_sent[tid] = (age + 1, shown, confidence)
             return b""
-        self._label_sent[tid] = (0, label)
+        self._label_sent[tid] = (0, label, confidence)
         entity, text, ts_no, texts_no, text_no = self._label_parts(name, tid)
         return (entity + _field(ts_no, _ts_bytes(stamp_ns))
                 + _field(texts_no, text + _field(text_no, label)))
@@ -295,10 +285,10 @@ class SceneBuilder:
     def scene_update_bytes(self, stamp_ns: int, tracks: list[dict]) -> bytes:
         """The SceneUpdate of one frame in wire form: new tracks' models, every track's label,
         deletions of the tracks that ended (a message is the concatenation of its fields)."""
-        from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
         now = {int(t["track_id"]): t for t in tracks if t.get("status", "confirmed") == "confirmed"}
         out = bytearray()
         for tid in sorted(self.live.keys() - now.keys()):
+            from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
             for kind in ("track", "label"):
                 out += _field(_SU_DELETIONS, SceneEntityDeletion(
                     timestamp=_ts(stamp_ns), type=SceneEntityDeletion.MATCHING_ID, id=f"{kind}/{tid}").SerializeToString())
@@ -318,7 +308,7 @@ class SceneBuilder:
         """:meth:`annotations_bytes` of a pipeline packet (its K and image size), None without them."""
         if "K" not in p.meta or not p.meta.get("width"):
             return None
-        return self.annotations_bytes(p.stamp_ns, p.frame_id, tracks, np.asarray(p.meta["K"], float),
+        return self.annotations_bytes(p.stamp_ns, p.frame_id, tracks, p.meta["K"],
                                       int(p.meta["width"]), int(p.meta["height"]))
 
     def _static_parts(self, tid: int, name: str) -> tuple:
@@ -341,54 +331,126 @@ class SceneBuilder:
 
     def annotations_bytes(self, stamp_ns: int, frame_id: str, tracks: list[dict], K: np.ndarray,
                           width: int, height: int) -> bytes:
-        """ImageAnnotations of one frame on the colour image (pixels, float32 arithmetic; points
-        behind the camera are left out, the rest clipped to the image) in wire form. Composed from
-        serialised parts (a protobuf message is the concatenation of its fields): the per-track
-        constants once, this frame's points in one buffer. Written for few numpy calls per frame:
-        in the sink each costs several times what it does in a tight loop."""
-        import cv2
+        """ImageAnnotations of one frame on the colour image in wire form (pixels, float32
+        arithmetic; points behind the camera are left out, the rest clipped to the image).
+
+        A track's outline is the extreme point of its projected outline candidates in each of
+        ``outline_directions`` image directions, in turn: points of their convex hull, once
+        around it; a hull vertex extreme in none of the directions is cut off (at 64 directions
+        at most 1 px on the benchmark's 640x480 YCB-Video scenes, at least 99.4 % of the hull's
+        area), one extreme in several repeats. So every track has the same number of points, the
+        message is a cached template per set of tracks into which this frame's doubles and stamp
+        are scattered, and no call is made per track: in the sink each numpy call costs several
+        times what it does in a tight loop."""
         live = [t for t in tracks if t.get("status", "confirmed") == "confirmed"]
         if not live:
             return b""
-        ts = _field(1, _ts_bytes(stamp_ns))             # timestamp: field 1 of both annotation kinds
-        # all tracks' points projected at once, the outlines padded by repeating a track's last
-        # point (a repeated point changes neither the hull nor the minimum); u and v in rows of
-        # their own while they are computed (3-5x faster than (point, 2) rows at these sizes)
         Q = self._stacked(tuple(t["name"] for t in live))      # (n, 4, N + 8): homogeneous, box corners last
         n_out = Q.shape[2] - 8
         P = np.asarray(K, np.float32).reshape(3, 3) @ np.asarray([t["T"] for t in live], np.float32).reshape(-1, 4, 4)[:, :3]
         h = P @ Q                                              # pixels: K [R | t] [p; 1], (n, 3, N + 8)
         every = bool(h[:, 2].min() > 1e-3)                     # the usual case: all in front of the camera
+        uv = h[:, :2] / (h[:, 2:] if every else np.maximum(h[:, 2:], 1e-3))
+        np.maximum(uv, 0, out=uv)                              # kept inside the image
+        np.minimum(uv, self._image_limits(width, height), out=uv)
+        reach = self._directions @ uv[:, :, :n_out]            # (n, D, N): each candidate's reach per direction
         if every:
-            uv = h[:, :2] / h[:, 2:]
+            outline = box = (True,) * len(live)
         else:
             front = h[:, 2] > 1e-3
-            uv = h[:, :2] / np.maximum(h[:, 2:], 1e-3)
-        np.maximum(uv, 0, out=uv)                              # kept inside the image
-        np.minimum(uv, np.array([[[width - 1], [height - 1]]], np.float32), out=uv)
-        corner = uv[:, :, :n_out].min(axis=2).tolist() if every else None    # labels: each outline's top left
-        uv = uv.transpose(0, 2, 1).copy()                      # (n, N + 8, 2), as the hull and the wire take them
-        parts, heads = [uv[:, n_out + _BOX_EDGE_INDEX].reshape(-1, 1, 2)], []   # every track's box edges first
-        for k, t in enumerate(live):
-            loop, box, label = self._static_parts(int(t["track_id"]), t["name"])
-            seen = uv[k, :n_out] if every else uv[k, :n_out][front[k, :n_out]]
-            hull = cv2.convexHull(seen) if len(seen) >= 3 else None        # (m, 1, 2)
-            if hull is not None:
-                parts.append(hull)
-                xy = corner[k] if every else hull.min(axis=(0, 1)).tolist()
-                text = ts + _text_position(*xy) + label
-            heads.append((ts + loop, 0 if hull is None else len(hull), text if hull is not None else None,
-                          ts + box if every or front[k, n_out:].all() else None))
-        wire = points_bytes(np.concatenate(parts))
-        size = len(wire) // sum(len(a) for a in parts)        # bytes per point
-        n_box = len(_BOX_EDGE_INDEX) * size
-        points, texts = bytearray(), bytearray()
-        off = len(live) * n_box                               # the outlines follow the boxes
-        for k, (loop, n, text, box) in enumerate(heads):
-            if text is not None:
-                points += _field(_IA_POINTS, loop + wire[off:off + n * size])
-                texts += _field(_IA_TEXTS, text)
-                off += n * size
-            if box is not None:
-                points += _field(_IA_POINTS, box + wire[k * n_box:(k + 1) * n_box])
-        return bytes(points + texts)
+            reach[~np.broadcast_to(front[:, None, :n_out], reach.shape)] = -np.inf
+            outline = tuple(bool(c) for c in front[:, :n_out].sum(axis=1) >= 3)
+            box = tuple(bool(c) for c in front[:, n_out:].all(axis=1))
+        ts = _ts_bytes(stamp_ns)
+        tpl = self._template(tuple((int(t["track_id"]), t["name"]) for t in live), len(ts), outline, box, n_out)
+        reach.argmax(axis=2, out=tpl.support[:-1].reshape(len(live), -1))   # (n, D) candidates; a 0 after them
+        buf = tpl.bytes.copy()
+        buf[tpl.double_at] = uv.ravel()[tpl.double_of + tpl.support[tpl.double_support]].astype(np.float64).view(np.uint8)
+        if ts:
+            buf[tpl.stamp_at] = np.frombuffer(ts, np.uint8)[tpl.stamp_of]
+        return buf.tobytes()
+
+    def _image_limits(self, width: int, height: int) -> np.ndarray:
+        """(1, 2, 1) float32: the largest pixel coordinates, u then v (cached)."""
+        if self._limits[0] != (width, height):
+            self._limits = ((width, height), np.array([[[width - 1], [height - 1]]], np.float32))
+        return self._limits[1]
+
+    def _template(self, tracks: tuple, ts_len: int, outline: tuple, box: tuple, n_out: int) -> "_Template":
+        """The ImageAnnotations bytes of these tracks ((id, name), in order) with a ``ts_len``-byte
+        timestamp, the doubles and stamps to be filled: per track its outline (a LINE_LOOP of
+        ``outline_directions`` points) and its box (a LINE_LIST of 24), then the tracks' labels
+        at their outlines' top left. ``outline`` / ``box``: per track, whether it has one;
+        ``n_out``: outline candidates per track (its 8 box corners follow them)."""
+        key = (tracks, ts_len, outline, box, n_out)
+        tpl = self._templates.get(key)
+        if tpl is not None:
+            return tpl
+        D, n_val = len(self._directions), len(self._directions) + 24     # values per track, (x, y) each
+        stamp = _field(1, b"\0" * ts_len)               # timestamp: field 1 of both annotation kinds
+        stamp_head = len(stamp) - ts_len
+        pb = _Pb.load()
+        xy = pb.Point2.DESCRIPTOR.fields_by_name
+        row = _point2_template(pb.PointsAnnotation.DESCRIPTOR.fields_by_name["points"].number,
+                               xy["x"].number, xy["y"].number, 1)
+        out, double_at, double_of, stamp_at = bytearray(), [], [], []
+
+        def put(field: int, static: bytes, values: np.ndarray, rows: bool) -> None:
+            """One annotation: ``values`` (m,) indices of (x, y) pairs, as Point2 rows or as a text position."""
+            body_head = stamp + (b"" if rows else _text_position(0.0, 0.0))
+            body_len = len(body_head) + len(static) + (20 * len(values) if rows else 0)
+            start = len(out) + len(_varint(field << 3 | 2)) + len(_varint(body_len))
+            stamp_at.append(start + stamp_head)
+            if rows:
+                first = start + len(body_head) + len(static)
+                out.extend(_varint(field << 3 | 2) + _varint(body_len) + body_head + static + row.tobytes() * len(values))
+                at = first + 20 * np.arange(len(values))[:, None] + [3, 12]
+            else:
+                out.extend(_varint(field << 3 | 2) + _varint(body_len) + body_head + static)
+                at = start + len(stamp) + np.array([[3, 12]])
+            double_at.append(at)
+            double_of.append(2 * np.asarray(values)[:, None] + [0, 1])
+
+        for k, ((tid, name), has_outline, has_box) in enumerate(zip(tracks, outline, box)):
+            loop, edges, _ = self._static_parts(tid, name)
+            if has_outline:
+                put(_IA_POINTS, loop, k * n_val + np.arange(D), True)
+            if has_box:
+                put(_IA_POINTS, edges, k * n_val + D + np.arange(24), True)
+        for k, ((tid, name), has_outline) in enumerate(zip(tracks, outline)):
+            if has_outline:             # the top left: the support points to the left (x) and to the top (y)
+                put(_IA_TEXTS, self._static_parts(tid, name)[2], np.array([0]), False)
+                double_of[-1] = np.array([[2 * (k * n_val + D // 2), 2 * (k * n_val + 3 * D // 4) + 1]])
+        # a value (track k, its j-th: outline point j < D, box point j - D) is the frame's pixel
+        # coordinate c of candidate i of track k, uv[k, c, i]: outline points take i from the
+        # support found this frame (support[k * D + j]), box points are the corners of each edge
+        pair = np.concatenate(double_of).ravel()
+        value, coord = pair // 2, pair % 2
+        k, j = value // n_val, value % n_val
+        n_cand = n_out + 8
+        box_i = n_out + _BOX_EDGE_INDEX[np.clip(j - D, 0, 23)]
+        of = (2 * k + coord) * n_cand + np.where(j < D, 0, box_i)
+        support_of = np.where(j < D, k * D + np.minimum(j, D - 1), len(tracks) * D)     # the last: a 0
+        at = np.concatenate(double_at).ravel()
+        tpl = _Template(np.frombuffer(bytes(out), np.uint8).copy(),
+                        (at[:, None] + np.arange(8)).ravel(), of, support_of, np.zeros(len(tracks) * D + 1, np.intp),
+                        (np.array(stamp_at, np.int64)[:, None] + np.arange(ts_len)).ravel(),
+                        np.tile(np.arange(ts_len), len(stamp_at)))
+        if len(self._templates) >= 32:                  # track sets come and go: keep the recent ones
+            self._templates.clear()
+        self._templates[key] = tpl
+        return tpl
+
+
+class _Template(NamedTuple):
+    """An annotation message's bytes with the places of its doubles and stamp bytes: bytes
+    ``double_at[8 i: 8 i + 8]`` take pixel coordinate ``uv.ravel()[double_of[i] +
+    support[double_support[i]]]`` of the frame (``support``: the frame's (n, D) support point
+    indices, then a 0 for the box corners), byte ``stamp_at[i]`` byte ``stamp_of[i]`` of its timestamp."""
+    bytes: np.ndarray
+    double_at: np.ndarray
+    double_of: np.ndarray
+    double_support: np.ndarray
+    support: np.ndarray
+    stamp_at: np.ndarray
+    stamp_of: np.ndarray

@@ -117,22 +117,51 @@ def test_scene_can_be_switched_off(tmp_path, result):
 
 
 def test_annotations_composed_from_wire_parts_decode_as_the_schema_says():
+    """The field numbers the wire templates are built with are the schema's, and a template
+    filled with a frame's values decodes to them (points behind the camera left out)."""
     from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
-    from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
-    from pipeline.foxglove_scene import _IA_POINTS, _IA_TEXTS, points_bytes
+    from pipeline.foxglove_scene import _IA_POINTS, _IA_TEXTS, SceneBuilder
+    from recordings.catalogue import Catalogue, ObjectInfo
     f = ImageAnnotations.DESCRIPTOR.fields_by_name
     assert (f["points"].number, f["texts"].number) == (_IA_POINTS, _IA_TEXTS)
-    uv = np.array([[0.0, 479.0], [12.25, -3.5], [639.0, 0.0]])
-    a = PointsAnnotation(thickness=2)
-    a.MergeFromString(points_bytes(uv))
-    assert [(p.x, p.y) for p in a.points] == [tuple(r) for r in uv.tolist()] and a.thickness == 2
+    corners = np.array([[x, y, z] for x in (-0.05, 0.05) for y in (-0.03, 0.03) for z in (-0.02, 0.02)])
+    b = SceneBuilder(Catalogue([ObjectInfo(1, "brick", 0.1, points=corners)]), outline_directions=8)
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 0.5]
+    a = b.annotations(1_700_000_000_123_456_789, "cam", [{"track_id": 7, "name": "brick", "T": T.ravel().tolist()}],
+                      np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), 640, 480)
+    loop, box = a.points
+    front = sorted({(q.x, q.y) for q in loop.points})          # the face towards the camera, z = 0.48 m
+    u, v = 320 + 500 * 0.05 / 0.48, 240 + 500 * 0.03 / 0.48
+    assert np.array(front) == pytest.approx(np.array(sorted((x, y) for x in (640 - u, u) for y in (480 - v, v))), abs=1e-3)
+    assert len(loop.points) == 8 and len(box.points) == 24 and loop.type == loop.LINE_LOOP
+    assert all((p.timestamp.seconds, p.timestamp.nanos) == (1_700_000_000, 123_456_789) for p in (loop, box, a.texts[0]))
+    assert a.texts[0].text == "brick #7" and (a.texts[0].position.x, a.texts[0].position.y) == pytest.approx((640 - u, 480 - v))
 
 
-def test_annotation_outline_is_the_hull_of_the_projected_points_and_the_box_its_corners():
-    """Against an independent projection (float64, scipy's hull): the outline's vertices are
-    hull vertices of the object's projected outline candidates, in order, with the same area; the
-    box's 12 edges join the projected corners; a track partly behind the camera keeps only the
-    outline of its points in front and loses its box; labels sit at each outline's top left."""
+def _on_boundary(points, poly):
+    """Per point (M, 2): the distance to the closed polygon (V, 2) and its place along the
+    boundary (arc length from vertex 0, in the polygon's order)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(((points[:, None] - a[None]) * ab[None]).sum(-1) / np.maximum((ab ** 2).sum(-1), 1e-12)[None], 0, 1)
+    d = np.linalg.norm(points[:, None] - (a[None] + t[..., None] * ab[None]), axis=-1)
+    e = d.argmin(axis=1)
+    length = np.linalg.norm(ab, axis=1)
+    return d.min(axis=1), np.r_[0, np.cumsum(length)][e] + t[np.arange(len(points)), e] * length[e], length.sum()
+
+
+def _area(xy):
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+
+
+def test_annotation_outline_goes_once_around_the_hull_of_the_projected_points_and_the_box_its_corners():
+    """Against an independent projection (float64, scipy's hull): the outline's 64 points lie on
+    the hull of the object's projected outline candidates and go around it once, in its order,
+    covering all but a sliver of it; the box's 12 edges join the projected corners; a track
+    partly behind the camera keeps only the outline of its points in front and loses its box;
+    labels sit at each outline's top left."""
     from scipy.spatial import ConvexHull
     from pipeline.foxglove_scene import SceneBuilder
     from recordings.catalogue import Catalogue, ObjectInfo
@@ -161,14 +190,16 @@ def test_annotation_outline_is_the_hull_of_the_projected_points_and_the_box_its_
             cand = b._annotated_points(t["name"])[:-8]
             x = (K @ (np.asarray(t["T"]).reshape(4, 4) @ np.c_[cand, np.ones(len(cand))].T)[:3]).T
             x = np.clip(x[x[:, 2] > 1e-3][:, :2] / x[x[:, 2] > 1e-3][:, 2:], 0, [639, 479])
-            ref = x[ConvexHull(x).vertices]
+            ref = x[ConvexHull(x).vertices]                            # counter-clockwise, as the directions turn
             got = np.array([[q.x, q.y] for q in loop.points])
-            d = np.abs(got[:, None] - ref[None]).max(axis=2)           # each outline vertex is a hull vertex
-            assert d.min(axis=1).max() < 1e-3 * max(1.0, np.abs(ref).max()), t["track_id"]
-            order = d.argmin(axis=1)                                   # ... visited in turn around the hull
-            steps = np.diff(np.r_[order, order[0]]) % len(ref)
-            assert len(got) == len(ref) and (steps == steps[0]).all() and steps[0] in (1, len(ref) - 1)
-            assert (text.position.x, text.position.y) == pytest.approx(tuple(got.min(axis=0)), abs=1e-3)
+            assert len(got) == 64
+            d, along, perimeter = _on_boundary(got, ref)
+            assert d.max() < 1e-3 * max(1.0, np.abs(ref).max()), t["track_id"]      # on the hull
+            steps = np.diff(np.r_[along, along[0]]) % perimeter
+            assert steps.sum() == pytest.approx(perimeter, rel=1e-6)                # once around, in order
+            cut = _on_boundary(ref, got)[0].max()                # a hull vertex cut off: within a pixel
+            assert cut < 1.0 and _area(ref) - perimeter * cut <= _area(got) <= _area(ref) * (1 + 1e-5)
+            assert (text.position.x, text.position.y) == pytest.approx(tuple(ref.min(axis=0)), abs=1e-3)
         for t, box in zip(some, boxes):
             c = b.corners(t["name"])
             x = (K @ (np.asarray(t["T"]).reshape(4, 4) @ np.c_[c, np.ones(8)].T)[:3]).T

@@ -22,6 +22,7 @@ from recordings.transforms import matrix_to_quat_wxyz
 from recordings.writer import RecordingWriter
 
 from ..config import PipelineConfig, config_to_dict
+from ..foxglove_scene import ANNOTATIONS_TOPIC, SCENE_TOPIC
 from ..wire import Packet
 
 __all__ = ["SinkStage", "detections_of"]
@@ -76,8 +77,11 @@ class SinkStage:
         self.track_resets: list[int] = []     # frames (seq) at which a restarted track stage began
         self.scene = None
         if cfg.sink.foxglove:
+            from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+            from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
             from ..foxglove_scene import SceneBuilder
             self.scene = SceneBuilder(catalogue)
+            self._foxglove_types = (SceneUpdate, ImageAnnotations)     # imported once, not per frame
         self.foxglove_ms: list[float] = []
         self.live = None
         self.live_errors = 0
@@ -194,10 +198,8 @@ class SinkStage:
     def _write_foxglove(self, p: Packet, tracks: list[dict]):
         """Write the scene and image annotations of one frame (pipeline.foxglove_scene); returns
         the annotations in wire form (None without K and image size)."""
-        from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
-        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-        from ..foxglove_scene import ANNOTATIONS_TOPIC, SCENE_TOPIC
         t0 = time.perf_counter()
+        SceneUpdate, ImageAnnotations = self._foxglove_types
         s = p.stamp_ns
         scene = self.scene.scene_update_bytes(s, tracks)
         if scene:                        # nothing new: models, labels and deletions stay as they are
