@@ -20,7 +20,6 @@ Colours: one per track id from a fixed palette (alpha 1; estimates, when drawn, 
 from __future__ import annotations
 
 import functools
-import io
 import logging
 import struct
 from typing import NamedTuple, Optional
