@@ -64,6 +64,7 @@ class EstimateStage:
         self.last_seq = -1
         self._feedback = None
         self._colour_cache: dict = {}
+        self._spacing: dict[str, float] = {}        # name -> tracking.verify.point_spacing of its model points
         self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0}
@@ -105,16 +106,18 @@ class EstimateStage:
     def _refined(self, name: str, T_pred: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray):
         """ICP from the predicted pose; the entry if its fit scores at least track.refine_min_score."""
         from tracking.refine import masked_points, refine_pose
-        from tracking.verify import pose_score
+        from tracking.verify import point_spacing, pose_score
         pts = self._points(name)
         if pts is None:
             return None
+        if name not in self._spacing:                 # a KD-tree over the model points: once per object
+            self._spacing[name] = point_spacing(pts)
         vc = self.verify_cfg
         obs = masked_points(depth, K, mask, vc.max_observed)
         if len(obs) < self.refine_cfg.min_points:
             return None
         r = refine_pose(T_pred, obs, pts, self.refine_cfg)
-        s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau)
+        s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau, self._spacing[name])
         if s.score < self.cfg.track.refine_min_score:
             return None
         return {"name": name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(s.score),
