@@ -142,7 +142,6 @@ class SceneBuilder:
         a = 2 * np.pi * np.arange(outline_directions) / outline_directions    # 0: +x; D/2: -x, 3D/4: -y (up)
         self._directions = np.stack([np.cos(a), np.sin(a)], axis=1).astype(np.float32)   # (D, 2)
         self._templates: dict[tuple, _Template] = {}
-        self._limits: tuple = (None, None)
 
     # --- per object ------------------------------------------------------------------------
     def _object(self, name: str):
@@ -351,7 +350,7 @@ class SceneBuilder:
         every = bool(h[:, 2].min() > 1e-3)                     # the usual case: all in front of the camera
         uv = h[:, :2] / (h[:, 2:] if every else np.maximum(h[:, 2:], 1e-3))
         np.maximum(uv, 0, out=uv)                              # kept inside the image
-        np.minimum(uv, self._image_limits(width, height), out=uv)
+        np.minimum(uv, np.array([[[width - 1], [height - 1]]], np.float32), out=uv)
         reach = self._directions @ uv[:, :, :n_out]            # (n, D, N): each candidate's reach per direction
         if every:
             outline = box = (True,) * len(live)
@@ -368,12 +367,6 @@ class SceneBuilder:
         if ts:
             buf[tpl.stamp_at] = np.frombuffer(ts, np.uint8)[tpl.stamp_of]
         return buf.tobytes()
-
-    def _image_limits(self, width: int, height: int) -> np.ndarray:
-        """(1, 2, 1) float32: the largest pixel coordinates, u then v (cached)."""
-        if self._limits[0] != (width, height):
-            self._limits = ((width, height), np.array([[[width - 1], [height - 1]]], np.float32))
-        return self._limits[1]
 
     def _template(self, tracks: tuple, ts_len: int, outline: tuple, box: tuple, n_out: int) -> "_Template":
         """The ImageAnnotations bytes of these tracks ((id, name), in order) with a ``ts_len``-byte
@@ -394,32 +387,34 @@ class SceneBuilder:
                                xy["x"].number, xy["y"].number, 1)
         out, double_at, double_of, stamp_at = bytearray(), [], [], []
 
-        def put(field: int, static: bytes, values: np.ndarray, rows: bool) -> None:
-            """One annotation: ``values`` (m,) indices of (x, y) pairs, as Point2 rows or as a text position."""
+        def put(field: int, static: bytes, doubles: np.ndarray, rows: bool) -> None:
+            """One annotation: ``doubles`` (m, 2) the indices of its x and y among the values
+            (2 * value + coordinate), as Point2 rows or as a text position (m = 1)."""
             body_head = stamp + (b"" if rows else _text_position(0.0, 0.0))
-            body_len = len(body_head) + len(static) + (20 * len(values) if rows else 0)
+            body_len = len(body_head) + len(static) + (20 * len(doubles) if rows else 0)
             start = len(out) + len(_varint(field << 3 | 2)) + len(_varint(body_len))
             stamp_at.append(start + stamp_head)
             if rows:
                 first = start + len(body_head) + len(static)
-                out.extend(_varint(field << 3 | 2) + _varint(body_len) + body_head + static + row.tobytes() * len(values))
-                at = first + 20 * np.arange(len(values))[:, None] + [3, 12]
+                out.extend(_varint(field << 3 | 2) + _varint(body_len) + body_head + static + row.tobytes() * len(doubles))
+                at = first + 20 * np.arange(len(doubles))[:, None] + [3, 12]
             else:
                 out.extend(_varint(field << 3 | 2) + _varint(body_len) + body_head + static)
                 at = start + len(stamp) + np.array([[3, 12]])
             double_at.append(at)
-            double_of.append(2 * np.asarray(values)[:, None] + [0, 1])
+            double_of.append(doubles)
 
+        points = lambda first, m: 2 * (first + np.arange(m))[:, None] + [0, 1]      # m values' x and y
         for k, ((tid, name), has_outline, has_box) in enumerate(zip(tracks, outline, box)):
             loop, edges, _ = self._static_parts(tid, name)
             if has_outline:
-                put(_IA_POINTS, loop, k * n_val + np.arange(D), True)
+                put(_IA_POINTS, loop, points(k * n_val, D), True)
             if has_box:
-                put(_IA_POINTS, edges, k * n_val + D + np.arange(24), True)
+                put(_IA_POINTS, edges, points(k * n_val + D, 24), True)
         for k, ((tid, name), has_outline) in enumerate(zip(tracks, outline)):
-            if has_outline:             # the top left: the support points to the left (x) and to the top (y)
-                put(_IA_TEXTS, self._static_parts(tid, name)[2], np.array([0]), False)
-                double_of[-1] = np.array([[2 * (k * n_val + D // 2), 2 * (k * n_val + 3 * D // 4) + 1]])
+            if has_outline:             # the top left: the x of the point to the left, the y of the one to the top
+                put(_IA_TEXTS, self._static_parts(tid, name)[2],
+                    np.array([[2 * (k * n_val + D // 2), 2 * (k * n_val + 3 * D // 4) + 1]]), False)
         # a value (track k, its j-th: outline point j < D, box point j - D) is the frame's pixel
         # coordinate c of candidate i of track k, uv[k, c, i]: outline points take i from the
         # support found this frame (support[k * D + j]), box points are the corners of each edge

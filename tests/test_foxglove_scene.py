@@ -118,7 +118,7 @@ def test_scene_can_be_switched_off(tmp_path, result):
 
 def test_annotations_composed_from_wire_parts_decode_as_the_schema_says():
     """The field numbers the wire templates are built with are the schema's, and a template
-    filled with a frame's values decodes to them (points behind the camera left out)."""
+    filled with a frame's values decodes to them."""
     from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
     from pipeline.foxglove_scene import _IA_POINTS, _IA_TEXTS, SceneBuilder
     from recordings.catalogue import Catalogue, ObjectInfo
