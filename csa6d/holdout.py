@@ -275,7 +275,7 @@ def main(argv=None) -> int:
     p.add_argument("--icp", action="store_true", help="also ICP-refine every estimate as the pipeline's "
                                                      "estimate.icp_refine does (settings of --config)")
     p.add_argument("--config", default=None, help="pipeline config whose [estimate.icp_refine] --icp uses "
-                                                  "(default: config.toml)")
+                                                  "(default: the shipped pipeline/config.toml)")
     a = p.parse_args(argv)
     icp = None
     if a.icp:

@@ -1,6 +1,7 @@
-"""The pipeline configuration: one section (:mod:`configuration`) per table of config.toml.
+"""The pipeline configuration: one section (:mod:`configuration`) per table of the
+configuration file (the shipped default: ``pipeline/config.toml``, :data:`DEFAULT_CONFIG`).
 
-    cfg = load_config("config.toml", overrides=["estimate.estimator=oracle"])
+    cfg = load_config(None, overrides=["estimate.estimator=oracle"])     # the default: DEFAULT_CONFIG
 
 [track.filter], [track.tracker], [track.odometry], [estimate.icp_refine] and [estimate.verify] are
 checked as the tracking package's sections and kept as the dicts written. Relative paths resolve
@@ -10,6 +11,7 @@ the JSON schema (committed as docs/config.schema.json).
 from __future__ import annotations
 
 import os
+from importlib import resources
 from typing import Literal, Optional
 
 from pydantic import Field
@@ -24,7 +26,9 @@ from .errors import ConfigError
 __all__ = ["SourceConfig", "SegmentConfig", "OracleConfig", "Csa6dEstimatorConfig", "EstimateConfig",
            "TrackConfig", "SinkConfig", "ZenohConfig", "RunConfig", "PipelineConfig", "load_config", "config_to_dict"]
 
-PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The shipped default configuration: package data of this package (pipeline/config.toml), found
+# the same way in a source tree and in an installed wheel.
+DEFAULT_CONFIG = str(resources.files(__package__).joinpath("config.toml"))
 
 
 class SourceConfig(Section, path="source", error=ConfigError):
@@ -39,11 +43,12 @@ class SourceConfig(Section, path="source", error=ConfigError):
     max_frames: int = Field(0, ge=0, description="0 = all")
     max_bad_fraction: float = Field(0.5, ge=0, le=1)   # undecodable frames cost themselves; above this share the run fails
     reorder_window_s: float = Field(0.5, ge=0, description="seconds")   # log order may differ from header-stamp order by this much
+    objects: str = ""        # a recording without a catalogue: a model set ("ycbv", "demo") or a comma list of its objects
 
 
 class SegmentConfig(Section, path="segment", error=ConfigError):
     """Where object masks come from: the recording's label topic or the segmentation network."""
-    segmenter: Literal["label", "network"] = "label"
+    segmenter: Literal["auto", "label", "network"] = "auto"   # auto: the label topic where the recording has one
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects
     min_pixels: int = 50
     device: str = "cpu"
@@ -137,7 +142,7 @@ class PipelineConfig(Section, error=ConfigError):
     sink: SinkConfig
     zenoh: ZenohConfig
     run: RunConfig
-    base_dir: SkipJsonSchema[str] = Field(PROJECT_ROOT, exclude=True)   # the config file's folder (not a key of it)
+    base_dir: SkipJsonSchema[str] = Field(os.path.dirname(DEFAULT_CONFIG), exclude=True)   # the config file's folder (not a key of it)
 
     def __post_init__(self):   # replicas each see every N-th frame: no state from one frame to the next
         n, verify = self.estimate.replicas, VerifyConfig.from_dict(self.estimate.verify)
@@ -160,8 +165,8 @@ class PipelineConfig(Section, error=ConfigError):
 
 
 def load_config(path: Optional[str] = None, overrides: tuple[str, ...] | list[str] = ()) -> PipelineConfig:
-    """Load ``path`` (default: the project's config.toml), apply ``section.key=value`` overrides."""
-    path = path or os.path.join(PROJECT_ROOT, "config.toml")
+    """Load ``path`` (default: :data:`DEFAULT_CONFIG`), apply ``section.key=value`` overrides."""
+    path = path or DEFAULT_CONFIG
     doc = {**read_toml(path, ConfigError), "base_dir": os.path.dirname(os.path.abspath(path))}
     return load(PipelineConfig, path, overrides, doc=doc)
 

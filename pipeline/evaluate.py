@@ -38,7 +38,8 @@ log = logging.getLogger(__name__)
 
 SOURCES = ("estimates", "tracks", "smoothed")
 JSON_KEYS = ("adds_auc", "add_or_adds_auc", "add_auc", "below_2cm", "jitter_t_rms_mm", "jitter_r_rms_deg",
-             "jitter_t_offset_free_rms_mm", "jitter_r_offset_free_rms_deg", "lag_frames", "missed")
+             "jitter_t_offset_free_rms_mm", "jitter_r_offset_free_rms_deg", "lag_frames", "missed", "false",
+             "reported", "recall", "precision")
 _YCB_POSECNN = ("024_bowl", "036_wood_block", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick")
 _YCB_BOP = _YCB_POSECNN + ("002_master_chef_can", "025_mug", "040_large_marker")
 _YCB_ALL = set(_YCB_BOP) | {"003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
@@ -73,11 +74,18 @@ class EvalData:
     catalogue: Catalogue
     symmetric: set
     series: dict = field(default_factory=lambda: {s: [] for s in SOURCES})
+    # per source and object name: results reported in the evaluated frames, and those matched to
+    # no ground-truth instance (a class not in the frame, or more of it than the frame holds)
+    reported: dict = field(default_factory=lambda: {s: {} for s in SOURCES})
+    false: dict = field(default_factory=lambda: {s: {} for s in SOURCES})
 
     def merge(self, other: "EvalData") -> "EvalData":
         """Pool another recording's samples (its series keep their own objects)."""
         for s in SOURCES:
             self.series[s] += other.series[s]
+            for mine, theirs in ((self.reported[s], other.reported[s]), (self.false[s], other.false[s])):
+                for k, v in theirs.items():
+                    mine[k] = mine.get(k, 0) + v
         self.symmetric |= other.symmetric
         return self
 
@@ -105,6 +113,17 @@ def _read_gt(path: str):
             m = dec.decode(schema, channel, message)
             cams[message_stamp_ns(m, message.log_time)] = pose_to_T(m.pose)
     return cat, objs, cams
+
+
+def false_detections(gts, dets) -> dict[str, int]:
+    """Per object name, the results of a frame that no ground-truth instance takes: of a class
+    the frame does not hold, or beyond the number of its instances."""
+    out: dict[str, int] = {}
+    for name in {d.name for d in dets}:
+        extra = sum(d.name == name for d in dets) - sum(g.name == name for g in gts)
+        if extra > 0:
+            out[name] = extra
+    return out
 
 
 def _match(gts, dets) -> list[Optional[np.ndarray]]:
@@ -208,7 +227,12 @@ def collect(gt_path: str, result_path: str, symmetry: str = "posecnn", keyframes
         for stamp, gts in gt:
             if keyframes is not None and stamp not in keyframes:
                 continue
-            matched = _match(gts, by_stamp.get(stamp, []))
+            dets = by_stamp.get(stamp, [])
+            matched = _match(gts, dets)
+            for d in dets:
+                data.reported[src][d.name] = data.reported[src].get(d.name, 0) + 1
+            for name, n in false_detections(gts, dets).items():
+                data.false[src][name] = data.false[src].get(name, 0) + n
             for g, Tm in zip(gts, matched):
                 key = g.id or g.name
                 d = inst.setdefault(key, {"name": g.name, "stamps": [], "gt": [], "est": [], "cam": []})
@@ -306,16 +330,23 @@ def _accuracy(data: EvalData, group: list[Series]) -> dict:
 def report(data: EvalData) -> dict:
     """Numbers for "all" and each object name, under each source (JSON_KEYS and more)."""
     out: dict = {}
-    names = sorted({s.name for s in data.series["estimates"]})
+    names = sorted({s.name for s in data.series["estimates"]} | set(data.false["estimates"]))
     for key in ["all"] + names:
         out[key] = {}
         for src in SOURCES:
             group = [s for s in data.series[src] if key == "all" or s.name == key]
+            rep = sum(v for k, v in data.reported[src].items() if key in ("all", k))
+            false = sum(v for k, v in data.false[src].items() if key in ("all", k))
+            det = {"reported": rep, "false": false, "precision": 100.0 * (rep - false) / rep if rep else float("nan")}
             if not group:
+                if rep:
+                    out[key][src] = {**det, "missed": 0, "instances": 0, "recall": float("nan")}
                 continue
             acc = _accuracy(data, group)
             curves = {k: acc.pop(k) for k in ("_adds", "_add_or_adds")}
-            out[key][src] = {**acc, **_stability(data, group)}
+            acc["recall"] = 100.0 * (acc["instances"] - acc["missed"]) / acc["instances"] if acc["instances"] else \
+                float("nan")
+            out[key][src] = {**acc, **det, **_stability(data, group)}
             if key == "all":
                 out.setdefault("_curves", {})[src] = curves
     out["_symmetric"] = sorted(data.symmetric)
@@ -331,8 +362,8 @@ def format_report(r: dict) -> str:
     srcs = [s for s in SOURCES if s in r.get("all", {})]
     lines = ["### Per-frame accuracy (YCB-Video AUC, 0.1 m)", ""]
     head = "| object | " + " | ".join(f"{s} ADD-S | {s} ADD(S) | {s} <2cm" for s in srcs[:2]) + \
-        " | missed (" + " / ".join(srcs[:2]) + ") |"
-    lines += [head, "|" + "---|" * (2 + 3 * len(srcs[:2]))]
+        " | missed (" + " / ".join(srcs[:2]) + ") | false (" + " / ".join(srcs[:2]) + ") |"
+    lines += [head, "|" + "---|" * (3 + 3 * len(srcs[:2]))]
     names = [k for k in r if not k.startswith("_") and k != "all"] + ["all"]
     for n in names:
         cells = []
@@ -341,7 +372,9 @@ def format_report(r: dict) -> str:
             cells += [_f(m.get("adds_auc")), _f(m.get("add_or_adds_auc")), _f(m.get("below_2cm"))]
         miss = " / ".join(str(r[n].get(s, {}).get("missed", 0)) + " of " + str(r[n].get(s, {}).get("instances", 0))
                           for s in srcs[:2])
-        lines.append(f"| {'**All**' if n == 'all' else n} | " + " | ".join(cells) + f" | {miss} |")
+        false = " / ".join(str(r[n].get(s, {}).get("false", 0)) + " of " + str(r[n].get(s, {}).get("reported", 0))
+                           for s in srcs[:2])
+        lines.append(f"| {'**All**' if n == 'all' else n} | " + " | ".join(cells) + f" | {miss} | {false} |")
     lines += ["", "### Temporal stability (all instances)", "",
               "| trajectory | jitter t RMS / median / p95 (mm) | jitter R RMS / median / p95 (deg) | accel err RMS (mm/frame²) | lag (frames) | world spread (mm / deg) |",
               "|---|---|---|---|---|---|"]
@@ -355,7 +388,9 @@ def format_report(r: dict) -> str:
               "constant angle has an RPE of about that angle x the camera's motion): " + ", ".join(
                   f"{s} {_f(r['all'][s].get('jitter_t_offset_free_rms_mm'), 2)} / "
                   f"{_f(r['all'][s].get('jitter_r_offset_free_rms_deg'), 2)}" for s in srcs)]
-    lines += ["", f"ADD(S) symmetric objects: {', '.join(r.get('_symmetric', [])) or 'none'}"]
+    lines += ["", "missed: ground-truth instances without a result of their class; false: results no ground-truth "
+              "instance takes (a class not in the frame, or more of it than the frame holds), of all reported",
+              "", f"ADD(S) symmetric objects: {', '.join(r.get('_symmetric', [])) or 'none'}"]
     return "\n".join(lines)
 
 

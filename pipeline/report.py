@@ -21,6 +21,13 @@ def format_summary(s: dict, output: str = "") -> str:
                      + (f" (plus {s['wall_s'] - s['stream_s']:.1f} s to start and stop the stages)"
                         if s.get("stream_s") and s.get("wall_s") else ""))
     lines.append(f"  tracks           {s.get('tracks', 0)}")
+    m = s.get("models") or {}
+    if m:
+        seg = m.get("segmenter", "?")
+        if m.get("segmentation_checkpoint"):
+            seg += f" {m['segmentation_checkpoint']}" + (f" (model set {m['model_set']})" if m.get("model_set") else "")
+        lines.append(f"  segmenter        {seg}")
+        lines.append(f"  objects from     {m.get('objects', '?')}")
     drops = s.get("drops") or {}
     if s.get("mode") == "live":
         lines.append("  dropped          " + ", ".join(f"{k} {v}" for k, v in drops.items()) +

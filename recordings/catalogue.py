@@ -15,11 +15,12 @@ import numpy as np
 
 from .errors import CatalogueError
 
-__all__ = ["Symmetry", "ObjectInfo", "Catalogue", "METADATA_NAME", "points_to_ply", "ply_to_points",
+__all__ = ["Symmetry", "ObjectInfo", "Catalogue", "METADATA_NAME", "FOLDER_INDEX", "points_to_ply", "ply_to_points",
            "mesh_to_ply", "ply_to_mesh", "symmetry_transforms"]
 
 METADATA_NAME = "csa6d.objects"
 CATALOGUE_VERSION = 1
+FOLDER_INDEX = "objects.json"      # a catalogue folder: this index + the attachments' files under their names
 
 
 @dataclass(frozen=True)
@@ -161,6 +162,47 @@ class Catalogue:
                 o.mesh_vertices, o.mesh_faces, o.mesh_colors = ply_to_mesh(attachments[f"models/{o.name}.ply"])
             objs.append(o)
         return Catalogue(objs)
+
+    # --- folder form (a model set's catalogue/) ------------------------------------------------
+    def write_folder(self, folder: str) -> None:
+        """Write ``objects.json`` (the metadata's entries) and every attachment as a file under
+        its name (``models/<name>.ply``, ``points/<name>.ply``) into ``folder``."""
+        import os
+        os.makedirs(folder, exist_ok=True)
+        with open(os.path.join(folder, FOLDER_INDEX), "w") as f:
+            json.dump({"version": CATALOGUE_VERSION, "objects": [o.to_json() for o in self.objects]}, f, indent=1)
+            f.write("\n")
+        for name, data in self.attachments().items():
+            os.makedirs(os.path.dirname(os.path.join(folder, name)), exist_ok=True)
+            with open(os.path.join(folder, name), "wb") as f:
+                f.write(data)
+
+    @staticmethod
+    def from_folder(folder, names: Optional[Iterable[str]] = None) -> "Catalogue":
+        """The catalogue of a folder written by :meth:`write_folder` (``folder``: a path or an
+        importlib.resources Traversable); ``names``: only these objects (their indices kept)."""
+        from pathlib import Path
+        root = Path(folder) if isinstance(folder, str) else folder
+        index = root / FOLDER_INDEX
+        try:
+            d = json.loads(index.read_text())
+            entries = d["objects"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise CatalogueError(f"{index}: not a catalogue index ({type(e).__name__}: {e})") from None
+        wanted = None if names is None else list(names)
+        if wanted is not None:
+            known = [e.get("name") for e in entries]
+            missing = [n for n in wanted if n not in known]
+            if missing:
+                raise CatalogueError(f"{root}: no object {', '.join(map(repr, missing))} (known: {', '.join(known)})")
+            entries = [e for e in entries if e.get("name") in wanted]
+        attachments = {}
+        for e in entries:
+            for kind in ("models", "points"):
+                f = root / kind / f"{e['name']}.ply"
+                if f.is_file():
+                    attachments[f"{kind}/{e['name']}.ply"] = f.read_bytes()
+        return Catalogue.from_metadata({"objects": json.dumps(entries)}, attachments)
 
     def attachments(self) -> dict[str, bytes]:
         out = {}

@@ -149,4 +149,8 @@ def camera_matrix(msg, where: str = "camera info") -> tuple[np.ndarray, int, int
         k = field(msg, "K", None)
     if k is None or len(list(k)) != 9:
         raise UnsupportedEncodingError(f"{where}: no 9-element intrinsic matrix k/K")
-    return np.asarray(list(k), float).reshape(3, 3), int(field(msg, "width", 0)), int(field(msg, "height", 0))
+    K = np.asarray(list(k), float).reshape(3, 3)
+    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise BadMessageError(f"{where}: intrinsics k = {K.ravel().tolist()} are zero or not finite (expected "
+                              "fx = k[0] > 0, fy = k[4] > 0, all finite: an uncalibrated camera_info)")
+    return K, int(field(msg, "width", 0)), int(field(msg, "height", 0))

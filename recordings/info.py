@@ -36,7 +36,13 @@ class RecordingInfo:
 
 def _first(path, scan, topic):
     for schema, channel, message in iter_raw(path, [topic], scan.indexed):
-        return Decoders().decode(schema, channel, message)
+        try:
+            return Decoders().decode(schema, channel, message)
+        except RecordingError:
+            raise
+        except Exception as e:      # mcap_ros2 raises NotImplementedError & co for a schema it cannot parse
+            raise RecordingError(f"{path}: topic {topic}: messages of type {schema.name if schema else '?'} cannot "
+                                 f"be decoded ({type(e).__name__}: {e})") from None
     return None
 
 

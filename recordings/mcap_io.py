@@ -181,7 +181,17 @@ def _chunk_records(f, ci):
     return breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
 
 
-_DAMAGE_ERRORS = _READ_ERRORS + (RuntimeError, MemoryError, OverflowError)   # lz4/zstd raise RuntimeError & co
+def _codec_errors() -> tuple:
+    """The decompressors' own error types: zstandard's ZstdError derives from Exception only."""
+    try:
+        from zstandard import ZstdError
+        return (ZstdError,)
+    except ImportError:
+        return ()
+
+
+# lz4 raises RuntimeError & co on a damaged payload, zstandard its ZstdError
+_DAMAGE_ERRORS = _READ_ERRORS + (RuntimeError, MemoryError, OverflowError) + _codec_errors()
 
 
 def _damage_reason(e: Exception) -> str:
@@ -275,7 +285,7 @@ def iter_raw(path: str | os.PathLike, topics: Iterable[str], indexed: bool,
             for item in it:
                 stats.messages += 1
                 yield item
-        except _READ_ERRORS as e:
+        except _DAMAGE_ERRORS as e:      # an unindexed file: the stream cannot go past the damage
             stats.truncated = True
             stats.error = f"{type(e).__name__}: {e}"
 

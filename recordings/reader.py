@@ -217,7 +217,11 @@ class Recording:
                     depths.pop(0)
                     stats.unpaired_depth += 1
             elif topic == st.camera_info.topic:
-                K = D.camera_matrix(msg, f"{self.path}: topic {topic}")
+                try:
+                    K = D.camera_matrix(msg, f"{self.path}: topic {topic}")
+                except BadMessageError as e:          # the previous intrinsics stay; none yet: frames wait
+                    stats.bad_messages += 1
+                    self._bad(stats.bad_messages, f"{e}; skipped")
             elif st.gt_objects is not None and topic == st.gt_objects.topic:
                 gt_objs[stamp] = [ObjectPose(d.results[0].hypothesis.class_id, pose_to_T(d.results[0].pose.pose),
                                              d.id) for d in msg.detections if d.results]

@@ -131,12 +131,12 @@ def test_committed_schema_is_current_and_covers_the_tables(capsys):
     from pipeline.commands.config import schema_text
     committed = (ROOT / "docs" / "config.schema.json").read_text()
     assert committed == schema_text("pipeline") + "\n", "regenerate: csa6d config schema > docs/config.schema.json"
-    assert (ROOT / "config.toml").read_text().startswith("#:schema ./docs/config.schema.json\n")
+    assert (ROOT / "pipeline" / "config.toml").read_text().startswith("#:schema ../docs/config.schema.json\n")
     schema = json.loads(committed)
     assert schema["additionalProperties"] is False and "base_dir" not in schema["properties"]
     assert schema["$defs"]["FilterConfig"]["properties"]["gate_chi2"]["exclusiveMinimum"] == 0   # track.filter keys
     assert cli_main(["config", "schema", "train"]) == 0
     train = json.loads(capsys.readouterr().out)
     assert "preset" in train["$defs"]["ModelConfig"]["properties"]
-    assert PipelineConfig.from_dict(tomllib.loads((ROOT / "config.toml").read_text())) == \
+    assert PipelineConfig.from_dict(tomllib.loads((ROOT / "pipeline" / "config.toml").read_text())) == \
         dataclasses.replace(load_config(), base_dir=PipelineConfig().base_dir)

@@ -182,14 +182,14 @@ def test_bad_inputs_exit_with_a_clear_message(recording, tmp_path, bad):
             w.write(topics.COLOR, M.IMAGE, M.image_msg(f.rgb[..., :2].copy(), "uyvy", f.stamp_ns, "c"), f.stamp_ns)
             w.write(topics.DEPTH, M.IMAGE, M.image_msg(f.depth, "32FC1", f.stamp_ns, "c"), f.stamp_ns)
             w.write(topics.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(f.K, f.width, f.height, f.stamp_ns, "c"), f.stamp_ns)
-        expect, code = "uyvy", 1
+        expect, code = "topic /camera/color/image_raw: encoding 'uyvy' is not a supported colour encoding", 2
     out = tmp_path / "o.mcap"
     r = subprocess.run([sys.executable, "-m", "pipeline", "run", path, "-o", str(out), "--no-progress",
                         "--set", "estimate.estimator=oracle"], capture_output=True, text=True, timeout=120)
     assert r.returncode == code, r.stderr
     assert "Traceback" not in r.stderr
     if expect:
-        assert expect in r.stderr
+        assert expect in r.stderr and not out.exists()      # refused before any stage: no output
     else:
         est = read_detections(out, "/csa6d/estimates")
         assert 0 < len(est) < 16

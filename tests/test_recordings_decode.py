@@ -85,8 +85,16 @@ def test_ros_compressed_depth_16u_and_32f():
 
 
 def test_camera_matrix_ros_and_foxglove():
-    k = list(np.arange(9.0))
+    k = [500.0, 0.0, 320.0, 0.0, 510.0, 240.0, 0.0, 0.0, 1.0]
     K, w, h = D.camera_matrix({"k": k, "width": 4, "height": 3})
-    assert K.shape == (3, 3) and (w, h) == (4, 3)
+    assert K.shape == (3, 3) and (w, h) == (4, 3) and K[1, 1] == 510.0 and K[0, 2] == 320.0
     K2, _, _ = D.camera_matrix({"K": k, "width": 4, "height": 3})
     np.testing.assert_array_equal(K, K2)
+
+
+@pytest.mark.parametrize("k", [[0.0] * 9, [500.0, 0, 320, 0, float("nan"), 240, 0, 0, 1],
+                               [500.0, 0, 320, 0, 0.0, 240, 0, 0, 1], [float("inf"), 0, 320, 0, 500, 240, 0, 0, 1]])
+def test_camera_matrix_refuses_intrinsics_that_are_zero_or_not_finite(k):
+    from recordings.errors import BadMessageError
+    with pytest.raises(BadMessageError, match=r"zero or not finite .*fx = k\[0\] > 0"):
+        D.camera_matrix({"k": k, "width": 640, "height": 480}, "f.mcap: topic /camera/color/camera_info")

@@ -17,10 +17,13 @@ from helpers import YCBV
 pytestmark = pytest.mark.skipif(not YCBV.is_dir(), reason="../shared/data/ycbv-sample missing")
 
 TEXTURED, PLAIN = "003_cracker_box", "025_mug"   # one with a texture_map.png that fits its UVs, one without
-MISFIT = "004_sugar_box"                          # its texture_map.png is an atlas of another UV unwrap
+MISFIT = "004_sugar_box"                          # given an atlas of another UV unwrap in the copy
 
 
 def _ycb_folder(tmp_path, names=(TEXTURED, PLAIN), name="models"):
+    """Copies of ycbv-sample's models: PLAIN without its texture (file and map_Kd line), MISFIT
+    with an atlas painted only where its UVs are not (the case of a texture of another unwrap)."""
+    import cv2
     root = tmp_path / name
     root.mkdir()
     for n in names:
@@ -28,6 +31,20 @@ def _ycb_folder(tmp_path, names=(TEXTURED, PLAIN), name="models"):
         (root / n).chmod(0o755)
         for f in (root / n).iterdir():
             f.chmod(0o644)
+        if n == PLAIN:
+            (root / n / "texture_map.png").unlink()
+            mtl = root / n / "textured_simple.obj.mtl"
+            mtl.write_text("".join(l for l in mtl.read_text().splitlines(True) if not l.strip().startswith("map_Kd")))
+        if n == MISFIT:
+            m = trimesh.load(str(root / n / "textured_simple.obj"), force="mesh", process=False)
+            atlas = np.full((256, 256, 3), 150, np.uint8)
+            uv = np.asarray(m.visual.uv)
+            rows = np.minimum(((1 - np.mod(uv[:, 1], 1)) * 256).astype(int), 255)
+            cols = np.minimum((np.mod(uv[:, 0], 1) * 256).astype(int), 255)
+            used = np.zeros((256, 256), np.uint8)
+            used[rows, cols] = 1
+            atlas[cv2.dilate(used, np.ones((25, 25), np.uint8)) > 0] = 0        # black where this mesh's UVs land
+            cv2.imwrite(str(root / n / "texture_map.png"), atlas)
     return root
 
 
@@ -131,7 +148,7 @@ def test_the_shipped_ycb_colour_prior_names_untextured_ycb_objects():
     from recordings.synth.meshes import load_colour_prior
     prior = load_colour_prior(str(Path(__file__).resolve().parents[1] / "configs" / "colours" / "ycbv.toml"))
     ms = load_mesh_set(str(YCBV / "models"))
-    assert set(prior) <= set(ms.untextured) and len(prior) == 15
+    assert set(prior) <= set(ms.names) and len(prior) == 15      # (the sample's objects are all textured now)
     assert all(c.shape[1] == 3 and c.dtype == np.uint8 for c in prior.values())
 
 

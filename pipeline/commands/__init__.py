@@ -1,7 +1,7 @@
 """Subcommands of the csa6d program, one module each (see pipeline.cli)."""
 
 
-def config_arguments(p, help: str = "pipeline TOML (default: the project's config.toml)",
+def config_arguments(p, help: str = "pipeline TOML (default: the shipped pipeline/config.toml)",
                      print_config: bool = False) -> None:
     """The configuration options every command that reads a config has: --config FILE, --set
     KEY=VALUE (repeatable; checked like the file) and, where asked, --print-config."""

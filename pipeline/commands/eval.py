@@ -30,7 +30,7 @@ def register(sub) -> None:
     p.add_argument("--checkpoint", default=None, help="ycbv: CSA6D checkpoint (estimate.csa6d.checkpoint)")
     p.add_argument("--segmenter", choices=("label", "network"), default=None)
     p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
-    config_arguments(p, help="ycbv: pipeline TOML (default: the project's config.toml)")
+    config_arguments(p, help="ycbv: pipeline TOML (default: the shipped pipeline/config.toml)")
     p.add_argument("--out", default=None, metavar="DIR", help="ycbv: keep per-video recordings, results and reports here")
     p.add_argument("--frames", default=None, metavar="FIRST:LAST", help="ycbv: frame numbers of each video")
     p.add_argument("--in-process", action="store_true", help="ycbv: run the stages in one process")
@@ -90,20 +90,22 @@ def run_set(args, gts: list[str], result_dir: str) -> int:
     if not os.path.isdir(result_dir):
         raise PipelineError(f"{result_dir}: with several recordings the last path must be the folder of their results")
     pooled, missing = None, []
-    print("| recording | instances | estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) | missed (estimates / tracks) |")
-    print("|---|---|---|---|---|")
+    print("| recording | instances | estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) | missed (estimates / tracks) "
+          "| false (estimates / tracks) |")
+    print("|---|---|---|---|---|---|")
     recordings = expand_inputs(gts)
     for gt in recordings:
         res = os.path.join(result_dir, os.path.basename(gt))
         if not os.path.isfile(res):
             missing.append(res)
-            print(f"| {os.path.basename(gt)} | no result: {res} does not exist | | | |")
+            print(f"| {os.path.basename(gt)} | no result: {res} does not exist | | | | |")
             continue
         data = collect(gt, res, args.symmetry, smooth=not args.no_smooth)
         a = report(data)["all"]
         e, t = a["estimates"], a["tracks"]
         print(f"| {os.path.basename(gt)} | {e['instances']} | {e['adds_auc']:.1f} / {e['add_or_adds_auc']:.1f} | "
-              f"{t['adds_auc']:.1f} / {t['add_or_adds_auc']:.1f} | {e['missed']} / {t['missed']} |", flush=True)
+              f"{t['adds_auc']:.1f} / {t['add_or_adds_auc']:.1f} | {e['missed']} / {t['missed']} "
+              f"| {e['false']} / {t['false']} |", flush=True)
         pooled = data if pooled is None else pooled.merge(data)
     print()
     if pooled is None:

@@ -13,7 +13,7 @@ def register(sub) -> None:
     p.add_argument("run", nargs="?", default="default", help="run id (default: default)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint of a running pipeline or router, e.g. tcp/127.0.0.1:7447")
-    config_arguments(p, help="pipeline TOML whose [zenoh] section is used (default: the project's config.toml)")
+    config_arguments(p, help="pipeline TOML whose [zenoh] section is used (default: the shipped pipeline/config.toml)")
     p.add_argument("--count", type=int, default=0, help="exit after this many poses (0 = until Ctrl-C)")
     p.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds without a pose")
     p.add_argument("--json", action="store_true", help="print the raw JSON messages")

@@ -1,4 +1,7 @@
 """``csa6d model summary``: per-part parameter counts of a CSA6D configuration.
+``csa6d model catalogue OUT_DIR (--ycbv ROOT | --bop MODELS | --procedural)``: write the object
+catalogue of a model set (``models/<set>/catalogue/``: meshes with their colours, evaluation
+points, diameters, symmetries) from a dataset's models.
 
 Torch is imported only inside the command so that building the CLI stays light.
 """
@@ -26,6 +29,19 @@ def register(subparsers) -> None:
     s.add_argument("--no-spatial", action="store_true", help="switch off the spatial attention block")
     s.add_argument("--points", type=int, metavar="N", help="observed points per object")
     s.set_defaults(func=summary)
+    c = actions.add_parser("catalogue", help="write a model set's object catalogue folder from a dataset's models",
+                           description="Write OUT_DIR/objects.json, OUT_DIR/models/<name>.ply (mesh, metres, vertex "
+                                       "colours from the texture) and OUT_DIR/points/<name>.ply (evaluation points): "
+                                       "what `csa6d run --objects` gives a recording without a catalogue.")
+    c.add_argument("out_dir")
+    src = c.add_mutually_exclusive_group(required=True)
+    src.add_argument("--ycbv", metavar="ROOT", help="YCB-Video root (classes.txt, models/<name>/points.xyz and "
+                                                   "textured_simple.obj)")
+    src.add_argument("--bop", metavar="MODELS", help="BOP models folder (models_info.json, obj_*.ply)")
+    src.add_argument("--procedural", action="store_true", help="the six procedural demo objects")
+    c.add_argument("--symmetry", choices=("posecnn", "bop"), default="posecnn", help="YCB-Video: which objects are "
+                                                                                     "symmetric (as convert ycbv)")
+    c.set_defaults(func=catalogue)
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
 
@@ -57,4 +73,21 @@ def summary(args) -> int:
           f"attention {attention or 'off'}, refiner {'on' if cfg.refiner else 'off'}, "
           f"backbone width {cfg.backbone_width} norm {cfg.backbone_norm}, fusion {cfg.fusion_dim}")
     print(format_parameter_table(parameter_table(model)))
+    return 0
+
+
+def catalogue(args) -> int:
+    if args.ycbv:
+        from recordings.convert_ycbv import ycbv_catalogue
+        names = {o.name for o in ycbv_catalogue(args.ycbv, symmetry=args.symmetry)}
+        cat = ycbv_catalogue(args.ycbv, symmetry=args.symmetry, meshes_for=names)
+    elif args.bop:
+        from recordings.convert_bop import bop_catalogue
+        cat = bop_catalogue(args.bop)
+    else:
+        from recordings.synth.objects import procedural_catalogue
+        cat = procedural_catalogue()
+    cat.write_folder(args.out_dir)
+    meshes = sum(o.mesh_vertices is not None for o in cat)
+    print(f"{len(cat)} objects ({meshes} with meshes) in {args.out_dir}")
     return 0

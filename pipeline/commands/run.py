@@ -13,7 +13,17 @@ def register(sub) -> None:
     p.add_argument("--jobs", type=int, default=1, help="batch: recordings run at the same time")
     config_arguments(p, print_config=True)
     p.add_argument("--estimator", choices=("csa6d", "oracle"), default=None)
-    p.add_argument("--segmenter", choices=("label", "network"), default=None)
+    p.add_argument("--segmenter", choices=("auto", "label", "network"), default=None,
+                   help="auto (default): the recording's label topic where it has one, else the network")
+    p.add_argument("--objects", default=None, metavar="SPEC",
+                   help="the objects to look for in a recording without a catalogue: a model set (ycbv, demo) or a "
+                        "comma list of its objects (025_mug,006_mustard_bottle); source.objects")
+    p.add_argument("--color", default=None, metavar="TOPIC", help="colour image topic (default: found by type and "
+                                                                  "the drivers' names); source.color_topic")
+    p.add_argument("--depth", default=None, metavar="TOPIC", help="depth image topic, registered to the colour "
+                                                                  "camera; source.depth_topic")
+    p.add_argument("--camera-info", default=None, metavar="TOPIC", help="the colour camera's camera_info topic; "
+                                                                        "source.camera_info_topic")
     p.add_argument("--realtime", nargs="?", const=1.0, type=float, default=None, metavar="RATE",
                    help="live mode: replay at the recorded rate (or RATE x)")
     p.add_argument("--copy-input", action="store_true", help="copy the input camera topics into the output")
@@ -31,11 +41,20 @@ def overrides_from_args(args) -> list[str]:
         sets.append(f"estimate.estimator={args.estimator}")
     if getattr(args, "segmenter", None):
         sets.append(f"segment.segmenter={args.segmenter}")
+    for flag, key in (("objects", "source.objects"), ("color", "source.color_topic"),
+                      ("depth", "source.depth_topic"), ("camera_info", "source.camera_info_topic")):
+        if getattr(args, flag, None):
+            sets.append(f"{key}={_toml_string(getattr(args, flag))}")
     if getattr(args, "copy_input", False):
         sets.append("sink.copy_input=true")
     if getattr(args, "foxglove", None):
         sets.append(f'sink.live_view="{args.foxglove}"')
     return sets
+
+
+def _toml_string(v: str) -> str:
+    import json
+    return json.dumps(v)          # a TOML basic string (the same escapes as JSON's)
 
 
 def _batch_args(args) -> list[str]:
@@ -58,7 +77,10 @@ def run(args) -> int:
     inputs = args.input
     if args.print_config:           # the configuration this run would use, as TOML
         cfg = load_config(args.config, overrides_from_args(args))
-        print(f"# csa6d run --print-config; relative paths are relative to {cfg.base_dir}\n{cfg.to_toml()}", end="")
+        from pipeline.config import DEFAULT_CONFIG
+        print(f"# csa6d run --print-config: {os.path.abspath(args.config or DEFAULT_CONFIG)}"
+              f"{' with ' + ' '.join('--set ' + o for o in overrides_from_args(args)) if overrides_from_args(args) else ''}"
+              f"; relative paths are relative to {cfg.base_dir}\n{cfg.to_toml()}", end="")
         return 0
     if not inputs or not args.output:
         raise PipelineError("run needs INPUT.mcap and -o OUTPUT (or --print-config)")
@@ -74,10 +96,9 @@ def run(args) -> int:
         raise PipelineError(f"{args.input}: no such file")
     from pipeline.outputs import check_output_path
     check_output_path(args.input, args.output)
-    from recordings.reader import open_recording
-    from recordings.streams import StreamConfig
-    s = cfg.source   # pre-flight: a file without an RGB-D stream is refused before any stage starts
-    open_recording(args.input, StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic, s.sync_tolerance_ms))
+    from pipeline.preflight import preflight
+    pre = preflight(args.input, cfg)     # every refusal of the recording comes before any stage starts
+    cfg = pre.cfg                        # topics pinned, segmenter resolved
     if cfg.sink.live_view:          # a port in use is refused before any stage starts
         from pipeline.live_view import check_port_free, parse_endpoint
         check_port_free(*parse_endpoint(cfg.sink.live_view))
@@ -89,11 +110,13 @@ def run(args) -> int:
         from pipeline.inprocess import run_inprocess
         summary = run_inprocess(args.input, args.output, cfg)
         print(format_summary(summary, args.output))
+        print("\n".join(pre.describe()))
         return 0
     from pipeline.orchestrator import run_pipeline
     res = run_pipeline(args.input, args.output, cfg, realtime=realtime, rate=rate, progress=not args.no_progress)
     if res.summary:
         print(format_summary(res.summary, args.output))
+        print("\n".join(pre.describe()))
     if res.exit_code:
         import sys
         if os.path.exists(args.output) and res.summary.get("frames") is not None and "sink_wall_s" in res.summary:

@@ -44,7 +44,7 @@ def register(sub) -> None:
     h.add_argument("--json", default=None, help="also write the results as JSON here")
     h.add_argument("--icp", action="store_true", help="also ICP-refine every estimate with the pipeline config's "
                                                      "[estimate.icp_refine] settings")
-    config_arguments(h, help="pipeline config for --icp, --verify, --regions (default: config.toml)")
+    config_arguments(h, help="pipeline config for --icp, --verify, --regions (default: the shipped pipeline/config.toml)")
     h.add_argument("--hypotheses", type=int, default=1, help="verify that many network hypotheses against the depth "
                                                              "(as estimate.csa6d.hypotheses)")
     h.add_argument("--verify", action="store_true", help="with --icp: the verification search of the config's "

@@ -8,7 +8,6 @@ the verification, weighing it against the object's pose of the previous frame, t
 """
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -52,8 +51,8 @@ class EstimateStage:
                     raise PipelineError(f"estimate: checkpoint {path} knows objects {', '.join(self.estimator.names)} "
                                         f"but the recording's catalogue has {', '.join(catalogue.names)}")
             self.known = set(self.estimator.names)
-            base = os.path.abspath(cfg.base_dir)
-            self.checkpoint = os.path.relpath(path, base) if os.path.abspath(path).startswith(base + os.sep) else path
+            from ..model_choice import shown_path
+            self.checkpoint = shown_path(path, cfg.base_dir)
         from tracking.config import RefineConfig, VerifyConfig
         self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
         self.verify_cfg = VerifyConfig.from_dict(cfg.estimate.verify, "estimate.verify")

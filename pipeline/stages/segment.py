@@ -41,38 +41,55 @@ class SegmentStage:
 
     def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None):
         if catalogue is None:
-            raise PipelineError("segment: the recording has no object catalogue (metadata csa6d.objects)")
+            raise PipelineError("segment: the recording has no object catalogue (metadata csa6d.objects); name its "
+                                "objects with csa6d run --objects SET|NAME,NAME (source.objects)")
         self.catalogue = catalogue
         self.cfg = cfg.segment
+        self.base_dir = cfg.base_dir
         self.network = None
+        self.checkpoint = ""
         self.frames = 0
         self.missing_label = 0
-        if self.cfg.segmenter == "network":
-            from csa6d.segmentation import Segmenter
-            from ..model_choice import resolve_checkpoint
-            path = resolve_checkpoint(self.cfg.checkpoint, "segmentation", cfg.base_dir, catalogue.names)
-            self.network = Segmenter.from_checkpoint(path, device=self.cfg.device)
-            self.network.bf16 = self.cfg.precision == "bf16"
-            self._index_of = {}
-            for name in self.network.names:
-                if name in catalogue:
-                    self._index_of[name] = catalogue.by_name(name).index
-            unknown = [n for n in self.cfg.objects if n not in self._index_of]
-            if unknown:
-                raise PipelineError(f"segment.objects: {', '.join(unknown)} not among the objects that both the "
-                                    f"recording's catalogue and the segmentation network {path} know "
-                                    f"({', '.join(self._index_of) or 'none'})")
-            known = set(self.cfg.objects) or set(self._index_of)
-            self._allowed = [k for k, n in enumerate(self.network.names, start=1) if n in known]
-            from csa6d.regions import model_extents, model_resting_heights
-            import scipy.ndimage  # noqa: F401  (csa6d.regions' per-frame scoring uses it: loaded before the first frame)
-            self._extents = model_extents(self.network.names, catalogue)
-            self._resting = model_resting_heights(self.network.names, catalogue) if self.cfg.regions.enabled else None
+        # "auto" (a stage started by hand; `csa6d run` resolves it before the stages start): the
+        # first frame decides -- its label image where it has one, else the network
+        self.segmenter = None if self.cfg.segmenter == "auto" else self.cfg.segmenter
+        if self.segmenter == "network":
+            self._load_network()
+
+    def _load_network(self) -> None:
+        from csa6d.segmentation import Segmenter
+        from ..model_choice import resolve_checkpoint
+        catalogue = self.catalogue
+        path = resolve_checkpoint(self.cfg.checkpoint, "segmentation", self.base_dir, catalogue.names)
+        self.checkpoint = path
+        self.network = Segmenter.from_checkpoint(path, device=self.cfg.device)
+        self.network.bf16 = self.cfg.precision == "bf16"
+        self._index_of = {}
+        for name in self.network.names:
+            if name in catalogue:
+                self._index_of[name] = catalogue.by_name(name).index
+        unknown = [n for n in self.cfg.objects if n not in self._index_of]
+        if unknown:
+            raise PipelineError(f"segment.objects: {', '.join(unknown)} not among the objects that both the "
+                                f"recording's catalogue and the segmentation network {path} know "
+                                f"({', '.join(self._index_of) or 'none'})")
+        known = set(self.cfg.objects) or set(self._index_of)
+        self._allowed = [k for k, n in enumerate(self.network.names, start=1) if n in known]
+        from csa6d.regions import model_extents, model_resting_heights
+        import scipy.ndimage  # noqa: F401  (csa6d.regions' per-frame scoring uses it: loaded before the first frame)
+        self._extents = model_extents(self.network.names, catalogue)
+        self._resting = model_resting_heights(self.network.names, catalogue) if self.cfg.regions.enabled else None
 
     def step(self, p: Packet) -> list[Packet]:
         if p.is_eos:
             return [p]
         t0 = time.perf_counter()
+        if self.segmenter is None:
+            self.segmenter = "label" if "gt_label" in p.arrays else "network"
+            log.info("segment: segmenter auto -> %s (the first frame %s a label image)", self.segmenter,
+                     "has" if self.segmenter == "label" else "has no")
+            if self.segmenter == "network":
+                self._load_network()
         if self.network is not None:
             K = np.asarray(p.meta["K"], float).reshape(3, 3) if "K" in p.meta else None
             depth = np.asarray(p.arrays["depth"], np.float32)

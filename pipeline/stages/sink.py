@@ -98,6 +98,9 @@ class SinkStage:
         elif estimator_label:
             self.writer.write_metadata("csa6d.estimator", {"estimator": estimator_label})
         self.writer.write_metadata("csa6d.config", {"toml_json": json.dumps(config_to_dict(cfg))})
+        from ..model_choice import models_record
+        self.models = models_record(cfg, catalogue, estimator_label)
+        self.writer.write_metadata("csa6d.models", self.models)
 
     @property
     def done(self) -> bool:
@@ -222,7 +225,8 @@ class SinkStage:
                "input_dropped": (self.eos_meta or {}).get("input_dropped", {}), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
                "latency": stats(self.latency_ms), "estimator": self.estimator_label,
                "mode": "live" if self.realtime else "offline", "complete": self.done,
-               "sink_wall_s": wall, "stream_fps": self._stream_fps(), "track_resets_at": list(self.track_resets)}
+               "sink_wall_s": wall, "stream_fps": self._stream_fps(), "track_resets_at": list(self.track_resets),
+               "models": dict(self.models)}
         out["sink_write_ms"] = stats(self.write_ms)
         if self.foxglove_ms:
             out["foxglove_ms"] = stats(self.foxglove_ms)      # part of sink_write_ms

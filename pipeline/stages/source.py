@@ -24,6 +24,11 @@ class SourceStage:
                                                                  max_bad_fraction=s.max_bad_fraction,
                                                                  reorder_window_s=s.reorder_window_s))
         self.catalogue = self.recording.catalogue
+        self.model_set = ""
+        if s.objects:              # a recording without a catalogue (or one overridden): a model set's objects
+            from ..model_choice import objects_catalogue
+            self.catalogue, mset = objects_catalogue(s.objects, cfg.base_dir)
+            self.model_set = mset.name
         self.count = 0
 
     def packets(self) -> Iterator[Packet]:

@@ -98,7 +98,8 @@ def _texture_file(folder: str) -> Optional[str]:
 
 
 MAX_FACES_OFF_ATLAS = 0.05     # a texture whose atlas background gets more of the faces does not fit
-_EMPTY_TEXEL = 6               # an atlas texel this dark in every channel is unused background
+_EMPTY_TEXEL = 0               # an atlas texel this dark in every channel is unused background (pure black:
+                               # a dark object's own texels, the clamps' 1-6, are colour)
 
 
 def _load_texture(path: str, uv: Optional[np.ndarray] = None, faces: Optional[np.ndarray] = None) -> Optional[np.ndarray]:

@@ -1,0 +1,261 @@
+"""A user's own recording: plain RGB-D bags as camera drivers write them (no catalogue, labels or
+ground truth), the drivers' topic names and encodings, the pre-flight refusals, --objects and
+the model sets' catalogues."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from pipeline.cli import main as cli
+from recordings import ros2_msgs as M
+from recordings.plain import COLOR_CHOICES, DEPTH_CHOICES, DRIVERS, write_plain
+from recordings.reader import open_recording
+from recordings.writer import RecordingWriter
+from tests.helpers import write_synth_recording
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """A synthetic recording of the demo objects (catalogue, labels, ground truth)."""
+    return write_synth_recording(tmp_path_factory.mktemp("scene") / "scene.mcap", 4, 7, 160, 120)
+
+
+def _frames(path):
+    return list(open_recording(path).frames())
+
+
+@pytest.mark.parametrize("driver", sorted(DRIVERS))
+def test_each_drivers_topics_are_found_and_the_decoys_left(scene, tmp_path, driver):
+    d = DRIVERS[driver]
+    plain = tmp_path / f"{driver}.mcap"
+    write_plain(scene, plain, driver=driver, decoys=True)
+    rec = open_recording(plain)
+    assert rec.catalogue is None and not rec.has_ground_truth and rec.streams.gt_label is None
+    assert rec.scan.attachments == {} and "csa6d.objects" not in rec.scan.metadata
+    st = rec.streams
+    assert (st.color.topic, st.depth.topic, st.camera_info.topic) == (d.color, d.depth, d.camera_info)
+    for decoy in (d.decoy_depth, d.decoy_ir):
+        if decoy:
+            assert decoy in rec.scan.by_topic() and decoy in st.why       # written, and named as not taken
+    got, ref = _frames(plain), _frames(scene)
+    assert len(got) == len(ref) == 4
+    np.testing.assert_array_equal(got[2].rgb, ref[2].rgb)
+    np.testing.assert_allclose(got[2].depth, np.round(ref[2].depth * 1000) / 1000, atol=1e-6)
+    np.testing.assert_array_equal(got[2].K, ref[2].K)
+
+
+def test_the_same_frames_in_every_encoding_decode_alike(scene, tmp_path):
+    ref = _frames(scene)
+    depth_mm = [np.round(f.depth * 1000) / 1000 for f in ref]
+    for ce in COLOR_CHOICES:
+        for de in DEPTH_CHOICES:
+            p = tmp_path / f"{ce}-{de}.mcap"
+            write_plain(scene, p, color_encoding=ce, depth_encoding=de)
+            got = _frames(p)
+            assert len(got) == 4, (ce, de)
+            rec = open_recording(p)
+            assert rec.streams.color.topic.endswith("/compressed") == (ce in ("jpeg", "png"))
+            assert rec.streams.depth.topic.endswith("/compressedDepth") == (de == "compressedDepth")
+            for g, f, dm in zip(got, ref, depth_mm):
+                np.testing.assert_allclose(g.depth, dm, atol=1e-6, err_msg=f"{ce} {de}")
+                if ce == "mono8":
+                    grey = np.round(f.rgb @ [0.299, 0.587, 0.114])
+                    assert np.abs(g.rgb[..., 0] - grey).max() <= 1 and (g.rgb[..., 0] == g.rgb[..., 2]).all()
+                elif ce == "jpeg":
+                    assert np.abs(g.rgb.astype(int) - f.rgb).mean() < 4
+                else:
+                    np.testing.assert_array_equal(g.rgb, f.rgb, err_msg=ce)
+
+
+def _estimates(path):
+    from recordings import topics as T
+    from recordings.results import read_detections
+    return {s: sorted((d.name, tuple(np.round(d.T_cam_obj.ravel(), 6))) for d in dets)
+            for s, dets in read_detections(path, T.ESTIMATES)}
+
+
+def test_plain_bags_in_different_encodings_give_the_same_poses(scene, tmp_path):
+    outs = []
+    for ce, de in (("rgb8", "16UC1"), ("bgra8", "compressedDepth"), ("png", "32FC1")):
+        p = tmp_path / f"{ce}.mcap"
+        write_plain(scene, p, color_encoding=ce, depth_encoding=de)
+        out = tmp_path / f"{ce}-out.mcap"
+        assert cli(["run", str(p), "-o", str(out), "--objects", "demo", "--in-process", "--no-progress",
+                    "--set", "source.max_frames=3"]) == 0
+        outs.append(_estimates(out))
+    assert outs[0] and sum(len(v) for v in outs[0].values()) >= 3
+    assert outs[0] == outs[1]
+    for s in outs[0]:            # 32FC1 of the millimetres: the same depth to float rounding
+        assert [n for n, _ in outs[2][s]] == [n for n, _ in outs[0][s]]
+        np.testing.assert_allclose([t for _, t in outs[2][s]], [t for _, t in outs[0][s]], atol=1e-4)
+
+
+def test_a_plain_bag_runs_with_objects_and_its_output_carries_the_catalogue(scene, tmp_path, capsys):
+    from recordings.results import read_metadata
+    plain = tmp_path / "plain.mcap"
+    write_plain(scene, plain, driver="realsense", decoys=True)
+    out = tmp_path / "out.mcap"
+    assert cli(["run", str(plain), "-o", str(out), "--objects", "box,can,bowl", "--in-process", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "segmenter        network models/demo/seg-small.pt (model set demo)" in text
+    assert "objects from     model set box,can,bowl" in text
+    assert "topics chosen    depth registered to the colour camera by its name" in text
+    assert "not taken: /camera/depth/image_rect_raw" in text
+    from recordings.catalogue import METADATA_NAME, Catalogue
+    from recordings.mcap_io import scan_file
+    sc = scan_file(out)
+    res_cat = Catalogue.from_metadata(sc.metadata[METADATA_NAME], sc.attachments)
+    assert res_cat.names == ["box", "can", "bowl"]
+    from recordings.synth.objects import procedural_catalogue
+    demo = procedural_catalogue()
+    for o in res_cat:                         # the model set's objects, with its indices and meshes
+        ref = demo.by_name(o.name)
+        assert o.index == ref.index and o.mesh_vertices is not None and o.points is not None
+        np.testing.assert_allclose(o.points, ref.points)
+    md = read_metadata(str(out), "csa6d.models")
+    assert md["segmenter"] == "network" and md["model_set"] == "demo" and md["objects"] == "model set box,can,bowl"
+    assert md["segmentation_checkpoint"] == os.path.join("models", "demo", "seg-small.pt")
+    names = {d.name for _, dets in __import__("recordings.results", fromlist=["x"]).read_detections(
+        str(out), "/csa6d/estimates") for d in dets}
+    assert names and names <= {"box", "can", "bowl"}
+    # someone else's ground truth: the converted recording of the same frames evaluates the result
+    assert cli(["eval", scene, str(out), "--json", str(tmp_path / "ev.json")]) == 0
+    ev = json.loads((tmp_path / "ev.json").read_text())
+    gt_names = set(open_recording(scene).catalogue.names)
+    assert gt_names == {"box", "can", "bowl", "drill"}
+    e = ev["all"]["estimates"]
+    assert e["instances"] == 16 and e["missed"] >= 4            # the drill was not looked for
+    assert ev["box"]["estimates"]["adds_auc"] > 50 and ev["box"]["estimates"]["missed"] == 0
+    assert cli(["info", str(out)]) == 0 and "box" in capsys.readouterr().out
+    assert cli(["render", str(out), "--input", str(plain), "-o", str(tmp_path / "o.mp4"), "--png",
+                str(tmp_path / "png"), "--frames", "0:1"]) == 0
+    assert len(os.listdir(tmp_path / "png")) >= 1
+
+
+def test_a_recording_with_labels_keeps_them_by_default(scene, tmp_path, capsys):
+    out = tmp_path / "out.mcap"
+    assert cli(["run", scene, "-o", str(out), "--in-process", "--no-progress", "--set", "source.max_frames=2"]) == 0
+    text = capsys.readouterr().out
+    assert "segmenter chosen label: auto: the recording's label topic /ground_truth/label" in text
+    assert "objects from     the recording's catalogue" in text
+
+
+# --- pre-flight refusals: one line naming file and topic, exit 2, no output ------------------
+
+def _replace_schema(path, name, text):
+    """Rewrite ``path`` with schema ``name``'s text replaced (messages, channels kept)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        summ = r.get_summary()
+        msgs = [(ch.id, m.log_time, m.publish_time, m.data) for _, ch, m in r.iter_messages()]
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("ros2", "test")
+        sid = {s.id: w.register_schema(s.name, s.encoding, text if s.name == name else s.data)
+               for s in summ.schemas.values()}
+        cid = {c.id: w.register_channel(c.topic, c.message_encoding, sid[c.schema_id]) for c in summ.channels.values()}
+        for c, lt, pt, data in msgs:
+            w.add_message(cid[c], lt, data, pt)
+        w.finish()
+
+
+def _write(path, color=True, depth=True, info=True, K=None, color_enc="rgb8", depth_shape=None, schema_text=None):
+    rng = np.random.default_rng(0)
+    with RecordingWriter(path, None) as w:
+        for i in range(3):
+            st = 1_000_000_000 + i * 33_333_333
+            if color:
+                rgb = rng.integers(0, 255, (24, 32, 3 if color_enc != "yuv422" else 2), dtype=np.uint8)
+                w.write("/camera/color/image_raw", M.IMAGE, M.image_msg(rgb, color_enc, st, "c"), st)
+            if depth:
+                d = np.full(depth_shape or (24, 32), 900, np.uint16)
+                w.write("/camera/aligned_depth_to_color/image_raw", M.IMAGE, M.image_msg(d, "16UC1", st, "c"), st)
+            if info:
+                k = np.array(K if K is not None else [[40.0, 0, 16], [0, 40.0, 12], [0, 0, 1]])
+                w.write("/camera/color/camera_info", M.CAMERA_INFO, M.camera_info_msg(k, 32, 24, st, "c"), st)
+    if schema_text is not None:                 # the Image schema's text replaced by one its decoder cannot parse
+        _replace_schema(path, "sensor_msgs/msg/Image", schema_text)
+    return str(path)
+
+
+@pytest.mark.parametrize("case, match", [
+    ("no colour", r"no RGB-D stream: found no colour image topic"),
+    ("no depth", r"no RGB-D stream: found no depth image topic"),
+    ("no camera info", r"no camera info"),
+    ("zero K", r"topic /camera/color/camera_info: intrinsics k = \[0\.0, .* are zero or not finite"),
+    ("nan K", r"topic /camera/color/camera_info: intrinsics .* are zero or not finite"),
+    ("encoding", r"topic /camera/color/image_raw: encoding 'yuv422' is not a supported colour encoding"),
+    ("sizes", r"depth /camera/aligned_depth_to_color/image_raw is 30x20 but colour /camera/color/image_raw is "
+              r"32x24: expected depth registered"),
+    ("no catalogue", r"has no object catalogue .* --objects SET .* demo: box, can"),
+    ("unknown objects", r"--objects 'box,teapot': no model set knows teapot; the model sets and their objects: demo"),
+    ("schema", r"topic /camera/color/image_raw: messages of type sensor_msgs/msg/Image cannot be decoded"),
+])
+def test_every_refusal_comes_before_any_stage_and_leaves_no_output(tmp_path, capsys, case, match):
+    import re
+    kw = {"no colour": dict(color=False), "no depth": dict(depth=False), "no camera info": dict(info=False),
+          "zero K": dict(K=np.zeros((3, 3))), "nan K": dict(K=[[np.nan, 0, 16], [0, 40, 12], [0, 0, 1]]),
+          "encoding": dict(color_enc="yuv422"), "sizes": dict(depth_shape=(20, 30)),
+          "schema": dict(schema_text=b"wstring label\nuint32 height\n")}.get(case, {})
+    rec = _write(tmp_path / "in.mcap", **kw)
+    out = tmp_path / "out.mcap"
+    args = ["run", rec, "-o", str(out), "--no-progress"]
+    args += {"no catalogue": [], "unknown objects": ["--objects", "box,teapot"]}.get(case, ["--objects", "demo"])
+    assert cli(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("csa6d run: error: "), err
+    assert re.search(match, err[0]), err[0]
+    if case not in ("unknown objects",):
+        assert rec in err[0]
+    assert not out.exists() and not (tmp_path / "out.mcap.part").exists()
+    assert os.listdir(tmp_path) == ["in.mcap"]
+
+
+def test_info_names_a_topic_whose_schema_cannot_be_parsed(tmp_path, capsys):
+    rec = _write(tmp_path / "in.mcap", schema_text=b"wstring label\nuint32 height\n")
+    rc = cli(["info", rec])
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err and rc in (0, 2)
+    assert "/camera/color/image_raw" in out + err
+
+
+def test_rvl_compressed_depth_is_refused_by_name(scene, tmp_path, capsys):
+    from recordings.plain import DRIVERS, plain_messages
+    rvl = tmp_path / "rvl.mcap"
+    with RecordingWriter(rvl, None) as w:
+        for f in _frames(scene):
+            for topic, typ, msg in plain_messages(f, DRIVERS["realsense"], "rgb8", "compressedDepth"):
+                if typ == M.COMPRESSED_IMAGE:
+                    msg = {**msg, "format": "16UC1; compressedDepth rvl"}
+                w.write(topic, typ, msg, f.stamp_ns)
+    assert cli(["run", str(rvl), "-o", str(tmp_path / "o.mcap"), "--objects", "demo"]) == 2
+    err = capsys.readouterr().err
+    assert "compressedDepth RVL is not supported" in err and DRIVERS["realsense"].depth + "/compressedDepth" in err
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_objects_spec_takes_a_set_or_a_list_from_one_set():
+    from pipeline.errors import PipelineError
+    from pipeline.model_choice import objects_catalogue
+    from pipeline.config import DEFAULT_CONFIG
+    base = os.path.dirname(DEFAULT_CONFIG)
+    cat, s = objects_catalogue("ycbv", base)
+    assert s.name == "ycbv" and len(cat) == 21 and cat.by_name("025_mug").index == 14
+    mug = cat.by_name("025_mug")
+    assert mug.mesh_vertices.shape[0] > 7000 and mug.mesh_colors is not None and mug.points.shape == (2621, 3)
+    assert cat.by_name("061_foam_brick").symmetry.symmetric and not mug.symmetry.symmetric
+    cat, s = objects_catalogue("025_mug, 006_mustard_bottle", base)
+    assert s.name == "ycbv" and cat.names == ["006_mustard_bottle", "025_mug"] and cat.by_name("025_mug").index == 14
+    with pytest.raises(PipelineError, match="no one model set knows all of box, 025_mug"):
+        objects_catalogue("box,025_mug", base)
+
+
+def test_print_config_names_the_file_it_used(capsys, tmp_path):
+    from pipeline.config import DEFAULT_CONFIG
+    assert cli(["run", "--print-config", "--objects", "ycbv"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"# csa6d run --print-config: {DEFAULT_CONFIG} with --set source.objects=\"ycbv\"")
+    assert 'objects = "ycbv"' in out and 'segmenter = "auto"' in out
