@@ -23,18 +23,17 @@ from typing import Iterable, Optional, Sequence, Union
 import numpy as np
 from scipy.spatial import cKDTree
 
+from recordings.ycbv import SYMMETRY_CONVENTIONS
+
 __all__ = ["SYMMETRIC_POSECNN", "SYMMETRIC_BOP", "SYMMETRY_CONVENTIONS", "Pose", "as_Rt", "transform",
            "add", "adds", "add_or_adds", "is_symmetric", "vocap_auc", "exact_auc", "share_below",
            "projection_error", "projection_success", "linemod_success"]
 
 Pose = Union[np.ndarray, tuple]
 
-#: Symmetric YCB-Video objects for ADD(S) in the PoseCNN / DenseFusion / CSA6D convention.
-SYMMETRIC_POSECNN = frozenset({"024_bowl", "036_wood_block", "051_large_clamp", "052_extra_large_clamp",
-                               "061_foam_brick"})
-#: The BOP convention additionally counts these as symmetric.
-SYMMETRIC_BOP = SYMMETRIC_POSECNN | {"002_master_chef_can", "025_mug", "040_large_marker"}
-SYMMETRY_CONVENTIONS = {"posecnn": SYMMETRIC_POSECNN, "densefusion": SYMMETRIC_POSECNN, "bop": SYMMETRIC_BOP}
+#: Symmetric YCB-Video objects for ADD(S) by convention (recordings.ycbv, the one copy).
+SYMMETRIC_POSECNN = SYMMETRY_CONVENTIONS["posecnn"]
+SYMMETRIC_BOP = SYMMETRY_CONVENTIONS["bop"]
 
 
 def as_Rt(pose: Pose) -> tuple[np.ndarray, np.ndarray]:

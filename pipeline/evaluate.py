@@ -29,6 +29,7 @@ from recordings.mcap_io import Decoders, iter_raw, scan_file
 from recordings.reader import message_stamp_ns
 from recordings.results import read_detections, read_metadata
 from recordings.ros2_msgs import pose_to_T
+from recordings.ycbv import CLASS_NAMES, SYMMETRY_CONVENTIONS
 
 from .errors import PipelineError
 
@@ -40,12 +41,6 @@ SOURCES = ("estimates", "tracks", "smoothed")
 JSON_KEYS = ("adds_auc", "add_or_adds_auc", "add_auc", "below_2cm", "jitter_t_rms_mm", "jitter_r_rms_deg",
              "jitter_t_offset_free_rms_mm", "jitter_r_offset_free_rms_deg", "lag_frames", "missed", "false",
              "reported", "recall", "precision")
-_YCB_POSECNN = ("024_bowl", "036_wood_block", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick")
-_YCB_BOP = _YCB_POSECNN + ("002_master_chef_can", "025_mug", "040_large_marker")
-_YCB_ALL = set(_YCB_BOP) | {"003_cracker_box", "004_sugar_box", "005_tomato_soup_can", "006_mustard_bottle",
-                            "007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can",
-                            "011_banana", "019_pitcher_base", "021_bleach_cleanser", "035_power_drill",
-                            "037_scissors"}
 
 
 def symmetric_names(catalogue: Catalogue, convention: str) -> set[str]:
@@ -53,8 +48,8 @@ def symmetric_names(catalogue: Catalogue, convention: str) -> set[str]:
     list; other objects follow their catalogue symmetry."""
     if convention not in ("posecnn", "bop"):
         raise PipelineError(f"--symmetry {convention!r}: expected posecnn or bop")
-    ycb = set(_YCB_POSECNN if convention == "posecnn" else _YCB_BOP)
-    return {o.name for o in catalogue if (o.name in ycb if o.name in _YCB_ALL else o.symmetry.symmetric)}
+    ycb = SYMMETRY_CONVENTIONS[convention]
+    return {o.name for o in catalogue if (o.name in ycb if o.name in CLASS_NAMES else o.symmetry.symmetric)}
 
 
 @dataclass

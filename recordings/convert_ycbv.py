@@ -20,6 +20,7 @@ import numpy as np
 
 from .catalogue import Catalogue, ObjectInfo, Symmetry
 from .errors import ConversionError
+from .ycbv import SYMMETRIC_BOP, SYMMETRIC_POSECNN
 from .frame import Frame, GroundTruth, ObjectPose
 from .symmetry_fit import fit_symmetry
 from .transforms import invert_T
@@ -30,8 +31,6 @@ __all__ = ["SYMMETRIC_POSECNN", "SYMMETRIC_BOP", "YCBV_FPS", "YCBV_BASE_STAMP_NS
 
 log = logging.getLogger(__name__)
 
-SYMMETRIC_POSECNN = ("024_bowl", "036_wood_block", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick")
-SYMMETRIC_BOP = SYMMETRIC_POSECNN + ("002_master_chef_can", "025_mug", "040_large_marker")
 YCBV_FPS = 30.0
 YCBV_BASE_STAMP_NS = 1_500_000_000_000_000_000
 

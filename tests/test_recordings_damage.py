@@ -147,3 +147,33 @@ def test_info_check_passes_an_intact_file(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pipeline", "info", "--check", str(path)], capture_output=True, text=True)
     assert r.returncode == 0 and "every chunk matches its CRC" in r.stdout
     assert len(list(open_recording(path).frames())) == 12
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_a_chunk_whose_compressed_payload_is_damaged_costs_its_frames_not_the_run(tmp_path, compression, capsys):
+    """The first bytes of one chunk's compressed records flipped, as a bad disk block would: zstd
+    cannot even read its frame header (zstandard's ZstdError derives from Exception only)."""
+    from mcap.reader import SeekingReader
+    from pipeline.cli import main as cli
+    from recordings.synth import SynthConfig, generate
+    cat, it = generate(SynthConfig(frames=60, seed=3, width=64, height=48))
+    path = tmp_path / f"d-{compression}.mcap"
+    with RecordingWriter(path, cat, compression=compression, chunk_size=50_000) as w:
+        for f in it:
+            w.write_frame(f)
+    with open(path, "rb") as fh:
+        chunks = sorted(SeekingReader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    ci = chunks[len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    # chunk record: opcode, length, start, end, uncompressed size, CRC, compression string, records length
+    records = ci.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + len(compression) + 8
+    data[records:records + 16] = bytes(b ^ 0xFF for b in data[records:records + 16])
+    path.write_bytes(bytes(data))
+    rec = open_recording(path)
+    got = list(rec.frames())
+    assert len(rec.stats.damaged_chunks) == 1 and 50 <= len(got) < 60
+    assert len(got) + rec.stats.damaged_frames == 60
+    out = tmp_path / "out.mcap"
+    assert cli(["run", str(path), "-o", str(out), "--in-process", "--no-progress", "--estimator", "oracle"]) == 0
+    text = capsys.readouterr().out
+    assert f"frames written   {len(got)} of {len(got)}" in text and f"damaged_chunk {60 - len(got)}" in text

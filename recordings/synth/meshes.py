@@ -230,7 +230,7 @@ def _ycb_names(models_dir: str) -> list[str]:
 
 
 def _ycb_symmetry(name: str, points: np.ndarray) -> Symmetry:
-    from ..convert_ycbv import SYMMETRIC_POSECNN
+    from ..ycbv import SYMMETRIC_POSECNN
     from ..symmetry_fit import fit_symmetry
     if name not in SYMMETRIC_POSECNN:
         return Symmetry("none")
