@@ -9,7 +9,7 @@ both evaluated against the converted recording's ground truth (the stamps match)
 real videos of ../shared/data/ycbv-sample (0000, 0001; RealSense topic names, 16UC1 depth) and a
 synthetic scene of the YCB-Video meshes (seed 20001, 5 objects, a Kinect-named plain bag).
 
-    python -m benchmarks plain [--frames 20] [--no-real] [--no-synthetic] [--driver realsense]
+    python -m benchmarks plain [--frames 20] [--no-real] [--no-synthetic] [--driver realsense] [--set K=V ...]
 
 Columns: ADD-S / ADD(S) AUC of estimates and tracks (pooled per frame), objects missed
 (ground-truth instances without a result), false objects (results of a class not in the frame,
@@ -61,6 +61,7 @@ def main(argv) -> int:
     ap.add_argument("--no-synthetic", action="store_true")
     ap.add_argument("--driver", default="realsense", help="the real videos' plain bags (recordings.plain.DRIVERS)")
     ap.add_argument("--keep", default=None, help="keep the recordings and results in this folder")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every run")
     a = ap.parse_args(argv)
     from pipeline.evaluate import collect, report
     from recordings.plain import write_plain
@@ -94,7 +95,7 @@ def main(argv) -> int:
                 write_plain(conv, plain, driver=driver)
             for kind, rec, extra in (("masks", conv, ()), ("plain", plain, ("--objects", "ycbv"))):
                 out = os.path.join(d, os.path.basename(rec).replace(".mcap", "-result.mcap"))
-                summary, _ = _run(rec, out, *extra)
+                summary, _ = _run(rec, out, *extra, *[x for s in a.set for x in ("--set", s)])
                 fps[kind].append(summary.get("stream_fps") or float("nan"))
                 data = collect(conv, out, smooth=False)
                 pooled[kind] = data if pooled[kind] is None else pooled[kind].merge(data)

@@ -1,8 +1,8 @@
 """Per-frame accuracy of a pose checkpoint (and optionally a segmentation checkpoint) on a
 held-out recording with ground truth — no tracking.
 
-    python -m csa6d.holdout --checkpoint models/demo/csa6d-small.pt --seg models/demo/seg-small.pt \
-        --recording heldout.mcap          # or: csa6d holdout ...
+    csa6d holdout --checkpoint models/demo/csa6d-small.pt --seg models/demo/seg-small.pt \
+        --recording heldout.mcap
 
 For every frame and every ground-truth object of the model's catalogue whose label has at
 least ``min_pixels`` pixels (the pipeline's segment-stage rule), the pose is estimated from
@@ -19,10 +19,7 @@ per-class IoU over all frames and their mean over the objects.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import sys
 import time
 from typing import Optional
 
@@ -30,7 +27,7 @@ import numpy as np
 
 from . import metrics as M
 
-__all__ = ["evaluate_recording", "table_rows", "format_report", "main"]
+__all__ = ["evaluate_recording", "table_rows", "format_report"]
 
 
 def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
@@ -261,36 +258,3 @@ def format_report(res: dict) -> str:
     t = res.get("timing_ms", {})
     lines.append("median ms per frame: " + ", ".join(f"{k} {v:.1f}" for k, v in t.items() if v is not None))
     return "\n".join(lines)
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m csa6d.holdout", description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--seg", default=None)
-    p.add_argument("--recording", required=True, action="append", help="repeatable: results are pooled")
-    p.add_argument("--max-frames", type=int, default=0)
-    p.add_argument("--refine-iterations", type=int, default=None)
-    p.add_argument("--min-pixels", type=int, default=50)
-    p.add_argument("--json", default=None)
-    p.add_argument("--icp", action="store_true", help="also ICP-refine every estimate as the pipeline's "
-                                                     "estimate.icp_refine does (settings of --config)")
-    p.add_argument("--config", default=None, help="pipeline config whose [estimate.icp_refine] --icp uses "
-                                                  "(default: the shipped pipeline/config.toml)")
-    a = p.parse_args(argv)
-    icp = None
-    if a.icp:
-        from pipeline.config import load_config
-        icp = dict(load_config(a.config).estimate.icp_refine)
-    res = evaluate_recording(a.checkpoint, a.recording, a.seg, a.max_frames, a.refine_iterations, a.min_pixels,
-                             icp=icp)
-    print(format_report(res))
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(res, fh, indent=1)
-    return 0
-
-
-if __name__ == "__main__":
-    import torch
-    torch.set_num_threads(int(__import__("os").environ.get("CSA6D_THREADS", "2")))
-    sys.exit(main())

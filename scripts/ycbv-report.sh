@@ -43,7 +43,7 @@ run() {  # name, args...
 run real-network "${REAL[@]}" --refine-iterations 0
 run real-refiner "${REAL[@]}"
 run real-hypotheses "${REAL[@]}" --refine-iterations 0 --hypotheses 8   # hypotheses verified by fit, then ICP
-run real-default "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify   # what config.toml runs: + flip search
+run real-default "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify   # what pipeline/config.toml runs: + flip search
 [ -f $SEG_RGBD ] && run real-seg-rgbd "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify --seg-override $SEG_RGBD
 # the segment stage's default: depth regions classified by the network (+ the objects known to be there)
 run real-seg-regions "${REAL[@]}" --refine-iterations 0 --hypotheses 8 --verify --regions --seg-override $SEG_RGBD

@@ -12,6 +12,7 @@ takes the catalogue's JSON form (``{"kind": "discrete", "transforms": [...]}`` o
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Optional
@@ -21,7 +22,7 @@ import numpy as np
 from .errors import SymmetryError
 from .lie import se3_inv, se3_log
 
-__all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms"]
+__all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms", "axis_flips", "flip_transforms"]
 
 _I3, _I4 = np.eye(3), np.eye(4)
 
@@ -148,11 +149,10 @@ class ObjectSymmetry:
 
 def near_symmetric_flips(model_points: np.ndarray, tol_m: float) -> np.ndarray:
     """(K, 4, 4) transforms T_obj_obj' among the 24 principal-axis flips of the model (about its
-    centroid, :func:`tracking.verify.axis_flips`) that map the model points onto themselves
+    centroid, :func:`axis_flips`) that map the model points onto themselves
     within ``tol_m`` (mean nearest-point distance, metres): the turns under which a box, or a
     can turned upside down, looks the same in depth. Identity excluded."""
     from scipy.spatial import cKDTree
-    from .verify import flip_transforms
     pts = np.asarray(model_points, float).reshape(-1, 3)
     if len(pts) > 2000:
         pts = pts[np.linspace(0, len(pts) - 1, 2000).astype(np.int64)]
@@ -216,3 +216,36 @@ def symmetry_transforms(sym: ObjectSymmetry, n_continuous: int = 36) -> np.ndarr
         R = np.eye(3) + np.sin(th) * Ka + (1 - np.cos(th)) * Ka @ Ka
         rots.append(np.block([[R, (o - R @ o)[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]))
     return np.stack([B @ Rk for B in base for Rk in rots])
+
+
+def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
+    """The 24 proper rotations (3, 3, model frame) mapping the principal axes of the model
+    points onto themselves (signed permutations), identity first; about the centroid, see
+    :func:`tracking.verify.verify_pose`."""
+    pts = np.asarray(model_points, float)
+    c = pts - pts.mean(axis=0)
+    _, V = np.linalg.eigh(c.T @ c)
+    if np.linalg.det(V) < 0:
+        V[:, 0] = -V[:, 0]
+    out = [np.eye(3)]
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            S = np.zeros((3, 3))
+            S[np.arange(3), perm] = signs
+            if np.linalg.det(S) < 0 or np.allclose(S, np.eye(3)):
+                continue
+            out.append(V @ S @ V.T)
+    return out
+
+
+def flip_transforms(model_points: np.ndarray) -> list[np.ndarray]:
+    """The 23 non-identity :func:`axis_flips` as (4, 4) transforms T_obj_obj' about the model
+    points' centroid."""
+    c = np.asarray(model_points, float).mean(axis=0)
+    out = []
+    for R in axis_flips(model_points)[1:]:
+        F = np.eye(4)
+        F[:3, :3] = R
+        F[:3, 3] = c - R @ c
+        out.append(F)
+    return out

@@ -28,7 +28,6 @@ Score (:func:`pose_score`) of a pose, all in the camera frame, metres:
 """
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -38,6 +37,7 @@ from scipy.spatial import cKDTree
 from .config import RefineConfig, VerifyConfig
 from .lie import rotation_angle
 from .refine import masked_points, refine_pose
+from .symmetry import axis_flips, flip_transforms
 
 __all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "coloured_points", "axis_flips",
            "flip_transforms", "recentred", "verify_pose", "VerifyResult"]
@@ -135,40 +135,7 @@ def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndar
     return PoseScore(cov * max(a - b, 0.0), cov, a, b)
 
 
-def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
-    """The 24 proper rotations (3, 3, model frame) mapping the principal axes of the model
-    points onto themselves (signed permutations), identity first; about the centroid, see
-    :func:`verify_pose`."""
-    pts = np.asarray(model_points, float)
-    c = pts - pts.mean(axis=0)
-    _, V = np.linalg.eigh(c.T @ c)
-    if np.linalg.det(V) < 0:
-        V[:, 0] = -V[:, 0]
-    out = [np.eye(3)]
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            S = np.zeros((3, 3))
-            S[np.arange(3), perm] = signs
-            if np.linalg.det(S) < 0 or np.allclose(S, np.eye(3)):
-                continue
-            out.append(V @ S @ V.T)
-    return out
-
-
 _NO_FIT = 0.05        # a pre-selection score at most this: the candidate does not fit at tau
-
-
-def flip_transforms(model_points: np.ndarray) -> list[np.ndarray]:
-    """The 23 non-identity :func:`axis_flips` as (4, 4) transforms T_obj_obj' about the model
-    points' centroid."""
-    c = np.asarray(model_points, float).mean(axis=0)
-    out = []
-    for R in axis_flips(model_points)[1:]:
-        F = np.eye(4)
-        F[:3, :3] = R
-        F[:3, 3] = c - R @ c
-        out.append(F)
-    return out
 
 
 def _flipped(T_cam_obj: np.ndarray, model_points: np.ndarray) -> list[np.ndarray]:

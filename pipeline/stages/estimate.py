@@ -66,7 +66,7 @@ class EstimateStage:
         self._spacing: dict[str, float] = {}        # name -> tracking.verify.point_spacing of its model points
         self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
         self._kept_seq = -2
-        self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0}
+        self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0}
         from ..verify_pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -163,8 +163,18 @@ class EstimateStage:
             for e in ests:
                 if e["name"] in verified:
                     e["verify"] = verified[e["name"]]
+            # masks of the segmentation network (not the recording's labels, which name objects that are
+            # there): an object no pose of which explains the depth is most likely not there
+            gate = self.verify_cfg.min_score if p.meta.get("masks_by") == "network" else 0.0
+            poor = [e for e in ests if e.get("verify", {}).get("score", 1.0) < gate]
+            if poor:
+                self.counts["poor_fit"] += len(poor)
+                ests = [e for e in ests if e not in poor]
             ests = ests + refined
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
+            skipped += [{"name": e["name"], "reason": f"poor fit: verification score {e['verify']['score']:.2f} < "
+                                                      f"estimate.verify.min_score {self.verify_cfg.min_score}"}
+                        for e in poor]
         if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
             self._refine(p, [e for e in ests if "verify" not in e and "refined" not in e])
         if self.kind != "oracle":

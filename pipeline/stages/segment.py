@@ -123,6 +123,7 @@ class SegmentStage:
         p.arrays["mask"] = mask
         p.arrays.pop("gt_label", None)        # replaced by the mask: less to send downstream
         p.meta["masks"] = masks
+        p.meta["masks_by"] = self.segmenter
         p.meta.setdefault("stage_ms", {})["segment"] = (time.perf_counter() - t0) * 1e3
         return [p]
 
