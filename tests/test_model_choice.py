@@ -24,7 +24,7 @@ def test_shipped_sets_cover_ycbv_and_the_demo():
     assert len(sets["ycbv"].objects) == 21 and "025_mug" in sets["ycbv"].objects
     ycb = resolve_checkpoint("auto", "pose", str(ROOT), ["002_master_chef_can", "025_mug", "061_foam_brick"])
     assert ycb.endswith("models/ycbv/csa6d-ycbv.pt")
-    assert resolve_checkpoint("auto", "segmentation", str(ROOT), ["009_gelatin_box"]).endswith("models/ycbv/seg-ycbv-rgbd.pt")
+    assert resolve_checkpoint("auto", "segmentation", str(ROOT), ["009_gelatin_box"]).endswith("models/ycbv/seg-ycbv-textured.pt")
     demo = resolve_checkpoint("auto", "pose", str(ROOT), ["box", "can", "mug"])
     assert demo.endswith("models/demo/csa6d-small.pt")
     assert resolve_checkpoint("auto", "segmentation", str(ROOT), ["box"]).endswith("models/demo/seg-small.pt")

@@ -41,7 +41,7 @@ def test_the_wheel_carries_config_and_model_sets(installed):
     wheel, _ = installed
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ["pipeline/config.toml", "csa6d_models/ycbv/manifest.toml", "csa6d_models/ycbv/csa6d-ycbv.pt",
-              "csa6d_models/ycbv/seg-ycbv-rgbd.pt", "csa6d_models/ycbv/README.md",
+              "csa6d_models/ycbv/seg-ycbv-textured.pt", "csa6d_models/ycbv/README.md",
               "csa6d_models/ycbv/catalogue/objects.json", "csa6d_models/ycbv/catalogue/models/025_mug.ply",
               "csa6d_models/ycbv/catalogue/points/025_mug.ply",
               "csa6d_models/ycbv/catalogue/LICENSE-YCB-models-CC-BY-4.0.txt",
