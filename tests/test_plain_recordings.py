@@ -259,3 +259,28 @@ def test_print_config_names_the_file_it_used(capsys, tmp_path):
     out = capsys.readouterr().out
     assert out.startswith(f"# csa6d run --print-config: {DEFAULT_CONFIG} with --set source.objects=\"ycbv\"")
     assert 'objects = "ycbv"' in out and 'segmenter = "auto"' in out
+
+
+def test_objects_the_network_masks_are_dropped_when_no_pose_explains_their_depth(scene):
+    """estimate.verify.min_score: with the network's masks a poor fit is not reported; the
+    recording's label masks name objects that are there and are never dropped."""
+    import copy
+    from pipeline.config import load_config
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(None, ["estimate.verify.min_score=0.999", 'track.mode="estimate"', "estimate.verify_workers=1"])
+    src = SourceStage(cfg, scene)
+    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
+    p = seg.step(next(iter(src.packets())))[0]
+    assert p.meta["masks_by"] == "label" and len(p.meta["masks"]) >= 3
+    by_label = est.step(copy.deepcopy(p))[0]
+    scores = [e["verify"]["score"] for e in by_label.meta["estimates"]]
+    assert len(scores) >= 3 and max(scores) < 0.999            # all kept although none fits that well
+    p.meta["masks_by"] = "network"
+    by_net = est.step(p)[0]
+    assert by_net.meta["estimates"] == []
+    reasons = [s["reason"] for s in by_net.meta["skipped"]]
+    assert len(reasons) == len(scores) and all("poor fit: verification score" in r for r in reasons)
+    assert est.counts["poor_fit"] == len(scores)
+    est.close()
