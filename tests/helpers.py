@@ -12,6 +12,14 @@ YCBV = SHARED / "data" / "ycbv-sample"
 THIRD_PARTY = SHARED / "data" / "mcap-third-party"
 
 
+def default_sigint() -> None:
+    """``preexec_fn`` of a child the test interrupts: SIGINT's default disposition. A shell that
+    starts the suite in the background leaves SIGINT ignored, and a child inherits that (the
+    product keeps honouring it, as it should for its users)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def tiny_catalogue(seed: int = 0) -> Catalogue:
     rng = np.random.default_rng(seed)
     return Catalogue([

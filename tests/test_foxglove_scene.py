@@ -9,7 +9,7 @@ from pipeline.inprocess import run_inprocess
 from recordings.reader import open_recording
 from tests.helpers import write_synth_recording
 
-pytest.importorskip("foxglove_schemas_protobuf")
+import foxglove_schemas_protobuf  # noqa: F401  (a declared dependency)
 ORACLE = ["estimate.estimator=oracle"]
 
 

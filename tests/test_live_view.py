@@ -7,8 +7,8 @@ import struct
 import numpy as np
 import pytest
 
-pytest.importorskip("foxglove")
-websockets = pytest.importorskip("websockets")
+import foxglove  # noqa: F401  (a declared dependency: a broken install fails here)
+import websockets
 
 from pipeline.errors import PipelineError
 from pipeline.live_view import IMAGE_TOPIC, LiveView, check_port_free, parse_endpoint

@@ -15,7 +15,7 @@ from pipeline.orchestrator import run_pipeline
 from pipeline.report import format_summary
 from recordings.reader import open_recording
 from recordings.results import read_detections, read_metadata
-from tests.helpers import THIRD_PARTY, write_synth_recording
+from tests.helpers import THIRD_PARTY, default_sigint, write_synth_recording
 
 pytestmark = pytest.mark.slow
 
@@ -124,7 +124,8 @@ def test_ctrl_c_finalises_output(recording, tmp_path):
     ep = free_tcp_endpoint()
     cmd = [sys.executable, "-m", "pipeline", "run", recording, "-o", str(out), "--no-progress", "--realtime", "0.25",
            "--set", f'zenoh.listen=["{ep}"]', *sum((["--set", s] for s in ORACLE), [])]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=default_sigint)
     poses: "queue.Queue[bytes]" = queue.Queue()
     session = None
     try:
@@ -241,7 +242,8 @@ def test_ctrl_c_while_the_stages_start(recording, tmp_path, twice):
     out = tmp_path / "s.mcap"
     cmd = [sys.executable, "-m", "pipeline", "run", recording, "-o", str(out), "--no-progress",
            *sum((["--set", s] for s in ORACLE), [])]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=default_sigint)
     try:
         time.sleep(2.5)                    # python is up, the stage processes are being spawned
         t0 = time.monotonic()

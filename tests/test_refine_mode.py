@@ -10,7 +10,6 @@ from pipeline.inprocess import run_inprocess
 from pipeline.orchestrator import run_pipeline
 from tests.test_pipeline_e2e import same_results
 
-pytest.importorskip("kiss_icp")
 
 
 @pytest.fixture(scope="module")

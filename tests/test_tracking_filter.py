@@ -63,7 +63,7 @@ def test_static_noise_is_reduced_and_covariance_shrinks():
 
 @pytest.mark.parametrize("video", ["0000", "0001"])
 def test_real_ycbv_ground_truth_with_injected_noise(video):
-    scipy_io = pytest.importorskip("scipy.io")
+    import scipy.io as scipy_io
     folder = YCBV / "data" / video
     metas = sorted(folder.glob("*-meta.mat"))
     if not metas:

@@ -7,7 +7,6 @@ from tracking.errors import OdometryError
 from tracking.lie import rotation_angle, se3_exp
 from tracking.odometry import CameraOdometry, EgoMotion, backproject
 
-pytest.importorskip("kiss_icp")
 
 H, W = 240, 320
 K = np.array([[260.0, 0, 160.0], [0, 260.0, 120.0], [0, 0, 1]])

@@ -2,13 +2,11 @@
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from tracking import RefineConfig
 from tracking.lie import rotation_angle, se3_exp
 from tracking.refine import refine_from_depth, refine_pose, visible_points
 
-pytest.importorskip("kiss_icp")
 MODELS = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv-sample" / "models"
 
 

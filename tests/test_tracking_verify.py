@@ -10,7 +10,6 @@ from tracking.verify import axis_flips, pose_score, verify_pose
 from tracking.odometry import backproject
 from tests.test_tracking_refine import box_points
 
-pytest.importorskip("kiss_icp")
 
 SIZE = (0.08, 0.16, 0.2)
 K = np.array([[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]])
