@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import CatalogueError
 
-__all__ = ["Symmetry", "ObjectInfo", "Catalogue", "METADATA_NAME", "FOLDER_INDEX", "points_to_ply", "ply_to_points",
+__all__ = ["Symmetry", "ObjectInfo", "Catalogue", "METADATA_NAME", "FOLDER_INDEX", "read_xyz", "points_to_ply", "ply_to_points",
            "mesh_to_ply", "ply_to_mesh", "symmetry_transforms"]
 
 METADATA_NAME = "csa6d.objects"
@@ -212,6 +212,20 @@ class Catalogue:
             if o.mesh_vertices is not None and o.mesh_faces is not None:
                 out[f"models/{o.name}.ply"] = mesh_to_ply(o.mesh_vertices, o.mesh_faces, o.mesh_colors)
         return out
+
+
+# --- point files ------------------------------------------------------------------------------
+
+def read_xyz(path: str, error: type = CatalogueError) -> np.ndarray:
+    """A points file (YCB-Video ``points.xyz``: lines ``x y z`` in metres) -> (N, 3) float64;
+    ``error``: the exception raised, naming the file, when it cannot be read or is not that."""
+    try:
+        pts = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    except (OSError, ValueError) as e:
+        raise error(f"{path}: cannot parse points ({e}); expected lines 'x y z' in metres") from None
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4 or not np.all(np.isfinite(pts)):
+        raise error(f"{path}: expected at least 4 lines of 3 finite numbers (x y z, metres), got shape {pts.shape}")
+    return pts
 
 
 # --- PLY (binary little endian) -------------------------------------------------------------

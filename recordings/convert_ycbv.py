@@ -18,7 +18,7 @@ from typing import Iterator, Optional
 import cv2
 import numpy as np
 
-from .catalogue import Catalogue, ObjectInfo, Symmetry
+from .catalogue import Catalogue, ObjectInfo, Symmetry, read_xyz
 from .errors import ConversionError
 from .ycbv import SYMMETRIC_BOP, SYMMETRIC_POSECNN
 from .frame import Frame, GroundTruth, ObjectPose
@@ -53,13 +53,6 @@ def ycbv_frame_numbers(video_dir: str) -> list[int]:
     return nums
 
 
-def _read_xyz(path: str) -> np.ndarray:
-    try:
-        return np.loadtxt(path, dtype=np.float64).reshape(-1, 3)
-    except (OSError, ValueError) as e:
-        raise ConversionError(f"{path}: cannot read points ({e})") from None
-
-
 def _load_obj(path: str):
     """(vertices (V, 3) m, faces (F, 3), colours (V, 3) uint8 from the folder's texture or None)."""
     import trimesh
@@ -86,7 +79,7 @@ def ycbv_catalogue(root: str, models_dir: Optional[str] = None, symmetry: str = 
         pfile = os.path.join(models_dir, name, "points.xyz")
         if not os.path.isfile(pfile):
             raise ConversionError(f"{pfile}: missing (models folder {models_dir} should hold <name>/points.xyz)")
-        pts = _read_xyz(pfile)
+        pts = read_xyz(pfile, ConversionError)
         from scipy.spatial.distance import pdist
         diameter = float(pdist(pts[:: max(1, len(pts) // 1500)]).max())
         sym = fit_symmetry(pts) if name in sym_names else Symmetry("none")

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
-from ..catalogue import Catalogue, Symmetry
+from ..catalogue import Catalogue, Symmetry, read_xyz
 from ..errors import ConversionError
 from .objects import ObjectModel
 
@@ -58,17 +58,6 @@ class MeshSet:
             if m.name == name:
                 return m
         raise MeshError(f"{self.root}: no object {name!r}; the folder has {', '.join(self.names)}")
-
-
-def _read_xyz(path: str) -> np.ndarray:
-    try:
-        pts = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except (OSError, ValueError) as e:
-        raise MeshError(f"{path}: cannot parse points ({e}); expected lines 'x y z' in metres") from None
-    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4 or not np.all(np.isfinite(pts)):
-        raise MeshError(f"{path}: expected at least 4 lines of 3 finite numbers (x y z, metres), got shape "
-                        f"{pts.shape}")
-    return pts
 
 
 def _load_trimesh(path: str, scale: float = 1.0):
@@ -272,7 +261,7 @@ def load_mesh_set(models_dir: str) -> MeshSet:
             mesh = _load_trimesh(os.path.join(folder, _YCB_MESH))
             pfile = os.path.join(folder, "points.xyz")
             if os.path.exists(pfile):
-                points = _read_xyz(pfile)
+                points = read_xyz(pfile, MeshError)
             else:
                 points = np.asarray(mesh.sample(_MAX_POINTS, seed=i), float)  # area-weighted surface points
             uv = getattr(mesh.visual, "uv", None)
