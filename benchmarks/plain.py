@@ -23,7 +23,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 
 SAMPLE = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "ycbv-sample")
 
@@ -40,10 +39,10 @@ def _summary(path: str) -> dict:
     return json.loads(md["summary_json"]) if md else {}
 
 
-def _run(rec: str, out: str, *extra: str) -> tuple[dict, float]:
-    t = time.perf_counter()
+def _run(rec: str, out: str, *extra: str) -> dict:
+    """The run summary of ``csa6d run REC -o OUT``."""
     _csa6d("run", rec, "-o", out, "--no-progress", *extra)
-    return _summary(out), time.perf_counter() - t
+    return _summary(out)
 
 
 def _cells(r: dict, src: str) -> tuple:
@@ -95,7 +94,7 @@ def main(argv) -> int:
                 write_plain(conv, plain, driver=driver)
             for kind, rec, extra in (("masks", conv, ()), ("plain", plain, ("--objects", "ycbv"))):
                 out = os.path.join(d, os.path.basename(rec).replace(".mcap", "-result.mcap"))
-                summary, _ = _run(rec, out, *extra, *[x for s in a.set for x in ("--set", s)])
+                summary = _run(rec, out, *extra, *[x for s in a.set for x in ("--set", s)])
                 fps[kind].append(summary.get("stream_fps") or float("nan"))
                 data = collect(conv, out, smooth=False)
                 pooled[kind] = data if pooled[kind] is None else pooled[kind].merge(data)

@@ -45,6 +45,12 @@ class SourceConfig(Section, path="source", error=ConfigError):
     reorder_window_s: float = Field(0.5, ge=0, description="seconds")   # log order may differ from header-stamp order by this much
     objects: str = ""        # a recording without a catalogue: a model set ("ycbv", "demo") or a comma list of its objects
 
+    def stream_config(self):
+        """The reader's :class:`recordings.streams.StreamConfig` of these keys."""
+        from recordings.streams import StreamConfig
+        return StreamConfig(self.color_topic, self.depth_topic, self.camera_info_topic, self.sync_tolerance_ms,
+                            max_bad_fraction=self.max_bad_fraction, reorder_window_s=self.reorder_window_s)
+
 
 class SegmentConfig(Section, path="segment", error=ConfigError):
     """Where object masks come from: the recording's label topic or the segmentation network."""

@@ -197,7 +197,7 @@ def shown_path(path: str, base_dir: str) -> str:
     p = os.path.abspath(path)
     for root, prefix in ((os.path.abspath(base_dir), ""), (str(packaged_models_dir()), "models")):
         if p.startswith(root + os.sep):
-            return os.path.join(prefix, os.path.relpath(p, root)) if prefix else os.path.relpath(p, root)
+            return os.path.join(prefix, os.path.relpath(p, root))
     return path
 
 

@@ -21,15 +21,15 @@ from typing import Optional
 
 from recordings import decode as D
 from recordings.catalogue import Catalogue
-from recordings.errors import RecordingError
+from recordings.errors import BadMessageError, RecordingError
 from recordings.mcap_io import Decoders, iter_raw
-from recordings.reader import open_recording
-from recordings.streams import StreamConfig, Streams
+from recordings.reader import Recording, open_recording
+from recordings.streams import Streams
 
 from .config import PipelineConfig
 from .errors import PipelineError
 
-__all__ = ["Preflight", "PreflightError", "preflight", "stream_config"]
+__all__ = ["Preflight", "PreflightError", "preflight"]
 
 log = logging.getLogger(__name__)
 
@@ -60,53 +60,32 @@ class Preflight:
                 f"  segmenter chosen {seg.segmenter}: {self.segmenter_why}"]
 
 
-def stream_config(cfg: PipelineConfig) -> StreamConfig:
-    s = cfg.source
-    return StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic, s.sync_tolerance_ms,
-                        max_bad_fraction=s.max_bad_fraction, reorder_window_s=s.reorder_window_s)
-
-
-def _first_decoded(path: str, streams: Streams, indexed: bool) -> dict:
-    """The first decodable message of the colour, depth and camera_info topics, decoded into
-    arrays; a topic none of whose first messages decodes is refused with the last reason."""
-    wanted = {streams.color.topic: "colour", streams.depth.topic: "depth", streams.camera_info.topic: "camera_info"}
+def _first_decoded(rec: Recording) -> dict:
+    """The first decodable message of the colour, depth and camera_info topics, decoded as the
+    reader decodes them; a topic none of whose first :data:`_FIRST_MESSAGES` messages decodes is
+    refused with the last reason (an unsupported encoding at once: it concerns every message)."""
+    st, path = rec.streams, rec.path
+    decode = {st.color.topic: ("colour", rec.decode_color), st.depth.topic: ("depth", rec.decode_depth),
+              st.camera_info.topic: ("camera_info", lambda m: D.camera_matrix(m, f"{path}: topic {st.camera_info.topic}"))}
     got: dict = {}
-    tries = {t: 0 for t in wanted}
+    tries = dict.fromkeys(decode, 0)
     errors: dict = {}
     dec = Decoders()
-    where = lambda t: f"{path}: topic {t}"
-    for schema, channel, message in iter_raw(path, list(wanted), indexed):
+    for schema, channel, message in iter_raw(path, list(decode), rec.scan.indexed):
         t = channel.topic
         if t in got or tries[t] >= _FIRST_MESSAGES:
-            if len(got) == len(wanted) or all(tries[k] >= _FIRST_MESSAGES or k in got for k in wanted):
-                break
             continue
         tries[t] += 1
         try:
-            msg = dec.decode(schema, channel, message)
-        except Exception as e:       # mcap_ros2 raises NotImplementedError & co for a schema it cannot parse
-            errors[t] = (f"{where(t)}: messages of type {schema.name if schema else '?'} cannot be decoded "
-                         f"({type(e).__name__}: {e}); expected a parseable {channel.message_encoding} schema")
-            continue
-        try:
-            if t == streams.color.topic:
-                got[t] = (D.decode_compressed_color(msg, where(t)) if streams.color_compressed
-                          else D.decode_color(msg, where(t)))
-            elif t == streams.depth.topic:
-                got[t] = (D.decode_compressed_depth(msg, where(t)) if streams.depth_compressed
-                          else D.decode_depth(msg, where(t)))
-            else:
-                got[t] = D.camera_matrix(msg, where(t))
-        except D.UnsupportedEncodingError:
-            raise
-        except RecordingError as e:       # a bad message: the next ones may be good
-            errors[t] = str(e)
-        if len(got) == len(wanted):
+            got[t] = decode[t][1](dec.decode(schema, channel, message))
+        except BadMessageError as e:          # this message (or its schema): the next ones may decode
+            errors[t] = str(e) if str(e).startswith(path) else f"{path}: {e}"
+        if all(k in got or tries[k] >= _FIRST_MESSAGES for k in decode):
             break
-    for t, what in wanted.items():
+    for t, (what, _) in decode.items():
         if t not in got:
-            raise PreflightError(errors.get(t) or f"{where(t)}: no {what} message in the file")
-    return {what: got[t] for t, what in wanted.items()}
+            raise PreflightError(errors.get(t) or f"{path}: topic {t}: no {what} message in the file")
+    return {what: got[t] for t, (what, _) in decode.items()}
 
 
 def _objects(cfg: PipelineConfig, rec_catalogue: Optional[Catalogue], streams: Streams, path: str):
@@ -132,13 +111,12 @@ def _objects(cfg: PipelineConfig, rec_catalogue: Optional[Catalogue], streams: S
 def preflight(path: str, cfg: PipelineConfig) -> Preflight:
     """Check ``path`` for ``cfg``'s run (see the module doc); raises :class:`PreflightError`."""
     try:
-        rec = open_recording(path, stream_config(cfg))
+        rec = open_recording(path, cfg.source.stream_config())
     except RecordingError as e:
         raise PreflightError(str(e)) from None
     st = rec.streams
-    first = _first_decoded(path, st, rec.scan.indexed)
+    first = _first_decoded(rec)                 # the camera_info's intrinsics are checked in decoding it
     rgb, depth = first["colour"], first["depth"]
-    K, _, _ = first["camera_info"]
     (h, w), (dh, dw) = rgb.shape[:2], depth.shape[:2]
     if (dh, dw) != (h, w) and not (h % dh == 0 and w % dw == 0 and h // dh == w // dw):
         others = [c.topic for c in rec.scan.channels if "depth" in c.topic.lower() and c.topic != st.depth.topic]
@@ -167,5 +145,4 @@ def preflight(path: str, cfg: PipelineConfig) -> Preflight:
         cfg, source=dataclasses.replace(s, color_topic=st.color.topic, depth_topic=st.depth.topic,
                                         camera_info_topic=st.camera_info.topic),
         segment=dataclasses.replace(cfg.segment, segmenter=seg))
-    del K
     return Preflight(out, st, catalogue, objects_from, why, (w, h), (dw, dh))

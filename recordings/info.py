@@ -36,13 +36,7 @@ class RecordingInfo:
 
 def _first(path, scan, topic):
     for schema, channel, message in iter_raw(path, [topic], scan.indexed):
-        try:
-            return Decoders().decode(schema, channel, message)
-        except RecordingError:
-            raise
-        except Exception as e:      # mcap_ros2 raises NotImplementedError & co for a schema it cannot parse
-            raise RecordingError(f"{path}: topic {topic}: messages of type {schema.name if schema else '?'} cannot "
-                                 f"be decoded ({type(e).__name__}: {e})") from None
+        return Decoders().decode(schema, channel, message)
     return None
 
 

@@ -18,7 +18,7 @@ from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from .errors import RecordingError
+from .errors import BadMessageError, RecordingError
 
 __all__ = ["ChannelInfo", "FileScan", "scan_file", "iter_raw", "check_chunks", "DamagedChunk", "Decoders", "ReadStats"]
 
@@ -300,12 +300,21 @@ class Decoders:
         self._cache: dict = {}
 
     def decode(self, schema: Optional[Schema], channel: Channel, message: Message):
+        """The decoded message; a schema or payload the decoder cannot read raises
+        :class:`BadMessageError` naming the topic and type (mcap_ros2 raises NotImplementedError,
+        ValueError & co, some only at the first message)."""
         key = (channel.message_encoding, schema.id if schema else 0, schema.name if schema else "")
-        fn = self._cache.get(key)
-        if fn is None:
-            fn = self._make(schema, channel)
-            self._cache[key] = fn
-        return fn(message.data)
+        try:
+            fn = self._cache.get(key)
+            if fn is None:
+                fn = self._make(schema, channel)
+                self._cache[key] = fn
+            return fn(message.data)
+        except RecordingError:
+            raise
+        except Exception as e:
+            raise BadMessageError(f"topic {channel.topic}: messages of type {schema.name if schema else '?'} cannot "
+                                  f"be decoded ({type(e).__name__}: {e})") from None
 
     def _make(self, schema, channel):
         if channel.message_encoding == "json":

@@ -104,11 +104,13 @@ class Recording:
         return self.streams.gt_objects is not None
 
     # --- decoding -------------------------------------------------------------------------
-    def _decode_color(self, msg) -> np.ndarray:
+    def decode_color(self, msg) -> np.ndarray:
+        """A decoded message of the colour topic -> (H, W, 3) uint8 RGB."""
         where = f"{self.path}: topic {self.streams.color.topic}"
         return D.decode_compressed_color(msg, where) if self.streams.color_compressed else D.decode_color(msg, where)
 
-    def _decode_depth(self, msg) -> np.ndarray:
+    def decode_depth(self, msg) -> np.ndarray:
+        """A decoded message of the depth topic -> (H, W) float32 metres."""
         where = f"{self.path}: topic {self.streams.depth.topic}"
         return D.decode_compressed_depth(msg, where) if self.streams.depth_compressed else D.decode_depth(msg, where)
 
@@ -289,8 +291,8 @@ class Recording:
 
     def _make_frame(self, index, stamp, cmsg, dmsg, K, objs, label, T_world_cam) -> Frame:
         K3, _, _ = K
-        rgb = self._decode_color(cmsg)
-        depth = self._decode_depth(dmsg)
+        rgb = self.decode_color(cmsg)
+        depth = self.decode_depth(dmsg)
         if depth.shape != rgb.shape[:2]:
             depth = self._upsample_depth(depth, rgb.shape[:2])
         if depth.shape != rgb.shape[:2]:

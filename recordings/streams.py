@@ -83,17 +83,39 @@ def _is_depth(topic: str) -> bool:
     return "depth" in t and not any(k in t for k in COLOR_IN_DEPTH)
 
 
+_TRANSPORTS = ("compressed", "compresseddepth", "theora", "zstd")     # image_transport's topic suffixes
+
+
+def _image_parts(topic: str) -> list[str]:
+    """The topic's parts without image_transport's suffix."""
+    parts = _parts(topic)
+    while parts and parts[-1] in _TRANSPORTS:
+        parts.pop()
+    return parts
+
+
+def _stream_folder(topic: str) -> tuple:
+    """The image's folder: ``/camera/color`` for ``/camera/color/image_raw/compressed``."""
+    return tuple(_image_parts(topic)[:-1])
+
+
 def _camera_root(topic: str) -> tuple:
     """The camera's namespace: the topic's parts before the stream's own folder (``color``,
-    ``rgb``, ``aligned_depth_to_color``, ``depth``, ... and the transport suffixes)."""
-    parts = _parts(topic)
-    while parts and parts[-1] in ("compressed", "compresseddepth", "theora", "zstd"):
-        parts.pop()
+    ``rgb``, ``aligned_depth_to_color``, ``depth``, ...)."""
+    parts = _image_parts(topic)
     if parts and (parts[-1].startswith("image") or parts[-1] in ("depth_registered", "depth_raw")):
         parts.pop()
-    if parts:
-        parts.pop()                  # the stream folder: color, rgb, aligned_depth_to_color, depth, ...
-    return tuple(parts)
+    return tuple(parts[:-1])
+
+
+def _common(a, b) -> int:
+    """Length of the common prefix of two part sequences."""
+    n = 0
+    for x, y in zip(a, b):
+        if x != y:
+            break
+        n += 1
+    return n
 
 
 def _color_rank(c: ChannelInfo) -> tuple:
@@ -113,23 +135,8 @@ def _pair_rank(color: ChannelInfo, depth: ChannelInfo) -> tuple:
     t = depth.topic.lower()
     registered = any(k in t for k in REGISTERED_DEPTH)
     cr, dr = _camera_root(color.topic), _camera_root(depth.topic)
-    common = 0
-    for a, b in zip(cr, dr):
-        if a != b:
-            break
-        common += 1
-    same = cr == dr
-    return (0 if registered else 1, 0 if same else 1, -common, _color_rank(color),
+    return (0 if registered else 1, 0 if cr == dr else 1, -_common(cr, dr), _color_rank(color),
             0 if depth.schema_name in RAW_IMAGE_TYPES else 1, depth.topic)
-
-
-def _stream_folder(topic: str) -> tuple:
-    """The image's folder without the transport suffix: ``/camera/color`` for
-    ``/camera/color/image_raw/compressed``."""
-    parts = _parts(topic)
-    while parts and parts[-1] in ("compressed", "compresseddepth", "theora", "zstd"):
-        parts.pop()
-    return tuple(parts[:-1])
 
 
 def _info_rank(info: ChannelInfo, color: ChannelInfo) -> tuple:
@@ -138,12 +145,7 @@ def _info_rank(info: ChannelInfo, color: ChannelInfo) -> tuple:
     the longest common namespace; a depth camera's own last."""
     folder, cfolder = _parts(info.topic)[:-1], list(_stream_folder(color.topic))
     t = info.topic.lower()
-    common = 0
-    for a, b in zip(folder, cfolder):
-        if a != b:
-            break
-        common += 1
-    return (0 if folder == cfolder else 1 if any(k in t for k in REGISTERED_DEPTH) else 2, -common,
+    return (0 if folder == cfolder else 1 if any(k in t for k in REGISTERED_DEPTH) else 2, -_common(folder, cfolder),
             1 if _is_depth(t) else 0, info.topic)
 
 

@@ -76,11 +76,12 @@ def run(args) -> int:
     from pipeline.report import format_summary
     inputs = args.input
     if args.print_config:           # the configuration this run would use, as TOML
-        cfg = load_config(args.config, overrides_from_args(args))
         from pipeline.config import DEFAULT_CONFIG
-        print(f"# csa6d run --print-config: {os.path.abspath(args.config or DEFAULT_CONFIG)}"
-              f"{' with ' + ' '.join('--set ' + o for o in overrides_from_args(args)) if overrides_from_args(args) else ''}"
-              f"; relative paths are relative to {cfg.base_dir}\n{cfg.to_toml()}", end="")
+        sets = overrides_from_args(args)
+        cfg = load_config(args.config, sets)
+        with_sets = " with " + " ".join("--set " + o for o in sets) if sets else ""
+        print(f"# csa6d run --print-config: {os.path.abspath(args.config or DEFAULT_CONFIG)}{with_sets}; relative "
+              f"paths are relative to {cfg.base_dir}\n{cfg.to_toml()}", end="")
         return 0
     if not inputs or not args.output:
         raise PipelineError("run needs INPUT.mcap and -o OUTPUT (or --print-config)")

@@ -47,7 +47,6 @@ class SegmentStage:
         self.cfg = cfg.segment
         self.base_dir = cfg.base_dir
         self.network = None
-        self.checkpoint = ""
         self.frames = 0
         self.missing_label = 0
         # "auto" (a stage started by hand; `csa6d run` resolves it before the stages start): the
@@ -61,7 +60,6 @@ class SegmentStage:
         from ..model_choice import resolve_checkpoint
         catalogue = self.catalogue
         path = resolve_checkpoint(self.cfg.checkpoint, "segmentation", self.base_dir, catalogue.names)
-        self.checkpoint = path
         self.network = Segmenter.from_checkpoint(path, device=self.cfg.device)
         self.network.bf16 = self.cfg.precision == "bf16"
         self._index_of = {}

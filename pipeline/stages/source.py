@@ -4,7 +4,6 @@ from __future__ import annotations
 from typing import Iterator
 
 from recordings.reader import open_recording
-from recordings.streams import StreamConfig
 
 from ..config import PipelineConfig
 from ..packets import frame_to_packet
@@ -19,16 +18,11 @@ class SourceStage:
     def __init__(self, cfg: PipelineConfig, input_path: str):
         s = cfg.source
         self.cfg = s
-        self.recording = open_recording(input_path, StreamConfig(s.color_topic, s.depth_topic, s.camera_info_topic,
-                                                                 s.sync_tolerance_ms,
-                                                                 max_bad_fraction=s.max_bad_fraction,
-                                                                 reorder_window_s=s.reorder_window_s))
+        self.recording = open_recording(input_path, s.stream_config())
         self.catalogue = self.recording.catalogue
-        self.model_set = ""
         if s.objects:              # a recording without a catalogue (or one overridden): a model set's objects
             from ..model_choice import objects_catalogue
-            self.catalogue, mset = objects_catalogue(s.objects, cfg.base_dir)
-            self.model_set = mset.name
+            self.catalogue, _ = objects_catalogue(s.objects, cfg.base_dir)
         self.count = 0
 
     def packets(self) -> Iterator[Packet]:
