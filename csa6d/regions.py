@@ -50,6 +50,7 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     height_tol_m: float = Field(0.005, gt=0)         # a region's top may stand this much above a resting height of the model ...
     height_low: float = Field(0.7, gt=0, le=1)       # ... or down to this fraction of it (top hidden, depth holes)
     seed: int = 0                                    # RANSAC sampling (deterministic)
+    join_apart: bool = False                         # regions of one object join also when apart (parts seen around an occluder)
 
     def __post_init__(self):
         self.check("max_height_m", self.max_height_m > self.min_height_m,
@@ -195,11 +196,11 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
     :func:`height_prior` of its top with ``heights`` (H, W), m above the support, against the
     models' ``resting`` heights where given; tolerances from ``config``). Objects are
     assigned once, best score first; a region whose best object went to another region joins
-    it when the two touch and together still fit the object's size (one object split by a depth
-    edge, as a mug's rim and body), else takes its next object. prob (C, H, W) class probabilities (0 = background); points
+    it when the two touch (or, with ``config.join_apart``, also when they do not: the parts of an
+    object seen on both sides of an occluder) and together still fit the object's size (one
+    object split by a depth edge, as a mug's rim and body), else takes its next object. prob (C, H, W) class probabilities (0 = background); points
     (H, W, 3) camera frame; model_extents (C - 1, 3); ``allowed``: class ids that may be given
     (None: all); the probabilities are then renormalised over them and the background."""
-    import cv2
     out = np.zeros(regions.shape, np.uint8)
     C = prob.shape[0]
     gate = np.ones(C - 1)
@@ -232,8 +233,7 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
             owner[k] = [j]
         elif k == int(np.argmax(S[j])):
             own = np.isin(regions, owner[k])
-            grown = cv2.dilate(own.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
-            if not (grown & (regions == j)).any():
+            if not (config.join_apart or _touch(own, regions == j)):
                 continue
             alone = size_prior(extents(points[own]), model_extents[k:k + 1])[0]
             joined = size_prior(extents(points[own | (regions == j)]), model_extents[k:k + 1])[0]
@@ -245,6 +245,12 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
         done.add(j)
         out[regions == j] = k + 1
     return out
+
+
+def _touch(a: np.ndarray, b: np.ndarray, px: int = 3) -> bool:
+    """Whether the (H, W) bool masks ``a`` and ``b`` come within ``px`` pixels of each other."""
+    import cv2
+    return bool((cv2.dilate(a.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0)[b].any())
 
 
 def model_extents(names, catalogue) -> np.ndarray:

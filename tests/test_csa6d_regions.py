@@ -196,3 +196,25 @@ def test_a_shape_without_a_likely_rest_keeps_all_its_rests():
     ball = 0.04 * ball / np.linalg.norm(ball, axis=1, keepdims=True)     # an 8 cm sphere: many rests, each unlikely
     h = resting_heights(ball, min_probability=0.05)          # its rests reach 0.025 at most
     assert len(h) > 100 and np.allclose(h, 0.08, atol=0.004)
+
+
+def test_parts_of_one_object_apart_join_only_with_join_apart_and_only_while_they_fit_it():
+    """An object seen on both sides of an occluder: two regions apart that both say class 1 and
+    together fit its size are one object with ``join_apart``; without it the second takes its
+    next class. A third region too far away for one object never joins."""
+    C = 3
+    regions = np.zeros((H, W), np.int32)
+    regions[10:30, 10:30] = 1            # 6 x 6 cm at 3 mm per pixel
+    regions[10:30, 45:65] = 2            # 4.5 cm further along: together 16.5 x 6 cm
+    regions[150:170, 250:270] = 3        # half a metre away
+    pts = np.zeros((H, W, 3))
+    pts[..., 2] = 1.0
+    pts[..., 0], pts[..., 1] = np.meshgrid(np.arange(W) * 0.003, np.arange(H) * 0.003)
+    prob = np.zeros((C, H, W), np.float32)
+    prob[1][regions > 0], prob[2][regions > 0] = 0.9, 0.1
+    ext = np.array([[0.18, 0.07, 0.05], [0.07, 0.07, 0.05]])
+    apart = classify_regions(prob, regions, 3, pts, ext, config=RegionConfig(join_apart=False))
+    joined = classify_regions(prob, regions, 3, pts, ext, config=RegionConfig(join_apart=True))
+    assert {apart[20, 20], apart[20, 55]} == {1, 2}          # one part each
+    assert joined[20, 20] == 1 and joined[20, 55] == 1
+    assert joined[160, 260] != 1 and apart[160, 260] != 1

@@ -284,3 +284,31 @@ def test_objects_the_network_masks_are_dropped_when_no_pose_explains_their_depth
     assert len(reasons) == len(scores) and all("poor fit: verification score" in r for r in reasons)
     assert est.counts["poor_fit"] == len(scores)
     est.close()
+
+
+def test_objects_the_network_masks_are_dropped_when_their_model_is_far_brighter_or_darker_than_the_image(scene):
+    """estimate.verify.max_brightness: a pose that fits the depth but whose textured model is far
+    brighter or darker than the image there is not reported for the network's masks; the
+    estimates carry the ratio; the recording's label masks are never dropped."""
+    import copy
+    from pipeline.config import load_config
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(None, ["estimate.verify.min_score=0", "estimate.verify.max_brightness=0.8",
+                             'track.mode="estimate"', "estimate.verify_workers=1"])
+    src = SourceStage(cfg, scene)
+    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
+    p = seg.step(next(iter(src.packets())))[0]
+    p.meta["masks_by"] = "network"
+    kept = est.step(copy.deepcopy(p))[0]
+    ratios = [e["verify"]["brightness"] for e in kept.meta["estimates"]]
+    assert len(ratios) >= 3 and all(r is not None and abs(r) < 0.8 for r in ratios)   # the objects themselves
+    p.arrays["rgb"] = (np.asarray(p.arrays["rgb"]) // 8).astype(np.uint8)    # the same depth, almost black
+    gone = est.step(copy.deepcopy(p))[0]
+    assert gone.meta["estimates"] == []
+    reasons = [s["reason"] for s in gone.meta["skipped"]]
+    assert len(reasons) == len(ratios) and all("estimate.verify.max_brightness" in r for r in reasons)
+    p.meta["masks_by"] = "label"
+    assert len(est.step(p)[0].meta["estimates"]) == len(ratios)
+    est.close()

@@ -233,3 +233,47 @@ def test_the_searchs_median_is_numpys():
         np.testing.assert_array_equal(_median(b, axis=0), np.median(b, axis=0))
     with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
         assert np.isnan(_median(np.zeros(0)))
+
+
+def test_the_observed_points_principal_axes_are_searched_when_nothing_near_the_network_fits(scene):
+    """A hypothesis 45 degrees off about a diagonal: none of its flips is near enough for ICP;
+    with ``principal_below`` the poses aligning the box's principal axes with the observed
+    points' are searched as well (index -3), and one of them is."""
+    from tracking.verify import principal_alignment
+    T_gt, depth, mask, pts = scene
+    wrong = flip(T_gt, np.ones(3) / np.sqrt(3), 45)
+    icp = RefineConfig(enabled=True)
+    lost = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, refine_top=2), icp)
+    assert lost.score.score < 0.5 and adds(lost.T_cam_obj, T_gt, pts) > 0.015 and lost.n_scored == 24
+    found = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, refine_top=2, principal_below=0.5), icp)
+    assert found.index == -3 and found.n_scored == 48 and found.score.score > 0.7
+    assert adds(found.T_cam_obj, T_gt, pts) < 0.006
+    # a good fit does not pay for the extra search
+    good = verify_pose([T_gt], depth, K, mask, pts, VerifyConfig(enabled=True, refine_top=2, principal_below=0.5), icp)
+    assert good.n_scored == 24 and good.score.score > 0.7
+    # the alignment itself: a proper rotation, the model's centroid on the observed points'
+    obs = backproject(depth, K, ~mask, 1e-6, 10.0)
+    T0 = principal_alignment(obs, pts)
+    assert np.isclose(np.linalg.det(T0[:3, :3]), 1.0) and np.allclose(T0[:3, :3] @ T0[:3, :3].T, np.eye(3), atol=1e-9)
+    assert np.allclose(T0[:3, :3] @ pts.mean(axis=0) + T0[:3, 3], obs.mean(axis=0))
+
+
+def test_brightness_ratio_tells_a_dark_surface_from_the_object(scene):
+    """ln(image / model brightness) at the seen model points: about ln(0.6) for the box under
+    render_rgbd's camera response (0.6 x + 20), far below for the same pose on a black surface;
+    verify_pose reports it for the kept pose, NaN without colours."""
+    from tracking.verify import brightness_ratio
+    T_gt = scene[0]
+    rgb, depth, mask = render_rgbd(T_gt)
+    pts, cpts = box_surface(2000, seed=1), box_surface(3000, seed=3)
+    cols = box_colours(cpts)
+    b = brightness_ratio(T_gt, rgb, depth, K, mask, cpts, cols)
+    expected = np.log((0.6 * cols.astype(float).mean() + 20 + 5) / (cols.astype(float).mean() + 5))
+    assert abs(b - expected) < 0.1
+    black = (rgb * 0 + 12).astype(np.uint8)                 # the same depth, a black keyboard's colour
+    assert brightness_ratio(T_gt, black, depth, K, mask, cpts, cols) < -1.5
+    assert np.isnan(brightness_ratio(T_gt, rgb, depth, K, np.zeros_like(mask), cpts, cols))
+    v = verify_pose([T_gt], depth, K, mask, pts, VerifyConfig(enabled=True), RefineConfig(enabled=True), rgb=rgb,
+                    colour_points=cpts, colours=cols)
+    assert abs(v.brightness - expected) < 0.1
+    assert np.isnan(verify_pose([T_gt], depth, K, mask, pts, VerifyConfig(enabled=True)).brightness)

@@ -147,7 +147,9 @@ class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     max_model_points: int = 1000                     # 0 = all, else >= 10
     coarse_tau: float = Field(0.0, ge=0, description="metres; 0 = off")   # too few fits at tau before ICP: the rest are ranked at this distance
     rounds: int = Field(1, ge=1)                     # flip searches, each about the best pose of the one before
+    principal_below: float = Field(0.0, ge=0, le=1)  # best score below this: also search the 24 poses aligning the model's principal axes with the observed points' (0 = never)
     min_score: float = Field(0.0, ge=0, le=1)        # an object masked by the segmentation network whose best pose scores less is dropped: not reported
+    max_brightness: float = Field(0.0, ge=0)         # ... and one whose textured model at its best pose is brighter or darker than the image by more than this ln-ratio (0 = off)
 
     def __post_init__(self) -> None:
         for n in ("max_observed", "max_model_points"):

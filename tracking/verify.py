@@ -39,8 +39,8 @@ from .lie import rotation_angle
 from .refine import masked_points, refine_pose
 from .symmetry import axis_flips, flip_transforms
 
-__all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "coloured_points", "axis_flips",
-           "flip_transforms", "recentred", "verify_pose", "VerifyResult"]
+__all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "brightness_ratio", "coloured_points", "axis_flips",
+           "flip_transforms", "principal_alignment", "recentred", "verify_pose", "VerifyResult"]
 
 
 @dataclass(frozen=True)
@@ -138,6 +138,27 @@ def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndar
 _NO_FIT = 0.05        # a pre-selection score at most this: the candidate does not fit at tau
 
 
+def principal_alignment(observed_cam: np.ndarray, model_points: np.ndarray) -> np.ndarray:
+    """(4, 4) T_cam_obj that puts the model points' centroid on the observed points' centroid
+    and their principal axes on the observed points' (largest on largest; camera frame, m):
+    a rotation hypothesis that does not come from the network (its principal-axis flips are
+    the others). A box seen face-on shows its two larger extents, so the face's axes are its."""
+    obs = np.asarray(observed_cam, float)
+    pts = np.asarray(model_points, float)
+
+    def axes(x):                                   # rows: principal axes, largest variance first
+        c = x - x.mean(axis=0)
+        return np.linalg.eigh(c.T @ c)[1][:, ::-1].T
+    A_obs, A_mod = axes(obs), axes(pts)
+    R = A_obs.T @ A_mod
+    if np.linalg.det(R) < 0:
+        R = A_obs.T @ np.diag([1.0, 1.0, -1.0]) @ A_mod
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = obs.mean(axis=0) - R @ pts.mean(axis=0)
+    return T
+
+
 def _flipped(T_cam_obj: np.ndarray, model_points: np.ndarray) -> list[np.ndarray]:
     """T_cam_obj turned by each of the :func:`flip_transforms`."""
     T = np.asarray(T_cam_obj, float)
@@ -165,14 +186,10 @@ def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.
     return T
 
 
-def colour_agreement(T_cam_obj: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
-                     colour_points: np.ndarray, colours: np.ndarray, tau: float = 0.01,
-                     spacing: Optional[float] = None, min_points: int = 30) -> float:
-    """Normalised cross-correlation in [-1, 1] between the model's colours and the image at
-    the model points seen at the pose (visible, in the mask, depth within ``tau``): each
-    colour channel mean-removed, the three pooled, so gain and offset of the camera do not
-    matter. colour_points (N, 3) model frame (m) with colours (N, 3) uint8; rgb (H, W, 3)
-    uint8. NaN with fewer than ``min_points`` such points or a uniform side."""
+def _seen_colours(T_cam_obj: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                  colour_points: np.ndarray, colours: np.ndarray, tau: float, spacing: Optional[float]) -> tuple:
+    """(model colours (N, 3), image colours (N, 3)), float, at the model points seen at the pose:
+    visible, in the image and the mask, the observed depth within ``tau`` of them."""
     pts = np.asarray(colour_points, float)
     spacing = point_spacing(pts) if spacing is None else spacing
     p = _posed(pts, T_cam_obj)
@@ -186,13 +203,38 @@ def colour_agreement(T_cam_obj: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray
     u, v, p, c = u[ok], v[ok], p[ok], c[ok]
     d = depth_m[v, u]
     ok = mask[v, u] & (d > 0) & (np.abs(p[:, 2] - d) < tau)
-    if int(ok.sum()) < min_points:
+    return c[ok], np.asarray(rgb, np.float64)[v[ok], u[ok]]
+
+
+def colour_agreement(T_cam_obj: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                     colour_points: np.ndarray, colours: np.ndarray, tau: float = 0.01,
+                     spacing: Optional[float] = None, min_points: int = 30) -> float:
+    """Normalised cross-correlation in [-1, 1] between the model's colours and the image at
+    the model points seen at the pose (visible, in the mask, depth within ``tau``): each
+    colour channel mean-removed, the three pooled, so gain and offset of the camera do not
+    matter. colour_points (N, 3) model frame (m) with colours (N, 3) uint8; rgb (H, W, 3)
+    uint8. NaN with fewer than ``min_points`` such points or a uniform side."""
+    a, b = _seen_colours(T_cam_obj, rgb, depth_m, K, mask, colour_points, colours, tau, spacing)
+    if len(a) < min_points:
         return float("nan")
-    a = c[ok] - c[ok].mean(axis=0)
-    b = np.asarray(rgb, np.float64)[v[ok], u[ok]]
+    a = a - a.mean(axis=0)
     b = b - b.mean(axis=0)
     den = float(np.sqrt((a * a).sum() * (b * b).sum()))
     return float((a * b).sum() / den) if den > 1e-9 else float("nan")
+
+
+def brightness_ratio(T_cam_obj: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                     colour_points: np.ndarray, colours: np.ndarray, tau: float = 0.01,
+                     spacing: Optional[float] = None, min_points: int = 30) -> float:
+    """ln(mean image brightness / mean model brightness) at the model points seen at the pose
+    (as :func:`colour_agreement`; +5 grey levels on both sides against dark noise): near 0 for
+    the object itself under the camera's exposure (within about +-0.7 on the real YCB-Video
+    frames), far from it for a pose of a bright model on a dark surface or the reverse. NaN
+    with fewer than ``min_points`` such points."""
+    a, b = _seen_colours(T_cam_obj, rgb, depth_m, K, mask, colour_points, colours, tau, spacing)
+    if len(a) < min_points:
+        return float("nan")
+    return float(np.log((b.mean() + 5.0) / (a.mean() + 5.0)))
 
 
 def coloured_points(obj, max_points: int = 2000) -> Optional[tuple]:
@@ -247,15 +289,18 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
 @dataclass(frozen=True)
 class VerifyResult:
     """T_cam_obj (4, 4) kept; index: which input candidate it came from (-1: a flip of the
-    first, or of the best in a later round; -2: the previous frame's pose); score of it; n_scored: candidates scored;
+    first, or of the best in a later round; -2: the previous frame's pose; -3: the principal-axis
+    alignment with the observed points or one of its flips); score of it; n_scored: candidates scored;
     icp_accepted: whether ICP moved it; by_colour: whether the colours turned it into one of
-    its depth-alike twins."""
+    its depth-alike twins; brightness: :func:`brightness_ratio` of the kept pose (NaN without
+    colours)."""
     T_cam_obj: np.ndarray
     index: int
     score: PoseScore
     n_scored: int
     icp_accepted: bool
     by_colour: bool = False
+    brightness: float = float("nan")
 
 
 def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
@@ -286,17 +331,16 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     cands = [(i, np.asarray(T, float)) for i, T in enumerate(candidates)]
     if config.axis_flips:
         cands += [(-1, T) for T in _flipped(cands[0][1], pts)]
-
     if previous is not None and config.hold_margin > 0:
         cands.append((-2, np.asarray(previous, float)))   # the object moved little since: a candidate too
     spacing = point_spacing(pts_s)
     coarse = config.coarse_tau
-    final, n_scored = [], 0
-    for round_no in range(config.rounds):
-        if round_no > 0:                    # about the best pose so far: its twins, now aligned by ICP
-            if not config.axis_flips:
-                break
-            cands = [(-1, T) for T in _flipped(max(final, key=lambda f: f[0].score)[2], pts)]
+    final: list = []
+    n_scored = 0
+
+    def search(cands: list) -> None:
+        """Score the candidates (re-centred), ICP-refine the best ``refine_top`` into ``final``."""
+        nonlocal n_scored
         scored = []
         for i, T in cands:
             if config.recentre:
@@ -318,6 +362,22 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
             if accepted:
                 s = pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing)
             final.append((s, i, T, accepted))
+
+    def best_pose() -> np.ndarray:
+        return max(final, key=lambda f: f[0].score)[2]
+
+    search(cands)
+    for _ in range(config.rounds - 1):          # about the best pose so far: its twins, now aligned by ICP
+        if not config.axis_flips:
+            break
+        search([(-1, T) for T in _flipped(best_pose(), pts)])
+    if max(f[0].score for f in final) < config.principal_below:
+        # nothing near the network's rotations fits: the observed points' own principal axes
+        # and their flips (then, with rounds > 1, the flips of the best of those)
+        T0 = principal_alignment(obs, pts)
+        search([(-3, T0)] + [(-3, T) for T in _flipped(T0, pts)])
+        if config.rounds > 1 and config.axis_flips and max(final, key=lambda f: f[0].score)[1] == -3:
+            search([(-3, T) for T in _flipped(best_pose(), pts)])
     best = max(f[0].score for f in final)
     ref, margin = np.asarray(candidates[0], float)[:3, :3], config.tie_margin
     if previous is not None and config.hold_margin > 0:
@@ -325,8 +385,11 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     near = [f for f in final if f[0].score >= best - margin]
     s, i, T, accepted = min(near, key=lambda f: rotation_angle(ref.T @ f[2][:3, :3]))
     by_colour = False
-    if (config.colour and rgb is not None and colour_points is not None
+    brightness = float("nan")
+    if (rgb is not None and colour_points is not None
             and colours is not None and len(colour_points) >= 30 and float(np.std(colours)) > 4.0):
-        T, s, by_colour = _colour_choice(T, s, obs, depth, K, mask, pts_s, spacing, config, rgb,
-                                         np.asarray(colour_points, float), colours, refine)
-    return VerifyResult(T, i, s, n_scored, accepted, by_colour)
+        if config.colour:
+            T, s, by_colour = _colour_choice(T, s, obs, depth, K, mask, pts_s, spacing, config, rgb,
+                                             np.asarray(colour_points, float), colours, refine)
+        brightness = brightness_ratio(T, rgb, depth, K, mask, colour_points, colours, config.tau)
+    return VerifyResult(T, i, s, n_scored, accepted, by_colour, brightness)

@@ -165,16 +165,13 @@ class EstimateStage:
                     e["verify"] = verified[e["name"]]
             # masks of the segmentation network (not the recording's labels, which name objects that are
             # there): an object no pose of which explains the depth is most likely not there
-            gate = self.verify_cfg.min_score if p.meta.get("masks_by") == "network" else 0.0
-            poor = [e for e in ests if e.get("verify", {}).get("score", 1.0) < gate]
+            poor = {e["name"]: why for e in ests if (why := self._poor_fit(e, p.meta.get("masks_by") == "network"))}
             if poor:
                 self.counts["poor_fit"] += len(poor)
-                ests = [e for e in ests if e not in poor]
+                ests = [e for e in ests if e["name"] not in poor]
             ests = ests + refined
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
-            skipped += [{"name": e["name"], "reason": f"poor fit: verification score {e['verify']['score']:.2f} < "
-                                                      f"estimate.verify.min_score {self.verify_cfg.min_score}"}
-                        for e in poor]
+            skipped += [{"name": n, "reason": why} for n, why in poor.items()]
         if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
             self._refine(p, [e for e in ests if "verify" not in e and "refined" not in e])
         if self.kind != "oracle":
@@ -190,6 +187,23 @@ class EstimateStage:
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3
         return [p]
+
+    def _poor_fit(self, e: dict, by_network: bool) -> str:
+        """Why an estimate of an object masked by the segmentation network is not reported ("" when
+        it is): no pose of the object explains the masked depth well enough (``min_score``), or its
+        textured model at that pose is far brighter or darker than the image (``max_brightness``: a
+        bright box fitted onto a black keyboard). Objects of the recording's label masks are there:
+        never dropped."""
+        v, c = e.get("verify"), self.verify_cfg
+        if not by_network or v is None:
+            return ""
+        if v["score"] < c.min_score:
+            return f"poor fit: verification score {v['score']:.2f} < estimate.verify.min_score {c.min_score}"
+        b = v.get("brightness")
+        if c.max_brightness > 0 and b is not None and abs(b) > c.max_brightness:
+            return (f"poor fit: brightness ln-ratio {b:+.2f} of the image to the model beyond "
+                    f"estimate.verify.max_brightness {c.max_brightness}")
+        return ""
 
     def _odometry_needs_depth(self, p: Packet) -> bool:
         """Whether the track stage estimates the camera's motion from this frame's depth (and
@@ -245,6 +259,7 @@ class EstimateStage:
                 r.confidence = r.alternatives[v.index - 1][1]
             out[r.name] = {"score": round(float(v.score.score), 4), "index": int(v.index), "icp": bool(v.icp_accepted),
                            "by_colour": bool(v.by_colour),
+                           "brightness": round(float(v.brightness), 3) if np.isfinite(v.brightness) else None,
                            # weighed against the previous frame's pose (hold_margin) and turned away
                            # from it: the track stage lets it re-seed the object's track
                            "supersedes": previous is not None and bool(
