@@ -312,3 +312,40 @@ def test_objects_the_network_masks_are_dropped_when_their_model_is_far_brighter_
     p.meta["masks_by"] = "label"
     assert len(est.step(p)[0].meta["estimates"]) == len(ratios)
     est.close()
+
+
+def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_memory_frames(scene):
+    """estimate.verify.reject_memory: a poor fit of the network's masks in frame k is dropped
+    without a search in frame k + 1 when its mask overlaps the dropped one (IoU >= reject_iou),
+    for at most reject_memory frames in a row; a mask elsewhere is searched again."""
+    import copy
+    from pipeline.config import load_config
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(None, ["estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2",
+                             'track.mode="estimate"', "estimate.verify_workers=1"])
+    src = SourceStage(cfg, scene)
+    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
+    p = seg.step(next(iter(src.packets())))[0]
+    p.meta["masks_by"] = "network"
+    n = len(p.meta["masks"])
+
+    def frame(seq, shift=0):
+        q = copy.deepcopy(p)
+        q.seq = seq
+        q.arrays["mask"] = np.roll(np.asarray(q.arrays["mask"]), shift, axis=1)
+        return est.step(q)[0]
+    first = frame(0)
+    assert first.meta["estimates"] == [] and est.counts["poor_fit"] == n and est.counts["network"] == n
+    for seq in (1, 2):                                   # held: no search (estimate replicas never hold: each sees every N-th frame)
+        r = frame(seq)
+        assert r.meta["estimates"] == [] and all("dropped in frame" in s["reason"] for s in r.meta["skipped"])
+    assert est.counts["network"] == n and est.counts["poor_fit_held"] == 2 * n
+    frame(3)                                             # reject_memory frames held: searched again
+    assert est.counts["network"] == 2 * n
+    frame(4, shift=40)                                   # the masks moved away: searched
+    assert est.counts["network"] == 3 * n
+    frame(6)                                             # not the next frame: searched
+    assert est.counts["network"] == 4 * n
+    est.close()

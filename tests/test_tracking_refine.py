@@ -126,3 +126,32 @@ def test_estimator_alternatives_are_rotation_distinct():
     picked = _distinct(R, np.zeros((7, 3)), conf, best, k=10)
     got = [round(float(np.arctan2(T[1, 0], T[0, 0])), 2) for T, _ in picked]
     assert got == [0.5, 1.2, 2.0] and [c for _, c in picked] == [0.7, 0.6, 0.5]
+
+
+def test_the_zbuffer_sees_the_side_hidden_point_removal_sees_and_refines_alike():
+    """tracking.visibility: the z-buffer keeps the camera-facing side of a box as hidden-point
+    removal does (most points in common, none of the back), and ICP with either visibility
+    recovers the same pose."""
+    from scipy.spatial import cKDTree
+    from tracking.visibility import hidden_point_removal, zbuffer_visible
+    model = box_points(3000, (0.1, 0.06, 0.04), seed=2)
+    T = se3_exp(np.array([0.3, -0.5, 0.2, 0.0, 0.0, 0.0]))
+    T[:3, 3] = [0.02, 0.01, 0.5]
+    p = model @ T[:3, :3].T + T[:3, 3]
+    spacing = float(np.median(cKDTree(model).query(model, k=2)[0][:, 1]))
+    zb = zbuffer_visible(p, spacing, 0.005, neighbour_slack=0.005 + 4 * spacing)
+    hpr = np.zeros(len(p), bool)
+    hpr[hidden_point_removal(p)] = True
+    # the points facing the camera (outward normal against the viewing ray) are the truth here
+    half = np.array([0.05, 0.03, 0.02])                   # box_points: centred on the model origin
+    n_obj = np.where(np.abs(np.abs(model) - half) < 1e-9, np.sign(model), 0.0)
+    facing = np.einsum("ij,ij->i", n_obj @ T[:3, :3].T, p) < 0
+    # fewer of the facing points than hidden-point removal (grazing faces), few of the back
+    assert np.mean(hpr[facing]) > 0.95 and np.mean(hpr[~facing]) < 0.1
+    assert np.mean(zb[facing]) > 0.7 and np.mean(zb[~facing]) < 0.15
+    assert np.mean(zbuffer_visible(p, spacing, 0.005)[~facing]) > 0.3     # without the neighbourhood: much of the back
+    T0 = T @ se3_exp(np.array([0.04, -0.03, 0.02, 0.006, -0.004, 0.003]))
+    obs = p[facing]
+    for vis in ("hpr", "zbuffer"):
+        r = refine_pose(T0, obs, model, RefineConfig(enabled=True, voxel_size=0.005, visibility=vis))
+        assert r.accepted and np.linalg.norm(r.T_cam_obj[:3, 3] - T[:3, 3]) < 0.002, vis

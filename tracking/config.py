@@ -7,7 +7,7 @@ did you mean 'sigma_acc_rot'?``; ``to_dict()`` gives the plain form back.
 from __future__ import annotations
 
 import enum
-from typing import Optional
+from typing import Literal, Optional
 
 from pydantic import Field
 
@@ -117,7 +117,9 @@ class RefineConfig(Section, path="track.refine", error=ConfigError):
     max_num_iterations: int = Field(100, ge=1)
     convergence_criterion: float = Field(1e-5, gt=0)
     max_num_threads: int = Field(1, ge=0)
+    visibility: Literal["hpr", "zbuffer"] = "hpr"    # visible model points: hidden-point removal or a z-buffer (tracking.visibility)
     hpr_exponent: float = Field(2.5, gt=0)           # gamma of the hidden-point-removal radius R = max|p| * 10**gamma
+    zbuffer_slack: float = Field(0.005, gt=0)        # metres: a point this far behind its z-buffer cell's nearest is still visible
     min_points: int = Field(30, ge=3)
     max_observed: int = 2000                         # observed points used (even subsample); 0 = all, else >= min_points
     max_points_per_voxel: int = 0                    # model points kept per voxel of the kiss-icp map (0 = all)
@@ -150,6 +152,8 @@ class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     principal_below: float = Field(0.0, ge=0, le=1)  # best score below this: also search the 24 poses aligning the model's principal axes with the observed points' (0 = never)
     min_score: float = Field(0.0, ge=0, le=1)        # an object masked by the segmentation network whose best pose scores less is dropped: not reported
     max_brightness: float = Field(0.0, ge=0)         # ... and one whose textured model at its best pose is brighter or darker than the image by more than this ln-ratio (0 = off)
+    reject_memory: int = Field(0, ge=0)              # such a dropped object stays dropped, unsearched, while its mask overlaps the dropped one by reject_iou, up to this many frames (0 = search every frame)
+    reject_iou: float = Field(0.7, gt=0, le=1)
 
     def __post_init__(self) -> None:
         for n in ("max_observed", "max_model_points"):

@@ -2,10 +2,10 @@
 
 Steps (:func:`refine_pose`):
 
-1. visible model points: hidden-point removal (Katz, Tal & Basri 2007: spherical flip about the
-   camera centre with radius ``max|p| * 10**hpr_exponent``, points on the convex hull are
-   visible), computed at the current estimate. Registering against all model points would pull
-   the pose towards the unseen back side (a ~4 mm bias, field notes).
+1. visible model points (:mod:`tracking.visibility`), computed at the current estimate: by
+   hidden-point removal (``visibility = "hpr"``, a convex hull per pose) or a z-buffer of the
+   points (``"zbuffer"``). Registering against all model points would pull the pose towards
+   the unseen back side (a ~4 mm bias, field notes).
 2. the visible points (model frame) go into a kiss-icp ``VoxelHashMap``; the observed
    (segmented, camera-frame) points are registered against it with kiss-icp's robust
    point-to-point ICP starting at ``T_obj_cam = T_cam_obj^-1``; the result is inverted. A second
@@ -22,15 +22,17 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Optional
+
 import numpy as np
-from scipy.spatial import ConvexHull, cKDTree
-from scipy.spatial import QhullError
+from scipy.spatial import cKDTree
 
 from .config import RefineConfig
 from .errors import RefineError
 from .lie import rotation_angle, se3_inv
 from .odometry import backproject
 from .pose_filter import check_pose
+from .visibility import hidden_point_removal, zbuffer_visible
 
 __all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting",
            "keep_best_fitting", "masked_points"]
@@ -59,19 +61,19 @@ class RefineResult:
 
 
 def visible_points(model_points: np.ndarray, T_cam_obj: np.ndarray, hpr_exponent: float = 2.5) -> np.ndarray:
-    """Indices (V,) of model points (P, 3) (model frame, m) visible from the camera at T_cam_obj."""
+    """Indices (V,) of model points (P, 3) (model frame, m) visible from the camera at T_cam_obj,
+    by hidden-point removal."""
     pts = np.asarray(model_points, float).reshape(-1, 3)
-    p = pts @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]         # camera frame, viewpoint at origin
-    n = np.linalg.norm(p, axis=1, keepdims=True)
-    n = np.maximum(n, 1e-12)
-    R = float(n.max()) * 10.0 ** hpr_exponent
-    flipped = p + 2.0 * (R - n) * p / n
-    try:
-        hull = ConvexHull(np.vstack([flipped, np.zeros((1, 3))]))
-    except QhullError:
-        return np.arange(len(pts))
-    v = hull.vertices
-    return np.sort(v[v < len(pts)])
+    return hidden_point_removal(_posed(pts, T_cam_obj), hpr_exponent)
+
+
+def _seen(model: np.ndarray, T: np.ndarray, config: RefineConfig, spacing: Optional[float]) -> np.ndarray:
+    """The model points (V, 3, model frame) visible at T by ``config.visibility``."""
+    if config.visibility == "zbuffer":
+        # cells two point spacings wide; a tilted face descends by up to two cells to a neighbour
+        return model[zbuffer_visible(_posed(model, T), spacing, config.zbuffer_slack,
+                                     neighbour_slack=config.zbuffer_slack + 4.0 * spacing)]
+    return model[visible_points(model, T, config.hpr_exponent)]
 
 
 def median_fit(observed_cam: np.ndarray, model_cam: np.ndarray) -> float:
@@ -85,9 +87,10 @@ def _posed(points: np.ndarray, T: np.ndarray) -> np.ndarray:
 
 
 def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.ndarray,
-                config: RefineConfig = RefineConfig(), stages: int = 2) -> RefineResult:
+                config: RefineConfig = RefineConfig(), stages: int = 2, spacing: Optional[float] = None) -> RefineResult:
     """Refine T_cam_obj (4, 4) so the model points (P, 3, model frame, m) fit the observed object
-    points (M, 3, camera frame, m). See the module docstring."""
+    points (M, 3, camera frame, m). See the module docstring. ``spacing``: the model points'
+    nearest-neighbour distance (m) for the z-buffer (computed when None and needed)."""
     from kiss_icp.mapping import VoxelHashMap
     from kiss_icp.registration import Registration
 
@@ -100,7 +103,9 @@ def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: n
     model = np.asarray(model_points, float).reshape(-1, 3)
     if len(model) < config.min_points:
         raise RefineError(f"model has {len(model)} points, need at least {config.min_points}")
-    vis = model[visible_points(model, T0, config.hpr_exponent)]
+    if config.visibility == "zbuffer" and spacing is None:
+        spacing = float(np.median(cKDTree(model).query(model, k=2)[0][:, 1]))
+    vis = _seen(model, T0, config, spacing)
     before = median_fit(obs, _posed(vis, T0)) if len(obs) else float("nan")
     if len(obs) < config.min_points or len(vis) < config.min_points:
         return RefineResult(T0, False, before, before, 0.0, 0.0, len(vis), n_obs,
@@ -109,14 +114,14 @@ def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: n
     T = T0
     for s in range(max(1, stages)):
         if s:
-            vis = model[visible_points(model, T, config.hpr_exponent)]
+            vis = _seen(model, T, config, spacing)
         f = 0.5 ** s
         vmap = VoxelHashMap(config.voxel_size, 1e6, config.max_points_per_voxel or max(1, len(vis)))
         vmap.add_points(np.ascontiguousarray(vis))
         T_obj_cam = reg.align_points_to_map(np.ascontiguousarray(obs), vmap, se3_inv(T),
                                             config.max_correspondence * f, config.kernel * f)
         T = se3_inv(np.asarray(T_obj_cam, float))
-    vis = model[visible_points(model, T, config.hpr_exponent)]
+    vis = _seen(model, T, config, spacing)
     after = median_fit(obs, _posed(vis, T))
     D = se3_inv(T0) @ T
     ct, cr = float(np.linalg.norm(D[:3, 3])), rotation_angle(D[:3, :3])

@@ -38,6 +38,7 @@ from .config import RefineConfig, VerifyConfig
 from .lie import rotation_angle
 from .refine import masked_points, refine_pose
 from .symmetry import axis_flips, flip_transforms
+from .visibility import zbuffer_visible
 
 __all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "brightness_ratio", "coloured_points", "axis_flips",
            "flip_transforms", "principal_alignment", "recentred", "verify_pose", "VerifyResult"]
@@ -80,27 +81,8 @@ def point_spacing(model_points: np.ndarray) -> float:
 
 def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -> np.ndarray:
     """Bool (N,): camera-frame points p (N, 3) not hidden by other points, by a z-buffer on
-    image cells two point spacings wide; a point within ``depth_slack`` (m) of its cell's
-    nearest counts as visible. Cheaper than hidden-point removal (a convex hull per pose)."""
-    z = p[:, 2]
-    ok = z > 1e-3
-    every = bool(ok.all())                  # the usual case: no indexing by ok
-    if not every and not ok.any():
-        return ok
-    x, y, z = (p[:, 0], p[:, 1], z) if every else (p[ok, 0], p[ok, 1], z[ok])
-    cell = max(1.0, 2.0 * K[0, 0] * spacing / float(_median(z)))
-    u = np.floor((K[0, 0] * x / z + K[0, 2]) / cell).astype(np.int64)
-    v = np.floor((K[1, 1] * y / z + K[1, 2]) / cell).astype(np.int64)
-    u -= u.min()
-    v -= v.min()
-    key = v * (int(u.max()) + 1) + u
-    zmin = np.full(int(key.max()) + 1, np.inf)
-    np.minimum.at(zmin, key, z)
-    if every:
-        return z <= zmin[key] + depth_slack
-    out = np.zeros(len(p), bool)
-    out[np.flatnonzero(ok)] = z <= zmin[key] + depth_slack
-    return out
+    image cells two point spacings wide (:func:`tracking.visibility.zbuffer_visible`)."""
+    return zbuffer_visible(p, spacing, depth_slack, K)
 
 
 def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
@@ -277,7 +259,7 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
             ranked.append((ncc, Tk))
     for ncc, Tk in sorted(ranked, key=lambda x: -x[0])[:2]:
         if refine is not None:
-            r = refine_pose(Tk, obs, pts_s, refine)
+            r = refine_pose(Tk, obs, pts_s, refine, spacing=spacing)
             Tk = r.T_cam_obj if r.accepted else Tk
         sk = pose_score(Tk, obs, depth, K, mask, pts_s, config.tau, spacing)
         gain = colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs) - base
@@ -356,7 +338,7 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
         for s, i, T in [scored[j] for j in order[:max(1, config.refine_top)]]:
             accepted = False
             if refine is not None:
-                r = refine_pose(T, obs, pts_s, refine)
+                r = refine_pose(T, obs, pts_s, refine, spacing=spacing)
                 if r.accepted:
                     T, accepted = r.T_cam_obj, True
             if accepted:

@@ -66,7 +66,9 @@ class EstimateStage:
         self._spacing: dict[str, float] = {}        # name -> tracking.verify.point_spacing of its model points
         self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
         self._kept_seq = -2
-        self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0}
+        self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
+                       "poor_fit_held": 0}
+        self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
         from ..verify_pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -115,7 +117,7 @@ class EstimateStage:
         obs = masked_points(depth, K, mask, vc.max_observed)
         if len(obs) < self.refine_cfg.min_points:
             return None
-        r = refine_pose(T_pred, obs, pts, self.refine_cfg)
+        r = refine_pose(T_pred, obs, pts, self.refine_cfg, spacing=self._spacing[name])
         s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau, self._spacing[name])
         if s.score < self.cfg.track.refine_min_score:
             return None
@@ -150,6 +152,9 @@ class EstimateStage:
                     else:
                         self.counts["refine_failed"] += 1
             self.counts["refined"] += len(refined)
+            held = self._held_rejections(sel, p) if p.meta.get("masks_by") == "network" else {}
+            for name in held:
+                del sel[name]
             self.counts["network"] += len(sel)
             results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), depth, K, sel, frame=p.seq) if sel else []
             if self.verify_cfg.enabled:
@@ -169,9 +174,11 @@ class EstimateStage:
             if poor:
                 self.counts["poor_fit"] += len(poor)
                 ests = [e for e in ests if e["name"] not in poor]
+            self._remember_rejections(poor, mask_img, {m["name"]: m["index"] for m in masks}, p.seq)
             ests = ests + refined
             skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
             skipped += [{"name": n, "reason": why} for n, why in poor.items()]
+            skipped += [{"name": n, "reason": why} for n, why in held.items()]
         if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
             self._refine(p, [e for e in ests if "verify" not in e and "refined" not in e])
         if self.kind != "oracle":
@@ -187,6 +194,33 @@ class EstimateStage:
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3
         return [p]
+
+    def _held_rejections(self, sel: dict, p: Packet) -> dict:
+        """name -> reason for the objects of ``sel`` (name -> mask) dropped as a poor fit in the
+        previous frame whose mask has hardly moved since (IoU >= ``reject_iou``), for at most
+        ``reject_memory`` frames in a row: not searched again (static clutter the network names
+        an object would cost a search every frame)."""
+        c = self.verify_cfg
+        out = {}
+        if c.reject_memory <= 0:
+            return out
+        for name, mask in sel.items():
+            prev = self._rejected.get(name)
+            if prev is None or prev[1] != p.seq - 1 or prev[2] >= c.reject_memory:
+                continue
+            inter = np.count_nonzero(mask & prev[0])
+            union = np.count_nonzero(mask | prev[0])
+            if union and inter / union >= c.reject_iou:
+                self._rejected[name] = (mask, p.seq, prev[2] + 1)
+                self.counts["poor_fit_held"] += 1
+                out[name] = f"poor fit: dropped in frame {p.seq - 1} with its mask where it is (IoU >= {c.reject_iou})"
+        return out
+
+    def _remember_rejections(self, poor: dict, mask_img: np.ndarray, index: dict, seq: int) -> None:
+        """Keep this frame's poor fits (and those held, already updated) for the next frame."""
+        self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
+        for name in poor:
+            self._rejected[name] = (mask_img == index[name], seq, 0)
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when

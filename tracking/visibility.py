@@ -1,0 +1,87 @@
+"""Which model points the camera sees at a pose: camera frame, metres, viewpoint at the origin.
+
+* :func:`zbuffer_visible`: the points projected onto image cells a few point spacings wide;
+  a point within ``depth_slack`` of its cell's nearest is visible. One pass of numpy, no hull.
+* :func:`hidden_point_removal`: Katz, Tal & Basri 2007 (spherical flip about the camera centre
+  with radius ``max|p| * 10**exponent``; points on the convex hull of the flipped cloud and the
+  centre are visible). A convex hull per pose: 4-6 ms for 2000 points.
+
+Both serve to register and score against the side of a model facing the camera: registering
+against all its points pulls a pose towards the unseen back (a ~4 mm bias, field notes).
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+__all__ = ["zbuffer_visible", "hidden_point_removal"]
+
+
+def _median(x: np.ndarray) -> float:
+    """Median of a 1-D array by a partial sort (np.median's wrapping costs more at these sizes)."""
+    n = len(x)
+    k = n // 2
+    part = np.partition(x, k if n % 2 else (k - 1, k))
+    return float(part[k] if n % 2 else (part[k - 1] + part[k]) / 2.0)
+
+
+def zbuffer_visible(p_cam: np.ndarray, spacing: float, depth_slack: float, K: Optional[np.ndarray] = None,
+                    cell_spacings: float = 2.0, neighbour_slack: Optional[float] = None) -> np.ndarray:
+    """Bool (N,): camera-frame points (N, 3) not hidden by other points of the set. The points
+    are binned by image cells ``cell_spacings`` x ``spacing`` (the points' nearest-neighbour
+    distance, m) wide at their median depth; a point within ``depth_slack`` (m) of its cell's
+    nearest counts as visible. With ``K`` (3, 3) the cells are pixels of that camera (at least
+    one), without it the same in normalised image coordinates. A sparse sampling leaves cells
+    that hold only points of the back: with ``neighbour_slack`` (m) a point must also be within
+    that of the nearest in its cell's 3 x 3 neighbourhood (what registration wants; scoring
+    counts such points as unseen anyway). Points at z <= 1 mm are not visible."""
+    p = np.asarray(p_cam, float)
+    z = p[:, 2]
+    ok = z > 1e-3
+    every = bool(ok.all())                  # the usual case: no indexing by ok
+    if not every and not ok.any():
+        return ok
+    x, y, z = (p[:, 0], p[:, 1], z) if every else (p[ok, 0], p[ok, 1], z[ok])
+    if K is not None:
+        cell = max(1.0, cell_spacings * K[0, 0] * spacing / _median(z))
+        u = np.floor((K[0, 0] * x / z + K[0, 2]) / cell).astype(np.int64)
+        v = np.floor((K[1, 1] * y / z + K[1, 2]) / cell).astype(np.int64)
+    else:
+        cell = cell_spacings * spacing / _median(z)
+        u = np.floor(x / z / cell).astype(np.int64)
+        v = np.floor(y / z / cell).astype(np.int64)
+    u -= u.min()
+    v -= v.min()
+    width = int(u.max()) + 1
+    key = v * width + u
+    zmin = np.full(int(key.max()) + 1, np.inf)
+    np.minimum.at(zmin, key, z)
+    seen = z <= zmin[key] + depth_slack
+    if neighbour_slack is not None:
+        from scipy.ndimage import minimum_filter
+        grid = np.full((int(v.max()) + 1) * width, np.inf)
+        grid[:len(zmin)] = zmin
+        near = minimum_filter(grid.reshape(-1, width), size=3, mode="constant", cval=np.inf).ravel()
+        seen &= z <= near[key] + neighbour_slack
+    if every:
+        return seen
+    out = np.zeros(len(p), bool)
+    out[np.flatnonzero(ok)] = seen
+    return out
+
+
+def hidden_point_removal(p_cam: np.ndarray, exponent: float = 2.5) -> np.ndarray:
+    """Indices (V,) of the camera-frame points (N, 3) visible from the origin by hidden-point
+    removal (module docstring); all of them when the hull is degenerate."""
+    from scipy.spatial import ConvexHull, QhullError
+    p = np.asarray(p_cam, float).reshape(-1, 3)
+    n = np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+    R = float(n.max()) * 10.0 ** exponent
+    flipped = p + 2.0 * (R - n) * p / n
+    try:
+        hull = ConvexHull(np.vstack([flipped, np.zeros((1, 3))]))
+    except QhullError:
+        return np.arange(len(p))
+    v = hull.vertices
+    return np.sort(v[v < len(p)])
