@@ -21,6 +21,12 @@ def format_summary(s: dict, output: str = "") -> str:
                      + (f" (plus {s['wall_s'] - s['stream_s']:.1f} s to start and stop the stages)"
                         if s.get("stream_s") and s.get("wall_s") else ""))
     lines.append(f"  tracks           {s.get('tracks', 0)}")
+    if "frames_posed" in s:
+        lines.append(f"  frames posed     {s['frames_posed']} (a track), measured {s.get('frames_measured', 0)} (an estimate)")
+    by = s.get("estimates_by") or {}
+    if by.get("searches_behind") or by.get("searches_deferred"):
+        lines.append(f"  searches behind  {by.get('searches_behind', 0)} (live: new objects searched while the tracked "
+                     f"ones were refined), deferred {by.get('searches_deferred', 0)}")
     m = s.get("models") or {}
     if m:
         seg = m.get("segmenter", "?")

@@ -101,3 +101,57 @@ def test_refine_mode_config_errors():
         load_config(overrides=["track.reinit_every=-1"])
     with pytest.raises(ConfigError, match="track.refine_min_score"):
         load_config(overrides=["track.refine_min_score=2"])
+
+
+def test_live_new_objects_are_searched_behind_the_stream_while_the_tracked_are_refined(moving):
+    """estimate.live_search = "background": live, with some objects tracked, a frame does not
+    wait for the full search of a new one: the tracked objects come out refined at once, the
+    search runs on that frame in a thread, and when it lands its pose is refined onto the frame
+    then current (``searched_in``); a second new object while it runs is deferred; inline, the
+    frame waits and has them all."""
+    import copy
+    import threading
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(overrides=["track.mode=refine", "estimate.verify_workers=1"])
+    src = SourceStage(cfg, moving)
+    seg = SegmentStage(cfg, src.catalogue)
+    frames = [seg.step(p)[0] for p in src.packets() if not p.is_eos][:4]
+    names = [m["name"] for m in frames[0].meta["masks"]]
+    assert len(names) >= 3
+    gt = {o["name"]: o["T"] for o in frames[0].meta["gt"]["objects"]}
+
+    def feedback(seq, known):
+        return {"seq": seq, "poses": [{"name": n, "T": gt[n]} for n in known]}
+    live = EstimateStage(cfg, src.catalogue, realtime=True)
+    release = threading.Event()
+    search = live._full_search
+
+    def held_back(*a, **k):                              # the search behind waits until released
+        if len(a) == 7 and a[-1] is False:             # (rgb, depth, K, sel, seq, by_network, hold=False)
+            assert release.wait(60)
+        return search(*a, **k)
+    live._full_search = held_back
+    live.feedback(feedback(0, names[:1]))                # one object tracked, the others new
+    out = live.step(copy.deepcopy(frames[1]))[0]
+    assert [e["name"] for e in out.meta["estimates"]] == names[:1] and "refined" in out.meta["estimates"][0]
+    assert live.counts["searches_behind"] == 1
+    live.feedback(feedback(1, names[:1]))
+    out = live.step(copy.deepcopy(frames[2]))[0]         # the search runs: its objects wait, the frame does not
+    assert [e["name"] for e in out.meta["estimates"]] == names[:1]
+    assert live.counts["searches_deferred"] == len(names) - 1 and live.counts["searches_behind"] == 1
+    release.set()
+    live._background[1].result(timeout=60)
+    live.feedback(feedback(2, names[:1]))
+    landed = live.step(copy.deepcopy(frames[3]))[0].meta["estimates"]
+    behind = [e for e in landed if e.get("searched_in") == 1]
+    assert {e["name"] for e in behind} == set(names[1:]) and all("refined" in e for e in behind)
+    assert {e["name"] for e in landed} == set(names)
+    live.close()
+    inline_cfg = load_config(overrides=["track.mode=refine", "estimate.verify_workers=1", "estimate.live_search=inline"])
+    inline = EstimateStage(inline_cfg, src.catalogue, realtime=True)
+    inline.feedback(feedback(0, names[:1]))
+    out = inline.step(copy.deepcopy(frames[1]))[0]
+    assert {e["name"] for e in out.meta["estimates"]} == set(names) and inline.counts["searches_behind"] == 0
+    inline.close()

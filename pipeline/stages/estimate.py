@@ -5,6 +5,13 @@ confidence, n_points}]; objects the network skipped appear in ``meta["skipped"]`
 estimate carries ``verify`` = {score, index, icp, by_colour, supersedes}: ``supersedes`` when
 the verification, weighing it against the object's pose of the previous frame, turned more than
 ``SUPERSEDE_RAD`` away from that pose (the track stage then re-seeds the object's track with it).
+
+Live, in refine mode (``estimate.live_search = "background"``), the stream never waits for the
+full search while objects are tracked: each frame refines the tracked objects from the track
+stage's prediction, and the search of new or lost ones runs in a thread on the frame they
+appeared in; when it lands, its poses are refined onto the current frame (``searched_in``: the
+frame searched). One search runs at a time (objects that find one running are counted as
+``searches_deferred``); live runs skip ``track.reinit_every``'s full frames.
 """
 from __future__ import annotations
 
@@ -67,7 +74,9 @@ class EstimateStage:
         self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
-                       "poor_fit_held": 0}
+                       "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0}
+        self._background = None     # live: (seq, future) of the search running behind the stream
+        self._executor = None
         self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
         from ..verify_pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
@@ -94,7 +103,8 @@ class EstimateStage:
         if not self.refine_mode or fb is None:
             return {}
         every = self.cfg.track.reinit_every
-        if every and p.seq % every == 0:
+        live_behind = self.cfg_realtime and self.cfg.estimate.live_search == "background"
+        if every and p.seq % every == 0 and not live_behind:      # live: a full frame would stall the stream
             return {}
         if int(fb["seq"]) != p.seq - 1 and not (self.cfg_realtime and int(fb["seq"]) < p.seq):
             self.counts["feedback_stale"] += 1
@@ -151,33 +161,21 @@ class EstimateStage:
                         del sel[name]
                     else:
                         self.counts["refine_failed"] += 1
+            by_network = p.meta.get("masks_by") == "network"
+            rgb = np.asarray(p.arrays["rgb"])
+            if self._background is not None:          # live: a search of earlier frames has landed
+                refined += self._landed(depth, K, sel)
             self.counts["refined"] += len(refined)
-            held = self._held_rejections(sel, p) if p.meta.get("masks_by") == "network" else {}
+            held = self._held_rejections(sel, p) if by_network else {}
             for name in held:
                 del sel[name]
+            if sel and refined and self.cfg_realtime and self.cfg.estimate.live_search == "background":
+                self._search_behind(rgb, depth, K, sel, p.seq, by_network)
+                sel = {}
             self.counts["network"] += len(sel)
-            results = self.estimator.estimate(np.asarray(p.arrays["rgb"]), depth, K, sel, frame=p.seq) if sel else []
-            if self.verify_cfg.enabled:
-                verified = self._search(results, depth, K, sel, np.asarray(p.arrays["rgb"]), p.seq)
-            else:
-                verified = {}
-                if self.estimator.hypotheses > 1:
-                    self._verify(results, depth, K, sel)
-            ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
-                     "n_points": int(r.n_points)} for r in results if r.ok]
-            for e in ests:
-                if e["name"] in verified:
-                    e["verify"] = verified[e["name"]]
-            # masks of the segmentation network (not the recording's labels, which name objects that are
-            # there): an object no pose of which explains the depth is most likely not there
-            poor = {e["name"]: why for e in ests if (why := self._poor_fit(e, p.meta.get("masks_by") == "network"))}
-            if poor:
-                self.counts["poor_fit"] += len(poor)
-                ests = [e for e in ests if e["name"] not in poor]
+            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network)
             self._remember_rejections(poor, mask_img, {m["name"]: m["index"] for m in masks}, p.seq)
             ests = ests + refined
-            skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
-            skipped += [{"name": n, "reason": why} for n, why in poor.items()]
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
             self._refine(p, [e for e in ests if "verify" not in e and "refined" not in e])
@@ -194,6 +192,72 @@ class EstimateStage:
         p.meta["skipped"] = skipped
         p.meta.setdefault("stage_ms", {})["estimate"] = (time.perf_counter() - t0) * 1e3
         return [p]
+
+    def _full_search(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, sel: dict, seq: int, by_network: bool,
+                     hold: bool = True) -> tuple[list, list, dict]:
+        """The network and the verification search for the objects of ``sel`` (name -> mask) in
+        frame ``seq``: (estimates, skipped, poor fits name -> reason). ``hold``: the
+        verification's hysteresis about the previous frame's poses (not for a search behind)."""
+        if not sel:
+            return [], [], {}
+        results = self.estimator.estimate(rgb, depth, K, sel, frame=seq)
+        if self.verify_cfg.enabled:
+            verified = self._search(results, depth, K, sel, rgb, seq, hold)
+        else:
+            verified = {}
+            if self.estimator.hypotheses > 1:
+                self._verify(results, depth, K, sel)
+        ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
+                 "n_points": int(r.n_points)} for r in results if r.ok]
+        for e in ests:
+            if e["name"] in verified:
+                e["verify"] = verified[e["name"]]
+        # masks of the segmentation network (not the recording's labels, which name objects that are
+        # there): an object no pose of which explains the depth is most likely not there
+        poor = {e["name"]: why for e in ests if (why := self._poor_fit(e, by_network))}
+        if poor:
+            self.counts["poor_fit"] += len(poor)
+            ests = [e for e in ests if e["name"] not in poor]
+        skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
+        skipped += [{"name": n, "reason": why} for n, why in poor.items()]
+        return ests, skipped, poor
+
+    def _search_behind(self, rgb, depth, K, sel: dict, seq: int, by_network: bool) -> None:
+        """Live, while other objects are tracked: the full search of the objects of ``sel`` (new or
+        lost) runs in a thread on this frame while the next frames are refined; it lands in a later
+        frame (:meth:`_landed`). One search at a time: objects that find one running wait."""
+        if self._background is not None:
+            self.counts["searches_deferred"] += len(sel)
+            return
+        if self._executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="search-behind")
+        self.counts["searches_behind"] += 1
+        self.counts["network"] += len(sel)
+        self._background = (seq, self._executor.submit(self._full_search, rgb, depth, K, dict(sel), seq, by_network,
+                                                       False))
+
+    def _landed(self, depth, K, sel: dict) -> list:
+        """The poses of a finished search behind, each refined from the frame it searched onto
+        this one (ICP, as a track's prediction is); the objects it poses leave ``sel``. [] while
+        it runs."""
+        seq, fut = self._background
+        if not fut.done():
+            return []
+        self._background = None
+        ests, _, _ = fut.result()               # the search's errors are the stage's
+        out = []
+        for e in ests:
+            if e["name"] not in sel:
+                continue
+            r = self._refined(e["name"], np.asarray(e["T"], float).reshape(4, 4), depth, K, sel[e["name"]])
+            if r is None:
+                continue
+            r["verify"] = e.get("verify")
+            r["searched_in"] = seq
+            out.append(r)
+            del sel[e["name"]]
+        return out
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
         """name -> reason for the objects of ``sel`` (name -> mask) dropped as a poor fit in the
@@ -264,7 +328,8 @@ class EstimateStage:
             self._colour_cache[name] = cp if cp is not None else (None, None)
         return self._colour_cache[name]
 
-    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict, rgb=None, seq: int = 0) -> dict:
+    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict, rgb=None, seq: int = 0,
+                hold: bool = True) -> dict:
         """The verification search (tracking.verify): per object, the network's hypotheses and
         the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
         (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
@@ -277,7 +342,7 @@ class EstimateStage:
                 continue
             cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
             cp, cc = self._colours(r.name)
-            previous = (self._kept.get(r.name) if self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0
+            previous = (self._kept.get(r.name) if hold and self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0
                         else None)
             todo.append((r, previous))
             jobs.append(((cands, depth, K, masks[r.name], pts, self.verify_cfg, refine),
@@ -325,4 +390,6 @@ class EstimateStage:
                 e["T"] = [float(v) for v in np.asarray(r.T_cam_obj).ravel()]
 
     def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
         self.verify_pool.close()

@@ -68,6 +68,8 @@ class SinkStage:
         self.eos_meta: Optional[dict] = None
         self.stage_ms: dict[str, list[float]] = {}
         self.latency_ms: list[float] = []
+        self.frames_posed = 0       # frames written with at least one track ...
+        self.frames_measured = 0    # ... and with at least one estimate of that frame
         self.track_ids: set[str] = set()
         self.drops: dict[str, int] = {}
         self.first_stamp = self.last_stamp = None
@@ -189,6 +191,8 @@ class SinkStage:
             w.write(T.DEPTH, M.IMAGE, M.image_msg(depth, "32FC1", s, fid), s)
             w.write(T.CAMERA_INFO, M.CAMERA_INFO, M.camera_info_msg(K, rgb.shape[1], rgb.shape[0], s, fid), s)
         self.frames += 1
+        self.frames_posed += bool(tracks)
+        self.frames_measured += bool(ests)
         self.write_ms.append((time.perf_counter() - self._write_started) * 1e3)
         self.first_stamp = s if self.first_stamp is None else self.first_stamp
         self.last_stamp = s
@@ -219,7 +223,8 @@ class SinkStage:
             return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
                     "mean_ms": float(a.mean())} if a.size else {}
         wall = time.perf_counter() - self.t_start
-        out = {"frames": self.frames, "expected_frames": (self.eos_meta or {}).get("frames"),
+        out = {"frames": self.frames, "frames_posed": self.frames_posed, "frames_measured": self.frames_measured,
+               "expected_frames": (self.eos_meta or {}).get("frames"),
                "duplicates": self.duplicates, "resend_requests": self.resend_requests + sum((self.eos_meta or {}).get("resend_requests", {}).values()), "tracks": len(self.track_ids - {"", "None"}),
                "drops": self.drops, "transport_drops": self._transport_drops(),
                "input_dropped": (self.eos_meta or {}).get("input_dropped", {}), "stage_time": {k: stats(v) for k, v in self.stage_ms.items()},
