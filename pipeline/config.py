@@ -106,6 +106,8 @@ class TrackConfig(Section, path="track", error=ConfigError):
     near_symmetry_m: float = 0.01   # principal-axis turns moving the model points less than this (and, unless the object is declared symmetric, 3 % of the diameter) count as symmetries in association (0 = off)
     mode: Literal["estimate", "refine"] = "estimate"   # refine: confirmed tracks are refined (ICP) from their predicted pose
     reinit_every: int = Field(10, ge=0, description="0 = never")   # refine mode: the network estimates every object on every N-th frame
+    refine_visibility: Literal["hpr", "zbuffer"] = "zbuffer"   # refine mode: the tracked objects' visible model points (tracking.visibility); the verification's ICP keeps estimate.icp_refine.visibility
+    refine_max_observed: int = Field(0, ge=0)   # refine mode: observed points per tracked object's ICP (an even subsample; 0 = estimate.icp_refine.max_observed)
     refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (tracking.verify score) is lower gets the network
     feedback_timeout_s: float = Field(120.0, gt=0, description="seconds")   # refine mode, offline: how long the estimate stage waits for the track stage's poses
     filter: Table(FilterConfig)

@@ -10,8 +10,10 @@ Live, in refine mode (``estimate.live_search = "background"``), the stream never
 full search while objects are tracked: each frame refines the tracked objects from the track
 stage's prediction, and the search of new or lost ones runs in a thread on the frame they
 appeared in; when it lands, its poses are refined onto the current frame (``searched_in``: the
-frame searched). One search runs at a time (objects that find one running are counted as
-``searches_deferred``); live runs skip ``track.reinit_every``'s full frames.
+frame searched), or supersede the tracked pose where they fit it better. When nothing is tracked
+yet, the objects get quick poses at once (the network's best-fitting hypothesis, ICP-refined;
+``quick``) and the search follows behind. One search runs at a time (objects that find one
+running are counted as ``searches_deferred``); live runs skip ``track.reinit_every``'s full frames.
 """
 from __future__ import annotations
 
@@ -62,6 +64,11 @@ class EstimateStage:
             self.checkpoint = shown_path(path, cfg.base_dir)
         from tracking.config import RefineConfig, VerifyConfig
         self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
+        import dataclasses
+        # tracking by refinement starts next to the pose: cheaper visibility and fewer points than the search's ICP
+        self.track_refine_cfg = dataclasses.replace(
+            self.refine_cfg, visibility=cfg.track.refine_visibility,
+            max_observed=cfg.track.refine_max_observed or self.refine_cfg.max_observed)
         self.verify_cfg = VerifyConfig.from_dict(cfg.estimate.verify, "estimate.verify")
         self.catalogue = catalogue
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
@@ -74,7 +81,8 @@ class EstimateStage:
         self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
-                       "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0}
+                       "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0, "quick": 0,
+                       "superseded": 0}
         self._background = None     # live: (seq, future) of the search running behind the stream
         self._executor = None
         self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
@@ -127,7 +135,7 @@ class EstimateStage:
         obs = masked_points(depth, K, mask, vc.max_observed)
         if len(obs) < self.refine_cfg.min_points:
             return None
-        r = refine_pose(T_pred, obs, pts, self.refine_cfg, spacing=self._spacing[name])
+        r = refine_pose(T_pred, obs, pts, self.track_refine_cfg, spacing=self._spacing[name])
         s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau, self._spacing[name])
         if s.score < self.cfg.track.refine_min_score:
             return None
@@ -150,6 +158,7 @@ class EstimateStage:
         else:
             mask_img = np.asarray(p.arrays["mask"])
             sel = {m["name"]: mask_img == m["index"] for m in masks if m["name"] in self.known}
+            self._masks_now = dict(sel)
             K = np.asarray(p.meta["K"], float).reshape(3, 3)
             depth = np.asarray(p.arrays["depth"], np.float32)
             refined = []
@@ -164,12 +173,14 @@ class EstimateStage:
             by_network = p.meta.get("masks_by") == "network"
             rgb = np.asarray(p.arrays["rgb"])
             if self._background is not None:          # live: a search of earlier frames has landed
-                refined += self._landed(depth, K, sel)
+                refined = self._landed(depth, K, sel, refined)
             self.counts["refined"] += len(refined)
             held = self._held_rejections(sel, p) if by_network else {}
             for name in held:
                 del sel[name]
-            if sel and refined and self.cfg_realtime and self.cfg.estimate.live_search == "background":
+            if sel and self.cfg_realtime and self.cfg.estimate.live_search == "background":
+                if not refined:                       # nothing tracked yet: quick poses now, the search behind
+                    refined = self._quick(rgb, depth, K, sel, p.seq)
                 self._search_behind(rgb, depth, K, sel, p.seq, by_network)
                 sel = {}
             self.counts["network"] += len(sel)
@@ -237,26 +248,60 @@ class EstimateStage:
         self._background = (seq, self._executor.submit(self._full_search, rgb, depth, K, dict(sel), seq, by_network,
                                                        False))
 
-    def _landed(self, depth, K, sel: dict) -> list:
+    def _quick(self, rgb, depth, K, sel: dict, seq: int) -> list:
+        """Live, nothing tracked yet: per object the network hypothesis that fits the masked depth
+        best, ICP-refined as a tracked object is (``quick``: no verification search; the search
+        behind the stream follows and supersedes it where it fits better)."""
+        from tracking.refine import masked_points
+        from tracking.verify import point_spacing, pose_score
+        out = []
+        for r in self.estimator.estimate(rgb, depth, K, sel, frame=seq):
+            pts = self._points(r.name) if r.ok else None
+            if pts is None:
+                continue
+            if r.name not in self._spacing:
+                self._spacing[r.name] = point_spacing(pts)
+            obs = masked_points(depth, K, sel[r.name], self.verify_cfg.max_observed)
+            cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
+            best = max(cands, key=lambda T: pose_score(T, obs, depth, K, sel[r.name], pts, self.verify_cfg.tau,
+                                                      self._spacing[r.name]).score)
+            e = self._refined(r.name, best, depth, K, sel[r.name])
+            if e is not None:
+                e["quick"] = True
+                out.append(e)
+        self.counts["quick"] += len(out)
+        return out
+
+    def _landed(self, depth, K, sel: dict, refined: list) -> list:
         """The poses of a finished search behind, each refined from the frame it searched onto
-        this one (ICP, as a track's prediction is); the objects it poses leave ``sel``. [] while
-        it runs."""
+        this one (ICP, as a track's prediction is): an object of ``sel`` (not tracked) leaves it
+        with that pose; a tracked one of ``refined`` takes it where it fits this frame better
+        (by 0.05 in score), marked ``supersedes`` (its track re-seeds). Returns ``refined``
+        updated; unchanged while the search runs."""
         seq, fut = self._background
         if not fut.done():
-            return []
+            return refined
         self._background = None
         ests, _, _ = fut.result()               # the search's errors are the stage's
-        out = []
+        current = {e["name"]: k for k, e in enumerate(refined)}
+        out = list(refined)
         for e in ests:
-            if e["name"] not in sel:
+            name = e["name"]
+            if name not in sel and name not in current:
                 continue
-            r = self._refined(e["name"], np.asarray(e["T"], float).reshape(4, 4), depth, K, sel[e["name"]])
+            mask = sel[name] if name in sel else self._masks_now[name]
+            r = self._refined(name, np.asarray(e["T"], float).reshape(4, 4), depth, K, mask)
             if r is None:
                 continue
-            r["verify"] = e.get("verify")
+            r["verify"] = dict(e.get("verify") or {})
             r["searched_in"] = seq
-            out.append(r)
-            del sel[e["name"]]
+            if name in sel:
+                out.append(r)
+                del sel[name]
+            elif r["confidence"] > out[current[name]]["confidence"] + 0.05:
+                r["verify"]["supersedes"] = True
+                out[current[name]] = r
+                self.counts["superseded"] += 1
         return out
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
