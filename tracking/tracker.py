@@ -334,12 +334,15 @@ class Tracker:
                 if inc or t.status != TrackStatus.TENTATIVE]
 
     def predictions(self, dt: float, T_world_cam: Optional[np.ndarray] = None) -> list[tuple[int, str, np.ndarray]]:
-        """(track id, name, T_cam_obj (4, 4)) of each confirmed track ``dt`` seconds ahead under
-        its motion model, in the camera frame ``T_world_cam`` (the camera's motion over ``dt``
-        is unknown here: it is taken as still; None: world = camera)."""
+        """(track id, name, T_cam_obj (4, 4)) of each confirmed track, and each coasting one (a
+        confirmed track that missed its last measurements), ``dt`` seconds ahead under its motion
+        model, in the camera frame ``T_world_cam`` (the camera's motion over ``dt`` is unknown
+        here: it is taken as still; None: world = camera). Coasting tracks come after the
+        confirmed ones, so a name with both is predicted by its confirmed track first."""
         T_cam_world = np.eye(4) if T_world_cam is None else se3_inv(T_world_cam)
-        return [(t.track_id, t.name, T_cam_world @ t.filter.predicted_pose(dt)) for t in self._tracks
-                if t.status == TrackStatus.CONFIRMED]
+        order = [t for t in self._tracks if t.status == TrackStatus.CONFIRMED]
+        order += [t for t in self._tracks if t.status == TrackStatus.COASTING]
+        return [(t.track_id, t.name, T_cam_world @ t.filter.predicted_pose(dt)) for t in order]
 
     @property
     def track_ids(self) -> list[int]:
