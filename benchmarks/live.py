@@ -23,7 +23,7 @@ DEMO = os.path.join(os.path.dirname(__file__), "..", "demo", "demo.mcap")
 
 ALTERNATIVES = {
     "default": [],
-    "refinement with z-buffer visibility": ["estimate.icp_refine.visibility=zbuffer"],
+    "search inline (the stream waits for it)": ["estimate.live_search=inline"],
     "network alone, 2 replicas (docs/zenoh.md)": [
         'track.mode="estimate"', "estimate.csa6d.hypotheses=1", "estimate.verify.enabled=false",
         "estimate.icp_refine.enabled=false", "estimate.replicas=2"],
