@@ -51,6 +51,7 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     height_low: float = Field(0.7, gt=0, le=1)       # ... or down to this fraction of it (top hidden, depth holes)
     seed: int = 0                                    # RANSAC sampling (deterministic)
     join_apart: bool = False                         # regions of one object join also when apart (parts seen around an occluder)
+    alternatives: int = Field(2, ge=0)               # per region the next objects by score, for the estimate stage to try when the first does not fit
 
     def __post_init__(self):
         self.check("max_height_m", self.max_height_m > self.min_height_m,
@@ -190,7 +191,7 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
                      model_extents: np.ndarray, allowed: Optional[Sequence[int]] = None,
                      min_score: float = 0.02, heights: Optional[np.ndarray] = None,
                      resting: Optional[Sequence[np.ndarray]] = None,
-                     config: RegionConfig = RegionConfig()) -> np.ndarray:
+                     config: RegionConfig = RegionConfig(), alternatives: Optional[dict] = None) -> np.ndarray:
     """(H, W) uint8 class per pixel (0 background, k: object k - 1 of the network) for the
     regions. Each region scores every object: mean probability x :func:`size_prior` (x
     :func:`height_prior` of its top with ``heights`` (H, W), m above the support, against the
@@ -200,7 +201,10 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
     object seen on both sides of an occluder) and together still fit the object's size (one
     object split by a depth edge, as a mug's rim and body), else takes its next object. prob (C, H, W) class probabilities (0 = background); points
     (H, W, 3) camera frame; model_extents (C - 1, 3); ``allowed``: class ids that may be given
-    (None: all); the probabilities are then renormalised over them and the background."""
+    (None: all); the probabilities are then renormalised over them and the background. With an
+    ``alternatives`` dict, it is filled with, per class given (1-based), the next classes of its
+    first region by score (at most ``config.alternatives``, at least ``min_score``, none given to
+    another region): what that region may be when the first class fits no pose."""
     out = np.zeros(regions.shape, np.uint8)
     C = prob.shape[0]
     gate = np.ones(C - 1)
@@ -244,6 +248,12 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
             continue
         done.add(j)
         out[regions == j] = k + 1
+    if alternatives is not None:
+        given = set(owner)
+        for k, js in owner.items():
+            order = [int(c) for c in np.argsort(-S[js[0]], kind="stable")
+                     if c != k and c not in given and S[js[0], c] >= min_score]
+            alternatives[k + 1] = [c + 1 for c in order[:config.alternatives]]
     return out
 
 
@@ -295,7 +305,7 @@ def restricted_argmax(prob: np.ndarray, allowed: Optional[Sequence[int]] = None)
 
 def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_extents: np.ndarray,
                   allowed: Optional[Sequence[int]] = None, config: RegionConfig = RegionConfig(),
-                  resting: Optional[Sequence[np.ndarray]] = None) -> np.ndarray:
+                  resting: Optional[Sequence[np.ndarray]] = None, alternatives: Optional[dict] = None) -> np.ndarray:
     """The whole method (module docstring): (C, H, W) class probabilities of the segmentation
     network and (H, W) depth (m, 0 = none) -> (H, W) uint8 labels (0 background, k = class k);
     ``resting``: the classes' :func:`model_resting_heights` (the height prior's better form).
@@ -310,4 +320,5 @@ def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_ex
     h = pts @ plane[0] + plane[1]
     fg = (d > 0) & (h > config.min_height_m) & (h < config.max_height_m)
     regions, n = depth_regions(d, fg, config)
-    return classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h, resting, config)
+    return classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h, resting, config,
+                            alternatives)

@@ -18,6 +18,7 @@ running are counted as ``searches_deferred``); live runs skip ``track.reinit_eve
 from __future__ import annotations
 
 import time
+from typing import Optional
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class EstimateStage:
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
                        "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0, "quick": 0,
-                       "superseded": 0}
+                       "superseded": 0, "by_alternative": 0}
         self._background = None     # live: (seq, future) of the search running behind the stream
         self._executor = None
         self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
@@ -161,8 +162,18 @@ class EstimateStage:
             self._masks_now = dict(sel)
             K = np.asarray(p.meta["K"], float).reshape(3, 3)
             depth = np.asarray(p.arrays["depth"], np.float32)
+            alts = {m["name"]: [a for a in m.get("alternatives", []) if a in self.known] for m in masks
+                    if m["name"] in sel}
+            predicted = self._predicted(p)
+            for name in [n for n in predicted if n not in sel]:
+                # a tracked object whose region the segmentation named otherwise, with it among the
+                # region's alternatives: the region is refined as the tracked object
+                primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel), None)
+                if primary is not None:
+                    sel[name] = sel.pop(primary)
+                    self.counts["by_alternative"] += 1
             refined = []
-            for name, T_pred in self._predicted(p).items():
+            for name, T_pred in predicted.items():
                 if name in sel:
                     e = self._refined(name, T_pred, depth, K, sel[name])
                     if e is not None:
@@ -181,10 +192,10 @@ class EstimateStage:
             if sel and self.cfg_realtime and self.cfg.estimate.live_search == "background":
                 if not refined:                       # nothing tracked yet: quick poses now, the search behind
                     refined = self._quick(rgb, depth, K, sel, p.seq)
-                self._search_behind(rgb, depth, K, sel, p.seq, by_network)
+                self._search_behind(rgb, depth, K, sel, p.seq, by_network, alts)
                 sel = {}
             self.counts["network"] += len(sel)
-            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network)
+            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts)
             self._remember_rejections(poor, mask_img, {m["name"]: m["index"] for m in masks}, p.seq)
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
@@ -205,12 +216,34 @@ class EstimateStage:
         return [p]
 
     def _full_search(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, sel: dict, seq: int, by_network: bool,
-                     hold: bool = True) -> tuple[list, list, dict]:
+                     hold: bool = True, alts: Optional[dict] = None) -> tuple[list, list, dict]:
         """The network and the verification search for the objects of ``sel`` (name -> mask) in
         frame ``seq``: (estimates, skipped, poor fits name -> reason). ``hold``: the
-        verification's hysteresis about the previous frame's poses (not for a search behind)."""
+        verification's hysteresis about the previous frame's poses (not for a search behind).
+        ``alts``: name -> the objects its region may be instead (the segmentation network's
+        regions); a region whose object fits no pose is searched as those, and the best of them
+        that fits is reported in its place (``instead_of``)."""
         if not sel:
             return [], [], {}
+        ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
+        taken = set(sel) | {e["name"] for e in ests}
+        for name in [n for n in poor if (alts or {}).get(n)]:
+            tries = {a: sel[name] for a in alts[name] if a not in taken}
+            if not tries:
+                continue
+            found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False)
+            if found:
+                best = max(found, key=lambda e: (e.get("verify") or {}).get("score", e["confidence"]))
+                best["instead_of"] = name
+                ests.append(best)
+                taken.add(best["name"])
+                self.counts["by_alternative"] += 1
+                del poor[name]                  # the region is explained: not a poor fit to hold
+                skipped = [k for k in skipped if k["name"] != name]
+        return ests, skipped, poor
+
+    def _search_once(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, hold: bool) -> tuple[list, list, dict]:
+        """:meth:`_full_search` without the alternatives."""
         results = self.estimator.estimate(rgb, depth, K, sel, frame=seq)
         if self.verify_cfg.enabled:
             verified = self._search(results, depth, K, sel, rgb, seq, hold)
@@ -233,7 +266,7 @@ class EstimateStage:
         skipped += [{"name": n, "reason": why} for n, why in poor.items()]
         return ests, skipped, poor
 
-    def _search_behind(self, rgb, depth, K, sel: dict, seq: int, by_network: bool) -> None:
+    def _search_behind(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, alts: Optional[dict] = None) -> None:
         """Live, while other objects are tracked: the full search of the objects of ``sel`` (new or
         lost) runs in a thread on this frame while the next frames are refined; it lands in a later
         frame (:meth:`_landed`). One search at a time: objects that find one running wait."""
@@ -246,7 +279,7 @@ class EstimateStage:
         self.counts["searches_behind"] += 1
         self.counts["network"] += len(sel)
         self._background = (seq, self._executor.submit(self._full_search, rgb, depth, K, dict(sel), seq, by_network,
-                                                       False))
+                                                       False, alts))
 
     def _quick(self, rgb, depth, K, sel: dict, seq: int) -> list:
         """Live, nothing tracked yet: per object the network hypothesis that fits the masked depth

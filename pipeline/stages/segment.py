@@ -1,7 +1,8 @@
 """Segment stage: per-object masks from the recorded label topic or the segmentation network.
 
 Output: the packet with ``arrays["mask"]`` ((H, W) uint8, catalogue index per pixel, objects
-under ``min_pixels`` removed) and ``meta["masks"]`` = [{name, index, pixels}].
+under ``min_pixels`` removed) and ``meta["masks"]`` = [{name, index, pixels}]; with the network's
+depth regions also ``alternatives``: the objects the region may be instead, best first.
 """
 from __future__ import annotations
 
@@ -92,10 +93,11 @@ class SegmentStage:
             K = np.asarray(p.meta["K"], float).reshape(3, 3) if "K" in p.meta else None
             depth = np.asarray(p.arrays["depth"], np.float32)
             net_depth = depth if self.network.uses_depth else None
+            alts: dict = {}
             if self.cfg.regions.enabled and K is not None:       # (H, W): index into network.names (1-based)
                 from csa6d.regions import region_labels
                 pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth), depth, K,
-                                     self._extents, self._allowed, self.cfg.regions, self._resting)
+                                     self._extents, self._allowed, self.cfg.regions, self._resting, alts)
             elif self.cfg.objects:
                 from csa6d.regions import restricted_argmax
                 pred = restricted_argmax(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth),
@@ -118,6 +120,12 @@ class SegmentStage:
             label = np.asarray(p.arrays["gt_label"])
         self.frames += 1
         mask, masks = masks_from_label(label, self.catalogue, self.cfg.min_pixels)
+        if self.network is not None and alts:      # what each region may be instead (the estimate stage's second tries)
+            names = self.network.names
+            by_name = {names[k - 1]: [names[c - 1] for c in v if names[c - 1] in self._index_of] for k, v in alts.items()}
+            for m in masks:
+                if by_name.get(m["name"]):
+                    m["alternatives"] = by_name[m["name"]]
         p.arrays["mask"] = mask
         p.arrays.pop("gt_label", None)        # replaced by the mask: less to send downstream
         p.meta["masks"] = masks
