@@ -218,3 +218,26 @@ def test_parts_of_one_object_apart_join_only_with_join_apart_and_only_while_they
     assert {apart[20, 20], apart[20, 55]} == {1, 2}          # one part each
     assert joined[20, 20] == 1 and joined[20, 55] == 1
     assert joined[160, 260] != 1 and apart[160, 260] != 1
+
+
+def test_each_region_lists_its_next_objects_not_given_elsewhere():
+    """classify_regions(alternatives=...): per class given, the next classes of its region by
+    score (at least min_score), without those another region got."""
+    C = 4
+    regions = np.zeros((H, W), np.int32)
+    regions[10:50, 10:50] = 1
+    regions[100:140, 200:240] = 2
+    pts = np.zeros((H, W, 3))
+    pts[..., 2] = 1.0
+    pts[..., 0], pts[..., 1] = np.meshgrid(np.arange(W) * 0.003, np.arange(H) * 0.003)
+    prob = np.zeros((C, H, W), np.float32)
+    prob[1, 10:50, 10:50], prob[2, 10:50, 10:50], prob[3, 10:50, 10:50] = 0.5, 0.2, 0.3
+    prob[2, 100:140, 200:240] = 0.9
+    ext = np.full((3, 3), 0.13)
+    alts: dict = {}
+    out = classify_regions(prob, regions, 2, pts, ext, config=RegionConfig(alternatives=2), alternatives=alts)
+    assert out[20, 20] == 1 and out[120, 220] == 2
+    assert alts == {1: [3], 2: []}          # class 2 went to the other region; nothing else scores there
+    one: dict = {}
+    classify_regions(prob, regions, 2, pts, ext, config=RegionConfig(alternatives=0), alternatives=one)
+    assert one == {1: [], 2: []}

@@ -349,3 +349,26 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     frame(6)                                             # not the next frame: searched
     assert est.counts["network"] == 4 * n
     est.close()
+
+
+def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
+    """The segmentation network's region named as an object whose shape fits no pose there is
+    searched as its alternatives; the one that fits is reported in its place (instead_of)."""
+    from pipeline.config import load_config
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(None, ['track.mode="estimate"', "estimate.verify_workers=1"])
+    src = SourceStage(cfg, scene)
+    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
+    p = seg.step(next(iter(src.packets())))[0]
+    by_name = {m["name"]: m for m in p.meta["masks"]}
+    assert {"drill", "can"} <= set(by_name)
+    drill, can = by_name["drill"], src.catalogue.by_name("can").index   # the drill's region, named the can
+    p.meta["masks"] = [{**drill, "name": "can", "index": can, "alternatives": ["drill"]}]
+    p.meta["masks_by"] = "network"
+    p.arrays["mask"] = np.where(np.asarray(p.arrays["mask"]) == drill["index"], can, 0).astype(np.uint8)
+    out = est.step(p)[0].meta["estimates"]
+    assert [(e["name"], e.get("instead_of")) for e in out] == [("drill", "can")]
+    assert est.counts["by_alternative"] == 1
+    est.close()
