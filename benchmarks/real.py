@@ -1,0 +1,77 @@
+"""Offline speed on real YCB-Video scenes with the shipped configuration, accuracy beside it:
+`python -m benchmarks real [--frames 20] [--only TEXT] [--set K=V ...] [--keep DIR]`.
+
+The real videos of ../shared/data/ycbv-sample (0000 and 0001: 3-4 objects, 640x480), converted
+with the textured models (label masks), each run with ``csa6d run`` (the Zenoh pipeline, one
+process per stage) in the default configuration and in each named alternative. Columns:
+frames/s over the stream (first to last frame written; the mean of the videos), estimate-stage
+median and p95 ms per frame, seconds until every stage was ready, the objects the network
+searched / refined from their tracks, and ADD-S / ADD(S) AUC of estimates and tracks pooled over
+both videos, so that no speed is bought with accuracy unseen.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+
+from .plain import SAMPLE, _csa6d, _run
+
+ALTERNATIVES = {
+    "default": [],
+    "refine mode's ICP by hidden-point removal": ["track.refine_visibility=hpr"],
+    "every frame searched (track.mode = estimate)": ['track.mode="estimate"'],
+}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks real")
+    ap.add_argument("--frames", type=int, default=20, help="frames per video")
+    ap.add_argument("--only", default="", help="only the alternatives whose name contains this")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every run")
+    ap.add_argument("--keep", default=None, help="keep the recordings and results in this folder")
+    a = ap.parse_args(argv)
+    if not os.path.isdir(SAMPLE):
+        print(f"no {SAMPLE}: nothing to run")
+        return 0
+    from pipeline.evaluate import collect, report
+    d = a.keep or tempfile.mkdtemp(prefix="bench-real-")
+    os.makedirs(d, exist_ok=True)
+    convs = []
+    for v in ("0000", "0001"):
+        conv = os.path.join(d, f"ycbv-{v}.mcap")
+        if not os.path.exists(conv):
+            _csa6d("convert", "ycbv", os.path.join(SAMPLE, "data", v), conv, "--models",
+                   os.path.join(SAMPLE, "models"), "--frames", f"1:{a.frames}")
+        convs.append(conv)
+    rows = []
+    for name, over in ALTERNATIVES.items():
+        if a.only and a.only not in name:
+            continue
+        pooled, fps, est_med, est_p95, ready, by = None, [], [], [], [], {"network": 0, "refined": 0}
+        for conv in convs:
+            out = conv.replace(".mcap", "-real-result.mcap")
+            s = _run(conv, out, *[x for k in over + a.set for x in ("--set", k)])
+            fps.append(s.get("stream_fps") or float("nan"))
+            st = s.get("stage_time", {}).get("estimate", {})
+            est_med.append(st.get("median_ms", float("nan")))
+            est_p95.append(st.get("p95_ms", float("nan")))
+            ready.append(s.get("start_s", float("nan")))
+            for k in by:
+                by[k] += (s.get("estimates_by") or {}).get(k, 0)
+            data = collect(conv, out, smooth=False)
+            pooled = data if pooled is None else pooled.merge(data)
+        r = report(pooled)["all"]
+        e, t = r["estimates"], r["tracks"]
+        searched = f"{by['network']} / {by['refined']}" if by["network"] or by["refined"] else "all / -"
+        rows.append(f"| {name} | {statistics.mean(fps):.2f} | {statistics.median(est_med):.0f} / "
+                    f"{max(est_p95):.0f} | {statistics.mean(ready):.1f} | {searched} | "
+                    f"{e['adds_auc']:.1f} / {e['add_or_adds_auc']:.1f} | {t['adds_auc']:.1f} / {t['add_or_adds_auc']:.1f} |")
+    print(f"ycbv-sample 0000 + 0001, {a.frames} frames each, label masks, {os.cpu_count()} CPU cores\n")
+    print("| configuration | frames/s | estimate ms median / p95 | ready s | objects searched / refined "
+          "| estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    print(f"\n(recordings and results in {d})" if a.keep else "")
+    return 0
