@@ -5,7 +5,7 @@ The real videos of ../shared/data/ycbv-sample (0000 and 0001: 3-4 objects, 640x4
 with the textured models (label masks), each run with ``csa6d run`` (the Zenoh pipeline, one
 process per stage) in the default configuration and in each named alternative. Columns:
 frames/s over the stream (first to last frame written; the mean of the videos), estimate-stage
-median and p95 ms per frame, seconds until every stage was ready, the objects the network
+median and p95 ms per frame, the objects the network
 searched / refined from their tracks, and ADD-S / ADD(S) AUC of estimates and tracks pooled over
 both videos, so that no speed is bought with accuracy unseen.
 """
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     for name, over in ALTERNATIVES.items():
         if a.only and a.only not in name:
             continue
-        pooled, fps, est_med, est_p95, ready, by = None, [], [], [], [], {"network": 0, "refined": 0}
+        pooled, fps, est_med, est_p95, by = None, [], [], [], {"network": 0, "refined": 0}
         for conv in convs:
             out = conv.replace(".mcap", "-real-result.mcap")
             s = _run(conv, out, *[x for k in over + a.set for x in ("--set", k)])
@@ -57,7 +57,6 @@ def main(argv=None) -> int:
             st = s.get("stage_time", {}).get("estimate", {})
             est_med.append(st.get("median_ms", float("nan")))
             est_p95.append(st.get("p95_ms", float("nan")))
-            ready.append(s.get("start_s", float("nan")))
             for k in by:
                 by[k] += (s.get("estimates_by") or {}).get(k, 0)
             data = collect(conv, out, smooth=False)
@@ -66,12 +65,12 @@ def main(argv=None) -> int:
         e, t = r["estimates"], r["tracks"]
         searched = f"{by['network']} / {by['refined']}" if by["network"] or by["refined"] else "all / -"
         rows.append(f"| {name} | {statistics.mean(fps):.2f} | {statistics.median(est_med):.0f} / "
-                    f"{max(est_p95):.0f} | {statistics.mean(ready):.1f} | {searched} | "
+                    f"{max(est_p95):.0f} | {searched} | "
                     f"{e['adds_auc']:.1f} / {e['add_or_adds_auc']:.1f} | {t['adds_auc']:.1f} / {t['add_or_adds_auc']:.1f} |")
     print(f"ycbv-sample 0000 + 0001, {a.frames} frames each, label masks, {os.cpu_count()} CPU cores\n")
-    print("| configuration | frames/s | estimate ms median / p95 | ready s | objects searched / refined "
+    print("| configuration | frames/s | estimate ms median / p95 | objects searched / refined "
           "| estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     print("\n".join(rows))
     print(f"\n(recordings and results in {d})" if a.keep else "")
     return 0
