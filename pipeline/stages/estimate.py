@@ -13,7 +13,8 @@ appeared in; when it lands, its poses are refined onto the current frame (``sear
 frame searched), or supersede the tracked pose where they fit it better. When nothing is tracked
 yet, the objects get quick poses at once (the network's best-fitting hypothesis, ICP-refined;
 ``quick``) and the search follows behind. One search runs at a time (objects that find one
-running are counted as ``searches_deferred``); live runs skip ``track.reinit_every``'s full frames.
+running are counted as ``searches_deferred``; an object whose search gave no pose waits
+``estimate.live_retry_frames`` before the next); live runs skip ``track.reinit_every``'s full frames.
 """
 from __future__ import annotations
 
@@ -86,6 +87,8 @@ class EstimateStage:
                        "superseded": 0, "by_alternative": 0}
         self._background = None     # live: (seq, future) of the search running behind the stream
         self._executor = None
+        self._searched_behind: set = set()
+        self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
         self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
         from ..verify_pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
@@ -273,11 +276,17 @@ class EstimateStage:
         if self._background is not None:
             self.counts["searches_deferred"] += len(sel)
             return
+        wait = self.cfg.estimate.live_retry_frames
+        sel = {n: m for n, m in sel.items() if seq - self._search_failed.get(n, -(1 << 30)) > wait}
+        if not sel:                             # all searched lately without a pose: they wait
+            self.counts["searches_deferred"] += 1
+            return
         if self._executor is None:
             from concurrent.futures import ThreadPoolExecutor
             self._executor = ThreadPoolExecutor(1, thread_name_prefix="search-behind")
         self.counts["searches_behind"] += 1
         self.counts["network"] += len(sel)
+        self._searched_behind = set(sel)
         self._background = (seq, self._executor.submit(self._full_search, rgb, depth, K, dict(sel), seq, by_network,
                                                        False, alts))
 
@@ -316,6 +325,8 @@ class EstimateStage:
             return refined
         self._background = None
         ests, _, _ = fut.result()               # the search's errors are the stage's
+        for name in self._searched_behind:      # no pose from it: not searched again for a while
+            self._search_failed[name] = seq
         current = {e["name"]: k for k, e in enumerate(refined)}
         out = list(refined)
         for e in ests:
@@ -328,6 +339,7 @@ class EstimateStage:
                 continue
             r["verify"] = dict(e.get("verify") or {})
             r["searched_in"] = seq
+            self._search_failed.pop(name, None)
             if name in sel:
                 out.append(r)
                 del sel[name]
