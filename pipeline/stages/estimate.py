@@ -94,8 +94,13 @@ class EstimateStage:
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
         share = 1 if standalone else cfg.estimate.replicas
-        self.verify_pool = VerifyPool(verify_workers(cfg.estimate.verify_workers, share)
-                                      if self.kind != "oracle" and self.verify_cfg.enabled else 1)
+        workers = verify_workers(cfg.estimate.verify_workers, share) if self.kind != "oracle" and self.verify_cfg.enabled else 1
+        if realtime and self.refine_mode and cfg.estimate.live_search == "background" and not cfg.estimate.verify_workers:
+            # live, the search runs behind the stream in a thread: worker processes would take the
+            # cores the tracked objects' refinement needs on every frame (demo, 2 cores: 37-47 ->
+            # 66-70 of 120 frames posed without them)
+            workers = 1
+        self.verify_pool = VerifyPool(workers)
 
     def feedback(self, fb: dict, replace: bool = False) -> None:
         """Refine mode: the track stage's predicted poses after frame ``fb["seq"]`` (see
