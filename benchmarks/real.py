@@ -21,6 +21,7 @@ from .plain import SAMPLE, _csa6d, _run
 ALTERNATIVES = {
     "default": [],
     "refine mode's ICP by hidden-point removal": ["track.refine_visibility=hpr"],
+    "one ICP stage per tracked object": ["track.refine_stages=1"],
     "every frame searched (track.mode = estimate)": ['track.mode="estimate"'],
 }
 

@@ -144,7 +144,7 @@ class EstimateStage:
         obs = masked_points(depth, K, mask, vc.max_observed)
         if len(obs) < self.refine_cfg.min_points:
             return None
-        r = refine_pose(T_pred, obs, pts, self.track_refine_cfg, spacing=self._spacing[name])
+        r = refine_pose(T_pred, obs, pts, self.track_refine_cfg, stages=self.cfg.track.refine_stages, spacing=self._spacing[name])
         s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau, self._spacing[name])
         if s.score < self.cfg.track.refine_min_score:
             return None
