@@ -103,9 +103,15 @@ def main(argv) -> int:
             e, t = _cells(r, "estimates"), _cells(r, "tracks")
             rows.append(f"| {label} | {what} | {e[0]} | {t[0]} | {e[1]} / {t[1]} | {e[2]} / {t[2]} | "
                         f"{sum(fps[kind]) / len(fps[kind]):.2f} |")
-    print("| recording | run | estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) | missed (estimates / tracks) "
-          "| false objects (estimates / tracks) | frames/s |")
-    print("|---|---|---|---|---|---|---|")
-    print("\n".join(rows))
-    print(f"\n(recordings and results in {d})" if a.keep else "")
+    print_table(["recording", "run", "estimates ADD-S / ADD(S)", "tracks ADD-S / ADD(S)", "missed (estimates / tracks)",
+                 "false objects (estimates / tracks)", "frames/s"], rows, d if a.keep else None)
     return 0
+
+
+def print_table(header: list, rows: list, kept: str | None = None) -> None:
+    """A markdown table of ``rows`` (each a finished "| ... |" line) under ``header``; where the
+    recordings and results were kept, if they were."""
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    print("\n".join(rows))
+    print(f"\n(recordings and results in {kept})" if kept else "")

@@ -16,7 +16,7 @@ import os
 import statistics
 import tempfile
 
-from .plain import SAMPLE, _csa6d, _run
+from .plain import SAMPLE, _csa6d, _run, print_table
 
 ALTERNATIVES = {
     "default": [],
@@ -69,9 +69,6 @@ def main(argv=None) -> int:
                     f"{max(est_p95):.0f} | {searched} | "
                     f"{e['adds_auc']:.1f} / {e['add_or_adds_auc']:.1f} | {t['adds_auc']:.1f} / {t['add_or_adds_auc']:.1f} |")
     print(f"ycbv-sample 0000 + 0001, {a.frames} frames each, label masks, {os.cpu_count()} CPU cores\n")
-    print("| configuration | frames/s | estimate ms median / p95 | objects searched / refined "
-          "| estimates ADD-S / ADD(S) | tracks ADD-S / ADD(S) |")
-    print("|---|---|---|---|---|---|")
-    print("\n".join(rows))
-    print(f"\n(recordings and results in {d})" if a.keep else "")
+    print_table(["configuration", "frames/s", "estimate ms median / p95", "objects searched / refined",
+                 "estimates ADD-S / ADD(S)", "tracks ADD-S / ADD(S)"], rows, d if a.keep else None)
     return 0

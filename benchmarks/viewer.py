@@ -68,7 +68,7 @@ def main(argv) -> int:
     print(f"| Zenoh pipeline, scene + annotations: the sink stage per packet {zp:.2f} ms (decode, order, write, "
           f"acknowledge), of it writing {zw:.2f} | {zf:.2f} | - | - |")
     base, fox = rows[0][1], rows[1][1]
-    print(f"\nFoxglove topics (target <= 10 % of the sink's time per frame; the meshes, sent once, are in neither figure):")
+    print("\nFoxglove topics (target <= 10 % of the sink's time per frame; the meshes, sent once, are in neither figure):")
     print(f"- one process: {100 * rows[1][6]:.0f} % of the sink's writing (the medians of their own time and the "
           f"sink's in the same run); the runs' medians differ by {fox - base:+.2f} ms (machine load moves that "
           f"figure between runs)")

@@ -265,14 +265,7 @@ def test_objects_the_network_masks_are_dropped_when_no_pose_explains_their_depth
     """estimate.verify.min_score: with the network's masks a poor fit is not reported; the
     recording's label masks name objects that are there and are never dropped."""
     import copy
-    from pipeline.config import load_config
-    from pipeline.stages.estimate import EstimateStage
-    from pipeline.stages.segment import SegmentStage
-    from pipeline.stages.source import SourceStage
-    cfg = load_config(None, ["estimate.verify.min_score=0.999", 'track.mode="estimate"', "estimate.verify_workers=1"])
-    src = SourceStage(cfg, scene)
-    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
-    p = seg.step(next(iter(src.packets())))[0]
+    _, est, p = _stages(scene, "estimate.verify.min_score=0.999", 'track.mode="estimate"')
     assert p.meta["masks_by"] == "label" and len(p.meta["masks"]) >= 3
     by_label = est.step(copy.deepcopy(p))[0]
     scores = [e["verify"]["score"] for e in by_label.meta["estimates"]]
@@ -291,15 +284,7 @@ def test_objects_the_network_masks_are_dropped_when_their_model_is_far_brighter_
     brighter or darker than the image there is not reported for the network's masks; the
     estimates carry the ratio; the recording's label masks are never dropped."""
     import copy
-    from pipeline.config import load_config
-    from pipeline.stages.estimate import EstimateStage
-    from pipeline.stages.segment import SegmentStage
-    from pipeline.stages.source import SourceStage
-    cfg = load_config(None, ["estimate.verify.min_score=0", "estimate.verify.max_brightness=0.8",
-                             'track.mode="estimate"', "estimate.verify_workers=1"])
-    src = SourceStage(cfg, scene)
-    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
-    p = seg.step(next(iter(src.packets())))[0]
+    _, est, p = _stages(scene, "estimate.verify.min_score=0", "estimate.verify.max_brightness=0.8", 'track.mode="estimate"')
     p.meta["masks_by"] = "network"
     kept = est.step(copy.deepcopy(p))[0]
     ratios = [e["verify"]["brightness"] for e in kept.meta["estimates"]]
@@ -319,15 +304,7 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     without a search in frame k + 1 when its mask overlaps the dropped one (IoU >= reject_iou),
     for at most reject_memory frames in a row; a mask elsewhere is searched again."""
     import copy
-    from pipeline.config import load_config
-    from pipeline.stages.estimate import EstimateStage
-    from pipeline.stages.segment import SegmentStage
-    from pipeline.stages.source import SourceStage
-    cfg = load_config(None, ["estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2",
-                             'track.mode="estimate"', "estimate.verify_workers=1"])
-    src = SourceStage(cfg, scene)
-    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
-    p = seg.step(next(iter(src.packets())))[0]
+    _, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2", 'track.mode="estimate"')
     p.meta["masks_by"] = "network"
     n = len(p.meta["masks"])
 
@@ -354,14 +331,7 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
 def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
     """The segmentation network's region named as an object whose shape fits no pose there is
     searched as its alternatives; the one that fits is reported in its place (instead_of)."""
-    from pipeline.config import load_config
-    from pipeline.stages.estimate import EstimateStage
-    from pipeline.stages.segment import SegmentStage
-    from pipeline.stages.source import SourceStage
-    cfg = load_config(None, ['track.mode="estimate"', "estimate.verify_workers=1"])
-    src = SourceStage(cfg, scene)
-    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
-    p = seg.step(next(iter(src.packets())))[0]
+    src, est, p = _stages(scene, 'track.mode="estimate"')
     by_name = {m["name"]: m for m in p.meta["masks"]}
     assert {"drill", "can"} <= set(by_name)
     drill, can = by_name["drill"], src.catalogue.by_name("can").index   # the drill's region, named the can
@@ -372,3 +342,16 @@ def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_
     assert [(e["name"], e.get("instead_of")) for e in out] == [("drill", "can")]
     assert est.counts["by_alternative"] == 1
     est.close()
+
+
+def _stages(scene, *overrides):
+    """Source, segment and estimate stages of ``scene`` under the default config with
+    ``overrides`` (verification in the estimate process), and its first segmented packet."""
+    from pipeline.config import load_config
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(None, ["estimate.verify_workers=1", *overrides])
+    src = SourceStage(cfg, scene)
+    seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
+    return src, est, seg.step(next(iter(src.packets())))[0]
