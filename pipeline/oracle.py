@@ -14,18 +14,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from recordings.transforms import rotvec_to_matrix
+
 from .config import OracleConfig
 
-__all__ = ["OracleEstimator", "rotvec_to_matrix"]
-
-
-def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(v))
-    if th < 1e-12:
-        return np.eye(3)
-    a = v / th
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+__all__ = ["OracleEstimator"]
 
 
 class OracleEstimator:

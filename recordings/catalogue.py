@@ -72,13 +72,11 @@ def symmetry_transforms(sym: Symmetry, n_continuous: int = 36) -> np.ndarray:
     if sym.kind == "discrete":
         out += [np.asarray(T, float).reshape(4, 4) for T in sym.transforms]
     elif sym.kind == "continuous":
+        from .transforms import axis_angle_to_matrix
         a = np.asarray(sym.axis, float)
-        a = a / np.linalg.norm(a)
         o = np.asarray(sym.offset, float)
-        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
         for k in range(1, n_continuous):
-            th = 2 * np.pi * k / n_continuous
-            R = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+            R = axis_angle_to_matrix(a, 2 * np.pi * k / n_continuous)
             T = np.eye(4)
             T[:3, :3] = R
             T[:3, 3] = o - R @ o

@@ -12,14 +12,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .catalogue import Symmetry
+from .transforms import axis_angle_to_matrix
 
 __all__ = ["fit_symmetry", "symmetry_residual"]
-
-
-def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
-    a = axis / np.linalg.norm(axis)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def symmetry_residual(points: np.ndarray, T: np.ndarray, tree: cKDTree | None = None) -> float:
@@ -44,7 +39,7 @@ def fit_symmetry(points: np.ndarray, tol: float | None = None) -> Symmetry:
         tol = max(0.006, 2.5 * spacing)
 
     def T_about(axis, angle):
-        R = _rot(axis, angle)
+        R = axis_angle_to_matrix(axis, angle)
         T = np.eye(4)
         T[:3, :3] = R
         T[:3, 3] = c - R @ c

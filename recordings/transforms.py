@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["quat_wxyz_to_matrix", "matrix_to_quat_wxyz", "make_T", "invert_T", "transform_points"]
+__all__ = ["quat_wxyz_to_matrix", "matrix_to_quat_wxyz", "axis_angle_to_matrix", "rotvec_to_matrix", "make_T", "invert_T",
+           "transform_points"]
 
 
 def quat_wxyz_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
@@ -39,6 +40,21 @@ def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
         q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
     q = q / np.linalg.norm(q)
     return -q if q[0] < 0 else q
+
+
+def axis_angle_to_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle`` (radians, right-handed) about ``axis`` (3,), any length but
+    zero (Rodrigues' formula)."""
+    a = np.asarray(axis, float).reshape(3)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the rotation vector ``v`` (3,): axis times angle in radians."""
+    th = float(np.linalg.norm(v))
+    return np.eye(3) if th < 1e-12 else axis_angle_to_matrix(v, th)
 
 
 def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -208,12 +208,12 @@ def symmetry_transforms(sym: ObjectSymmetry, n_continuous: int = 36) -> np.ndarr
     base = [np.eye(4)] + [S for S in sym.transforms if not np.allclose(S, np.eye(4))]
     if sym.axis is None:
         return np.stack(base)
-    a, o = sym.axis, sym.offset
-    Ka = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    from .lie import so3_exp
+    a, o = np.asarray(sym.axis, float), sym.offset
+    a = a / np.linalg.norm(a)
     rots = []
     for k in range(n_continuous):
-        th = 2 * np.pi * k / n_continuous
-        R = np.eye(3) + np.sin(th) * Ka + (1 - np.cos(th)) * Ka @ Ka
+        R = so3_exp(a * (2 * np.pi * k / n_continuous))
         rots.append(np.block([[R, (o - R @ o)[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]))
     return np.stack([B @ Rk for B in base for Rk in rots])
 
