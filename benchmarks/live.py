@@ -24,7 +24,7 @@ DEMO = os.path.join(os.path.dirname(__file__), "..", "demo", "demo.mcap")
 ALTERNATIVES = {
     "default": [],
     "search inline (the stream waits for it)": ["estimate.live_search=inline"],
-    "one ICP stage per tracked object": ["track.refine_stages=1"],
+    "two ICP stages per tracked object (as offline)": ["track.live_refine_stages=2"],
     "network alone, 2 replicas (docs/zenoh.md)": [
         'track.mode="estimate"', "estimate.csa6d.hypotheses=1", "estimate.verify.enabled=false",
         "estimate.icp_refine.enabled=false", "estimate.replicas=2"],

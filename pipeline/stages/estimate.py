@@ -68,6 +68,7 @@ class EstimateStage:
         self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
         import dataclasses
         # tracking by refinement starts next to the pose: cheaper visibility and fewer points than the search's ICP
+        self.refine_stages = cfg.track.live_refine_stages if realtime else cfg.track.refine_stages
         self.track_refine_cfg = dataclasses.replace(
             self.refine_cfg, visibility=cfg.track.refine_visibility,
             max_observed=cfg.track.refine_max_observed or self.refine_cfg.max_observed)
@@ -144,7 +145,7 @@ class EstimateStage:
         obs = masked_points(depth, K, mask, vc.max_observed)
         if len(obs) < self.refine_cfg.min_points:
             return None
-        r = refine_pose(T_pred, obs, pts, self.track_refine_cfg, stages=self.cfg.track.refine_stages, spacing=self._spacing[name])
+        r = refine_pose(T_pred, obs, pts, self.track_refine_cfg, stages=self.refine_stages, spacing=self._spacing[name])
         s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau, self._spacing[name])
         if s.score < self.cfg.track.refine_min_score:
             return None
