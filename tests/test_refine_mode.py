@@ -142,7 +142,7 @@ def test_live_new_objects_are_searched_behind_the_stream_while_the_tracked_are_r
     assert [e["name"] for e in out.meta["estimates"]] == names[:1]
     assert live.counts["searches_deferred"] == len(names) - 1 and live.counts["searches_behind"] == 1
     release.set()
-    live._background[1].result(timeout=60)
+    live._background[-1].result(timeout=60)          # (seq, names, future)
     live.feedback(feedback(2, names[:1]))
     landed = live.step(copy.deepcopy(frames[3]))[0].meta["estimates"]
     behind = [e for e in landed if e.get("searched_in") == 1]

@@ -225,7 +225,7 @@ def test_the_previous_frame_s_pose_is_a_candidate_when_the_network_is_lost(scene
 
 
 def test_the_searchs_median_is_numpys():
-    from tracking.verify import _median
+    from tracking.visibility import _median
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 4, 499, 500):
         a, b = rng.normal(size=n), rng.normal(size=(n, 3))

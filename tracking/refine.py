@@ -32,7 +32,7 @@ from .errors import RefineError
 from .lie import rotation_angle, se3_inv
 from .odometry import backproject
 from .pose_filter import check_pose
-from .visibility import hidden_point_removal, zbuffer_visible
+from .visibility import hidden_point_removal, point_spacing, zbuffer_visible
 
 __all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting",
            "keep_best_fitting", "masked_points"]
@@ -104,7 +104,7 @@ def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: n
     if len(model) < config.min_points:
         raise RefineError(f"model has {len(model)} points, need at least {config.min_points}")
     if config.visibility == "zbuffer" and spacing is None:
-        spacing = float(np.median(cKDTree(model).query(model, k=2)[0][:, 1]))
+        spacing = point_spacing(model)
     vis = _seen(model, T0, config, spacing)
     before = median_fit(obs, _posed(vis, T0)) if len(obs) else float("nan")
     if len(obs) < config.min_points or len(vis) < config.min_points:

@@ -38,7 +38,7 @@ from .config import RefineConfig, VerifyConfig
 from .lie import rotation_angle
 from .refine import masked_points, refine_pose
 from .symmetry import axis_flips, flip_transforms
-from .visibility import zbuffer_visible
+from .visibility import _median, point_spacing, zbuffer_visible
 
 __all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "brightness_ratio", "coloured_points", "axis_flips",
            "flip_transforms", "principal_alignment", "recentred", "verify_pose", "VerifyResult"]
@@ -55,28 +55,6 @@ class PoseScore:
 
 def _posed(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
-
-
-def _median(x: np.ndarray, axis: Optional[int] = None):
-    """np.median of finite ``x`` (flattened, or along ``axis``), the same values: the middle
-    element(s) by a partial sort, without np.median's wrapping (a tenth of its time at the few
-    hundred points the search takes medians of, thousands of times per frame)."""
-    x = np.asarray(x)
-    if axis is None:
-        x, axis = x.ravel(), 0
-    n = x.shape[axis]
-    if n == 0:
-        return np.median(x, axis=axis)          # NaN, as np.median gives
-    k = n // 2
-    part = np.partition(x, k if n % 2 else (k - 1, k), axis=axis)
-    return part.take(k, axis) if n % 2 else (part.take(k - 1, axis) + part.take(k, axis)) / 2.0
-
-
-def point_spacing(model_points: np.ndarray) -> float:
-    """Median nearest-neighbour distance of the model points (m)."""
-    pts = np.asarray(model_points, float)
-    d, _ = cKDTree(pts).query(pts, k=2)
-    return float(_median(d[:, 1]))
 
 
 def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -> np.ndarray:
@@ -234,7 +212,7 @@ def coloured_points(obj, max_points: int = 2000) -> Optional[tuple]:
 
 
 def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spacing, config, rgb, colour_points,
-                   colours, refine: Optional[RefineConfig] = None):
+                   colours, refine: Optional[RefineConfig] = None, colour_spacing: Optional[float] = None):
     """Among the principal-axis twins of the kept pose T, the one whose colours match the image
     best, if it beats T's colour agreement by ``colour_min_gain`` and, ICP-refined
     (``refine``), the depth cannot tell it from T (score within ``colour_margin``, widened by
@@ -242,8 +220,9 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
     depth-alike twins by 0.1-0.2 in score, a clear colour match outweighs that); else T.
     Twins are pre-selected before ICP with a loose margin (``3 * colour_margin``) and at the
     looser ``coarse_tau`` when set: a flip about principal axes that are a few degrees off
-    scores lower until ICP aligns it."""
-    cs = point_spacing(colour_points)
+    scores lower until ICP aligns it. ``colour_spacing``: :func:`point_spacing` of the colour
+    points (computed when None)."""
+    cs = point_spacing(colour_points) if colour_spacing is None else colour_spacing
     base = colour_agreement(T, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
     if not np.isfinite(base):
         return T, s, False
@@ -370,8 +349,10 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     brightness = float("nan")
     if (rgb is not None and colour_points is not None
             and colours is not None and len(colour_points) >= 30 and float(np.std(colours)) > 4.0):
+        colour_points = np.asarray(colour_points, float)
+        cs = point_spacing(colour_points)           # once for the twins' colours and the brightness
         if config.colour:
             T, s, by_colour = _colour_choice(T, s, obs, depth, K, mask, pts_s, spacing, config, rgb,
-                                             np.asarray(colour_points, float), colours, refine)
-        brightness = brightness_ratio(T, rgb, depth, K, mask, colour_points, colours, config.tau)
+                                             colour_points, colours, refine, cs)
+        brightness = brightness_ratio(T, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
     return VerifyResult(T, i, s, n_scored, accepted, by_colour, brightness)

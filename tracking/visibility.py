@@ -15,15 +15,31 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["zbuffer_visible", "hidden_point_removal"]
+__all__ = ["point_spacing", "zbuffer_visible", "hidden_point_removal"]
 
 
-def _median(x: np.ndarray) -> float:
-    """Median of a 1-D array by a partial sort (np.median's wrapping costs more at these sizes)."""
-    n = len(x)
+def _median(x: np.ndarray, axis: Optional[int] = None):
+    """np.median of finite ``x`` (flattened, or along ``axis``), the same values: the middle
+    element(s) by a partial sort, without np.median's wrapping (a tenth of its time at the few
+    hundred points the verification search takes medians of, thousands of times per frame)."""
+    x = np.asarray(x)
+    if axis is None:
+        x, axis = x.ravel(), 0
+    n = x.shape[axis]
+    if n == 0:
+        return np.median(x, axis=axis)          # NaN, as np.median gives
     k = n // 2
-    part = np.partition(x, k if n % 2 else (k - 1, k))
-    return float(part[k] if n % 2 else (part[k - 1] + part[k]) / 2.0)
+    part = np.partition(x, k if n % 2 else (k - 1, k), axis=axis)
+    return part.take(k, axis) if n % 2 else (part.take(k - 1, axis) + part.take(k, axis)) / 2.0
+
+
+def point_spacing(points: np.ndarray) -> float:
+    """Median nearest-neighbour distance (m) of a point set (N, 3): the ``spacing`` of
+    :func:`zbuffer_visible`."""
+    from scipy.spatial import cKDTree
+    pts = np.asarray(points, float)
+    d, _ = cKDTree(pts).query(pts, k=2)
+    return float(_median(d[:, 1]))
 
 
 def zbuffer_visible(p_cam: np.ndarray, spacing: float, depth_slack: float, K: Optional[np.ndarray] = None,
@@ -44,11 +60,11 @@ def zbuffer_visible(p_cam: np.ndarray, spacing: float, depth_slack: float, K: Op
         return ok
     x, y, z = (p[:, 0], p[:, 1], z) if every else (p[ok, 0], p[ok, 1], z[ok])
     if K is not None:
-        cell = max(1.0, cell_spacings * K[0, 0] * spacing / _median(z))
+        cell = max(1.0, cell_spacings * K[0, 0] * spacing / float(_median(z)))
         u = np.floor((K[0, 0] * x / z + K[0, 2]) / cell).astype(np.int64)
         v = np.floor((K[1, 1] * y / z + K[1, 2]) / cell).astype(np.int64)
     else:
-        cell = cell_spacings * spacing / _median(z)
+        cell = cell_spacings * spacing / float(_median(z))
         u = np.floor(x / z / cell).astype(np.int64)
         v = np.floor(y / z / cell).astype(np.int64)
     u -= u.min()

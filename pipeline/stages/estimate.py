@@ -18,6 +18,7 @@ running are counted as ``searches_deferred``; an object whose search gave no pos
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Optional
 
@@ -66,7 +67,6 @@ class EstimateStage:
             self.checkpoint = shown_path(path, cfg.base_dir)
         from tracking.config import RefineConfig, VerifyConfig
         self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
-        import dataclasses
         # tracking by refinement starts next to the pose: cheaper visibility and fewer points than the search's ICP
         self.refine_stages = cfg.track.live_refine_stages if realtime else cfg.track.refine_stages
         self.track_refine_cfg = dataclasses.replace(
@@ -86,9 +86,8 @@ class EstimateStage:
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
                        "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0, "quick": 0,
                        "superseded": 0, "by_alternative": 0}
-        self._background = None     # live: (seq, future) of the search running behind the stream
+        self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
-        self._searched_behind: set = set()
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
         self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
         from ..verify_pool import VerifyPool, verify_workers
@@ -132,21 +131,27 @@ class EstimateStage:
             out.setdefault(e["name"], np.asarray(e["T"], float).reshape(4, 4))
         return out
 
+    def _spacing_of(self, name: str, pts: np.ndarray) -> float:
+        """tracking.visibility.point_spacing of the object's model points: a KD-tree, once per object."""
+        if name not in self._spacing:
+            from tracking.visibility import point_spacing
+            self._spacing[name] = point_spacing(pts)
+        return self._spacing[name]
+
     def _refined(self, name: str, T_pred: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray):
         """ICP from the predicted pose; the entry if its fit scores at least track.refine_min_score."""
         from tracking.refine import masked_points, refine_pose
-        from tracking.verify import point_spacing, pose_score
+        from tracking.verify import pose_score
         pts = self._points(name)
         if pts is None:
             return None
-        if name not in self._spacing:                 # a KD-tree over the model points: once per object
-            self._spacing[name] = point_spacing(pts)
+        spacing = self._spacing_of(name, pts)
         vc = self.verify_cfg
         obs = masked_points(depth, K, mask, vc.max_observed)
         if len(obs) < self.refine_cfg.min_points:
             return None
-        r = refine_pose(T_pred, obs, pts, self.track_refine_cfg, stages=self.refine_stages, spacing=self._spacing[name])
-        s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau, self._spacing[name])
+        r = refine_pose(T_pred, obs, pts, self.track_refine_cfg, stages=self.refine_stages, spacing=spacing)
+        s = pose_score(r.T_cam_obj, obs, depth, K, mask, pts, vc.tau, spacing)
         if s.score < self.cfg.track.refine_min_score:
             return None
         return {"name": name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(s.score),
@@ -168,7 +173,6 @@ class EstimateStage:
         else:
             mask_img = np.asarray(p.arrays["mask"])
             sel = {m["name"]: mask_img == m["index"] for m in masks if m["name"] in self.known}
-            self._masks_now = dict(sel)
             K = np.asarray(p.meta["K"], float).reshape(3, 3)
             depth = np.asarray(p.arrays["depth"], np.float32)
             alts = {m["name"]: [a for a in m.get("alternatives", []) if a in self.known] for m in masks
@@ -181,6 +185,7 @@ class EstimateStage:
                 if primary is not None:
                     sel[name] = sel.pop(primary)
                     self.counts["by_alternative"] += 1
+            by_mask = dict(sel)                      # every object's mask, also once it leaves sel
             refined = []
             for name, T_pred in predicted.items():
                 if name in sel:
@@ -193,7 +198,7 @@ class EstimateStage:
             by_network = p.meta.get("masks_by") == "network"
             rgb = np.asarray(p.arrays["rgb"])
             if self._background is not None:          # live: a search of earlier frames has landed
-                refined = self._landed(depth, K, sel, refined)
+                refined = self._landed(depth, K, sel, refined, {e["name"]: by_mask[e["name"]] for e in refined})
             self.counts["refined"] += len(refined)
             held = self._held_rejections(sel, p) if by_network else {}
             for name in held:
@@ -279,40 +284,36 @@ class EstimateStage:
         """Live, while other objects are tracked: the full search of the objects of ``sel`` (new or
         lost) runs in a thread on this frame while the next frames are refined; it lands in a later
         frame (:meth:`_landed`). One search at a time: objects that find one running wait."""
-        if self._background is not None:
+        wait = self.cfg.estimate.live_retry_frames
+        due = {n: m for n, m in sel.items() if seq - self._search_failed.get(n, -(1 << 30)) > wait}
+        if self._background is not None or not due:   # one running, or all searched lately without a pose
             self.counts["searches_deferred"] += len(sel)
             return
-        wait = self.cfg.estimate.live_retry_frames
-        sel = {n: m for n, m in sel.items() if seq - self._search_failed.get(n, -(1 << 30)) > wait}
-        if not sel:                             # all searched lately without a pose: they wait
-            self.counts["searches_deferred"] += 1
-            return
+        sel = due
         if self._executor is None:
             from concurrent.futures import ThreadPoolExecutor
             self._executor = ThreadPoolExecutor(1, thread_name_prefix="search-behind")
         self.counts["searches_behind"] += 1
         self.counts["network"] += len(sel)
-        self._searched_behind = set(sel)
-        self._background = (seq, self._executor.submit(self._full_search, rgb, depth, K, dict(sel), seq, by_network,
-                                                       False, alts))
+        self._background = (seq, set(sel), self._executor.submit(self._full_search, rgb, depth, K, dict(sel), seq,
+                                                                 by_network, False, alts))
 
     def _quick(self, rgb, depth, K, sel: dict, seq: int) -> list:
         """Live, nothing tracked yet: per object the network hypothesis that fits the masked depth
         best, ICP-refined as a tracked object is (``quick``: no verification search; the search
         behind the stream follows and supersedes it where it fits better)."""
         from tracking.refine import masked_points
-        from tracking.verify import point_spacing, pose_score
+        from tracking.verify import pose_score
         out = []
         for r in self.estimator.estimate(rgb, depth, K, sel, frame=seq):
             pts = self._points(r.name) if r.ok else None
             if pts is None:
                 continue
-            if r.name not in self._spacing:
-                self._spacing[r.name] = point_spacing(pts)
+            spacing = self._spacing_of(r.name, pts)
             obs = masked_points(depth, K, sel[r.name], self.verify_cfg.max_observed)
             cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
             best = max(cands, key=lambda T: pose_score(T, obs, depth, K, sel[r.name], pts, self.verify_cfg.tau,
-                                                      self._spacing[r.name]).score)
+                                                      spacing).score)
             e = self._refined(r.name, best, depth, K, sel[r.name])
             if e is not None:
                 e["quick"] = True
@@ -320,18 +321,18 @@ class EstimateStage:
         self.counts["quick"] += len(out)
         return out
 
-    def _landed(self, depth, K, sel: dict, refined: list) -> list:
+    def _landed(self, depth, K, sel: dict, refined: list, refined_masks: dict) -> list:
         """The poses of a finished search behind, each refined from the frame it searched onto
         this one (ICP, as a track's prediction is): an object of ``sel`` (not tracked) leaves it
         with that pose; a tracked one of ``refined`` takes it where it fits this frame better
-        (by 0.05 in score), marked ``supersedes`` (its track re-seeds). Returns ``refined``
-        updated; unchanged while the search runs."""
-        seq, fut = self._background
+        (by 0.05 in score), marked ``supersedes`` (its track re-seeds); ``refined_masks``: their
+        masks. Returns ``refined`` updated; unchanged while the search runs."""
+        seq, names, fut = self._background
         if not fut.done():
             return refined
         self._background = None
         ests, _, _ = fut.result()               # the search's errors are the stage's
-        for name in self._searched_behind:      # no pose from it: not searched again for a while
+        for name in names:                      # no pose from it: not searched again for a while
             self._search_failed[name] = seq
         current = {e["name"]: k for k, e in enumerate(refined)}
         out = list(refined)
@@ -339,7 +340,7 @@ class EstimateStage:
             name = e["name"]
             if name not in sel and name not in current:
                 continue
-            mask = sel[name] if name in sel else self._masks_now[name]
+            mask = sel[name] if name in sel else refined_masks[name]
             r = self._refined(name, np.asarray(e["T"], float).reshape(4, 4), depth, K, mask)
             if r is None:
                 continue
