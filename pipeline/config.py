@@ -144,6 +144,8 @@ class RunConfig(Section, path="run", error=ConfigError):
     start_timeout_s: float = Field(120.0, gt=0, description="seconds")
     stall_timeout_s: float = Field(300.0, gt=0, description="seconds")
     resend_after_s: float = Field(5.0, gt=0, description="seconds")   # offline: a frame missing this long while later ones wait is asked for again
+    secret_file: str = ""            # the run's secret for stages started by hand (csa6d stage); CSA6D_RUN_SECRET overrides it; csa6d run makes a fresh one unless set (docs/zenoh.md)
+    max_message_mb: float = Field(256.0, gt=0, description="MiB")   # a data message (frame, masks, estimates, tracks) larger than this is dropped unread
 
 
 class PipelineConfig(Section, error=ConfigError):

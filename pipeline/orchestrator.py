@@ -1,8 +1,10 @@
 """``csa6d run``: start every stage as its own process over one Zenoh network and supervise.
 
 The orchestrator's session listens on a loopback endpoint; each stage (spawned, never
-forked) connects to it and listens on its own loopback port so peers link directly. The
-source starts only when every stage has declared its liveliness token. If a stage dies,
+forked) connects to it and listens on its own loopback port so peers link directly. Each
+stage gets the run's secret with its spec (:mod:`pipeline.envelope`: every message carries its
+authenticator). The source starts only when every stage has said, in an authenticated status
+message, that it is ready. If a stage dies,
 the run reports which and why, tells the sink to finalise what it has, stops the others
 and returns non-zero (or restarts the stage when ``run.on_stage_failure = "restart"`` and
 the stage is not the source or the sink). Ctrl-C does the same and returns 130.
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 from .config import PipelineConfig, config_to_dict
+from .envelope import Envelope, configured_secret, merge_rejections, new_secret, run_key
 from .errors import PipelineError, StageFailure
 from .runner import StageSpec, stage_main
 from .stages.sink import partial_path
@@ -119,27 +122,32 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
     else:                                       # the stages connect to the orchestrator's session
         session, endpoint = open_session_on_free_port(z, connect=connect)
         hub = [endpoint]
+    try:
+        secret = configured_secret(cfg.resolve(cfg.run.secret_file) if cfg.run.secret_file else "") or new_secret()
+    except ValueError as e:
+        raise PipelineError(str(e)) from None
+    envelope = Envelope(run_key(secret, keys.run), owner="csa6d run")
     status_q: "queue.Queue[dict]" = queue.Queue()
-    alive: set[str] = set()
+    alive: set[str] = set()          # stages that said they are ready (authenticated status messages)
     alive_since: dict[str, float] = {}
     acked = [0]
 
-    def on_alive(s) -> None:
-        name = str(s.key_expr).rsplit("/", 1)[-1]
-        if s.kind == zenoh.SampleKind.PUT:
-            alive.add(name)
-            alive_since[name] = time.monotonic()
-        else:
-            alive.discard(name)
+    def on_status(s, payload: bytes) -> None:
+        st = json.loads(payload)
+        if not isinstance(st, dict) or not isinstance(st.get("stage"), str):
+            raise ValueError("a status message is a JSON object with a stage name")
+        if st.get("state") == "ready":
+            alive.add(st["stage"])
+            alive_since[st["stage"]] = time.monotonic()
+        status_q.put(st)
     subs = [
-        session.declare_subscriber(keys.status(), lambda s: status_q.put(json.loads(s.payload.to_bytes()))),
-        session.liveliness().declare_subscriber(keys.alive(), on_alive, history=True),
-        session.declare_subscriber(keys.ack, lambda s: acked.__setitem__(0, acked[0] + 1)),
+        session.declare_subscriber(keys.status(), envelope.guard(on_status)),
+        session.declare_subscriber(keys.ack, envelope.guard(lambda s, payload: acked.__setitem__(0, acked[0] + 1))),
     ]
     control = session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def send(cmd: str) -> None:
-        control.put(json.dumps({"cmd": cmd}).encode())
+        envelope.put(control, keys.control, json.dumps({"cmd": cmd}).encode())
 
     estimator = "oracle" if cfg.estimate.estimator == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
     cfg_dict = config_to_dict(cfg)
@@ -151,7 +159,7 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
         return StageSpec(name=name, config=cfg_dict, base_dir=cfg.base_dir, run_id=keys.run, input_path=input_path,
                          output_path=output_path, listen=[], listen_free=not via_router,
                          connect=list(z.connect) if via_router else hub, realtime=realtime, rate=rate,
-                         ignore_sigint=True, log_level=level,
+                         ignore_sigint=True, log_level=level, secret=secret.hex(),
                          extra={"estimator": estimator, "restarted": restarted and not replayed,
                                 "replayed": replayed,
                                 "drop_once": drop_once[1] if drop_once and drop_once[0] == name and not restarted
@@ -303,6 +311,7 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
         control.undeclare()
         session.close()
     result.summary = {k: v for k, v in summary.items() if not k.startswith("_")}
+    result.summary["rejected"] = merge_rejections([summary.get("rejected"), envelope.rejections.summary()])
     result.summary["wall_s"] = time.perf_counter() - t_launch
     result.summary["layout"] = "zenoh, one process per stage"
     if result.exit_code == 0 and not finalised:

@@ -38,6 +38,9 @@ def format_summary(s: dict, output: str = "") -> str:
     if s.get("mode") == "live":
         lines.append("  dropped          " + ", ".join(f"{k} {v}" for k, v in drops.items()) +
                      f", transport {s.get('transport_drops', 0)}")
+    rej = s.get("rejected")
+    if rej is not None:
+        lines.append(f"  foreign/malformed messages dropped: {rej.get('dropped', 0)} on {rej.get('keys', 0)} keys")
     lost = {k: v for k, v in (s.get("input_dropped") or {}).items() if v}
     if lost:
         lines.append("  input frames lost " + ", ".join(f"{k} {v}" for k, v in lost.items()))

@@ -6,6 +6,11 @@ the source's credits) and the input queue keeps every packet in order. Live mode
 only the newest input (older ones are counted as dropped) and publishers drop instead of
 blocking. Every stage declares a liveliness token once ready and reports its state on
 ``status/<stage>``; errors are reported there before the process exits non-zero.
+
+Every message put carries the run's authenticator and every message received is opened
+(:mod:`pipeline.envelope`): one that is oversized, unsigned, forged, replayed or does not
+decode is dropped and counted, never raised; the counts travel with the end-of-stream marker
+to the sink's summary.
 """
 from __future__ import annotations
 
@@ -24,7 +29,8 @@ from typing import Optional
 import orjson
 
 from .config import PipelineConfig
-from .errors import PipelineError
+from .envelope import Envelope, configured_secret, run_key
+from .errors import PipelineError, WireFormatError
 from .packets import catalogue_to_packet, packet_to_catalogue
 from .replicas import replica_of
 from .transport import STAGE_INPUT, STAGE_OUTPUT, STAGES, Keys, open_session, stage_kind, stage_names
@@ -51,18 +57,32 @@ class StageSpec:
     rate: float = 1.0
     ignore_sigint: bool = False
     log_level: int = logging.WARNING
+    secret: str = ""                 # the run's secret (hex), from the orchestrator; "" = configured_secret() or none
     extra: dict = field(default_factory=dict)
 
 
 class _BlockingPut:
     """session.put with congestion control BLOCK: the end-of-stream marker is never dropped."""
 
-    def __init__(self, session, key: str):
+    def __init__(self, session, key: str, envelope: Envelope):
         import zenoh
-        self.session, self.key, self.cc = session, key, zenoh.CongestionControl.BLOCK
+        self.session, self.key, self.cc, self.envelope = session, key, zenoh.CongestionControl.BLOCK, envelope
 
     def put(self, data: bytes) -> None:
-        self.session.put(self.key, data, congestion_control=self.cc)
+        self.envelope.put(self.session, self.key, data, congestion_control=self.cc)
+
+
+class _SealedPublisher:
+    """A declared publisher whose puts carry the run's authenticator."""
+
+    def __init__(self, publisher, key: str, envelope: Envelope):
+        self.publisher, self.key, self.envelope = publisher, key, envelope
+
+    def put(self, data: bytes, **kw) -> None:
+        self.envelope.put(self.publisher, self.key, data, **kw)
+
+    def undeclare(self) -> None:
+        self.publisher.undeclare()
 
 
 class _Inbox:
@@ -110,13 +130,21 @@ class _Inbox:
             return self.eos.pop(0) if self.eos else None
 
 
-def fetch_catalogue(session, keys: Keys, timeout_s: float = 60.0):
-    """Ask the source's queryable for the object catalogue (retrying until it answers)."""
+def fetch_catalogue(session, keys: Keys, envelope: Envelope, timeout_s: float = 60.0, max_bytes: int = 1 << 28):
+    """Ask the source's queryable for the object catalogue (retrying until it answers); a reply
+    without the run's authenticator or that does not decode is dropped (counted)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for reply in session.get(keys.catalogue, timeout=2.0):
-            if reply.ok is not None:
-                return packet_to_catalogue(decode_packet(reply.ok.payload.to_bytes()))
+            if reply.ok is None:
+                continue
+            payload = envelope.sample_payload(reply.ok, max_bytes)
+            if payload is None:
+                continue
+            try:
+                return packet_to_catalogue(decode_packet(payload))
+            except (WireFormatError, PipelineError, KeyError, TypeError, ValueError) as e:
+                envelope.rejections.count(keys.catalogue, "malformed", f"{type(e).__name__}: {e}")
         time.sleep(0.2)
     raise PipelineError(f"no source answered on {keys.catalogue} within {timeout_s:.0f} s")
 
@@ -174,13 +202,21 @@ class StageRunner:
         self.dup_acked = -1                 # source: frames the sink received again (replay credits)
         self.feedback_pub = None
         self.resend_requests = 0            # lost frames asked for again (sink, track)
+        secret = bytes.fromhex(spec.secret) if spec.secret else configured_secret(self.resolve_secret_file())
+        if secret is None and spec.extra.get("standalone"):
+            log.warning("%s: no run secret (%s or run.secret_file): any peer that reaches this run's endpoints and "
+                        "knows its run id %r can send it messages (docs/zenoh.md)", self.name,
+                        "CSA6D_RUN_SECRET", spec.run_id)
+        self.envelope = Envelope(run_key(secret, spec.run_id), owner=f"stage {self.name}")
+        self.max_data_bytes = int(self.cfg.run.max_message_mb * (1 << 20))
+        self.got_input = threading.Event()  # standalone: the first input arrived (stop announcing "ready")
+
+    def resolve_secret_file(self) -> str:
+        return self.cfg.resolve(self.cfg.run.secret_file) if self.cfg.run.secret_file else ""
 
     # --- control -----------------------------------------------------------------------------
-    def _on_control(self, sample) -> None:
-        try:
-            cmd = json.loads(sample.payload.to_bytes()).get("cmd")
-        except ValueError:
-            return
+    def _on_control(self, sample, payload: bytes) -> None:
+        cmd = json.loads(payload).get("cmd")
         if cmd == "start":
             self.started.set()
         elif cmd == "abort":
@@ -196,23 +232,17 @@ class StageRunner:
         with self.ack_cv:
             self.ack_cv.notify_all()
 
-    def _on_ack(self, sample) -> None:
-        try:
-            msg = json.loads(sample.payload.to_bytes())
-            seq, dup = int(msg.get("seq", -1)), int(msg.get("dup", -1))
-        except (ValueError, TypeError, AttributeError):
-            return
+    def _on_ack(self, sample, payload: bytes) -> None:
+        msg = json.loads(payload)
+        seq, dup = int(msg.get("seq", -1)), int(msg.get("dup", -1))
         with self.ack_cv:
             self.acked = max(self.acked, seq)
             self.dup_acked = max(self.dup_acked, dup)
             self.ack_cv.notify_all()
 
-    def _on_feedback(self, sample) -> None:
-        try:
-            fb = orjson.loads(sample.payload.to_bytes())
-            seq = int(fb["seq"])
-        except (ValueError, KeyError, TypeError):
-            return
+    def _on_feedback(self, sample, payload: bytes) -> None:
+        fb = orjson.loads(payload)
+        seq = int(fb["seq"])
         with self._fb_cv:
             self._fb[seq] = fb
             self._fb_cv.notify_all()
@@ -250,6 +280,29 @@ class StageRunner:
     def _status(self, state: str, **kw) -> None:
         self.status_pub.put(json.dumps({"stage": self.name, "state": state, **kw}).encode())
 
+    def _put(self, key: str, data: bytes) -> None:
+        self.envelope.put(self.session, key, data)
+
+    def _announce_ready(self) -> None:
+        """"ready" again each second until the run starts or input flows: a status message put
+        before the orchestrator's (or a standalone source's) subscription reached this process
+        is not lost for good."""
+        while not (self.got_input.wait(1.0) or self.started.is_set() or self.stop.is_set() or self.abort.is_set()):
+            try:
+                self._status("ready")
+            except Exception:       # noqa: BLE001 -- the session is closing
+                return
+
+    def _on_input(self, inbox: "_Inbox"):
+        def take(sample, payload: bytes) -> None:
+            self.got_input.set()
+            inbox.put(payload)
+        return take
+
+    def _rejected_text(self) -> str:
+        r = self.envelope.rejections.summary()
+        return f"foreign/malformed messages dropped: {r['dropped']} on {r['keys']} keys"
+
     # --- main ----------------------------------------------------------------------------------
     def run(self) -> int:
         import zenoh
@@ -259,25 +312,31 @@ class StageRunner:
         obj = None
         token = None
         subs = []
-        self.status_pub = s.declare_publisher(self.keys.status(self.name), congestion_control=zenoh.CongestionControl.BLOCK)
+        env = self.envelope
+        self.status_pub = _SealedPublisher(s.declare_publisher(self.keys.status(self.name),
+                                                               congestion_control=zenoh.CongestionControl.BLOCK),
+                                           self.keys.status(self.name), env)
         try:
-            subs.append(s.declare_subscriber(self.keys.control, self._on_control))
+            subs.append(s.declare_subscriber(self.keys.control, env.guard(self._on_control)))
             live = spec.realtime
             cc = zenoh.CongestionControl.DROP if live else zenoh.CongestionControl.BLOCK
             if self.kind == "source":
                 from .stages.source import SourceStage
                 obj = SourceStage(self.cfg, spec.input_path)
                 cat_payload = encode_packet(catalogue_to_packet(obj.catalogue))
-                subs.append(s.declare_queryable(self.keys.catalogue, lambda q: q.reply(self.keys.catalogue, cat_payload)))
-                subs.append(s.declare_subscriber(self.keys.ack, self._on_ack))
+                subs.append(s.declare_queryable(self.keys.catalogue, lambda q: q.reply(
+                    self.keys.catalogue, cat_payload, attachment=env.seal(self.keys.catalogue, cat_payload))))
+                subs.append(s.declare_subscriber(self.keys.ack, env.guard(self._on_ack)))
             else:
-                catalogue = fetch_catalogue(s, self.keys, self.cfg.run.start_timeout_s)
+                catalogue = fetch_catalogue(s, self.keys, env, self.cfg.run.start_timeout_s, self.max_data_bytes)
                 from .replicas import stage_threads
                 threads = stage_threads(self.kind, self.cfg, bool(spec.extra.get("standalone")))
                 if threads:
                     import torch        # replicas on one machine share its cores
                     torch.set_num_threads(threads)
                 obj = self._build(catalogue)
+                if self.kind == "sink":
+                    obj.own_rejections = env.rejections.summary
             out_pub = eos_pub = None
             if self.kind in STAGE_OUTPUT:
                 if self.kind == "segment" and self.seg_replicas > 1:     # replica k feeds estimate replica k
@@ -288,9 +347,9 @@ class StageRunner:
                     keys = [self.keys.frames(k, self.seg_replicas) for k in range(1, self.seg_replicas + 1)]
                 else:
                     keys = [self.keys.data(STAGE_OUTPUT[self.kind])]
-                pubs = [s.declare_publisher(k, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE)
-                        for k in keys]
-                eos = pubs if not live else [_BlockingPut(s, k) for k in keys]
+                pubs = [_SealedPublisher(s.declare_publisher(k, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE),
+                                         k, env) for k in keys]
+                eos = pubs if not live else [_BlockingPut(s, k, env) for k in keys]
                 out_pub = eos_pub = _Output(pubs, eos)    # the source sends its frames as raw bytes (kept to send again)
             inbox = None
             if self.kind in STAGE_INPUT:
@@ -299,27 +358,30 @@ class StageRunner:
                 key = self.keys.masks(self.replica, self.replicas) if self.kind == "estimate" \
                     else self.keys.frames(self.replica, self.seg_replicas) if self.kind == "segment" \
                     else self.keys.data(STAGE_INPUT[self.kind])
-                subs.append(s.declare_subscriber(key, lambda smp: inbox.put(smp.payload.to_bytes())))
-            ack_pub = s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK) \
-                if self.kind == "sink" else None
+                subs.append(s.declare_subscriber(key, env.guard(self._on_input(inbox), self.max_data_bytes)))
+            ack_pub = _SealedPublisher(s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK),
+                                       self.keys.ack, env) if self.kind == "sink" else None
             self.feedback_pub = None
             if self.cfg.refine_tracking and self.kind == "track":
-                self.feedback_pub = s.declare_publisher(self.keys.feedback, congestion_control=cc,
-                                                        reliability=zenoh.Reliability.RELIABLE)
+                self.feedback_pub = _SealedPublisher(s.declare_publisher(
+                    self.keys.feedback, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE), self.keys.feedback, env)
             if self.cfg.refine_tracking and self.kind == "estimate":
                 self._fb: dict[int, dict] = {}
                 self._fb_cv = threading.Condition()
-                subs.append(s.declare_subscriber(self.keys.feedback, self._on_feedback))
+                subs.append(s.declare_subscriber(self.keys.feedback, env.guard(self._on_feedback)))
             if spec.extra.get("standalone"):
                 subs += self._standalone_watch()
             token = s.liveliness().declare_token(self.keys.alive(self.name))
             self._status("ready")
+            threading.Thread(target=self._announce_ready, name=f"{self.name}-ready", daemon=True).start()
             if self.kind == "source":
                 self._run_source(obj, out_pub, eos_pub)
             else:
                 self._run_stage(obj, inbox, out_pub, eos_pub, ack_pub)
             return 0
         except Exception as e:  # report, then exit non-zero
+            if isinstance(e, PipelineError) and env.rejections.total:
+                e = PipelineError(f"{e} ({self._rejected_text()})")
             msg = f"{type(e).__name__}: {e}"
             log.error("stage %s failed: %s", self.name, msg)
             log.debug("%s", traceback.format_exc())
@@ -352,33 +414,25 @@ class StageRunner:
             s.close()
 
     def _standalone_watch(self) -> list:
-        """Without an orchestrator: the source starts once every other stage is alive, and
-        every stage stops when the sink reports that it is done."""
-        import zenoh
+        """Without an orchestrator: the source starts once every other stage has said it is
+        ready (authenticated status messages, not liveliness tokens, which anyone can declare),
+        and every stage stops when the sink reports that it is done."""
         alive: set[str] = set()
         others = set(stage_names(self.replicas, self.seg_replicas)) - {"source"}
 
-        def on_alive(smp):
-            name = str(smp.key_expr).rsplit("/", 1)[-1]
-            (alive.add if smp.kind == zenoh.SampleKind.PUT else alive.discard)(name)
-            if self.kind == "source" and others <= alive:
-                self.started.set()
-
-        def on_status(smp):
-            try:
-                st = json.loads(smp.payload.to_bytes())
-            except ValueError:
-                return
+        def on_status(smp, payload: bytes):
+            st = json.loads(payload)
+            if st.get("state") == "ready" and self.kind == "source":
+                alive.add(st.get("stage"))
+                if others <= alive:
+                    self.started.set()
             if st.get("stage") == "sink" and st.get("state") in ("done", "finalised"):
                 self.stop.set()
                 self.started.set()
             if st.get("state") == "failed":
                 log.error("stage %s failed: %s", st.get("stage"), st.get("error"))
 
-        subs = [self.session.declare_subscriber(self.keys.status(), on_status)]
-        if self.kind == "source":
-            subs.append(self.session.liveliness().declare_subscriber(self.keys.alive(), on_alive, history=True))
-        return subs
+        return [self.session.declare_subscriber(self.keys.status(), self.envelope.guard(on_status))]
 
     def _build(self, catalogue):
         spec, cfg = self.spec, self.cfg
@@ -452,6 +506,7 @@ class StageRunner:
                 return
             if p.is_eos:
                 p.meta["t_source_ns"] = time.time_ns()
+                self._report_rejections(p)
                 data = encode_packet(p)
                 unacked[p.seq] = data
                 eos_pub.put_eos(data)
@@ -498,12 +553,9 @@ class StageRunner:
             merge = ReplicaMerge(self.replicas, live=self.spec.realtime, resume=bool(self.spec.extra.get("restarted")),
                                  hold_s=self.cfg.track.live_reorder_s)
             if merge.hold_s > 0:             # live: which frame each estimate replica is on
-                def on_taken(smp, merge=merge):
-                    try:
-                        merge.taking(int(str(smp.key_expr).rsplit("/", 1)[1]), int(smp.payload.to_bytes()))
-                    except (ValueError, IndexError):
-                        pass
-                self._taken_sub = self.session.declare_subscriber(self.keys.taken(), on_taken)
+                def on_taken(smp, payload, merge=merge):
+                    merge.taking(int(str(smp.key_expr).rsplit("/", 1)[1]), int(payload))
+                self._taken_sub = self.session.declare_subscriber(self.keys.taken(), self.envelope.guard(on_taken))
         while not (self.stop.is_set() or self.abort.is_set()):
             data = inbox.get(timeout=0.01 if merge is not None and merge.held else 0.2)
             if merge is not None and merge.held:          # live: held frames whose wait is over
@@ -516,7 +568,11 @@ class StageRunner:
             if data is None:
                 continue
             t_packet = time.perf_counter()
-            p = decode_packet(data)
+            try:
+                p = decode_packet(data)
+            except WireFormatError as e:     # authentic but undecodable: this message only
+                self.envelope.rejections.count(f"{self.name} input", "malformed", str(e))
+                continue
             if drop_once is not None and p.seq == drop_once and not p.is_eos:
                 drop_once = None
                 log.warning("%s: frame %d dropped (fault test)", self.name, p.seq)
@@ -540,11 +596,19 @@ class StageRunner:
                 p.meta["replica"] = self.replica
             for r in (merge.push(p) if merge is not None else [p]):
                 if r.is_eos:
+                    self._report_rejections(r)
                     late = merge.dropped if merge is not None and self.spec.realtime else 0
                     r.meta.setdefault("drops", {})[self.name] = inbox.dropped + late
                     if self.resend_requests:
                         r.meta.setdefault("resend_requests", {})[self.name] = self.resend_requests
                 self._step(obj, r, out)
+
+    def _report_rejections(self, eos) -> None:
+        """The messages this stage dropped so far, on the end-of-stream marker (for the sink's summary)."""
+        r = self.envelope.rejections.summary()
+        if r["dropped"]:
+            eos.meta.setdefault("rejected", {})[self.name] = r
+            log.warning("%s: %s", self.name, self._rejected_text())
 
     def _ask_again(self, missing: bool, since: Optional[float], sink=None) -> Optional[float]:
         """Offline sink or track stage: a frame lost on the way (a later one is here) is asked for
@@ -562,7 +626,7 @@ class StageRunner:
             sink.resend_requests = self.resend_requests
         log.warning("%s: a frame has not arrived while later ones did; asking for it again (%d)", self.name,
                     self.resend_requests)
-        self.session.put(self.keys.control, json.dumps({"cmd": "resend", "from": self.name}).encode())
+        self._put(self.keys.control, json.dumps({"cmd": "resend", "from": self.name}).encode())
         return now
 
     def _step(self, obj, p, out: _Output) -> None:
@@ -576,7 +640,7 @@ class StageRunner:
         if self.kind == "estimate" and self.cfg.refine_tracking:
             self._await_feedback(obj, p.seq)
         if self.kind == "estimate" and self.spec.realtime and self.replicas > 1 and self.cfg.track.live_reorder_s > 0:
-            self.session.put(self.keys.taken(self.replica), str(p.seq).encode())   # the track stage may wait for it
+            self._put(self.keys.taken(self.replica), str(p.seq).encode())   # the track stage may wait for it
         for q in obj.step(p):
             out.put(q)
             if self.kind == "track" and self.cfg.track.publish_poses:

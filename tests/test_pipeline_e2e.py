@@ -207,22 +207,35 @@ def test_restart_policy_keeps_the_run_lossless(recording, tmp_path):
     same_results(str(out), str(tmp_path / "p.mcap"))
 
 
-def test_stages_started_by_hand_through_a_router(recording, tmp_path):
-    """`csa6d stage NAME --connect ROUTER` for each stage, as on several machines."""
+@pytest.mark.parametrize("secret", [False, True], ids=["run-id-key", "shared-secret"])
+def test_stages_started_by_hand_through_a_router(recording, tmp_path, secret):
+    """`csa6d stage NAME --connect ROUTER` for each stage, as on several machines. With a shared
+    secret (CSA6D_RUN_SECRET), a peer that knows only the run id cannot stop the run."""
+    from pipeline.envelope import Envelope, run_key
     from pipeline.transport import free_tcp_endpoint, open_session
     ep = free_tcp_endpoint()
     router = open_session(load_config().zenoh, listen=[ep], connect=[], mode="router")
     out = tmp_path / "h.mcap"
     base = [sys.executable, "-m", "pipeline", "stage"]
     common = ["--connect", ep, "--run", "byhand", *sum((["--set", s] for s in ORACLE), [])]
+    env = {**os.environ, "CSA6D_RUN_SECRET": "correct horse battery staple"} if secret else None
     procs = {}
     try:
         for name in ("sink", "track", "estimate", "segment"):
             extra = ["--output", str(out)] if name == "sink" else []
             procs[name] = subprocess.Popen(base + [name] + common + extra, stdout=subprocess.PIPE,
-                                           stderr=subprocess.PIPE, text=True)
+                                           stderr=subprocess.PIPE, text=True, env=env)
+        if secret:       # signed with the key a stage without a secret would use: dropped by every stage
+            forger = Envelope(run_key(None, "byhand"))
+            for _ in range(20):
+                forger.put(router, "csa6d/byhand/control", b'{"cmd": "abort"}')
+                time.sleep(0.05)
         procs["source"] = subprocess.Popen(base + ["source", "--input", recording] + common,
-                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        if secret:
+            time.sleep(1.0)
+            for _ in range(5):
+                forger.put(router, "csa6d/byhand/control", b'{"cmd": "abort"}')
         for name, p in procs.items():
             p.wait(timeout=180)
             assert p.returncode == 0, (name, p.stderr.read())
@@ -233,6 +246,8 @@ def test_stages_started_by_hand_through_a_router(recording, tmp_path):
         router.close()
     est = read_detections(out, "/csa6d/estimates")
     assert [s for s, _ in est] == [f.stamp_ns for f in open_recording(recording).frames()]
+    if secret:
+        assert procs["sink"].stderr.read().count("dropped a message on csa6d/byhand/control, forged") == 1
 
 
 @pytest.mark.parametrize("twice", [False, True])

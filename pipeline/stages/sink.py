@@ -72,6 +72,7 @@ class SinkStage:
         self.frames_measured = 0    # ... and with at least one estimate of that frame
         self.track_ids: set[str] = set()
         self.drops: dict[str, int] = {}
+        self.own_rejections = None          # Zenoh layout: () -> the sink process's dropped messages (pipeline.envelope)
         self.first_stamp = self.last_stamp = None
         self.closed = False
         self.t_start = time.perf_counter()
@@ -232,6 +233,9 @@ class SinkStage:
                "mode": "live" if self.realtime else "offline", "complete": self.done,
                "sink_wall_s": wall, "stream_fps": self._stream_fps(), "track_resets_at": list(self.track_resets),
                "models": dict(self.models)}
+        if self.own_rejections is not None:     # every stage's foreign/malformed messages dropped
+            from ..envelope import merge_rejections
+            out["rejected"] = merge_rejections([*(self.eos_meta or {}).get("rejected", {}).values(), self.own_rejections()])
         out["sink_write_ms"] = stats(self.write_ms)
         if self.foxglove_ms:
             out["foxglove_ms"] = stats(self.foxglove_ms)      # part of sink_write_ms
