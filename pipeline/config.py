@@ -24,7 +24,7 @@ from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerC
 from .errors import ConfigError
 
 __all__ = ["SourceConfig", "SegmentConfig", "OracleConfig", "Csa6dEstimatorConfig", "EstimateConfig",
-           "TrackConfig", "SinkConfig", "ZenohConfig", "RunConfig", "PipelineConfig", "load_config", "config_to_dict"]
+           "TrackConfig", "SinkConfig", "ZenohTlsConfig", "ZenohAuthConfig", "ZenohConfig", "RunConfig", "PipelineConfig", "load_config", "config_to_dict"]
 
 # The shipped default configuration: package data of this package (pipeline/config.toml), found
 # the same way in a source tree and in an installed wheel.
@@ -127,14 +127,39 @@ class SinkConfig(Section, path="sink", error=ConfigError):
     compression: Literal["lz4", "zstd", "none"] = "lz4"
 
 
+class ZenohTlsConfig(Section, path="zenoh.tls", error=ConfigError):
+    """TLS on ``tls/`` endpoints (Zenoh's transport/link/tls). PEM files; relative paths from the
+    working folder. docs/zenoh.md has the recipe (certificates, a router with mutual TLS)."""
+    root_ca_certificate: str = ""     # the CA that signed the other ends' certificates
+    certificate: str = ""             # this process's certificate: shown when listening, and when connecting with mtls
+    private_key: str = ""             # ... and its key
+    mtls: bool = False                # mutual TLS: a connecting process must show a certificate signed by the CA too
+    verify_name: bool = True          # a connecting process checks the listener's certificate names its host
+
+    def __post_init__(self):
+        self.check("private_key", bool(self.certificate) == bool(self.private_key),
+                   text="zenoh.tls.certificate and zenoh.tls.private_key go together")
+        self.check("mtls", not self.mtls or bool(self.certificate and self.root_ca_certificate),
+                   text="mutual TLS needs zenoh.tls.certificate, private_key and root_ca_certificate")
+
+
+class ZenohAuthConfig(Section, path="zenoh.auth", error=ConfigError):
+    """Zenoh user/password authentication of the transport (transport/auth/usrpwd)."""
+    user: str = ""                    # the name this process connects with
+    password_file: str = ""           # its password (the file's text); the environment variable CSA6D_ZENOH_PASSWORD overrides it
+    dictionary_file: str = ""         # a listening process (the router): the "user:password" lines it accepts
+
+
 class ZenohConfig(Section, path="zenoh", error=ConfigError):
     """Transport. Defaults: peer mode, loopback only, multicast scouting off."""
     mode: Literal["peer", "client", "router"] = "peer"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()      # empty: a free loopback TCP port is chosen
-    config_file: str = ""             # a zenoh JSON5 config (routers, TLS, access control) applied first
+    config_file: str = ""             # a zenoh JSON5 config (routers, access control, anything below) applied first
     multicast_scouting: bool = False
     shared_memory: bool = True
+    tls: ZenohTlsConfig
+    auth: ZenohAuthConfig
 
 
 class RunConfig(Section, path="run", error=ConfigError):
@@ -144,7 +169,7 @@ class RunConfig(Section, path="run", error=ConfigError):
     start_timeout_s: float = Field(120.0, gt=0, description="seconds")
     stall_timeout_s: float = Field(300.0, gt=0, description="seconds")
     resend_after_s: float = Field(5.0, gt=0, description="seconds")   # offline: a frame missing this long while later ones wait is asked for again
-    secret_file: str = ""            # the run's secret for stages started by hand (csa6d stage); CSA6D_RUN_SECRET overrides it; csa6d run makes a fresh one unless set (docs/zenoh.md)
+    secret_file: str = ""            # the run's secret for stages started by hand (csa6d stage; a path from the working folder); CSA6D_RUN_SECRET overrides it; csa6d run makes a fresh one unless set (docs/zenoh.md)
     max_message_mb: float = Field(256.0, gt=0, description="MiB")   # a data message (frame, masks, estimates, tracks) larger than this is dropped unread
 
 

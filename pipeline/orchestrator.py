@@ -123,7 +123,7 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
         session, endpoint = open_session_on_free_port(z, connect=connect)
         hub = [endpoint]
     try:
-        secret = configured_secret(cfg.resolve(cfg.run.secret_file) if cfg.run.secret_file else "") or new_secret()
+        secret = configured_secret(cfg.run.secret_file) or new_secret()
     except ValueError as e:
         raise PipelineError(str(e)) from None
     envelope = Envelope(run_key(secret, keys.run), owner="csa6d run")

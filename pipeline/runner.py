@@ -202,7 +202,10 @@ class StageRunner:
         self.dup_acked = -1                 # source: frames the sink received again (replay credits)
         self.feedback_pub = None
         self.resend_requests = 0            # lost frames asked for again (sink, track)
-        secret = bytes.fromhex(spec.secret) if spec.secret else configured_secret(self.resolve_secret_file())
+        try:
+            secret = bytes.fromhex(spec.secret) if spec.secret else configured_secret(self.cfg.run.secret_file)
+        except ValueError as e:
+            raise PipelineError(str(e)) from None
         if secret is None and spec.extra.get("standalone"):
             log.warning("%s: no run secret (%s or run.secret_file): any peer that reaches this run's endpoints and "
                         "knows its run id %r can send it messages (docs/zenoh.md)", self.name,
@@ -210,9 +213,6 @@ class StageRunner:
         self.envelope = Envelope(run_key(secret, spec.run_id), owner=f"stage {self.name}")
         self.max_data_bytes = int(self.cfg.run.max_message_mb * (1 << 20))
         self.got_input = threading.Event()  # standalone: the first input arrived (stop announcing "ready")
-
-    def resolve_secret_file(self) -> str:
-        return self.cfg.resolve(self.cfg.run.secret_file) if self.cfg.run.secret_file else ""
 
     # --- control -----------------------------------------------------------------------------
     def _on_control(self, sample, payload: bytes) -> None:

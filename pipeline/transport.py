@@ -15,6 +15,7 @@ Keys (``<run>`` is the run id):
 from __future__ import annotations
 
 import json
+import os
 import socket
 from typing import Iterable, Optional
 
@@ -150,6 +151,42 @@ def open_session_on_free_port(cfg: ZenohConfig, connect: Optional[Iterable[str]]
     raise AssertionError("unreachable")
 
 
+PASSWORD_ENV = "CSA6D_ZENOH_PASSWORD"
+
+
+def security_settings(cfg: ZenohConfig) -> dict:
+    """The Zenoh configuration keys of ``[zenoh.tls]`` and ``[zenoh.auth]`` (what is set only:
+    a ``config_file``'s own settings stay where these keys are empty)."""
+    out, tls, auth = {}, cfg.tls, cfg.auth
+    path = os.path.abspath
+    if tls.root_ca_certificate:
+        out["transport/link/tls/root_ca_certificate"] = path(tls.root_ca_certificate)
+    if tls.certificate:
+        for side in ("listen", "connect"):
+            out[f"transport/link/tls/{side}_certificate"] = path(tls.certificate)
+            out[f"transport/link/tls/{side}_private_key"] = path(tls.private_key)
+    if tls.mtls:
+        out["transport/link/tls/enable_mtls"] = True
+    if not tls.verify_name:
+        out["transport/link/tls/verify_name_on_connect"] = False
+    if auth.user:
+        password = os.environ.get(PASSWORD_ENV)
+        if password is None and auth.password_file:
+            try:
+                with open(auth.password_file) as f:
+                    password = f.read().strip()
+            except OSError as e:
+                raise PipelineError(f"zenoh.auth.password_file {auth.password_file}: {e.strerror}") from None
+        if not password:
+            raise PipelineError(f"zenoh.auth.user = {auth.user!r} needs a password: {PASSWORD_ENV} or "
+                                "zenoh.auth.password_file")
+        out["transport/auth/usrpwd/user"] = auth.user
+        out["transport/auth/usrpwd/password"] = password
+    if auth.dictionary_file:
+        out["transport/auth/usrpwd/dictionary_file"] = path(auth.dictionary_file)
+    return out
+
+
 def _open(cfg: ZenohConfig, listen: list, connect: Optional[Iterable[str]], mode: Optional[str]):
     import zenoh
     try:
@@ -165,6 +202,8 @@ def _open(cfg: ZenohConfig, listen: list, connect: Optional[Iterable[str]], mode
         if connect:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
         conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
+        for key, value in security_settings(cfg).items():
+            conf.insert_json5(key, json.dumps(value))
         return zenoh.open(conf)
     except Exception as e:
         raise PipelineError(f"cannot open a zenoh session (mode {mode or cfg.mode}, listen {listen}, "

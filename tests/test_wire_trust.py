@@ -137,3 +137,19 @@ def test_a_foreign_peer_putting_garbage_and_an_abort_changes_nothing(tmp_path, l
     written = json.loads(read_metadata(tmp_path / "out.mcap", "csa6d.run")["summary_json"])
     assert written["rejected"]["dropped"] > 0
     assert f"foreign/malformed messages dropped: {rej['dropped']} on {rej['keys']} keys" in format_summary(res.summary)
+
+
+def test_the_configured_secret_comes_from_the_environment_before_the_file(tmp_path, monkeypatch):
+    from pipeline.envelope import configured_secret
+    monkeypatch.delenv("CSA6D_RUN_SECRET", raising=False)
+    assert configured_secret("") is None
+    (tmp_path / "run.secret").write_text("  abc\n")
+    assert configured_secret(str(tmp_path / "run.secret")) == b"abc"
+    monkeypatch.setenv("CSA6D_RUN_SECRET", "from env")
+    assert configured_secret(str(tmp_path / "run.secret")) == b"from env"
+    monkeypatch.delenv("CSA6D_RUN_SECRET")
+    (tmp_path / "empty").write_text("\n")
+    with pytest.raises(ValueError, match=r"run.secret_file .*empty.*the file is empty"):
+        configured_secret(str(tmp_path / "empty"))
+    with pytest.raises(ValueError, match=r"run.secret_file .*missing"):
+        configured_secret(str(tmp_path / "missing"))
