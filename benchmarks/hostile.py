@@ -1,4 +1,4 @@
-"""The wire under a hostile peer: ``python -m benchmarks hostile [--frames 60] [--repeats 2] [--size 640x480]``.
+"""The wire under a hostile peer: ``python -m benchmarks hostile [--frames 150] [--repeats 2] [--size 640x480]``.
 
 Two tables:
 
@@ -8,7 +8,8 @@ Two tables:
   with a foreign Zenoh peer connected to the run's endpoint that puts garbage on every key of
   the run (empty, bad magic, text, a forged authenticator, 1 MB of noise on the frame key) and
   an abort on its control key, as fast as it can; the two alternated ``--repeats`` times.
-  Frames written, frames/s over the stream, messages the peer put and the run dropped.
+  Frames written, frames/s over the stream, messages the peer put and the run dropped, the
+  stage processes' peak resident memory (summed).
 """
 from __future__ import annotations
 
@@ -64,14 +65,34 @@ def _flood(endpoint: str, run: str, stop: threading.Event, sent: list) -> None:
         z.close()
 
 
+def _rss_mb(pid: int) -> float:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+    except (OSError, StopIteration):
+        return 0.0
+
+
+def _sample_memory(stop: threading.Event, peak: list) -> None:
+    """The stage processes' resident memory, summed, every 0.2 s: [first sample, peak] in MB."""
+    import multiprocessing as mp
+    while not stop.wait(0.2):
+        total = sum(_rss_mb(p.pid) for p in mp.active_children())
+        if total and not peak[0]:
+            peak[0] = total
+        peak[1] = max(peak[1], total)
+
+
 def _run(rec: str, out: str, hostile: bool) -> dict:
     from pipeline.config import load_config
     from pipeline.orchestrator import run_pipeline
     from pipeline.transport import free_tcp_endpoint
     endpoint = free_tcp_endpoint()
     cfg = load_config(overrides=["estimate.estimator=oracle", f'zenoh.listen=["{endpoint}"]', "run.run_id=bench"])
-    stop, sent = threading.Event(), [0]
+    stop, sent, memory = threading.Event(), [0], [0.0, 0.0]
     peer = threading.Thread(target=_flood, args=(endpoint, "bench", stop, sent), daemon=True)
+    sampler = threading.Thread(target=_sample_memory, args=(stop, memory), daemon=True)
+    sampler.start()
     timer = threading.Timer(0.5, peer.start) if hostile else None
     if timer:
         timer.start()
@@ -83,14 +104,15 @@ def _run(rec: str, out: str, hostile: bool) -> dict:
             timer.cancel()
             if peer.is_alive():
                 peer.join(10)
+    sampler.join(2)
     s = res.summary
-    return {"exit": res.exit_code, "frames": s.get("frames", 0), "expected": s.get("expected_frames"),
+    return {"memory_mb": memory[1], "exit": res.exit_code, "frames": s.get("frames", 0), "expected": s.get("expected_frames"),
             "fps": s.get("stream_fps") or 0.0, "sent": sent[0], "dropped": s.get("rejected", {}).get("dropped", 0)}
 
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks hostile")
-    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--size", default="640x480")
     a = ap.parse_args(argv)
@@ -104,8 +126,10 @@ def main(argv: list[str]) -> int:
                 m = _run(rec, os.path.join(d, f"out-{r}-{hostile}.mcap"), hostile)
                 bad |= m["exit"] != 0 or m["frames"] != m["expected"]
                 rows.append([r + 1, "foreign peer flooding" if hostile else "clean", m["exit"],
-                             f"{m['frames']} of {m['expected']}", f"{m['fps']:.1f}", m["sent"], m["dropped"]])
-        print_table(["repeat", "condition", "exit", "frames written", "frames/s", "foreign messages put", "drops (all receivers)"], _rows(rows))
+                             f"{m['frames']} of {m['expected']}", f"{m['fps']:.1f}", m["sent"], m["dropped"],
+                             f"{m['memory_mb']:.0f}"])
+        print_table(["repeat", "condition", "exit", "frames written", "frames/s", "foreign messages put", "drops (all receivers)",
+                     "stages' peak memory MB"], _rows(rows))
     return 1 if bad else 0
 
 
