@@ -50,7 +50,7 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     height_tol_m: float = Field(0.005, gt=0)         # a region's top may stand this much above a resting height of the model ...
     height_low: float = Field(0.7, gt=0, le=1)       # ... or down to this fraction of it (top hidden, depth holes)
     seed: int = 0                                    # RANSAC sampling (deterministic)
-    join_apart: bool = False                         # regions of one object join also when apart (parts seen around an occluder)
+    join_apart: bool = True                          # regions of one object join also when apart (parts seen around an occluder)
     alternatives: int = Field(0, ge=0)               # per region the next objects by score, for the estimate stage to try when the first does not fit (0 = none)
 
     def __post_init__(self):

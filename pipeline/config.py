@@ -3,9 +3,10 @@ configuration file (the shipped default: ``pipeline/config.toml``, :data:`DEFAUL
 
     cfg = load_config(None, overrides=["estimate.estimator=oracle"])     # the default: DEFAULT_CONFIG
 
-[track.filter], [track.tracker], [track.odometry], [estimate.icp_refine] and [estimate.verify] are
-checked as the tracking package's sections and kept as the dicts written. Relative paths resolve
-against the config file's folder (:meth:`PipelineConfig.resolve`); ``csa6d config schema`` prints
+Every table is a typed section, and the code's defaults are the shipped file's (a test checks
+it): a key left out of a user's file means what it means in pipeline/config.toml.
+[estimate.icp_refine], [estimate.verify] and [track.tracker] are the tracking package's sections
+with the pipeline's defaults. Relative paths resolve against the config file's folder (:meth:`PipelineConfig.resolve`); ``csa6d config schema`` prints
 the JSON schema (committed as docs/config.schema.json).
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Literal, Optional
 from pydantic import Field
 from pydantic.json_schema import SkipJsonSchema
 
-from configuration import Section, Table, load, read_toml
+from configuration import Section, load, read_toml
 from csa6d.regions import RegionConfig
 from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
 
@@ -77,16 +78,47 @@ class OracleConfig(Section, path="estimate.oracle", error=ConfigError):
 class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
     checkpoint: str = "auto"        # "auto": the shipped model set that knows the recording's objects (pipeline.model_choice)
     device: str = "cpu"
-    refine_iterations: int = -1     # -1: as many as the checkpoint was trained with
+    refine_iterations: int = 0      # refiner iterations; -1: as many as the checkpoint was trained with (0: ICP refines; the shipped YCB refiner does not help)
     precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
-    hypotheses: int = Field(1, ge=1)   # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
+    hypotheses: int = Field(8, ge=1)   # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
     threads: int = Field(0, ge=0, description="0 = the process's share of the cores")   # torch threads per estimate process; 0: cores / replicas
+
+
+class EstimateRefineConfig(RefineConfig, path="estimate.icp_refine", error=ConfigError):
+    """ICP of each network estimate against its visible model points (tracking.refine), tuned on
+    network estimates (models/ycbv/README.md)."""
+    enabled: bool = True
+    voxel_size: float = Field(0.01, gt=0)            # metres
+    max_correspondence: float = Field(0.05, gt=0)    # metres (a second stage: half)
+    kernel: float = Field(0.02, gt=0)
+    max_num_iterations: int = Field(30, ge=1)
+    max_observed: int = 500                          # observed points used (an even subsample)
+    max_correction_t: float = Field(0.1, gt=0)       # metres; larger corrections are refused
+    max_correction_rot: float = Field(1.0, gt=0)     # radians
+
+
+class EstimateVerifyConfig(VerifyConfig, path="estimate.verify", error=ConfigError):
+    """The verification search of the network's hypotheses (tracking.verify), as the pipeline runs it."""
+    enabled: bool = True
+    refine_top: int = Field(2, ge=1)
+    rounds: int = Field(2, ge=1)
+    coarse_tau: float = Field(0.03, ge=0, description="metres; 0 = off")
+    principal_below: float = Field(0.5, ge=0, le=1)
+    colour_weight: float = Field(0.5, ge=0)
+    min_score: float = Field(0.5, ge=0, le=1)
+    max_brightness: float = Field(0.8, ge=0)
+    reject_memory: int = Field(3, ge=0)
+
+
+class StageTrackerConfig(TrackerConfig, path="track.tracker", error=ConfigError):
+    """Track life cycle and association (tracking.tracker) in the track stage."""
+    keep_history: Optional[bool] = None              # None: only the records the start smoothing needs (flat memory on long runs)
 
 
 class EstimateConfig(Section, path="estimate", error=ConfigError):
     estimator: Literal["csa6d", "oracle"] = "csa6d"
-    icp_refine: Table(RefineConfig)       # the keys written, checked as tracking's RefineConfig; enabled = false by default
-    verify: Table(VerifyConfig)           # the keys written, checked as tracking's VerifyConfig; enabled = false by default
+    icp_refine: EstimateRefineConfig
+    verify: EstimateVerifyConfig
     csa6d: Csa6dEstimatorConfig
     oracle: OracleConfig
     replicas: int = Field(1, ge=1)  # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
@@ -105,7 +137,7 @@ class TrackConfig(Section, path="track", error=ConfigError):
     live_reorder_s: float = Field(0.1, ge=0, description="seconds")   # live, estimate replicas: a result that overtook one still being estimated waits for it at most this long (0 = never)
     live_confirm_confidence: float = Field(0.5, ge=0, le=1)   # live mode: a first detection this confident, or with a depth fit (verification score, 0-1) this good, confirms its track at once (0 = never)
     near_symmetry_m: float = 0.01   # principal-axis turns moving the model points less than this (and, unless the object is declared symmetric, 3 % of the diameter) count as symmetries in association (0 = off)
-    mode: Literal["estimate", "refine"] = "estimate"   # refine: confirmed tracks are refined (ICP) from their predicted pose
+    mode: Literal["estimate", "refine"] = "refine"   # refine: confirmed tracks are refined (ICP) from their predicted pose
     reinit_every: int = Field(10, ge=0, description="0 = never")   # refine mode: the network estimates every object on every N-th frame
     refine_visibility: Literal["hpr", "zbuffer"] = "zbuffer"   # refine mode: the tracked objects' visible model points (tracking.visibility); the verification's ICP keeps estimate.icp_refine.visibility
     refine_stages: int = Field(2, ge=1)   # refine mode: ICP stages per tracked object (each after the first at half the correspondence distance)
@@ -113,9 +145,9 @@ class TrackConfig(Section, path="track", error=ConfigError):
     refine_max_observed: int = Field(0, ge=0)   # refine mode: observed points per tracked object's ICP (an even subsample; 0 = estimate.icp_refine.max_observed)
     refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (tracking.verify score) is lower gets the network
     feedback_timeout_s: float = Field(120.0, gt=0, description="seconds")   # refine mode, offline: how long the estimate stage waits for the track stage's poses
-    filter: Table(FilterConfig)
-    tracker: Table(TrackerConfig)
-    odometry: Table(OdometryConfig)
+    filter: FilterConfig
+    tracker: StageTrackerConfig
+    odometry: OdometryConfig
 
 
 class SinkConfig(Section, path="sink", error=ConfigError):
@@ -184,7 +216,7 @@ class PipelineConfig(Section, error=ConfigError):
     base_dir: SkipJsonSchema[str] = Field(os.path.dirname(DEFAULT_CONFIG), exclude=True)   # the config file's folder (not a key of it)
 
     def __post_init__(self):   # replicas each see every N-th frame: no state from one frame to the next
-        n, verify = self.estimate.replicas, VerifyConfig.from_dict(self.estimate.verify)
+        n, verify = self.estimate.replicas, self.estimate.verify
         self.check("estimate.replicas", n == 1 or not self.refine_tracking, text=f'{n} needs track.mode = "estimate": '
                    "tracking by refinement estimates each frame from the previous one, which another replica has")
         self.check("estimate.replicas", n == 1 or self.estimate.estimator != "csa6d" or not verify.enabled

@@ -102,7 +102,7 @@ def test_print_config_loads_back_to_the_same_config(tmp_path, capsys):
     want = load_config(overrides=sets)
     got = load_config(str(_printed(capsys, ["run", "--print-config", *sum([["--set", s] for s in sets], [])],
                                    tmp_path / "run.toml")))
-    assert dataclasses.replace(got, base_dir=want.base_dir) == want and got.track.filter == {"gate_chi2": 12.5}
+    assert dataclasses.replace(got, base_dir=want.base_dir) == want and got.track.filter.gate_chi2 == 12.5
 
     # training: paths are printed absolute (a default one as used, relative to the working folder)
     train = ["--config", str(ROOT / "configs" / "train-demo.toml"), "--set", "optim.lr=1e-3"]

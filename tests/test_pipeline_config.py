@@ -55,3 +55,33 @@ def test_set_errors_name_the_command_line_not_the_file(tmp_path):
     bad.write_text("[source]\nmax_frames = -1\n")
     with pytest.raises(ConfigError, match=r"c.toml: source.max_frames: expected an integer >= 0"):
         load_config(str(bad), overrides=["source.rate=2.0"])
+
+
+def test_the_code_defaults_are_the_shipped_files():
+    """Every key left out of a user's file means what pipeline/config.toml says: the sections'
+    code defaults and the shipped file agree, key by key, and every table is a typed section."""
+    import dataclasses
+    import os
+    from configuration import Section
+    from pipeline.config import DEFAULT_CONFIG, PipelineConfig, load_config
+    shipped = load_config().to_dict()
+    code = PipelineConfig.from_dict({"base_dir": os.path.dirname(DEFAULT_CONFIG)}).to_dict()
+    assert shipped == code
+
+    def tables(section, path=""):
+        for f in dataclasses.fields(section):
+            v = getattr(section, f.name)
+            assert not isinstance(v, dict), f"{path}{f.name} is a plain table"
+            if isinstance(v, Section):
+                yield f"{path}{f.name}"
+                yield from tables(v, f"{path}{f.name}.")
+    found = set(tables(load_config()))
+    assert {"estimate.icp_refine", "estimate.verify", "track.filter", "track.tracker", "track.odometry",
+            "zenoh.tls", "zenoh.auth", "segment.regions"} <= found
+
+
+def test_a_key_that_nothing_reads_is_refused():
+    from pipeline.config import load_config
+    from pipeline.errors import ConfigError
+    with pytest.raises(ConfigError, match=r"track.odometry.source"):
+        load_config(overrides=['track.odometry.source="odometry"'])

@@ -80,7 +80,7 @@ def test_network_estimates_are_icp_refined_by_default_and_the_demo_model_is_chos
     from pipeline.stages.segment import SegmentStage
     from pipeline.stages.source import SourceStage
     cfg = load_config()
-    assert cfg.estimate.icp_refine["enabled"] is True and cfg.estimate.verify["enabled"] is True
+    assert cfg.estimate.icp_refine.enabled is True and cfg.estimate.verify.enabled is True
     src = SourceStage(cfg, recording)
     seg = SegmentStage(cfg, src.catalogue)
     packets = [seg.step(p)[0] for p in list(src.packets())[:3]]

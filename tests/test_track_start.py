@@ -230,15 +230,15 @@ def test_fixed_lag_smoothing_is_the_rts_smoother_over_the_frames_up_to_the_lag()
     the RTS smoother gives over the filter's records from that frame to L frames later, as they
     stood then (the last L frames: up to the end), computed here independently with tracking's
     own filter stepped alongside."""
-    from tracking.config import FilterConfig, TrackerConfig
+    from tracking.config import TrackerConfig
     from tracking.pose_filter import smooth_track
     from tracking.tracker import Detection, Tracker
     L = 4
     truth, got, stage, out = _moving_stage_run(L)
     assert [q.seq for q in out] == list(range(31)) and stage.hold == L and stage.lag == L
     cfg = load_config()
-    ref = Tracker(TrackerConfig.from_dict(dict(cfg.track.tracker, keep_history=True), "track.tracker"),
-                  FilterConfig.from_dict(cfg.track.filter, "track.filter"))
+    ref = Tracker(TrackerConfig.from_dict({**cfg.track.tracker.to_dict(), "keep_history": True}, "track.tracker"),
+                  cfg.track.filter)
     want = {}
     for k in range(30):
         stamp = round(k / 30 * 1e9)

@@ -71,13 +71,13 @@ def test_odometry_recovers_known_camera_motion():
 
 
 def test_ego_motion_sources():
-    assert np.allclose(EgoMotion(OdometryConfig()).camera_pose(), np.eye(4))
-    given = EgoMotion(OdometryConfig(source=EgoMotionSource.GIVEN))
+    assert np.allclose(EgoMotion().camera_pose(), np.eye(4))
+    given = EgoMotion(EgoMotionSource.GIVEN)
     T = se3_exp(np.array([0.1, 0, 0, 0.2, 0, 0]))
     assert np.allclose(given.camera_pose(T_world_cam=T), T)
     with pytest.raises(OdometryError):
         given.camera_pose()
-    odo = EgoMotion(OdometryConfig(source=EgoMotionSource.ODOMETRY, max_num_threads=1))
+    odo = EgoMotion(EgoMotionSource.ODOMETRY, OdometryConfig(max_num_threads=1))
     with pytest.raises(OdometryError):
         odo.camera_pose()
     assert np.allclose(odo.camera_pose(depth_m=render(np.eye(4)), K=K), np.eye(4))

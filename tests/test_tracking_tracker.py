@@ -191,18 +191,16 @@ def test_config_from_dict_names_key_path():
         TrackingConfig.from_dict({"filter": {"sigma_acc": 1.0}})
     with pytest.raises(ConfigError, match=r"track\.tracker\.n_init"):
         TrackingConfig.from_dict({"tracker": {"n_init": 0}})
-    with pytest.raises(ConfigError, match=r"track\.odometry\.source"):
-        TrackingConfig.from_dict({"odometry": {"source": "gps"}})
+    with pytest.raises(ConfigError, match=r"track\.odometry\.source: unknown key"):    # ego-motion: track.ego_motion
+        TrackingConfig.from_dict({"odometry": {"source": "odometry"}})
     with pytest.raises(ConfigError, match=r"track\.filter\.gate_chi2"):
         TrackingConfig.from_dict({"filter": {"gate_chi2": "high"}})
-    with pytest.raises(ConfigError, match=r"track\.refine\.enabled"):
-        TrackingConfig.from_dict({"refine": {"enabled": 1}})
     with pytest.raises(ConfigError, match=r"track\.filter\.noise_scale_max"):
         TrackingConfig.from_dict({"filter": {"noise_scale_min": 2.0, "noise_scale_max": 1.0}})
     with pytest.raises(ConfigError, match=r"track\.bogus"):
         TrackingConfig.from_dict({"bogus": {}})
     c = TrackingConfig.from_dict({"filter": {"gate_chi2": 12.59, "noise_model": "constant"},
-                                  "tracker": {"n_init": 2}, "odometry": {"source": "given", "fixed_threshold": 0.02}})
+                                  "tracker": {"n_init": 2}, "odometry": {"fixed_threshold": 0.02}})
     assert c.filter.gate_chi2 == 12.59 and c.tracker.n_init == 2 and c.odometry.fixed_threshold == 0.02
     assert TrackingConfig.from_dict(c.to_dict()) == c
     with pytest.raises(ConfigError):

@@ -87,7 +87,6 @@ class TrackerConfig(Section, path="track.tracker", error=ConfigError):
 class OdometryConfig(Section, path="track.odometry", error=ConfigError):
     """Camera ego-motion (:mod:`tracking.odometry`): kiss-icp set for RGB-D range (its LiDAR defaults
     2 m / 0.1 m are far too large for a handheld camera). Metres."""
-    source: EgoMotionSource = EgoMotionSource.NONE
     max_range: float = 2.0                           # > min_range
     min_range: float = Field(0.2, ge=0)
     voxel_size: float = Field(0.02, gt=0)

@@ -112,10 +112,10 @@ class EgoMotion:
     (4, 4): identity for ``none``; odometry on the depth frame; or the given pose (required).
     """
 
-    def __init__(self, config: OdometryConfig = OdometryConfig()):
+    def __init__(self, source: EgoMotionSource = EgoMotionSource.NONE, config: OdometryConfig = OdometryConfig()):
         self.config = config
-        self.source = config.source
-        self._odometry = CameraOdometry(config) if config.source == EgoMotionSource.ODOMETRY else None
+        self.source = EgoMotionSource(source)
+        self._odometry = CameraOdometry(config) if self.source == EgoMotionSource.ODOMETRY else None
 
     def camera_pose(self, depth_m: Optional[np.ndarray] = None, K: Optional[np.ndarray] = None,
                     mask_exclude: Optional[np.ndarray] = None,

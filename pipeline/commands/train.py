@@ -125,8 +125,8 @@ def run_holdout(args) -> int:
         from pipeline.config import load_config
         cfg = load_config(args.config, args.set)
         est = cfg.estimate
-        icp = dict(est.icp_refine) if args.icp or args.verify else None
-        verify = dict(est.verify) if args.verify else None
+        icp = est.icp_refine.to_dict() if args.icp or args.verify else None
+        verify = est.verify.to_dict() if args.verify else None
         regions = dataclasses.asdict(cfg.segment.regions) if args.regions else None
     res = evaluate_recording(args.checkpoint, args.recording, seg_checkpoint=args.seg, max_frames=args.max_frames,
                              refine_iterations=args.refine_iterations, icp=icp, groups=_groups(args.group),

@@ -65,14 +65,13 @@ class EstimateStage:
             self.known = set(self.estimator.names)
             from ..model_choice import shown_path
             self.checkpoint = shown_path(path, cfg.base_dir)
-        from tracking.config import RefineConfig, VerifyConfig
-        self.refine_cfg = RefineConfig.from_dict(cfg.estimate.icp_refine, "estimate.icp_refine")
+        self.refine_cfg = cfg.estimate.icp_refine
         # tracking by refinement starts next to the pose: cheaper visibility and fewer points than the search's ICP
         self.refine_stages = cfg.track.live_refine_stages if realtime else cfg.track.refine_stages
         self.track_refine_cfg = dataclasses.replace(
             self.refine_cfg, visibility=cfg.track.refine_visibility,
             max_observed=cfg.track.refine_max_observed or self.refine_cfg.max_observed)
-        self.verify_cfg = VerifyConfig.from_dict(cfg.estimate.verify, "estimate.verify")
+        self.verify_cfg = cfg.estimate.verify
         self.catalogue = catalogue
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
         # tracking by refinement (track.mode = "refine"): poses predicted by the track stage

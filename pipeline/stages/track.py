@@ -144,24 +144,23 @@ class TrackStage:
 
     def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False,
                  restarted: bool = False):
-        from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
         from tracking.tracker import Tracker
         self.cfg = cfg.track
         syms = track_symmetries(catalogue, self.cfg.near_symmetry_m) if catalogue is not None else {}
-        tcfg = TrackerConfig.from_dict(self.cfg.tracker, "track.tracker")
+        tcfg = self.cfg.tracker
         offline = not realtime and self.cfg.enabled
         hold, self.lag, want = held_frames(tcfg.n_init, self.cfg.backfill, self.cfg.smooth_lag,
                                            cfg.source.max_in_flight, offline)   # held frames take credits
         self._backfill = bool(hold) and offline and self.cfg.backfill    # tentative states held for backfilling
         smooth = bool(hold) and ((self.cfg.smooth_backfill and self.cfg.backfill) or self.lag > 0)
-        own_history = "keep_history" not in self.cfg.tracker
+        own_history = tcfg.keep_history is None
         if own_history:        # records: only what the start smoothing needs (flat memory on long runs)
             tcfg = dataclasses.replace(tcfg, keep_history=smooth, max_history=max(2, hold + 1))
         self.smooth_start = smooth and tcfg.keep_history and not self.lag   # with the lag, frames are smoothed as they leave
         self._forget = own_history and smooth
         if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
             tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
-        self.tracker = Tracker(tcfg, FilterConfig.from_dict(self.cfg.filter, "track.filter"), symmetries=syms)
+        self.tracker = Tracker(tcfg, self.cfg.filter, symmetries=syms)
         self.realtime = realtime
         # offline track start: frames held back, each with the tentative track entries of that frame
         self.hold = hold
@@ -173,7 +172,7 @@ class TrackStage:
         self.lag_smoothed = 0       # track entries given their fixed-lag smoothed pose (track.smooth_lag)
         self.rejected = 0           # estimates the filters refused (NaN, not rigid, bad confidence)
         self._announce_reset = restarted   # a restarted stage starts new tracks: the first frame out says so
-        self._odo_cfg = OdometryConfig.from_dict(self.cfg.odometry, "track.odometry")
+        self._odo_cfg = self.cfg.odometry
         self.odometry = None
         self._warned = False
         self.last_seq = -1
