@@ -37,11 +37,11 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                        regions: Optional[dict] = None, known_objects: bool = False) -> dict:
     """Run the evaluation over one recording or a list of them (pooled); returns a JSON-able
     dict (see :func:`format_report`). ``icp``:
-    tracking.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
+    fitting.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
     given, every table is also computed after ICP refinement against the masked depth.
-    ``verify``: tracking.config.VerifyConfig keys (as ``estimate.verify``); when given (with
+    ``verify``: fitting.config.VerifyConfig keys (as ``estimate.verify``); when given (with
     ``icp``), the ICP tables come from the verification search over the network's hypotheses
-    and the principal-axis flips (:func:`tracking.verify.verify_pose`) instead. ``regions``:
+    and the principal-axis flips (:func:`fitting.verify.verify_pose`) instead. ``regions``:
     :class:`csa6d.regions.RegionConfig` keys; when given (and enabled), the predicted masks are
     depth regions classified by the network (:func:`csa6d.regions.region_labels`), as the
     segment stage's ``segment.regions``. ``known_objects``: the predicted masks may only name
@@ -49,9 +49,9 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     pipeline's ``segment.objects``)."""
     refine = vcfg = None
     if icp is not None:
-        from tracking.config import RefineConfig, VerifyConfig
-        from tracking.refine import refine_from_depth
-        from tracking.verify import verify_pose
+        from fitting.config import RefineConfig, VerifyConfig
+        from fitting.refine import refine_from_depth
+        from fitting.verify import verify_pose
         rcfg = RefineConfig.from_dict({**icp, "enabled": True}, "icp")
         vcfg = VerifyConfig.from_dict({**verify, "enabled": True}, "verify") if verify is not None else None
 
@@ -78,7 +78,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
         """With hypotheses > 1: per object the hypothesis fitting the depth best (as the pipeline)."""
         if hypotheses <= 1 or verify is not None:
             return results
-        from tracking.refine import keep_best_fitting
+        from fitting.refine import keep_best_fitting
         keep_best_fitting(results, np.asarray(f.depth, np.float32), f.K, masks, points.get)
         return results
     seg = regcfg = None
@@ -117,7 +117,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
         if max_frames and n_frames >= max_frames:
             break
         if vcfg is not None and id(cat) not in colour_cats:     # each recording's catalogue: its meshes
-            from tracking.verify import coloured_points
+            from fitting.verify import coloured_points
             colour_cats.add(id(cat))
             colour_of.clear()
             colour_of.update({o.name: cp for o in cat if (cp := coloured_points(o)) is not None})

@@ -36,7 +36,7 @@ class Estimate:
     skipped_reason: why no pose was estimated, else None; box: the crop box used;
     alternatives: with ``Estimator(hypotheses=k)``, up to k - 1 further per-point hypotheses,
     most confident first, each rotated at least 20 degrees from those before it (for
-    verification against the depth, :func:`tracking.refine.best_fitting`).
+    verification against the depth, :func:`fitting.refine.best_fitting`).
     """
     name: str
     T_cam_obj: Optional[np.ndarray]

@@ -32,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _user_error_types() -> tuple[type, ...]:
     types: list[type] = []
     for modname, attr in (("recordings.errors", "RecordingError"), ("csa6d.errors", "CSA6DError"),
-                          ("tracking.errors", "TrackingError"), ("pipeline.errors", "PipelineError")):
+                          ("tracking.errors", "TrackingError"), ("fitting.errors", "FittingError"),
+                          ("pipeline.errors", "PipelineError")):
         try:
             types.append(getattr(importlib.import_module(modname), attr))
         except (ImportError, AttributeError):

@@ -20,7 +20,8 @@ from pydantic.json_schema import SkipJsonSchema
 
 from configuration import Section, load, read_toml
 from csa6d.regions import RegionConfig
-from tracking.config import FilterConfig, OdometryConfig, RefineConfig, TrackerConfig, VerifyConfig
+from fitting.config import RefineConfig, VerifyConfig
+from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
 
 from .errors import ConfigError
 
@@ -85,7 +86,7 @@ class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
 
 
 class EstimateRefineConfig(RefineConfig, path="estimate.icp_refine", error=ConfigError):
-    """ICP of each network estimate against its visible model points (tracking.refine), tuned on
+    """ICP of each network estimate against its visible model points (fitting.refine), tuned on
     network estimates (models/ycbv/README.md)."""
     enabled: bool = True
     voxel_size: float = Field(0.01, gt=0)            # metres
@@ -98,7 +99,7 @@ class EstimateRefineConfig(RefineConfig, path="estimate.icp_refine", error=Confi
 
 
 class EstimateVerifyConfig(VerifyConfig, path="estimate.verify", error=ConfigError):
-    """The verification search of the network's hypotheses (tracking.verify), as the pipeline runs it."""
+    """The verification search of the network's hypotheses (fitting.verify), as the pipeline runs it."""
     enabled: bool = True
     refine_top: int = Field(2, ge=1)
     rounds: int = Field(2, ge=1)
@@ -139,11 +140,11 @@ class TrackConfig(Section, path="track", error=ConfigError):
     near_symmetry_m: float = 0.01   # principal-axis turns moving the model points less than this (and, unless the object is declared symmetric, 3 % of the diameter) count as symmetries in association (0 = off)
     mode: Literal["estimate", "refine"] = "refine"   # refine: confirmed tracks are refined (ICP) from their predicted pose
     reinit_every: int = Field(10, ge=0, description="0 = never")   # refine mode: the network estimates every object on every N-th frame
-    refine_visibility: Literal["hpr", "zbuffer"] = "zbuffer"   # refine mode: the tracked objects' visible model points (tracking.visibility); the verification's ICP keeps estimate.icp_refine.visibility
+    refine_visibility: Literal["hpr", "zbuffer"] = "zbuffer"   # refine mode: the tracked objects' visible model points (fitting.visibility); the verification's ICP keeps estimate.icp_refine.visibility
     refine_stages: int = Field(2, ge=1)   # refine mode: ICP stages per tracked object (each after the first at half the correspondence distance)
     live_refine_stages: int = Field(1, ge=1)   # ... in live runs (one: 30 against 46 ms for 3 objects; offline real scenes ADD(S) 84.1 -> 79.7)
     refine_max_observed: int = Field(0, ge=0)   # refine mode: observed points per tracked object's ICP (an even subsample; 0 = estimate.icp_refine.max_observed)
-    refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (tracking.verify score) is lower gets the network
+    refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (fitting.verify score) is lower gets the network
     feedback_timeout_s: float = Field(120.0, gt=0, description="seconds")   # refine mode, offline: how long the estimate stage waits for the track stage's poses
     filter: FilterConfig
     tracker: StageTrackerConfig

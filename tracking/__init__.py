@@ -1,15 +1,14 @@
-"""Tracking: Kalman filtering of 6D poses across frames, camera ego-motion, ICP refinement,
-stability metrics.
+"""Tracking: Kalman filtering of 6D poses across frames, camera ego-motion, stability metrics.
 
 Standalone numpy / scipy / filterpy / kiss-icp (no torch, zenoh, or the ``recordings`` /
-``csa6d`` / ``pipeline`` packages). kiss-icp is imported only when odometry or refinement is used.
+``csa6d`` / ``pipeline`` / ``fitting`` packages). kiss-icp is imported only when odometry is used.
+The depth-based pose fitting (ICP refinement, verification) is its own package, :mod:`fitting`.
 
 * :mod:`tracking.lie` — SO(3)/SE(3) exp, log, Jacobians.
 * :mod:`tracking.pose_filter` — error-state constant-velocity filter on SE(3), RTS smoother.
 * :mod:`tracking.tracker` — multi-object tracker with an explicit track life cycle.
 * :mod:`tracking.symmetry` — object symmetries as plain data.
 * :mod:`tracking.odometry` — camera ego-motion (kiss-icp depth odometry or given poses).
-* :mod:`tracking.refine` — ICP refinement against visible model points.
 * :mod:`tracking.stability` — jitter, acceleration, high-frequency, lag, stationarity metrics.
 * :mod:`tracking.config`, :mod:`tracking.errors` — frozen configs, exception root ``TrackingError``.
 """
@@ -18,7 +17,7 @@ import importlib
 # Exported names, imported from their modules on first use (PEP 562): ``import tracking.config``
 # (every configuration load) must not pay for filterpy and scipy.stats (~2 s at start-up).
 _EXPORTS = {
-    "config": ("EgoMotionSource", "FilterConfig", "NoiseModel", "OdometryConfig", "RefineConfig", "TrackerConfig",
+    "config": ("EgoMotionSource", "FilterConfig", "NoiseModel", "OdometryConfig", "TrackerConfig",
                "TrackingConfig"),
     "errors": ("TrackingError",),
     "pose_filter": ("FilterRecord", "PoseFilter", "SmoothedTrack", "smooth_track"),

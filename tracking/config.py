@@ -7,7 +7,7 @@ did you mean 'sigma_acc_rot'?``; ``to_dict()`` gives the plain form back.
 from __future__ import annotations
 
 import enum
-from typing import Literal, Optional
+from typing import Optional
 
 from pydantic import Field
 
@@ -16,7 +16,7 @@ from configuration import Section
 from .errors import ConfigError
 
 __all__ = ["NoiseModel", "MotionModel", "EgoMotionSource", "FilterConfig", "TrackerConfig", "OdometryConfig",
-           "RefineConfig", "VerifyConfig", "TrackingConfig"]
+           "TrackingConfig"]
 
 
 class NoiseModel(str, enum.Enum):
@@ -106,62 +106,8 @@ class OdometryConfig(Section, path="track.odometry", error=ConfigError):
         self.check("max_range", self.max_range > self.min_range, f"a number > min_range ({self.min_range})")
 
 
-class RefineConfig(Section, path="track.refine", error=ConfigError):
-    """ICP refinement of an object pose against its visible model points (:mod:`tracking.refine`).
-    Metres, radians."""
-    enabled: bool = False
-    voxel_size: float = Field(0.02, gt=0)
-    max_correspondence: float = Field(0.03, gt=0)
-    kernel: float = Field(0.01, gt=0)
-    max_num_iterations: int = Field(100, ge=1)
-    convergence_criterion: float = Field(1e-5, gt=0)
-    max_num_threads: int = Field(1, ge=0)
-    visibility: Literal["hpr", "zbuffer"] = "hpr"    # visible model points: hidden-point removal or a z-buffer (tracking.visibility)
-    hpr_exponent: float = Field(2.5, gt=0)           # gamma of the hidden-point-removal radius R = max|p| * 10**gamma
-    zbuffer_slack: float = Field(0.005, gt=0)        # metres: a point this far behind its z-buffer cell's nearest is still visible
-    min_points: int = Field(30, ge=3)
-    max_observed: int = 2000                         # observed points used (even subsample); 0 = all, else >= min_points
-    max_points_per_voxel: int = 0                    # model points kept per voxel of the kiss-icp map (0 = all)
-    min_improvement: float = Field(0.0, ge=0, lt=1)  # accepted when the median observed-to-model distance drops by this share ...
-    max_correction_t: float = Field(0.05, gt=0)      # ... and the correction stays within these
-    max_correction_rot: float = Field(0.5, gt=0)
-
-    def __post_init__(self) -> None:
-        self.check("max_observed", self.max_observed == 0 or self.max_observed >= self.min_points,
-                   f"0 (all) or an integer >= min_points ({self.min_points})")
-
-
-class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
-    """Pose hypothesis verification and principal-axis flip search (:mod:`tracking.verify`)."""
-    enabled: bool = False
-    axis_flips: bool = True
-    recentre: bool = True
-    tau: float = Field(0.01, gt=0, description="metres")   # depth agreement distance
-    refine_top: int = Field(3, ge=1)                 # candidates ICP-refined after the cheap scoring
-    tie_margin: float = Field(0.02, ge=0, lt=1)      # scores this close to the best tie; a tie goes to the nearest in rotation to the first (most confident)
-    hold_margin: float = Field(0.05, ge=0, lt=1)     # the same about the previous frame's pose, itself a candidate (hysteresis; 0 = none, as estimate replicas need)
-    colour: bool = True                              # coloured models: among twins within colour_margin of the kept pose, the best colour match wins ...
-    colour_margin: float = Field(0.05, ge=0, lt=1)
-    colour_min_gain: float = Field(0.05, ge=0, lt=2)   # ... by at least this NCC gain
-    colour_weight: float = Field(0.0, ge=0)          # the margin widens by this times the NCC gain
-    max_observed: int = 500                          # even subsample for scoring; 0 = all, else >= 10
-    max_model_points: int = 1000                     # 0 = all, else >= 10
-    coarse_tau: float = Field(0.0, ge=0, description="metres; 0 = off")   # too few fits at tau before ICP: the rest are ranked at this distance
-    rounds: int = Field(1, ge=1)                     # flip searches, each about the best pose of the one before
-    principal_below: float = Field(0.0, ge=0, le=1)  # best score below this: also search the 24 poses aligning the model's principal axes with the observed points' (0 = never)
-    min_score: float = Field(0.0, ge=0, le=1)        # an object masked by the segmentation network whose best pose scores less is dropped: not reported
-    max_brightness: float = Field(0.0, ge=0)         # ... and one whose textured model at its best pose is brighter or darker than the image by more than this ln-ratio (0 = off)
-    reject_memory: int = Field(0, ge=0)              # such a dropped object stays dropped, unsearched, while its mask overlaps the dropped one by reject_iou, up to this many frames (0 = search every frame)
-    reject_iou: float = Field(0.7, gt=0, le=1)
-
-    def __post_init__(self) -> None:
-        for n in ("max_observed", "max_model_points"):
-            self.check(n, getattr(self, n) == 0 or getattr(self, n) >= 10, "0 (all) or an integer >= 10")
-
-
 class TrackingConfig(Section, path="track", error=ConfigError):
     """All tracking settings, the ``[track]`` table."""
     filter: FilterConfig
     tracker: TrackerConfig
     odometry: OdometryConfig
-    refine: RefineConfig

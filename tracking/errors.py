@@ -6,7 +6,7 @@ Messages carry the values involved so one line is enough to act on.
 import configuration
 
 __all__ = ["TrackingError", "ConfigError", "DetectionError", "StampError", "SymmetryError",
-           "OdometryError", "RefineError", "MetricError"]
+           "OdometryError", "MetricError"]
 
 
 class TrackingError(Exception):
@@ -32,9 +32,6 @@ class SymmetryError(TrackingError):
 class OdometryError(TrackingError):
     """Camera odometry cannot produce a pose (too few points, missing given pose, bad input)."""
 
-
-class RefineError(TrackingError):
-    """ICP refinement got unusable input."""
 
 
 class MetricError(TrackingError):

@@ -221,7 +221,7 @@ def symmetry_transforms(sym: ObjectSymmetry, n_continuous: int = 36) -> np.ndarr
 def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
     """The 24 proper rotations (3, 3, model frame) mapping the principal axes of the model
     points onto themselves (signed permutations), identity first; about the centroid, see
-    :func:`tracking.verify.verify_pose`."""
+    :func:`fitting.verify.verify_pose`."""
     pts = np.asarray(model_points, float)
     c = pts - pts.mean(axis=0)
     _, V = np.linalg.eigh(c.T @ c)

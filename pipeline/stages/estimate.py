@@ -79,7 +79,7 @@ class EstimateStage:
         self.last_seq = -1
         self._feedback = None
         self._colour_cache: dict = {}
-        self._spacing: dict[str, float] = {}        # name -> tracking.verify.point_spacing of its model points
+        self._spacing: dict[str, float] = {}        # name -> fitting.verify.point_spacing of its model points
         self._kept: dict = {}       # name -> T_cam_obj kept in frame _kept_seq (verification hysteresis)
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
@@ -89,7 +89,7 @@ class EstimateStage:
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
         self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
-        from ..verify_pool import VerifyPool, verify_workers
+        from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
         share = 1 if standalone else cfg.estimate.replicas
@@ -131,16 +131,16 @@ class EstimateStage:
         return out
 
     def _spacing_of(self, name: str, pts: np.ndarray) -> float:
-        """tracking.visibility.point_spacing of the object's model points: a KD-tree, once per object."""
+        """fitting.visibility.point_spacing of the object's model points: a KD-tree, once per object."""
         if name not in self._spacing:
-            from tracking.visibility import point_spacing
+            from fitting.visibility import point_spacing
             self._spacing[name] = point_spacing(pts)
         return self._spacing[name]
 
     def _refined(self, name: str, T_pred: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray):
         """ICP from the predicted pose; the entry if its fit scores at least track.refine_min_score."""
-        from tracking.refine import masked_points, refine_pose
-        from tracking.verify import pose_score
+        from fitting.refine import masked_points, refine_pose
+        from fitting.verify import pose_score
         pts = self._points(name)
         if pts is None:
             return None
@@ -301,8 +301,8 @@ class EstimateStage:
         """Live, nothing tracked yet: per object the network hypothesis that fits the masked depth
         best, ICP-refined as a tracked object is (``quick``: no verification search; the search
         behind the stream follows and supersedes it where it fits better)."""
-        from tracking.refine import masked_points
-        from tracking.verify import pose_score
+        from fitting.refine import masked_points
+        from fitting.verify import pose_score
         out = []
         for r in self.estimator.estimate(rgb, depth, K, sel, frame=seq):
             pts = self._points(r.name) if r.ok else None
@@ -408,7 +408,7 @@ class EstimateStage:
 
     def _verify(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> None:
         """Keep, per object, the network hypothesis whose visible model points fit the depth best."""
-        from tracking.refine import keep_best_fitting
+        from fitting.refine import keep_best_fitting
         keep_best_fitting(results, depth, K, masks, self._points)
 
     def _points(self, name: str):
@@ -418,7 +418,7 @@ class EstimateStage:
     def _colours(self, name: str) -> tuple:
         """(points, colours) of the object's coloured mesh for the verification, or (None, None)."""
         if name not in self._colour_cache:
-            from tracking.verify import coloured_points
+            from fitting.verify import coloured_points
             cat = self.catalogue
             cp = coloured_points(cat.by_name(name)) if cat is not None and name in cat else None
             self._colour_cache[name] = cp if cp is not None else (None, None)
@@ -426,7 +426,7 @@ class EstimateStage:
 
     def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict, rgb=None, seq: int = 0,
                 hold: bool = True) -> dict:
-        """The verification search (tracking.verify): per object, the network's hypotheses and
+        """The verification search (fitting.verify): per object, the network's hypotheses and
         the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
         (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
         from tracking.lie import rotation_angle
@@ -469,7 +469,7 @@ class EstimateStage:
 
     def _refine(self, p: Packet, ests: list[dict]) -> None:
         """ICP refinement of each estimate against the depth inside its mask; kept only if it improves the fit."""
-        from tracking.refine import refine_from_depth
+        from fitting.refine import refine_from_depth
         mask_img = np.asarray(p.arrays["mask"])
         index = {m["name"]: m["index"] for m in p.meta.get("masks", [])}
         K = np.asarray(p.meta["K"], float).reshape(3, 3)

@@ -2,13 +2,12 @@
 import numpy as np
 import pytest
 
-from tracking import RefineConfig
-from tracking.config import VerifyConfig
-from tracking.errors import ConfigError
+from fitting.config import RefineConfig, VerifyConfig
+from fitting.errors import ConfigError
 from tracking.lie import rotation_angle, se3_exp
-from tracking.verify import axis_flips, pose_score, verify_pose
+from fitting.verify import axis_flips, pose_score, verify_pose
 from tracking.odometry import backproject
-from tests.test_tracking_refine import box_points
+from tests.test_fitting_refine import box_points
 
 
 SIZE = (0.08, 0.16, 0.2)
@@ -225,7 +224,7 @@ def test_the_previous_frame_s_pose_is_a_candidate_when_the_network_is_lost(scene
 
 
 def test_the_searchs_median_is_numpys():
-    from tracking.visibility import _median
+    from fitting.visibility import _median
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 4, 499, 500):
         a, b = rng.normal(size=n), rng.normal(size=(n, 3))
@@ -239,7 +238,7 @@ def test_the_observed_points_principal_axes_are_searched_when_nothing_near_the_n
     """A hypothesis 45 degrees off about a diagonal: none of its flips is near enough for ICP;
     with ``principal_below`` the poses aligning the box's principal axes with the observed
     points' are searched as well (index -3), and one of them is."""
-    from tracking.verify import principal_alignment
+    from fitting.verify import principal_alignment
     T_gt, depth, mask, pts = scene
     wrong = flip(T_gt, np.ones(3) / np.sqrt(3), 45)
     icp = RefineConfig(enabled=True)
@@ -262,7 +261,7 @@ def test_brightness_ratio_tells_a_dark_surface_from_the_object(scene):
     """ln(image / model brightness) at the seen model points: about ln(0.6) for the box under
     render_rgbd's camera response (0.6 x + 20), far below for the same pose on a black surface;
     verify_pose reports it for the kept pose, NaN without colours."""
-    from tracking.verify import brightness_ratio
+    from fitting.verify import brightness_ratio
     T_gt = scene[0]
     rgb, depth, mask = render_rgbd(T_gt)
     pts, cpts = box_surface(2000, seed=1), box_surface(3000, seed=3)

@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.errors import ConfigError
-from pipeline.verify_pool import VerifyPool, verify_workers
+from fitting.pool import VerifyPool, verify_workers
 from tests.helpers import write_synth_recording
 
 
@@ -57,7 +57,7 @@ def test_verify_workers_give_the_output_of_the_estimate_process(tmp_path):
 def _jobs(n=3, seed=0):
     """Verification problems with a known answer: a box's depth rendered at a pose, the
     candidates the pose, a wrong turn of it and a far-off one."""
-    from tracking.config import VerifyConfig
+    from fitting.config import VerifyConfig
     rng = np.random.default_rng(seed)
     K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
     jobs, truth = [], []
@@ -81,7 +81,7 @@ def _jobs(n=3, seed=0):
 
 
 def test_a_pool_gives_the_search_of_the_process_and_survives_its_workers_dying(caplog):
-    from tracking.verify import verify_pose
+    from fitting.verify import verify_pose
     jobs, truth = _jobs()
     inline = [verify_pose(*a, **k) for a, k in jobs]
     for r, T in zip(inline, truth):                      # the rendered pose, not the one 1 cm off
@@ -95,7 +95,7 @@ def test_a_pool_gives_the_search_of_the_process_and_survives_its_workers_dying(c
         for pid in list(pool._ex._processes):            # the workers die between frames
             os.kill(pid, signal.SIGKILL)
         time.sleep(0.5)
-        with caplog.at_level(logging.WARNING, logger="pipeline.verify_pool"):
+        with caplog.at_level(logging.WARNING, logger="fitting.pool"):
             again = pool.search(jobs)
         assert pool.broken and not pool.parallel and "worker processes failed" in caplog.text
         for a, b in zip(inline, again):

@@ -2,7 +2,7 @@
 
 Steps (:func:`refine_pose`):
 
-1. visible model points (:mod:`tracking.visibility`), computed at the current estimate: by
+1. visible model points (:mod:`fitting.visibility`), computed at the current estimate: by
    hidden-point removal (``visibility = "hpr"``, a convex hull per pose) or a z-buffer of the
    points (``"zbuffer"``). Registering against all model points would pull the pose towards
    the unseen back side (a ~4 mm bias, field notes).
@@ -27,11 +27,12 @@ from typing import Optional
 import numpy as np
 from scipy.spatial import cKDTree
 
+from tracking.lie import rotation_angle, se3_inv
+from tracking.odometry import backproject
+from tracking.pose_filter import check_pose
+
 from .config import RefineConfig
 from .errors import RefineError
-from .lie import rotation_angle, se3_inv
-from .odometry import backproject
-from .pose_filter import check_pose
 from .visibility import hidden_point_removal, point_spacing, zbuffer_visible
 
 __all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting",
@@ -150,7 +151,7 @@ def masked_points(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, max_obse
                   max_depth: float = 10.0) -> np.ndarray:
     """The depth (H, W, metres) inside ``mask`` (H, W) bool back-projected to camera-frame
     points (M, 3), non-finite ones dropped, an even subsample of at most ``max_observed``
-    (0 = all): the observed object points of :func:`best_fitting` and :mod:`tracking.verify`."""
+    (0 = all): the observed object points of :func:`best_fitting` and :mod:`fitting.verify`."""
     obs = backproject(depth_m, K, ~np.asarray(mask, bool), 1e-6, max_depth)
     obs = obs[np.all(np.isfinite(obs), axis=1)]
     if max_observed and len(obs) > max_observed:

@@ -3,9 +3,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tracking import RefineConfig
+from fitting.config import RefineConfig
 from tracking.lie import rotation_angle, se3_exp
-from tracking.refine import refine_from_depth, refine_pose, visible_points
+from fitting.refine import refine_from_depth, refine_pose, visible_points
 
 MODELS = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv-sample" / "models"
 
@@ -91,7 +91,7 @@ def test_refine_from_depth_uses_the_mask():
 
 
 def test_best_fitting_picks_the_hypothesis_that_matches_the_depth():
-    from tracking.refine import best_fitting
+    from fitting.refine import best_fitting
     model, T_gt, K, mask, depth = _box_seen_from_the_front()
     lying = T_gt @ se3_exp(np.array([np.pi / 2, 0, 0, 0, 0, 0]))   # the same box turned by 90 degrees
     j, fits = best_fitting([lying, T_gt], depth, K, mask, model)
@@ -129,11 +129,11 @@ def test_estimator_alternatives_are_rotation_distinct():
 
 
 def test_the_zbuffer_sees_the_side_hidden_point_removal_sees_and_refines_alike():
-    """tracking.visibility: the z-buffer keeps the camera-facing side of a box as hidden-point
+    """fitting.visibility: the z-buffer keeps the camera-facing side of a box as hidden-point
     removal does (most points in common, none of the back), and ICP with either visibility
     recovers the same pose."""
     from scipy.spatial import cKDTree
-    from tracking.visibility import hidden_point_removal, zbuffer_visible
+    from fitting.visibility import hidden_point_removal, zbuffer_visible
     model = box_points(3000, (0.1, 0.06, 0.04), seed=2)
     T = se3_exp(np.array([0.3, -0.5, 0.2, 0.0, 0.0, 0.0]))
     T[:3, 3] = [0.02, 0.01, 0.5]

@@ -34,10 +34,11 @@ from typing import Optional, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from tracking.lie import rotation_angle
+from tracking.symmetry import axis_flips, flip_transforms
+
 from .config import RefineConfig, VerifyConfig
-from .lie import rotation_angle
 from .refine import masked_points, refine_pose
-from .symmetry import axis_flips, flip_transforms
 from .visibility import _median, point_spacing, zbuffer_visible
 
 __all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "brightness_ratio", "coloured_points", "axis_flips",
@@ -59,7 +60,7 @@ def _posed(points: np.ndarray, T: np.ndarray) -> np.ndarray:
 
 def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -> np.ndarray:
     """Bool (N,): camera-frame points p (N, 3) not hidden by other points, by a z-buffer on
-    image cells two point spacings wide (:func:`tracking.visibility.zbuffer_visible`)."""
+    image cells two point spacings wide (:func:`fitting.visibility.zbuffer_visible`)."""
     return zbuffer_visible(p, spacing, depth_slack, K)
 
 

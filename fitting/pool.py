@@ -1,6 +1,6 @@
 """The verification search of one frame's objects on several cores.
 
-The search (:func:`tracking.verify.verify_pose`) is most of the estimate stage's time with the
+The search (:func:`fitting.verify.verify_pose`) is most of the estimate stage's time with the
 network (about 0.3 s per object on these CPUs against 0.03 s for the network) and holds the GIL
 (threads gave 1.09x on 2 cores), so :class:`VerifyPool` runs one object per worker process. The
 search is a pure function of its inputs: the results are identical to running it in the stage's
@@ -30,14 +30,15 @@ def verify_workers(configured: int, replicas: int = 1) -> int:
     1.31-1.69x with 2. Workers start as frames need them (at most one per object)."""
     if configured:
         return int(configured)
-    from .replicas import usable_cores
-    share = usable_cores() // max(1, int(replicas))
+    import os
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    share = cores // max(1, int(replicas))
     return 2 * share if share >= 2 else 1
 
 
 def _search(job: tuple):
     """One object's search in a worker: (args, kwargs) of verify_pose."""
-    from tracking.verify import verify_pose
+    from .verify import verify_pose
     args, kwargs = job
     return verify_pose(*args, **kwargs)
 
@@ -60,14 +61,14 @@ class VerifyPool:
             method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
             ctx = mp.get_context(method)
             if method == "forkserver":
-                ctx.set_forkserver_preload(["tracking.verify"])
+                ctx.set_forkserver_preload(["fitting.verify"])
             self._ex = ProcessPoolExecutor(self.n, mp_context=ctx)
         return self._ex
 
     def search(self, jobs: list[tuple], sizes: Optional[list[int]] = None) -> list:
         """verify_pose(*args, **kwargs) for each (args, kwargs) of ``jobs``, in their order;
         ``sizes``: the work of each (e.g. mask pixels), the largest sent first."""
-        from tracking.verify import verify_pose
+        from .verify import verify_pose
         if not self.parallel or len(jobs) < 2:
             return [verify_pose(*a, **k) for a, k in jobs]
         from concurrent.futures.process import BrokenProcessPool
