@@ -49,25 +49,19 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     pipeline's ``segment.objects``)."""
     refine = vcfg = None
     if icp is not None:
+        import dataclasses
         from fitting.config import RefineConfig, VerifyConfig
-        from fitting.refine import refine_from_depth
-        from fitting.verify import verify_pose
+        from fitting.search import settle
         rcfg = RefineConfig.from_dict({**icp, "enabled": True}, "icp")
-        vcfg = VerifyConfig.from_dict({**verify, "enabled": True}, "verify") if verify is not None else None
+        vcfg = VerifyConfig.from_dict({**(verify or {}), "enabled": verify is not None}, "verify")
 
-        def refine(r, f, mask, name):
-            T = r.T_cam_obj if r is not None else None
-            if T is None:
-                return None
-            depth = np.asarray(f.depth, np.float32)
-            if vcfg is not None:
-                cands = [T] + [A for A, _ in (r.alternatives or [])]
-                cp, cc = colour_of.get(name, (None, None))
-                v = verify_pose(cands, depth, f.K, mask, points[name], vcfg, rcfg, rgb=np.asarray(f.rgb),
-                                colour_points=cp, colours=cc)
-                return T if v is None else v.T_cam_obj
-            r = refine_from_depth(T, depth, f.K, mask, points[name], rcfg)
-            return r.T_cam_obj if r.accepted else T
+        def refine(results, f, masks):
+            """The ICP tables: the estimates settled against the depth as the estimate stage does
+            (fitting.search.settle), on copies (the network's own poses make the other tables)."""
+            copies = [dataclasses.replace(r) for r in results]
+            settle(copies, f.depth, f.K, masks, points.get, vcfg, rcfg, hypotheses, rgb=np.asarray(f.rgb),
+                   colours_of=lambda n: colour_of.get(n, (None, None)))
+            return {r.name: r.T_cam_obj for r in copies}
     from recordings.reader import open_recording
     from .inference import Estimator
     kw = {} if refine_iterations is None else {"refine_iterations": refine_iterations}
@@ -116,7 +110,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
     for cat, f in frames:
         if max_frames and n_frames >= max_frames:
             break
-        if vcfg is not None and id(cat) not in colour_cats:     # each recording's catalogue: its meshes
+        if vcfg is not None and vcfg.enabled and id(cat) not in colour_cats:     # each recording's catalogue: its meshes
             from fitting.verify import coloured_points
             colour_cats.add(id(cat))
             colour_of.clear()
@@ -138,9 +132,9 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
             rows["gt"].append(_row(f.index, r.name, r.T_cam_obj, gts[r.name][0], points, symmetric))
         if refine is not None:
             t = time.perf_counter()
+            settled = refine(res, f, gmasks)
             for r in res:
-                T = refine(r, f, gts[r.name][1], r.name)
-                rows["gt_icp"].append(_row(f.index, r.name, T, gts[r.name][0], points, symmetric))
+                rows["gt_icp"].append(_row(f.index, r.name, settled[r.name], gts[r.name][0], points, symmetric))
             times["icp_ms"].append((time.perf_counter() - t) * 1e3)
         if seg is not None:
             t = time.perf_counter()
@@ -173,12 +167,12 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
             t = time.perf_counter()
             res = {r.name: r for r in verified(est.estimate(f.rgb, f.depth, f.K, masks), f, masks)} if masks else {}
             times["estimate_seg_ms"].append((time.perf_counter() - t) * 1e3)
+            settled = refine(list(res.values()), f, masks) if refine is not None else {}
             for n, (T_gt, _) in gts.items():
                 T = res[n].T_cam_obj if n in res else None
                 rows["seg"].append(_row(f.index, n, T, T_gt, points, symmetric))
                 if refine is not None:
-                    T = refine(res.get(n), f, masks[n], n) if n in masks else None
-                    rows["seg_icp"].append(_row(f.index, n, T, T_gt, points, symmetric))
+                    rows["seg_icp"].append(_row(f.index, n, settled.get(n), T_gt, points, symmetric))
     out = {"checkpoint": checkpoint, "seg_checkpoint": seg_checkpoint,
            "regions": dict(regions) if regcfg is not None else None, "known_objects": bool(known_objects), "recording": ", ".join(map(str, paths)),
            "hypotheses": hypotheses, "verify": dict(verify) if verify is not None else None,

@@ -24,6 +24,7 @@ from typing import Optional
 
 import numpy as np
 
+from fitting.search import SUPERSEDE_RAD
 from recordings.catalogue import Catalogue
 
 from ..config import PipelineConfig
@@ -33,8 +34,6 @@ from ..oracle import OracleEstimator
 from ..wire import Packet
 
 __all__ = ["EstimateStage", "SUPERSEDE_RAD"]
-
-SUPERSEDE_RAD = np.radians(20.0)   # the verification's hypotheses are at least 20 degrees apart
 
 
 class EstimateStage:
@@ -212,8 +211,6 @@ class EstimateStage:
             self._remember_rejections(poor, mask_img, {m["name"]: m["index"] for m in masks}, p.seq)
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
-        if self.refine_cfg.enabled and ests and self.kind != "oracle":   # the oracle's noise is what it is set to
-            self._refine(p, [e for e in ests if "verify" not in e and "refined" not in e])
         if self.kind != "oracle":
             self._keep(ests, p.seq)
         self.frames += 1
@@ -257,18 +254,20 @@ class EstimateStage:
 
     def _search_once(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, hold: bool) -> tuple[list, list, dict]:
         """:meth:`_full_search` without the alternatives."""
+        from fitting.search import settle, verify_record
         results = self.estimator.estimate(rgb, depth, K, sel, frame=seq)
-        if self.verify_cfg.enabled:
-            verified = self._search(results, depth, K, sel, rgb, seq, hold)
-        else:
-            verified = {}
-            if self.estimator.hypotheses > 1:
-                self._verify(results, depth, K, sel)
+        previous = self._kept if hold and self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0 else {}
+        fitted = settle(results, depth, K, sel, self._points, self.verify_cfg, self.refine_cfg, self.estimator.hypotheses,
+                        rgb=rgb, colours_of=self._colours, previous_of=previous.get, pool=self.verify_pool)
         ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
                  "n_points": int(r.n_points)} for r in results if r.ok]
         for e in ests:
-            if e["name"] in verified:
-                e["verify"] = verified[e["name"]]
+            f = fitted.get(e["name"])
+            if f is not None and self.verify_cfg.enabled:
+                e["verify"] = verify_record(f, previous.get(e["name"]))
+            elif f is not None:             # ICP alone (verification off)
+                e["icp"] = {"accepted": bool(f.accepted), "median_before_mm": float(f.median_before) * 1e3,
+                            "median_after_mm": float(f.median_after) * 1e3}
         # masks of the segmentation network (not the recording's labels, which name objects that are
         # there): an object no pose of which explains the depth is most likely not there
         poor = {e["name"]: why for e in ests if (why := self._poor_fit(e, by_network))}
@@ -406,11 +405,6 @@ class EstimateStage:
         return self.cfg.track.enabled and camera_source(
             self.cfg.track.ego_motion, p.meta.get("gt", {}).get("T_world_cam") is not None) == "odometry"
 
-    def _verify(self, results, depth: np.ndarray, K: np.ndarray, masks: dict) -> None:
-        """Keep, per object, the network hypothesis whose visible model points fit the depth best."""
-        from fitting.refine import keep_best_fitting
-        keep_best_fitting(results, depth, K, masks, self._points)
-
     def _points(self, name: str):
         cat = self.catalogue
         return cat.by_name(name).points if cat is not None and name in cat else None
@@ -424,66 +418,11 @@ class EstimateStage:
             self._colour_cache[name] = cp if cp is not None else (None, None)
         return self._colour_cache[name]
 
-    def _search(self, results, depth: np.ndarray, K: np.ndarray, masks: dict, rgb=None, seq: int = 0,
-                hold: bool = True) -> dict:
-        """The verification search (fitting.verify): per object, the network's hypotheses and
-        the principal-axis flips of the first, scored against depth and mask, the best ICP-refined
-        (when ICP is on). Returns name -> {score, index, icp} of the objects it settled."""
-        from tracking.lie import rotation_angle
-        refine = self.refine_cfg if self.refine_cfg.enabled else None
-        todo, jobs = [], []
-        for r in results:
-            pts = self._points(r.name) if r.ok else None
-            if pts is None:
-                continue
-            cands = [r.T_cam_obj] + [T for T, _ in (r.alternatives or [])]
-            cp, cc = self._colours(r.name)
-            previous = (self._kept.get(r.name) if hold and self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0
-                        else None)
-            todo.append((r, previous))
-            jobs.append(((cands, depth, K, masks[r.name], pts, self.verify_cfg, refine),
-                         {"previous": previous, "rgb": rgb, "colour_points": cp, "colours": cc}))
-        sizes = [int(masks[r.name].sum()) for r, _ in todo] if self.verify_pool.parallel else None
-        found = self.verify_pool.search(jobs, sizes)
-        out = {}
-        for (r, previous), v in zip(todo, found):
-            if v is None:
-                continue
-            r.T_cam_obj = v.T_cam_obj
-            if v.index > 0:
-                r.confidence = r.alternatives[v.index - 1][1]
-            out[r.name] = {"score": round(float(v.score.score), 4), "index": int(v.index), "icp": bool(v.icp_accepted),
-                           "by_colour": bool(v.by_colour),
-                           "brightness": round(float(v.brightness), 3) if np.isfinite(v.brightness) else None,
-                           # weighed against the previous frame's pose (hold_margin) and turned away
-                           # from it: the track stage lets it re-seed the object's track
-                           "supersedes": previous is not None and bool(
-                               rotation_angle(previous[:3, :3].T @ v.T_cam_obj[:3, :3]) > SUPERSEDE_RAD)}
-        return out
-
     def _keep(self, ests: list[dict], seq: int) -> None:
         """Remember this frame's poses: the verification's reference in frame ``seq + 1`` only
         (an object not seen in this frame has none; a frame sent again starts afresh)."""
         self._kept = {e["name"]: np.asarray(e["T"], float).reshape(4, 4) for e in ests}
         self._kept_seq = seq
-
-    def _refine(self, p: Packet, ests: list[dict]) -> None:
-        """ICP refinement of each estimate against the depth inside its mask; kept only if it improves the fit."""
-        from fitting.refine import refine_from_depth
-        mask_img = np.asarray(p.arrays["mask"])
-        index = {m["name"]: m["index"] for m in p.meta.get("masks", [])}
-        K = np.asarray(p.meta["K"], float).reshape(3, 3)
-        depth = np.asarray(p.arrays["depth"], np.float32)
-        for e in ests:
-            obj = self.catalogue.by_name(e["name"]) if self.catalogue is not None and e["name"] in self.catalogue else None
-            if obj is None or obj.points is None or e["name"] not in index:
-                continue
-            r = refine_from_depth(np.asarray(e["T"], float).reshape(4, 4), depth, K, mask_img == index[e["name"]],
-                                  obj.points, self.refine_cfg)
-            e["icp"] = {"accepted": bool(r.accepted), "median_before_mm": float(r.median_before) * 1e3,
-                        "median_after_mm": float(r.median_after) * 1e3}
-            if r.accepted:
-                e["T"] = [float(v) for v in np.asarray(r.T_cam_obj).ravel()]
 
     def close(self) -> None:
         if self._executor is not None:
