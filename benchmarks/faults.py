@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     STAGES = stage_names(args.replicas)
     from pipeline.config import load_config
     from pipeline.inprocess import run_inprocess
-    from pipeline.orchestrator import run_pipeline
+    from pipeline.orchestrator import Faults, run_pipeline
     from recordings.results import read_detections
     from tests.helpers import write_synth_recording
     tmp = tempfile.mkdtemp(prefix="csa6d-faults-")
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     for k in range(args.runs):
         stage, n = rng.choice(STAGES), rng.randint(1, args.frames - 2)
         out = os.path.join(tmp, f"run{k}.mcap")
-        res = run_pipeline(rec, out, cfg, progress=False, kill_after=(stage, n))
+        res = run_pipeline(rec, out, cfg, progress=False, faults=Faults(kill_after=(stage, n)))
         if res.exit_code == 0:
             outcome = "identical" if _same(out, clean) else "differs"
         else:

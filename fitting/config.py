@@ -1,5 +1,6 @@
-"""The depth fitting's configuration sections (``estimate.icp_refine`` and ``estimate.verify`` of
-the pipeline, which gives them its own defaults). Metres, radians."""
+"""The depth fitting's configuration sections: the components' own (:class:`RefineConfig`,
+:class:`VerifyConfig`) and the estimate stage's, with the defaults of pipeline/config.toml
+(``estimate.icp_refine``, ``estimate.verify``). Metres, radians."""
 from __future__ import annotations
 
 from typing import Literal
@@ -10,7 +11,7 @@ from configuration import Section
 
 from .errors import ConfigError
 
-__all__ = ["RefineConfig", "VerifyConfig"]
+__all__ = ["RefineConfig", "VerifyConfig", "EstimateRefineConfig", "EstimateVerifyConfig"]
 
 
 class RefineConfig(Section, path="track.refine", error=ConfigError):
@@ -64,3 +65,32 @@ class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     def __post_init__(self) -> None:
         for n in ("max_observed", "max_model_points"):
             self.check(n, getattr(self, n) == 0 or getattr(self, n) >= 10, "0 (all) or an integer >= 10")
+
+
+# The estimate stage's sections live here, not in the pipeline: the verification's worker processes
+# unpickle them without importing the pipeline's configuration (0.75 s per worker).
+
+class EstimateRefineConfig(RefineConfig, path="estimate.icp_refine", error=ConfigError):
+    """The estimate stage's ICP of each network estimate (``estimate.icp_refine``), tuned on network
+    estimates (models/ycbv/README.md)."""
+    enabled: bool = True
+    voxel_size: float = Field(0.01, gt=0)            # metres
+    max_correspondence: float = Field(0.05, gt=0)    # metres (a second stage: half)
+    kernel: float = Field(0.02, gt=0)
+    max_num_iterations: int = Field(30, ge=1)
+    max_observed: int = 500                          # observed points used (an even subsample)
+    max_correction_t: float = Field(0.1, gt=0)       # metres; larger corrections are refused
+    max_correction_rot: float = Field(1.0, gt=0)     # radians
+
+
+class EstimateVerifyConfig(VerifyConfig, path="estimate.verify", error=ConfigError):
+    """The estimate stage's verification search of the network's hypotheses (``estimate.verify``)."""
+    enabled: bool = True
+    refine_top: int = Field(2, ge=1)
+    rounds: int = Field(2, ge=1)
+    coarse_tau: float = Field(0.03, ge=0, description="metres; 0 = off")
+    principal_below: float = Field(0.5, ge=0, le=1)
+    colour_weight: float = Field(0.5, ge=0)
+    min_score: float = Field(0.5, ge=0, le=1)
+    max_brightness: float = Field(0.8, ge=0)
+    reject_memory: int = Field(3, ge=0)

@@ -5,8 +5,8 @@ configuration file (the shipped default: ``pipeline/config.toml``, :data:`DEFAUL
 
 Every table is a typed section, and the code's defaults are the shipped file's (a test checks
 it): a key left out of a user's file means what it means in pipeline/config.toml.
-[estimate.icp_refine], [estimate.verify] and [track.tracker] are the tracking package's sections
-with the pipeline's defaults. Relative paths resolve against the config file's folder (:meth:`PipelineConfig.resolve`); ``csa6d config schema`` prints
+[estimate.icp_refine] and [estimate.verify] are fitting.config's estimator sections, [track.tracker]
+the tracking package's with the stage's history default. Relative paths resolve against the config file's folder (:meth:`PipelineConfig.resolve`); ``csa6d config schema`` prints
 the JSON schema (committed as docs/config.schema.json).
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pydantic.json_schema import SkipJsonSchema
 
 from configuration import Section, load, read_toml
 from csa6d.regions import RegionConfig
-from fitting.config import RefineConfig, VerifyConfig
+from fitting.config import EstimateRefineConfig, EstimateVerifyConfig
 from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
 
 from .errors import ConfigError
@@ -83,32 +83,6 @@ class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
     precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
     hypotheses: int = Field(8, ge=1)   # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
     threads: int = Field(0, ge=0, description="0 = the process's share of the cores")   # torch threads per estimate process; 0: cores / replicas
-
-
-class EstimateRefineConfig(RefineConfig, path="estimate.icp_refine", error=ConfigError):
-    """ICP of each network estimate against its visible model points (fitting.refine), tuned on
-    network estimates (models/ycbv/README.md)."""
-    enabled: bool = True
-    voxel_size: float = Field(0.01, gt=0)            # metres
-    max_correspondence: float = Field(0.05, gt=0)    # metres (a second stage: half)
-    kernel: float = Field(0.02, gt=0)
-    max_num_iterations: int = Field(30, ge=1)
-    max_observed: int = 500                          # observed points used (an even subsample)
-    max_correction_t: float = Field(0.1, gt=0)       # metres; larger corrections are refused
-    max_correction_rot: float = Field(1.0, gt=0)     # radians
-
-
-class EstimateVerifyConfig(VerifyConfig, path="estimate.verify", error=ConfigError):
-    """The verification search of the network's hypotheses (fitting.verify), as the pipeline runs it."""
-    enabled: bool = True
-    refine_top: int = Field(2, ge=1)
-    rounds: int = Field(2, ge=1)
-    coarse_tau: float = Field(0.03, ge=0, description="metres; 0 = off")
-    principal_below: float = Field(0.5, ge=0, le=1)
-    colour_weight: float = Field(0.5, ge=0)
-    min_score: float = Field(0.5, ge=0, le=1)
-    max_brightness: float = Field(0.8, ge=0)
-    reject_memory: int = Field(3, ge=0)
 
 
 class StageTrackerConfig(TrackerConfig, path="track.tracker", error=ConfigError):

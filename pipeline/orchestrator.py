@@ -31,7 +31,7 @@ from .runner import StageSpec, stage_main
 from .stages.sink import partial_path
 from .transport import Keys, open_session, open_session_on_free_port, stage_kind, stage_names
 
-__all__ = ["RunResult", "run_pipeline"]
+__all__ = ["RunResult", "Faults", "Supervisor", "run_pipeline"]
 
 log = logging.getLogger(__name__)
 
@@ -54,22 +54,26 @@ def _frame_estimate(path: str) -> Optional[int]:
         return None
 
 
-def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, realtime: bool = False,
-                 rate: float = 1.0, progress: bool = True, kill_after: Optional[tuple[str, int]] = None,
-                 drop_once: Optional[tuple[str, int]] = None) -> RunResult:
-    """Run all stages as processes; returns when the stream is done, a stage failed, or on Ctrl-C.
+@dataclass
+class Faults:
+    """Fault injection, for the tests and ``python -m benchmarks faults`` only (no command sets it):
+    ``kill_after = (stage, n)`` SIGKILLs that stage once n frames reached the sink;
+    ``drop_once = (stage, seq)`` makes that stage lose frame ``seq`` once (as if lost on the way)."""
+    kill_after: Optional[tuple[str, int]] = None
+    drop_once: Optional[tuple[str, int]] = None
 
-    Fault tests: ``kill_after = (stage, n)`` SIGKILLs that stage once n frames reached the sink;
-    ``drop_once = (stage, seq)`` makes that stage lose frame ``seq`` once (as if lost on the way).
-    """
-    import zenoh
+
+def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, realtime: bool = False,
+                 rate: float = 1.0, progress: bool = True, faults: Optional[Faults] = None) -> RunResult:
+    """Run all stages as processes; returns when the stream is done, a stage failed, or on Ctrl-C."""
+    import zenoh  # noqa: F401 -- fails here, before any process starts, when Zenoh is not installed
     # Ctrl-C is remembered as well as raised (pipeline.interrupt): a KeyboardInterrupt swallowed
     # inside a library still stops the run, the loops below check the flag
     from . import interrupt
     before = interrupt.install()
     try:
-        return _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after,
-                             interrupt.interrupted, drop_once)
+        return Supervisor(input_path, output_path, cfg, realtime, rate, progress, faults or Faults(),
+                          interrupt.interrupted).run()
     finally:
         interrupt.restore(before)
 
@@ -107,156 +111,169 @@ def check_replicas(n: int) -> None:
                             f"{cores} here and start the others on other machines (csa6d stage estimate --replica K/N)")
 
 
-def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_after, interrupted,
-                  drop_once=None) -> RunResult:
-    import zenoh
-    check_replicas(cfg.estimate.replicas)
-    STAGES = stage_names(cfg.estimate.replicas, cfg.segment.replicas)
-    keys = Keys(cfg.run.run_id)
-    z = cfg.zenoh
-    via_router = bool(z.connect) or z.mode == "client"
-    connect = list(z.connect) if via_router else []
-    if z.listen or via_router:
-        hub = list(z.listen)
-        session = open_session(z, listen=hub, connect=connect)
-    else:                                       # the stages connect to the orchestrator's session
-        session, endpoint = open_session_on_free_port(z, connect=connect)
-        hub = [endpoint]
-    try:
-        secret = configured_secret(cfg.run.secret_file) or new_secret()
-    except ValueError as e:
-        raise PipelineError(str(e)) from None
-    envelope = Envelope(run_key(secret, keys.run), owner="csa6d run")
-    status_q: "queue.Queue[dict]" = queue.Queue()
-    alive: set[str] = set()          # stages that said they are ready (authenticated status messages)
-    alive_since: dict[str, float] = {}
-    acked = [0]
+class Supervisor:
+    """One run's stage processes: :meth:`launch` them, :meth:`await_ready`, :meth:`supervise`
+    the stream (restarts, stalls, progress), :meth:`shut_down` (the sink finalises, every process
+    ends). :meth:`run` does the four and returns the :class:`RunResult`."""
 
-    def on_status(s, payload: bytes) -> None:
+    def __init__(self, input_path: str, output_path: str, cfg: PipelineConfig, realtime: bool, rate: float,
+                 progress: bool, faults: Faults, interrupted):
+        import zenoh
+        check_replicas(cfg.estimate.replicas)
+        self.input_path, self.output_path, self.cfg = input_path, output_path, cfg
+        self.realtime, self.rate, self.progress, self.faults, self.interrupted = realtime, rate, progress, faults, interrupted
+        self.stages = stage_names(cfg.estimate.replicas, cfg.segment.replicas)
+        self.keys = keys = Keys(cfg.run.run_id)
+        z = cfg.zenoh
+        self.via_router = bool(z.connect) or z.mode == "client"
+        connect = list(z.connect) if self.via_router else []
+        if z.listen or self.via_router:
+            self.hub = list(z.listen)
+            self.session = open_session(z, listen=self.hub, connect=connect)
+        else:                                       # the stages connect to the orchestrator's session
+            self.session, endpoint = open_session_on_free_port(z, connect=connect)
+            self.hub = [endpoint]
+        try:
+            self.secret = configured_secret(cfg.run.secret_file) or new_secret()
+        except ValueError as e:
+            self.session.close()
+            raise PipelineError(str(e)) from None
+        self.envelope = Envelope(run_key(self.secret, keys.run), owner="csa6d run")
+        self.status_q: "queue.Queue[dict]" = queue.Queue()
+        self.alive: set[str] = set()          # stages that said they are ready (authenticated status messages)
+        self.alive_since: dict[str, float] = {}
+        self.acked = [0]
+        self.subs = [
+            self.session.declare_subscriber(keys.status(), self.envelope.guard(self._on_status)),
+            self.session.declare_subscriber(keys.ack, self.envelope.guard(
+                lambda s, payload: self.acked.__setitem__(0, self.acked[0] + 1))),
+        ]
+        self.control = self.session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.estimator = "oracle" if cfg.estimate.estimator == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
+        self.cfg_dict = config_to_dict(cfg)
+        self.cfg_dict.pop("base_dir", None)
+        self.ctx = mp.get_context("spawn")
+        self.level = logging.getLogger().getEffectiveLevel()
+        self.procs: dict[str, mp.Process] = {}
+        self.t_launch = time.perf_counter()
+        self.hurry = [False, False]          # [interrupted once, interrupted twice]
+        self.restarts: dict[str, int] = {}
+        self.resend_due: dict[str, tuple[float, str]] = {}
+        self.bar = None
+        self.summary: dict = {}
+        self.finalised = False
+
+    def _on_status(self, s, payload: bytes) -> None:
         st = json.loads(payload)
         if not isinstance(st, dict) or not isinstance(st.get("stage"), str):
             raise ValueError("a status message is a JSON object with a stage name")
         if st.get("state") == "ready":
-            alive.add(st["stage"])
-            alive_since[st["stage"]] = time.monotonic()
-        status_q.put(st)
-    subs = [
-        session.declare_subscriber(keys.status(), envelope.guard(on_status)),
-        session.declare_subscriber(keys.ack, envelope.guard(lambda s, payload: acked.__setitem__(0, acked[0] + 1))),
-    ]
-    control = session.declare_publisher(keys.control, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.alive.add(st["stage"])
+            self.alive_since[st["stage"]] = time.monotonic()
+        self.status_q.put(st)
 
-    def send(cmd: str) -> None:
-        envelope.put(control, keys.control, json.dumps({"cmd": cmd}).encode())
+    def send(self, cmd: str) -> None:
+        self.envelope.put(self.control, self.keys.control, json.dumps({"cmd": cmd}).encode())
 
-    estimator = "oracle" if cfg.estimate.estimator == "oracle" else f"csa6d:{cfg.estimate.csa6d.checkpoint}"
-    cfg_dict = config_to_dict(cfg)
-    cfg_dict.pop("base_dir", None)
-    ctx = mp.get_context("spawn")
-    level = logging.getLogger().getEffectiveLevel()
-
-    def make_spec(name: str, restarted: bool = False, replayed: bool = False) -> StageSpec:
-        return StageSpec(name=name, config=cfg_dict, base_dir=cfg.base_dir, run_id=keys.run, input_path=input_path,
-                         output_path=output_path, listen=[], listen_free=not via_router,
-                         connect=list(z.connect) if via_router else hub, realtime=realtime, rate=rate,
-                         ignore_sigint=True, log_level=level, secret=secret.hex(),
-                         extra={"estimator": estimator, "restarted": restarted and not replayed,
+    def _spec(self, name: str, restarted: bool = False, replayed: bool = False) -> StageSpec:
+        z, drop = self.cfg.zenoh, self.faults.drop_once
+        return StageSpec(name=name, config=self.cfg_dict, base_dir=self.cfg.base_dir, run_id=self.keys.run,
+                         input_path=self.input_path, output_path=self.output_path, listen=[],
+                         listen_free=not self.via_router, connect=list(z.connect) if self.via_router else self.hub,
+                         realtime=self.realtime, rate=self.rate, ignore_sigint=True, log_level=self.level,
+                         secret=self.secret.hex(),
+                         extra={"estimator": self.estimator, "restarted": restarted and not replayed,
                                 "replayed": replayed,
-                                "drop_once": drop_once[1] if drop_once and drop_once[0] == name and not restarted
-                                else None})
+                                "drop_once": drop[1] if drop and drop[0] == name and not restarted else None})
 
-    procs: dict[str, mp.Process] = {}
+    def _start(self, name: str, restarted: bool = False, replayed: bool = False) -> None:
+        self.procs[name] = self.ctx.Process(target=stage_main, args=(self._spec(name, restarted, replayed),),
+                                            name=f"csa6d-{name}", daemon=False)
+        with _thread_limits(name, self.cfg):
+            self.procs[name].start()
 
-    t_launch = time.perf_counter()
-    hurry = [False, False]          # [interrupted once, interrupted twice]
-    result = RunResult(0)
-    restarts: dict[str, int] = {}
-    resend_due: dict[str, float] = {}
-    bar = None
-    summary: dict = {}
-    finalised = False
-    try:
-        for name in reversed(STAGES):      # sink first: it must be listening before anything flows
-            procs[name] = ctx.Process(target=stage_main, args=(make_spec(name),), name=f"csa6d-{name}",
-                                      daemon=False)
-            with _thread_limits(name, cfg):
-                procs[name].start()
-        # --- wait for every stage ----------------------------------------------------------
-        deadline = time.monotonic() + cfg.run.start_timeout_s
+    # --- the four phases ---------------------------------------------------------------------------
+    def launch(self) -> None:
+        for name in reversed(self.stages):      # sink first: it must be listening before anything flows
+            self._start(name)
+
+    def await_ready(self) -> None:
+        """Until every stage said it is ready; StageFailure when one failed or the time ran out."""
+        deadline = time.monotonic() + self.cfg.run.start_timeout_s
         failure = None
-        while set(STAGES) - alive:
-            if interrupted():
+        while set(self.stages) - self.alive:
+            if self.interrupted():
                 raise KeyboardInterrupt
-            failure = _check(procs, status_q, summary_sink=None)
+            failure = _check(self.procs, self.status_q, summary_sink=None)
             if failure or time.monotonic() > deadline:
                 break
             time.sleep(0.05)
         if failure:
             raise StageFailure(failure[1]) from None
-        if set(STAGES) - alive:
-            raise StageFailure(f"stages {', '.join(sorted(set(STAGES) - alive))} did not become ready within "
-                               f"{cfg.run.start_timeout_s:.0f} s")
-        if progress:
+        if set(self.stages) - self.alive:
+            raise StageFailure(f"stages {', '.join(sorted(set(self.stages) - self.alive))} did not become ready within "
+                               f"{self.cfg.run.start_timeout_s:.0f} s")
+
+    def supervise(self) -> RunResult:
+        """Start the stream and watch it until the sink is done, a stage fails (restarted where
+        ``run.on_stage_failure = "restart"`` allows) or no frame arrives for ``run.stall_timeout_s``."""
+        cfg, summary, acked = self.cfg, self.summary, self.acked
+        if self.progress:
             from tqdm import tqdm
-            bar = tqdm(total=_frame_estimate(input_path), unit="frame", desc="csa6d run", file=sys.stderr,
-                       dynamic_ncols=True, mininterval=0.5)
-        send("start")
+            self.bar = tqdm(total=_frame_estimate(self.input_path), unit="frame", desc="csa6d run", file=sys.stderr,
+                            dynamic_ncols=True, mininterval=0.5)
+        self.send("start")
         t_stream = time.perf_counter()
-        summary["start_s"] = t_stream - t_launch          # launching the stage processes until all are ready
+        summary["start_s"] = t_stream - self.t_launch          # launching the stage processes until all are ready
         last_progress, last_count = time.monotonic(), 0
         killed = False
+        kill_after = self.faults.kill_after
         while True:
-            if interrupted():
+            if self.interrupted():
                 raise KeyboardInterrupt
-            st = _check(procs, status_q, summary_sink=summary)
+            st = _check(self.procs, self.status_q, summary_sink=summary)
             if summary.get("_done"):
-                finalised = True
+                self.finalised = True
                 summary["stream_s"] = time.perf_counter() - t_stream
-                break
+                return RunResult(0)
             if st:
                 name, why = st
                 if cfg.run.on_stage_failure == "restart" and stage_kind(name) not in ("source", "sink") \
-                        and restarts.get(name, 0) < cfg.run.max_restarts:
-                    restarts[name] = restarts.get(name, 0) + 1
-                    log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, restarts[name],
+                        and self.restarts.get(name, 0) < cfg.run.max_restarts:
+                    self.restarts[name] = self.restarts.get(name, 0) + 1
+                    log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, self.restarts[name],
                                 cfg.run.max_restarts)
                     # a restarted track stage rebuilds its filters from the stream replayed from
                     # frame 0 (offline), so its output is the same; other stages get the
                     # unacknowledged frames again
-                    replay = stage_kind(name) == "track" and not realtime
-                    procs[name] = ctx.Process(target=stage_main, args=(make_spec(name, True, replay),),
-                                              name=f"csa6d-{name}")
-                    with _thread_limits(name, cfg):
-                        procs[name].start()
-                    resend_due[name] = (time.monotonic(), "replay" if replay else "resend")
+                    replay = stage_kind(name) == "track" and not self.realtime
+                    self._start(name, True, replay)
+                    self.resend_due[name] = (time.monotonic(), "replay" if replay else "resend")
                     continue
-                result = RunResult(1, failed_stage=name, error=why)
-                break
-            for name, (t, cmd) in list(resend_due.items()):
+                return RunResult(1, failed_stage=name, error=why)
+            for name, (t, cmd) in list(self.resend_due.items()):
                 # once the restarted stage is alive again, the source re-sends unacknowledged frames
-                if (name in alive and alive_since.get(name, 0) > t) or time.monotonic() - t > 60:
-                    send(cmd)
-                    del resend_due[name]
+                if (name in self.alive and self.alive_since.get(name, 0) > t) or time.monotonic() - t > 60:
+                    self.send(cmd)
+                    del self.resend_due[name]
                     last_progress = time.monotonic()
-            if bar is not None and acked[0] != bar.n:
-                bar.update(acked[0] - bar.n)
+            if self.bar is not None and acked[0] != self.bar.n:
+                self.bar.update(acked[0] - self.bar.n)
             if acked[0] != last_count:
                 last_count, last_progress = acked[0], time.monotonic()
             if kill_after and not killed and acked[0] >= kill_after[1]:
-                procs[kill_after[0]].kill()
+                self.procs[kill_after[0]].kill()
                 killed = True
             if time.monotonic() - last_progress > cfg.run.stall_timeout_s:
-                result = RunResult(1, error=f"no frame reached the sink for {cfg.run.stall_timeout_s:.0f} s")
-                break
+                return RunResult(1, error=f"no frame reached the sink for {cfg.run.stall_timeout_s:.0f} s")
             time.sleep(0.02)
-    except StageFailure as e:
-        result = RunResult(1, error=str(e))
-        result.failed_stage = str(e).split(" ", 2)[1] if str(e).startswith("stage ") else ""
-    except KeyboardInterrupt:
-        result = RunResult(130, error="interrupted")
-        hurry[0] = True
-    finally:
-        # after Ctrl-C: short waits (the sink finalises what it has); a second Ctrl-C kills at once
+
+    def shut_down(self) -> None:
+        """Stop every stage: after the stream, ``stop``; otherwise ``abort`` and a wait for the sink
+        to finalise what it has (short after Ctrl-C; a second Ctrl-C kills at once); then every
+        process is joined, terminated or killed, and a half-written output removed."""
+        procs, summary, hurry = self.procs, self.summary, self.hurry
+
         def second_interrupt(signum, frame):
             hurry[1] = True
             for p in procs.values():
@@ -266,21 +283,21 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
         if threading.current_thread() is threading.main_thread():
             old_handler = signal.signal(signal.SIGINT, second_interrupt)
         try:
-            if bar is not None:
-                bar.update(acked[0] - bar.n)
-                bar.close()
-            if not finalised:
-                send("abort")
+            if self.bar is not None:
+                self.bar.update(self.acked[0] - self.bar.n)
+                self.bar.close()
+            if not self.finalised:
+                self.send("abort")
                 wait = 30.0
                 if hurry[0]:                # a sink that is up finalises what it has; one still starting has nothing
-                    wait = 2.0 if "sink" in alive else 0.0
+                    wait = 2.0 if "sink" in self.alive else 0.0
                 deadline = time.monotonic() + wait
-                while time.monotonic() < deadline and "sink" in procs and procs["sink"].is_alive() and not summary.get("_final") \
-                        and not hurry[1]:
-                    _check(procs, status_q, summary_sink=summary)
+                while time.monotonic() < deadline and "sink" in procs and procs["sink"].is_alive() \
+                        and not summary.get("_final") and not hurry[1]:
+                    _check(procs, self.status_q, summary_sink=summary)
                     time.sleep(0.05)
             else:
-                send("stop")
+                self.send("stop")
             if hurry[0]:                    # all at once: SIGTERM, a moment, then SIGKILL
                 for p in procs.values():
                     if p.is_alive():
@@ -302,21 +319,36 @@ def _run_pipeline(input_path, output_path, cfg, realtime, rate, progress, kill_a
         finally:
             if old_handler is not None:
                 signal.signal(signal.SIGINT, old_handler)
-        part = partial_path(output_path)
+        part = partial_path(self.output_path)
         if os.path.exists(part):        # the sink died before finalising: no half file is left behind
-            log.warning("output %s was not finalised (the sink stopped early); nothing was written", output_path)
+            log.warning("output %s was not finalised (the sink stopped early); nothing was written", self.output_path)
             os.remove(part)
-        for s in subs:
+        for s in self.subs:
             s.undeclare()
-        control.undeclare()
-        session.close()
-    result.summary = {k: v for k, v in summary.items() if not k.startswith("_")}
-    result.summary["rejected"] = merge_rejections([summary.get("rejected"), envelope.rejections.summary()])
-    result.summary["wall_s"] = time.perf_counter() - t_launch
-    result.summary["layout"] = "zenoh, one process per stage"
-    if result.exit_code == 0 and not finalised:
-        result.exit_code = 1
-    return result
+        self.control.undeclare()
+        self.session.close()
+
+    def run(self) -> RunResult:
+        result = RunResult(0)
+        try:
+            self.launch()
+            self.await_ready()
+            result = self.supervise()
+        except StageFailure as e:
+            result = RunResult(1, error=str(e))
+            result.failed_stage = str(e).split(" ", 2)[1] if str(e).startswith("stage ") else ""
+        except KeyboardInterrupt:
+            result = RunResult(130, error="interrupted")
+            self.hurry[0] = True
+        finally:
+            self.shut_down()
+        result.summary = {k: v for k, v in self.summary.items() if not k.startswith("_")}
+        result.summary["rejected"] = merge_rejections([self.summary.get("rejected"), self.envelope.rejections.summary()])
+        result.summary["wall_s"] = time.perf_counter() - self.t_launch
+        result.summary["layout"] = "zenoh, one process per stage"
+        if result.exit_code == 0 and not self.finalised:
+            result.exit_code = 1
+        return result
 
 
 def _check(procs: dict, status_q: "queue.Queue[dict]", summary_sink: Optional[dict]):

@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.inprocess import run_inprocess
-from pipeline.orchestrator import run_pipeline
+from pipeline.orchestrator import Faults, run_pipeline
 from pipeline.report import format_summary
 from recordings.reader import open_recording
 from recordings.results import read_detections, read_metadata
@@ -106,7 +106,7 @@ def test_run_through_a_router(recording, tmp_path):
 def test_killed_stage_stops_the_run_and_output_stays_readable(recording, tmp_path):
     cfg = load_config(overrides=ORACLE + ["source.max_in_flight=1"])
     out = tmp_path / "k.mcap"
-    res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("estimate", 4))
+    res = run_pipeline(recording, str(out), cfg, progress=False, faults=Faults(kill_after=("estimate", 4)))
     assert res.exit_code == 1
     assert res.failed_stage == "estimate" and "killed by signal 9" in res.error
     est = read_detections(out, "/csa6d/estimates")
@@ -200,7 +200,7 @@ def test_bad_inputs_exit_with_a_clear_message(recording, tmp_path, bad):
 def test_restart_policy_keeps_the_run_lossless(recording, tmp_path):
     cfg = load_config(overrides=ORACLE + ["source.max_in_flight=2", "run.on_stage_failure=restart"])
     out = tmp_path / "r.mcap"
-    res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("estimate", 5))
+    res = run_pipeline(recording, str(out), cfg, progress=False, faults=Faults(kill_after=("estimate", 5)))
     assert res.exit_code == 0, res.error
     assert res.summary["frames"] == 16
     run_inprocess(recording, str(tmp_path / "p.mcap"), cfg)
@@ -291,7 +291,7 @@ def test_a_restarted_track_stage_rebuilds_its_filters_from_a_replay(recording, t
     # 4 credits: the kill (once 5 frames reached the sink) comes while the stream still flows
     cfg = load_config(overrides=ORACLE + ["run.on_stage_failure=restart", "source.max_in_flight=4"])
     out = tmp_path / "t.mcap"
-    res = run_pipeline(recording, str(out), cfg, progress=False, kill_after=("track", 5))
+    res = run_pipeline(recording, str(out), cfg, progress=False, faults=Faults(kill_after=("track", 5)))
     assert res.exit_code == 0, res.error
     assert res.summary["frames"] == 16
     s = json.loads(read_metadata(out, "csa6d.run")["summary_json"])
@@ -307,7 +307,7 @@ def test_a_frame_lost_on_the_way_is_asked_for_again(recording, tmp_path, where):
     complete and the same as without the loss."""
     cfg = load_config(overrides=ORACLE + ["run.resend_after_s=0.5"])
     t = time.monotonic()
-    res = run_pipeline(recording, str(tmp_path / "l.mcap"), cfg, progress=False, drop_once=(where, 6))
+    res = run_pipeline(recording, str(tmp_path / "l.mcap"), cfg, progress=False, faults=Faults(drop_once=(where, 6)))
     assert res.exit_code == 0, res.error
     assert time.monotonic() - t < cfg.run.stall_timeout_s / 4        # no stall
     assert res.summary["frames"] == 16 and res.summary["complete"]

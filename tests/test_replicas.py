@@ -117,7 +117,7 @@ def test_replica_config_errors():
 @pytest.mark.slow
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="two replicas need two cores")
 def test_two_replicas_give_the_output_of_one_and_survive_a_killed_replica(tmp_path):
-    from pipeline.orchestrator import run_pipeline
+    from pipeline.orchestrator import Faults, run_pipeline
     from recordings.results import read_detections
     from tests.test_pipeline_e2e import same_results
     rec = write_synth_recording(tmp_path / "s.mcap", 8, 5, 160, 120)
@@ -132,12 +132,12 @@ def test_two_replicas_give_the_output_of_one_and_survive_a_killed_replica(tmp_pa
     assert len(read_detections(tmp_path / "two.mcap", "/csa6d/estimates")) == 8
     # a replica killed mid-run, restart policy: its frames are estimated again, the output the same
     cfg = load_config(overrides=base + ["estimate.replicas=2", "run.on_stage_failure=restart"])
-    res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, kill_after=("estimate-2", 3))
+    res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, faults=Faults(kill_after=("estimate-2", 3)))
     assert res.exit_code == 0, res.error
     same_results(str(tmp_path / "one.mcap"), str(tmp_path / "k.mcap"))
     # without the restart policy the run stops cleanly and names the replica
     cfg = load_config(overrides=base + ["estimate.replicas=2"])
-    res = run_pipeline(rec, str(tmp_path / "f.mcap"), cfg, progress=False, kill_after=("estimate-1", 2))
+    res = run_pipeline(rec, str(tmp_path / "f.mcap"), cfg, progress=False, faults=Faults(kill_after=("estimate-1", 2)))
     assert res.exit_code == 1 and "estimate-1" in res.error
     assert 2 <= len(read_detections(tmp_path / "f.mcap", "/csa6d/estimates")) < 8     # finalised, readable
 
@@ -148,7 +148,7 @@ def test_segment_replicas_give_the_output_of_one_and_survive_a_killed_replica(tm
     """segment.replicas = estimate.replicas = 2: segment process k takes the frames of estimate
     replica k (the source routes them by seq); the output is that of one process per stage,
     also when a segment replica is killed under the restart policy."""
-    from pipeline.orchestrator import run_pipeline
+    from pipeline.orchestrator import Faults, run_pipeline
     from tests.test_pipeline_e2e import same_results
     rec = write_synth_recording(tmp_path / "s.mcap", 8, 5, 160, 120)
     base = ["source.max_in_flight=3", "estimate.estimator=oracle", *INDEPENDENT]
@@ -160,7 +160,7 @@ def test_segment_replicas_give_the_output_of_one_and_survive_a_killed_replica(tm
     assert res.summary["frames"] == 8 and set(res.summary["drops"]) >= {"segment-1", "segment-2"}
     same_results(str(tmp_path / "one.mcap"), str(tmp_path / "two.mcap"))
     cfg = load_config(overrides=base + two + ["run.on_stage_failure=restart"])
-    res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, kill_after=("segment-2", 3))
+    res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, faults=Faults(kill_after=("segment-2", 3)))
     assert res.exit_code == 0, res.error
     same_results(str(tmp_path / "one.mcap"), str(tmp_path / "k.mcap"))
 
