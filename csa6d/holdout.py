@@ -157,7 +157,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
             for k, n in enumerate(seg.names, start=1):
                 if n in cat:
                     lut[cat.by_name(n).index] = k
-            cm += _confusion(pred, lut[label], n_seg)
+            cm += M.confusion(pred, lut[label], n_seg)
             masks = {}
             for k, n in enumerate(seg.names, start=1):
                 if n in gts:
@@ -188,18 +188,12 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
         out["seg"] = table_rows(rows["seg"], est.names, groups)
         if refine is not None:
             out["seg_icp"] = table_rows(rows["seg_icp"], est.names, groups)
-        from .segmentation import iou_from_confusion
-        iou = iou_from_confusion(cm)
+        iou = M.iou_from_confusion(cm)
         out["false_positive_px"] = {n: int(cm[:, k].sum()) for k, n in enumerate(["background"] + seg.names)
                                     if cm[k].sum() == 0 and cm[:, k].sum() > 0}
         out["iou"] = {n: float(iou[k]) for k, n in enumerate(["background"] + seg.names)}
         out["miou_objects"] = float(np.nanmean(iou[1:]))
     return out
-
-
-def _confusion(pred, gt, n):
-    idx = gt.astype(np.int64).ravel() * n + pred.astype(np.int64).ravel()
-    return np.bincount(idx, minlength=n * n).reshape(n, n)
 
 
 def _row(frame, name, T, T_gt, points, symmetric):

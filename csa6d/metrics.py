@@ -27,7 +27,7 @@ from recordings.ycbv import SYMMETRY_CONVENTIONS
 
 __all__ = ["SYMMETRIC_POSECNN", "SYMMETRIC_BOP", "SYMMETRY_CONVENTIONS", "Pose", "as_Rt", "transform",
            "add", "adds", "add_or_adds", "is_symmetric", "vocap_auc", "exact_auc", "share_below",
-           "projection_error", "projection_success", "linemod_success"]
+           "projection_error", "projection_success", "linemod_success", "confusion", "iou_from_confusion"]
 
 Pose = Union[np.ndarray, tuple]
 
@@ -158,3 +158,20 @@ def projection_success(errors: Sequence[float], thresholds: Sequence[float] = (2
 def linemod_success(distance: float, diameter: float, fraction: float = 0.1) -> bool:
     """LineMod criterion: ADD(S) distance below ``fraction`` × model diameter (both metres)."""
     return bool(distance < fraction * diameter)
+
+
+# --- segmentation ---------------------------------------------------------------------------------
+
+def confusion(pred: np.ndarray, gt: np.ndarray, n_classes: int) -> np.ndarray:
+    """(n_classes, n_classes) int64 counts, rows = ground truth, columns = prediction."""
+    idx = gt.astype(np.int64).ravel() * n_classes + pred.astype(np.int64).ravel()
+    return np.bincount(idx, minlength=n_classes * n_classes).reshape(n_classes, n_classes)
+
+
+def iou_from_confusion(cm: np.ndarray) -> np.ndarray:
+    """Per-class IoU; NaN for a class without ground-truth pixels (its false positives
+    still lower the IoU of the classes they were taken from)."""
+    tp = np.diag(cm).astype(np.float64)
+    denom = cm.sum(0) + cm.sum(1) - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cm.sum(1) > 0, tp / np.maximum(denom, 1), np.nan)

@@ -136,7 +136,7 @@ class RunConfig(Section, path="run", error=TrainConfigError):
 
 
 class SegTrainConfig(Section, path="seg", error=TrainConfigError):
-    """The segmentation network (csa6d.segmentation) and its training."""
+    """The segmentation network (csa6d.segnet) and its training (csa6d.segmentation_train)."""
     widths: tuple[int, ...] = (16, 32, 64, 96)       # encoder stages
     depth: bool = False                              # the network also sees depth features (RGB-D needed at inference)
     scale: float = Field(1.0, gt=0)                  # the network runs on the frame resized by this, output upsampled

@@ -4,7 +4,9 @@ import pytest
 import torch
 
 from csa6d.errors import CheckpointError
-from csa6d.segmentation import SegNet, Segmenter, confusion, depth_features, iou_from_confusion, save_segmenter
+from csa6d.metrics import confusion, iou_from_confusion
+from csa6d.segmentation import Segmenter, save_segmenter
+from csa6d.segnet import SegNet, depth_features
 from csa6d.training_config import TrainConfig, TrainConfigError
 from pipeline.cli import main as cli_main
 from tests.helpers import SYNTH_TRAIN_VAL_TOML, YCBV
@@ -149,7 +151,7 @@ def test_train_seg_with_depth_needs_depth_at_inference(tmp_path):
     # an RGB network starts an RGB-D one: its colour filters are copied, the depth filters start at 0
     rgb_net = SegNet((16, 16, 16, 16), len(NAMES) + 1)
     save_segmenter(tmp_path / "rgb.pt", rgb_net, NAMES)
-    from csa6d.segmentation import _init_segnet
+    from csa6d.segmentation_train import _init_segnet
     net = SegNet((16, 16, 16, 16), len(NAMES) + 1, 6)
     _init_segnet(net, str(tmp_path / "rgb.pt"), NAMES, "cpu")
     w = net.state_dict()["down.0.0.weight"]

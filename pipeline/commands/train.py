@@ -88,7 +88,7 @@ def run_train_seg(args) -> int:
     cfg = _load_config(args)
     if cfg is None:
         return 0
-    from csa6d.segmentation import train_segmentation
+    from csa6d.segmentation_train import train_segmentation
     res = train_segmentation(cfg, resume=args.resume)
     print(f"trained {res['epochs']} epochs: validation mean IoU {res['val_miou']:.3f}, checkpoint {res['checkpoint']}")
     return 0
