@@ -9,7 +9,8 @@ import pytest
 from tracking import FilterConfig, ObjectSymmetry, PoseFilter, smooth_track
 from tracking.errors import DetectionError, StampError
 from tracking.lie import se3_exp, se3_inv, se3_log, so3_exp
-from tracking.pose_filter import measurement_noise, process_noise
+from tracking.motion import process_noise
+from tracking.noise import measurement_noise
 from tracking.stability import add_errors, jitter
 
 NS = 33_333_333
@@ -117,7 +118,7 @@ def test_gate_uses_innovation_covariance_before_update():
     g.step(NS, se3_exp(np.array([0, 0, 0, 0.01, 0, 0])))
     g.predict(2 * NS)
     inn = g.innovation(Z)
-    per_model = [(inn.y - d[:6]) @ np.linalg.solve(P[:6, :6] + inn.R, inn.y - d[:6]) for d, P in zip(*g._modes)]
+    per_model = [(inn.y - d[:6]) @ np.linalg.solve(P[:6, :6] + inn.R, inn.y - d[:6]) for d, P in zip(*g.imm.modes)]
     assert np.isclose(inn.d2, min(per_model)) and inn.d2 <= inn.y @ inn.S_inv @ inn.y + 1e-12
 
 

@@ -1,5 +1,9 @@
 """Error-state constant-velocity Kalman filter for one 6D pose on SE(3), and its RTS smoother.
 
+The parts apart: the motion models (:mod:`tracking.motion`), the measurement noise and its
+adaptation (:mod:`tracking.noise`), the rest mode's IMM (:mod:`tracking.imm`); this module holds
+the filter that composes them, its records and the smoother.
+
 Model
 -----
 Nominal state (outside the Kalman filter): pose ``T_world_obj`` (4, 4) and body-frame twist
@@ -95,42 +99,25 @@ Two numerically identical paths: by default predict/update run as explicit 12x12
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from .config import FilterConfig, MotionModel, NoiseModel
+from .config import FilterConfig, MotionModel
 from .errors import DetectionError, StampError
-from .lie import se3_adjoint, se3_exp, se3_inv, se3_log, se3_right_jacobian, so3_exp, so3_right_jacobian
+from .imm import ModeMixture
+from .lie import se3_exp, se3_inv, se3_log
+from .motion import decoupled_process_noise, motion, process_noise, transition
+from .noise import NoiseAdaptation
 from .symmetry import ObjectSymmetry, as_symmetry
 
-__all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_track",
-           "measurement_noise", "measurement_variances", "process_noise", "check_pose"]
+__all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_track", "check_pose"]
 
 _H = np.hstack([np.eye(6), np.zeros((6, 6))])
 _I12 = np.eye(12)
 _I3 = np.eye(3)
-_DIAG3 = np.arange(3)
-
-
-@functools.lru_cache(maxsize=8)
-def _identities(n: int) -> np.ndarray:
-    """(n, 12, 12) identity matrices (read-only: copy before writing)."""
-    a = np.broadcast_to(_I12, (n, 12, 12)).copy()
-    a.flags.writeable = False
-    return a
-
-
-@functools.lru_cache(maxsize=8)
-def _switch_matrix(n: int, p: float) -> np.ndarray:
-    """IMM mode transitions (n, n): stay with 1 - p, switch to each other mode with p / (n - 1) (read-only)."""
-    Pi = np.full((n, n), p / (n - 1))
-    np.fill_diagonal(Pi, 1 - p)
-    Pi.flags.writeable = False
-    return Pi
 
 
 def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
@@ -145,38 +132,6 @@ def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
             or np.abs(R.T @ R - _I3).max() > 1e-5 or det < 0):
         raise DetectionError(f"{what}: not a rigid transform (rotation not orthonormal or bad last row)")
     return T
-
-
-def measurement_variances(config: FilterConfig, confidence: float = 1.0) -> tuple[float, float]:
-    """Per-axis variances (rotation rad^2, translation m^2) of :func:`measurement_noise`."""
-    if config.noise_model in (NoiseModel.INVERSE, NoiseModel.ADAPTIVE):   # adaptive: x learned factors
-        s = config.noise_scale_max if confidence <= 0 else config.confidence_ref / confidence
-        s = min(config.noise_scale_max, max(config.noise_scale_min, s))
-    else:
-        s = 1.0
-    return (config.meas_sigma_rot * s) ** 2, (config.meas_sigma_t * s) ** 2
-
-
-def measurement_noise(config: FilterConfig, confidence: float = 1.0) -> np.ndarray:
-    """Measurement covariance R (6, 6) for [rotation (rad), translation (m)] at a confidence.
-
-    ``inverse``: sigma = base * clamp(confidence_ref / confidence, noise_scale_min,
-    noise_scale_max); a confidence <= 0 gives the maximum scale.
-    """
-    r2, t2 = measurement_variances(config, confidence)
-    return np.diag([r2, r2, r2, t2, t2, t2])
-
-
-def process_noise(config: FilterConfig, dt: float) -> np.ndarray:
-    """White-acceleration process noise Q (12, 12) over ``dt`` seconds, state [dth, dp, dw, dv]."""
-    Q = np.zeros((12, 12))
-    a, b, c = dt ** 3 / 3.0, dt ** 2 / 2.0, dt
-    for off, q in ((0, config.sigma_acc_rot ** 2), (3, config.sigma_acc_trans ** 2)):
-        for i in range(off, off + 3):
-            Q[i, i] = q * a
-            Q[i, i + 6] = Q[i + 6, i] = q * b
-            Q[i + 6, i + 6] = q * c
-    return Q
 
 
 @dataclass
@@ -238,13 +193,8 @@ class PoseFilter:
         self.record = record
         self.max_history = max_history
         self.history: list[FilterRecord] = []
-        self._k2 = np.ones(2)      # adaptive: squared factors on R's [rotation, translation] blocks
-        self._n_adapt = 0          # ... measurements they have learned from
-        self._modes = None         # rest_mode: the models' [rest, (steady,) moving] error-state offsets from the nominal (M, 12) and covariances (M, 12, 12)
-        # rest_mode: each model's process noise, a factor on the moving model's sigma (the first holds the pose)
-        self._mode_sigma = np.array([config.rest_sigma_scale] + ([config.steady_sigma_scale] if config.steady_sigma_scale > 0 else [])
-                                    + [1.0])
-        self._n_modes = len(self._mode_sigma)
+        self.noise = NoiseAdaptation(config)      # the measurement noise and its learned factors (tracking.noise)
+        self.imm = ModeMixture(config)             # rest_mode: the models [at rest, (steady,) moving] (tracking.imm)
         self._warm: Optional[list] = None    # adapt_warmup: the track's steps since (re)start, to re-filter
         self._replaying = False
         self.restart(T_world_obj, stamp_ns, confidence)
@@ -257,14 +207,13 @@ class PoseFilter:
         self._T = check_pose(T_world_obj, "initial pose").copy()
         self._xi = np.zeros(6)
         self._stamp = _as_stamp(stamp_ns)
-        self._mu = np.full(self._n_modes, 1.0 / self._n_modes)   # rest_mode: probabilities of [at rest, (steady,) moving]
-        self._modes = None
+        self.imm.reset()
         if not self._replaying:
-            self._warm = [(self._T.copy(), self._stamp, confidence)] if self._warming() else None
+            self._warm = [(self._T.copy(), self._stamp, confidence)] if self.noise.warming else None
         kf = KalmanFilter(dim_x=12, dim_z=6)
         kf.H = _H.copy()
         kf.x = np.zeros((12, 1))
-        kf.R = self._noise(confidence)
+        kf.R = self.noise.noise(confidence)
         P0 = np.zeros((12, 12))
         P0[:6, :6] = kf.R
         P0[6:9, 6:9] = np.eye(3) * config.init_sigma_omega ** 2
@@ -291,42 +240,13 @@ class PoseFilter:
 
     @property
     def adaptive(self) -> bool:
-        return self.config.noise_model == NoiseModel.ADAPTIVE
+        return self.noise.adaptive
 
     @property
     def noise_scale(self) -> np.ndarray:
         """(2,) the learned factor on the confidence-scaled measurement noise [rotation,
         translation] (``adaptive``; 1 otherwise)."""
-        return np.sqrt(self._k2)
-
-    def _noise(self, confidence: float) -> np.ndarray:
-        """R (6, 6) for a measurement at ``confidence``: the configured noise, times the learned
-        factors for ``adaptive``."""
-        r2, t2 = measurement_variances(self.config, confidence)
-        if self.adaptive:
-            k_r, k_t = self._k2.tolist()
-            r2, t2 = r2 * k_r, t2 * k_t
-        R = np.zeros((6, 6))
-        R[_DIAG3, _DIAG3], R[_DIAG3 + 3, _DIAG3 + 3] = r2, t2       # np.diag's matrix, without building its list
-        return R
-
-    def _adapt(self, y: np.ndarray, confidence: float) -> None:
-        """Move the factors towards this innovation's size relative to the confidence-scaled
-        noise R(c) of the measurement."""
-        c = self.config
-        r = measurement_variances(c, confidence)
-        for i in (0, 1):
-            yb = y[3 * i:3 * i + 3]
-            k2 = float(yb @ yb) / 3.0 / r[i]            # mean square over the block's 3 axes vs its variance
-            k2 = min(c.adapt_max ** 2, max(c.adapt_min ** 2, k2))
-            rate = max(c.adapt_rate, 1.0 / (self._n_adapt + 1)) if c.adapt_warmup else c.adapt_rate
-            self._k2[i] = (1.0 - rate) * self._k2[i] + rate * k2
-        self._n_adapt += 1
-
-    def _warming(self) -> bool:
-        """``adapt_warmup`` still averaging the first measurements' noise factors evenly."""
-        c = self.config
-        return self.adaptive and c.adapt_warmup and self._n_adapt <= 1.0 / c.adapt_rate
+        return np.sqrt(self.noise.k2)
 
     def _refilter(self, inn: Innovation, confidence: float) -> Innovation:
         """Warm-up: run the track again from its first measurement with the noise factors
@@ -354,7 +274,7 @@ class PoseFilter:
     def rest_probability(self) -> float:
         """``rest_mode``: the probability that the object is at rest (after the last update, or
         the prior one after a prediction without measurement); NaN without ``rest_mode``."""
-        return float(self._mu[0]) if self.config.rest_mode else float("nan")
+        return float(self.imm.mu[0]) if self.config.rest_mode else float("nan")
 
     @property
     def decoupled(self) -> bool:
@@ -382,45 +302,17 @@ class PoseFilter:
     # --- predict ----------------------------------------------------------------------------
     def transition(self, dt: float) -> np.ndarray:
         """Error-state transition F (12, 12) over ``dt`` seconds about the current nominal."""
-        return self._transition(*self._motion(dt), dt)
-
-    def _motion(self, dt: float, xi: Optional[np.ndarray] = None,
-                T: Optional[np.ndarray] = None) -> tuple[np.ndarray, Optional[np.ndarray]]:
-        """(pose ``dt`` seconds ahead of ``T`` at twist ``xi`` (default: the nominal's), body
-        increment E = Exp(xi dt) or None) under the model."""
-        xi = self._xi if xi is None else xi
-        T = self._T if T is None else T
-        if not self.decoupled:
-            E = se3_exp(xi * dt)
-            return T @ E, E
-        out = np.eye(4)
-        out[:3, :3] = T[:3, :3] @ so3_exp(xi[:3] * dt)
-        out[:3, 3] = T[:3, 3] + xi[3:] * dt
-        return out, None
-
-    def _transition(self, T_next: np.ndarray, E: Optional[np.ndarray], dt: float) -> np.ndarray:
-        F = np.eye(12)
-        if E is not None:
-            # J_r series to 3rd order: exact to ~|xi dt|^4 / 120, one frame of motion is << 0.1
-            F[:6, :6] = se3_adjoint(se3_inv(E))
-            F[:6, 6:] = se3_right_jacobian(self._xi * dt, order=3) * dt
-            return F
-        Rt = so3_exp(self._xi[:3] * dt).T
-        F[:3, :3] = Rt
-        F[3:6, 3:6] = Rt
-        F[:3, 6:9] = so3_right_jacobian(self._xi[:3] * dt) * dt
-        F[3:6, 9:] = T_next[:3, :3].T * dt
-        return F
+        return transition(self._xi, *motion(self._T, self._xi, dt, self.decoupled), dt)
 
     def predicted_pose(self, dt: float) -> np.ndarray:
         """T_world_obj (4, 4) ``dt`` seconds ahead under the motion model (``rest_mode``: the
         moving model's own state moved on, which for an object at rest stays where it is; the
         start of ICP in refine mode); the state is unchanged."""
         dt = min(max(float(dt), 0.0), self.config.max_dt)
-        if self._modes is None:
-            return self._motion(dt)[0].copy()
-        d = self._modes[0][-1]
-        return self._motion(dt, self._xi + d[6:], self._T @ se3_exp(d[:6]))[0].copy()
+        if self.imm.modes is None:
+            return motion(self._T, self._xi, dt, self.decoupled)[0].copy()
+        d = self.imm.modes[0][-1]
+        return motion(self._T @ se3_exp(d[:6]), self._xi + d[6:], dt, self.decoupled)[0].copy()
 
     def predict(self, stamp_ns: int) -> None:
         """Propagate nominal pose and covariance to ``stamp_ns`` (no-op for the same stamp)."""
@@ -432,19 +324,19 @@ class PoseFilter:
         if self._warm is not None and not self._replaying:
             self._warm.append(stamp_ns)
         dt = min((stamp_ns - self._stamp) * 1e-9, self.config.max_dt)
-        T_next, E = self._motion(dt)
-        F = self._transition(T_next, E, dt)
+        T_next, E = motion(self._T, self._xi, dt, self.decoupled)
+        F = transition(self._xi, T_next, E, dt)
         if self._q_cache[0] != dt:
             self._q_cache = (dt, process_noise(self.config, dt))
         Q = self._q_cache[1]
         if self.decoupled:                 # dp is body-frame, dv world-frame
-            Q = Q.copy()
-            Rt = T_next[:3, :3].T
-            Q[3:6, 9:] = Rt * Q[3, 9]
-            Q[9:, 3:6] = Q[3:6, 9:].T
+            Q = decoupled_process_noise(Q, T_next)
         kf = self._kf
-        if self.config.rest_mode:
-            T_next, F = self._predict_modes(T_next, F, Q)
+        if self.config.rest_mode:          # the smoother keeps the moving model's transition F
+            kf.P, d = self.imm.predict(kf.P, self._T, T_next, self._xi, F, Q)
+            kf.F, kf.Q = F, Q
+            self._xi = self._xi + d[6:]
+            T_next = T_next @ se3_exp(d[:6])
         elif self.config.use_filterpy_update:
             kf.predict(F=F, Q=Q)
         else:
@@ -461,66 +353,6 @@ class PoseFilter:
                 del self.history[0]
                 self.history[0].F = None
 
-    def _predict_modes(self, T_next: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``rest_mode`` prediction (IMM, see the module docstring): mixing, each mode's prediction
-        (at rest: pose held, velocity 0; the others: ``F`` with their share of ``Q``), their
-        combination, about which the nominal is re-centred. Returns (nominal pose, the moving
-        model's transition, for the smoother); sets P, the modes' offsets and covariances, and
-        their prior probabilities."""
-        kf = self._kf
-        n = self._n_modes
-        if self._modes is None:
-            D, Ps = np.zeros((n, 12)), np.broadcast_to(kf.P, (n, 12, 12))
-        else:
-            D, Ps = self._modes
-        Pi = _switch_matrix(n, self.config.rest_switch_prob)   # Pi[i, j] = P(mode j now | mode i before)
-        c = self._mu @ Pi                                  # prior probabilities now
-        W = (Pi * self._mu[:, None]).T / c[:, None]        # W[j, i] = P(mode i before | mode j now)
-        dm = W @ D                                         # mixed offsets (n, 12)
-        E = D[None, :, :] - dm[:, None, :]                 # (j, i, 12): each before-mode about mode j's mix
-        Pm = (W @ Ps.reshape(n, 144)).reshape(n, 12, 12) + (E.transpose(0, 2, 1) * W[:, None, :]) @ E
-        pred_D, pred_P = np.empty((n, 12)), np.empty((n, 12, 12))
-        F66 = F[:6, :6]                                  # at rest: pose held, velocity 0
-        pred_D[0, :6] = F66 @ dm[0, :6] + se3_log(se3_inv(T_next) @ self._T)
-        pred_D[0, 6:] = -self._xi                        # relative to the moving nominal
-        pred_P[0] = Q * self._mode_sigma[0] ** 2
-        pred_P[0, :6, :6] += F66 @ Pm[0, :6, :6] @ F66.T
-        pred_D[1:] = dm[1:] @ F.T
-        pred_P[1:] = F @ Pm[1:] @ F.T + Q[None] * (self._mode_sigma[1:] ** 2)[:, None, None]
-        d = c @ pred_D
-        e = pred_D - d
-        P = (c @ pred_P.reshape(n, 144)).reshape(12, 12) + (e.T * c) @ e
-        kf.F, kf.Q, kf.P = F, Q, 0.5 * (P + P.T)
-        self._modes = (e, pred_P)
-        self._mu = c
-        self._xi = self._xi + d[6:]
-        return T_next @ se3_exp(d[:6]), F
-
-    def _update_modes(self, inn: "Innovation") -> np.ndarray:
-        """``rest_mode`` update: each mode's Kalman update and likelihood, the mode probabilities,
-        their combination into P; the modes' offsets re-centred on it. Returns the correction dx (12,)."""
-        D, Ps = self._modes                              # all models at once, stacked (M, ...)
-        n = len(D)
-        R = inn.R
-        Y = inn.y[None, :] - D[:, :6]
-        S = Ps[:, :6, :6] + R
-        S_inv = inn.mode_S_inv if inn.mode_S_inv is not None else np.linalg.inv(S)
-        K = Ps[:, :, :6] @ S_inv                          # (M, 12, 6)
-        dxs = D + (K @ Y[:, :, None])[:, :, 0]
-        A = _identities(n).copy()
-        A[:, :, :6] -= K
-        Kt = K.transpose(0, 2, 1)
-        Pn = A @ Ps @ A.transpose(0, 2, 1) + K @ R @ Kt
-        logl = -0.5 * ((Y[:, None, :] @ S_inv @ Y[:, :, None])[:, 0, 0] + np.linalg.slogdet(S)[1])
-        w = self._mu * np.exp(logl - logl.max())
-        self._mu = np.minimum(np.maximum(w / w.sum(), 1e-6), 1 - 1e-6)     # np.clip's values, a fifth of its time
-        dx = self._mu @ dxs
-        e = dxs - dx
-        P = (self._mu @ Pn.reshape(n, 144)).reshape(12, 12) + (e.T * self._mu) @ e   # sum_j m_j (P_j + e_j e_j^T)
-        self._kf.P, self._kf.R = 0.5 * (P + P.T), R
-        self._modes = (e, Pn)
-        return dx
-
     # --- update -----------------------------------------------------------------------------
     def innovation(self, Z_world_obj: np.ndarray, confidence: float = 1.0,
                    R: Optional[np.ndarray] = None) -> Innovation:
@@ -529,11 +361,11 @@ class PoseFilter:
         if R is not None:
             R = np.asarray(R, float)
         else:
-            R = self._noise(confidence)
+            R = self.noise.noise(confidence)
         S = self._kf.P[:6, :6] + R
         mode_S_inv = None
-        if self._modes is not None:       # rest_mode: every model's S inverted in the same call
-            D, Ps = self._modes
+        if self.imm.modes is not None:    # rest_mode: every model's S inverted in the same call
+            D, Ps = self.imm.modes
             inv = np.linalg.inv(np.concatenate([S[None], Ps[:, :6, :6] + R]))
             S_inv, mode_S_inv = inv[0], inv[1:]
         else:
@@ -564,11 +396,11 @@ class PoseFilter:
                 self.history[-1].d2 = inn.d2
             return False, inn
         if self.adaptive:      # rest_mode: the moving model's innovation (a lagging rest model's would inflate R)
-            self._adapt(inn.y if self._modes is None else inn.y - self._modes[0][-1, :6], confidence)
-            if self._warm is not None and not self._warming():
+            self.noise.adapt(inn.y if self.imm.modes is None else inn.y - self.imm.modes[0][-1, :6], confidence)
+            if self._warm is not None and not self.noise.warming:
                 self._warm = None                # warm-up over: the steps are no longer needed
             elif self._warm is not None:
-                if self._n_adapt >= 2:
+                if self.noise.n >= 2:
                     inn = self._refilter(inn, confidence)
                 self._warm.append((inn.Z_aligned, confidence))
         self._apply(inn)
@@ -577,8 +409,9 @@ class PoseFilter:
     def _apply(self, inn: Innovation) -> None:
         """The Kalman update with an accepted innovation (no gate, no noise learning)."""
         kf = self._kf
-        if self._modes is not None:
-            dx = self._update_modes(inn)
+        if self.imm.modes is not None:
+            kf.P, dx = self.imm.update(inn.y, inn.R, inn.mode_S_inv)
+            kf.R = inn.R
         elif self.config.use_filterpy_update:
             kf.update(inn.y.reshape(6, 1), R=inn.R)
             dx = kf.x.ravel().copy()
