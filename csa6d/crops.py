@@ -17,9 +17,11 @@ from typing import Optional
 
 import numpy as np
 
+from geometry.camera import pixel_points
+
 from .errors import InputError, TooFewPointsError
 
-__all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "SAMPLINGS", "Box", "ObjectCrop", "crop_box", "backproject",
+__all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "SAMPLINGS", "Box", "ObjectCrop", "crop_box",
            "valid_depth", "sample_uniform", "sample_farthest", "normalise_rgb", "prepare_crop"]
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -99,16 +101,6 @@ def valid_depth(depth: np.ndarray) -> np.ndarray:
     return np.isfinite(depth) & (depth > 0)
 
 
-def backproject(depth: np.ndarray, K: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Points (N, 3) float64, metres, camera frame, of pixels (rows, cols) of an (H, W) depth
-    map in metres: x = (u - cx) z / fx, y = (v - cy) z / fy with u = column, v = row."""
-    K = np.asarray(K, np.float64)
-    z = np.asarray(depth, np.float64)[rows, cols]
-    x = (cols - K[0, 2]) * z / K[0, 0]
-    y = (rows - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=1)
-
-
 def sample_uniform(n_available: int, n_points: int, rng: np.random.Generator) -> np.ndarray:
     """Indices (n_points,) into range(n_available): a random subset in ascending order, or all
     indices wrap-padded (0, 1, ..., n-1, 0, 1, ...) when there are fewer than n_points."""
@@ -169,7 +161,7 @@ def prepare_crop(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.nda
     if len(flat) < min_pixels:
         raise TooFewPointsError(f"{label}{len(flat)} mask pixels with valid depth (need at least {min_pixels})")
     rows, cols = np.divmod(flat, box.width)
-    points = backproject(depth, K, rows + box.top, cols + box.left)
+    points = pixel_points(depth, K, rows + box.top, cols + box.left)
     if sampling == "uniform":
         pick = sample_uniform(len(flat), n_points, rng)
     else:

@@ -60,10 +60,10 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
 
 def _backproject(depth_m: np.ndarray, K: np.ndarray, stride: int = 1) -> np.ndarray:
     """(H/stride, W/stride, 3) camera-frame points (m) of the depth image; 0 depth gives (0, 0, 0)."""
-    from .crops import backproject
+    from geometry.camera import pixel_points
     H, W = np.shape(depth_m)
     rows, cols = np.mgrid[0:H:stride, 0:W:stride]
-    return backproject(depth_m, K, rows.ravel(), cols.ravel()).reshape(rows.shape + (3,))
+    return pixel_points(depth_m, K, rows.ravel(), cols.ravel()).reshape(rows.shape + (3,))
 
 
 def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = RegionConfig(),

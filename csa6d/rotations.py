@@ -1,5 +1,5 @@
 """Batched torch rotation helpers; quaternions in (w, x, y, z) order, matching
-:mod:`recordings.transforms` (the numpy reference they are tested against)."""
+:mod:`geometry.transforms` (the numpy reference they are tested against)."""
 from __future__ import annotations
 
 import torch

@@ -27,8 +27,8 @@ from typing import Optional
 import numpy as np
 from scipy.spatial import cKDTree
 
-from tracking.lie import rotation_angle, se3_inv
-from tracking.odometry import backproject
+from geometry.lie import rotation_angle, se3_inv
+from geometry.camera import backproject
 from tracking.pose_filter import check_pose
 
 from .config import RefineConfig

@@ -65,7 +65,7 @@ def verify_record(v, previous: Optional[np.ndarray]) -> dict:
     """A verification result as the estimate's ``verify`` record (JSON): score, which hypothesis,
     ICP, colour, brightness, and whether it turned away from the previous frame's pose
     (``supersedes``: the track stage lets it re-seed the object's track)."""
-    from tracking.lie import rotation_angle
+    from geometry.lie import rotation_angle
     return {"score": round(float(v.score.score), 4), "index": int(v.index), "icp": bool(v.icp_accepted),
             "by_colour": bool(v.by_colour),
             "brightness": round(float(v.brightness), 3) if np.isfinite(v.brightness) else None,

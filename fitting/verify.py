@@ -34,7 +34,7 @@ from typing import Optional, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from tracking.lie import rotation_angle
+from geometry.lie import rotation_angle
 from tracking.symmetry import axis_flips, flip_transforms
 
 from .config import RefineConfig, VerifyConfig

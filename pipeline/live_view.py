@@ -157,7 +157,7 @@ class LiveView:
         from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
         from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
         from recordings.topics import WORLD_FRAME
-        from recordings.transforms import matrix_to_quat_wxyz
+        from geometry.transforms import matrix_to_quat_wxyz
         from .foxglove_scene import _ts
         out = FrameTransforms()
 

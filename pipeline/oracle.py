@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from recordings.transforms import rotvec_to_matrix
+from geometry.transforms import rotvec_to_matrix
 
 from .config import OracleConfig
 

@@ -15,23 +15,18 @@ from typing import Iterable, Optional, Sequence
 import cv2
 import numpy as np
 
+from geometry.camera import project
 from recordings import topics as T
 from recordings.catalogue import Catalogue
 from recordings.reader import open_recording
 from recordings.results import Detection, read_detections
 
-__all__ = ["LAYOUTS", "draw_detections", "render_overlay", "project"]
+__all__ = ["LAYOUTS", "draw_detections", "render_overlay"]
 
 log = logging.getLogger(__name__)
 
 LAYOUTS = ("side", "estimates", "tracks")
 _AXIS_M = 0.05
-
-
-def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixel coordinates (N, 2) of camera-frame points (N, 3, metres, z > 0)."""
-    z = np.maximum(points_cam[:, 2:3], 1e-6)
-    return (points_cam[:, :2] / z) @ K[:2, :2].T + K[:2, 2]
 
 
 def _colour(key: int) -> tuple[int, int, int]:

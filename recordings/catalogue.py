@@ -72,7 +72,7 @@ def symmetry_transforms(sym: Symmetry, n_continuous: int = 36) -> np.ndarray:
     if sym.kind == "discrete":
         out += [np.asarray(T, float).reshape(4, 4) for T in sym.transforms]
     elif sym.kind == "continuous":
-        from .transforms import axis_angle_to_matrix
+        from geometry.transforms import axis_angle_to_matrix
         a = np.asarray(sym.axis, float)
         o = np.asarray(sym.offset, float)
         for k in range(1, n_continuous):

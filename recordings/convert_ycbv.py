@@ -23,7 +23,7 @@ from .errors import ConversionError
 from .ycbv import SYMMETRIC_BOP, SYMMETRIC_POSECNN
 from .frame import Frame, GroundTruth, ObjectPose
 from .symmetry_fit import fit_symmetry
-from .transforms import invert_T
+from geometry.transforms import invert_T
 from .writer import RecordingWriter
 
 __all__ = ["SYMMETRIC_POSECNN", "SYMMETRIC_BOP", "YCBV_FPS", "YCBV_BASE_STAMP_NS", "ycbv_catalogue",

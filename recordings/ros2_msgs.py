@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .transforms import make_T, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from geometry.transforms import make_T, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 
 __all__ = ["MSGDEFS", "IMAGE", "COMPRESSED_IMAGE", "CAMERA_INFO", "DETECTION3D_ARRAY", "POSE_STAMPED",
            "TF_MESSAGE", "header", "stamp_to_ns", "pose_dict", "pose_to_T", "image_msg",

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .catalogue import Symmetry
-from .transforms import axis_angle_to_matrix
+from geometry.transforms import axis_angle_to_matrix
 
 __all__ = ["fit_symmetry", "symmetry_residual"]
 

@@ -5,7 +5,7 @@ import numpy as np
 
 from recordings.catalogue import Catalogue, ObjectInfo, Symmetry
 from recordings.frame import Frame, GroundTruth, ObjectPose
-from recordings.transforms import make_T, quat_wxyz_to_matrix
+from geometry.transforms import make_T, quat_wxyz_to_matrix
 
 SHARED = __import__("pathlib").Path(__file__).resolve().parents[1].parent / "shared"
 YCBV = SHARED / "data" / "ycbv-sample"

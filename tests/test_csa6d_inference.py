@@ -5,11 +5,12 @@ import torch
 
 from csa6d.checkpoint import load_checkpoint, save_checkpoint
 from csa6d.config import ModelConfig
-from csa6d.crops import (Box, backproject, crop_box, normalise_rgb, prepare_crop, sample_farthest,
+from csa6d.crops import (Box, crop_box, normalise_rgb, prepare_crop, sample_farthest,
                          sample_uniform)
 from csa6d.errors import CheckpointError, CSA6DError, TooFewPointsError, UnknownObjectError
 from csa6d.inference import Estimate, Estimator
 from csa6d.network import build_model
+from geometry.camera import pixel_points
 from recordings.catalogue import Catalogue, ObjectInfo, Symmetry
 
 K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
@@ -70,7 +71,7 @@ def test_crop_box_clamped_at_image_borders():
 
 def test_backproject_and_sampling():
     depth = np.full((4, 4), 2.0)
-    p = backproject(depth, np.array([[100.0, 0, 1], [0, 50.0, 2], [0, 0, 1]]), np.array([3]), np.array([2]))
+    p = pixel_points(depth, np.array([[100.0, 0, 1], [0, 50.0, 2], [0, 0, 1]]), np.array([3]), np.array([2]))
     np.testing.assert_allclose(p, [[(2 - 1) * 2 / 100, (3 - 2) * 2 / 50, 2.0]])
     rng = np.random.default_rng(0)
     np.testing.assert_array_equal(sample_uniform(3, 7, rng), [0, 1, 2, 0, 1, 2, 0])

@@ -8,7 +8,7 @@ import torch
 import csa6d.loss as L
 from csa6d import metrics
 from csa6d.rotations import quat_wxyz_to_matrix
-from recordings.transforms import make_T, quat_wxyz_to_matrix as np_quat
+from geometry.transforms import make_T, quat_wxyz_to_matrix as np_quat
 
 
 def _hyp(q, t, n):
@@ -133,7 +133,7 @@ def test_select_best_and_refiner_loss():
     T_est = make_T(np_quat(q_est[0].numpy()), t_est[0].numpy())
     T_gt = make_T(np_quat(q_gt[0].numpy()), t_gt[0].numpy())
     D = np.linalg.inv(T_est) @ T_gt
-    from recordings.transforms import matrix_to_quat_wxyz
+    from geometry.transforms import matrix_to_quat_wxyz
     dq = torch.as_tensor(matrix_to_quat_wxyz(D[:3, :3]))[None]
     dt = torch.as_tensor(D[:3, 3])[None]
     step = L.refiner_loss(dq, dt, model, target_est, points_est, torch.tensor([False]))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from csa6d import metrics as M
-from recordings.transforms import make_T, quat_wxyz_to_matrix
+from geometry.transforms import make_T, quat_wxyz_to_matrix
 
 RZ180 = np.diag([-1.0, -1.0, 1.0])
 

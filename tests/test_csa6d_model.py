@@ -12,7 +12,7 @@ from csa6d.errors import ConfigError
 from csa6d.network import build_model
 from csa6d.rotations import quat_multiply_wxyz, quat_wxyz_to_matrix
 from csa6d.summary import count_parameters, parameter_table
-from recordings.transforms import quat_wxyz_to_matrix as np_quat_to_matrix
+from geometry.transforms import quat_wxyz_to_matrix as np_quat_to_matrix
 
 
 def tiny_config(**kw) -> ModelConfig:

@@ -138,7 +138,7 @@ def test_offset_free_jitter_takes_out_a_constant_turn_but_not_shuffled_poses(gt_
     """Each estimate turned by the same 40 deg about the object's x axis: a steady but wrong pose.
     The field notes' jitter (RPE in the object frame) grows with the camera's motion; the
     offset-free jitter stays ~0. Shuffled stamps stay jittery in both."""
-    from tracking.lie import so3_exp
+    from geometry.lie import so3_exp
     gt, frames = gt_file
     D = np.eye(4)
     D[:3, :3] = so3_exp([np.radians(40.0), 0, 0])

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 
 from fitting.config import RefineConfig
-from tracking.lie import rotation_angle, se3_exp
+from geometry.lie import rotation_angle, se3_exp
 from fitting.refine import refine_from_depth, refine_pose, visible_points
 
 MODELS = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv-sample" / "models"
@@ -118,7 +118,7 @@ def test_estimator_alternatives_are_rotation_distinct():
     assert Estimator(build_model(cfg), ["a"]).estimate(rgb, depth, K, {"a": mask})[0].alternatives is None
     # the selection itself: most confident first, 20 degrees apart from the best and each other
     from csa6d.inference import _distinct
-    from tracking.lie import so3_exp
+    from geometry.lie import so3_exp
     angles = [0.0, 0.1, 0.5, 0.55, 1.2, 2.0, 2.05]                # radians about z
     R = np.stack([so3_exp(np.array([0, 0, a])) for a in angles])
     conf = np.array([0.9, 0.8, 0.7, 0.65, 0.6, 0.5, 0.4])

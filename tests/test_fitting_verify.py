@@ -4,9 +4,9 @@ import pytest
 
 from fitting.config import RefineConfig, VerifyConfig
 from fitting.errors import ConfigError
-from tracking.lie import rotation_angle, se3_exp
+from geometry.lie import rotation_angle, se3_exp
 from fitting.verify import axis_flips, pose_score, verify_pose
-from tracking.odometry import backproject
+from geometry.camera import backproject
 from tests.test_fitting_refine import box_points
 
 

@@ -11,7 +11,7 @@ from recordings.frame import Frame
 from recordings.synth import OBJECT_NAMES, SynthConfig, generate, procedural_catalogue
 from recordings.synth.camera_path import camera_path
 from recordings.synth.objects import object_model
-from recordings.transforms import invert_T, transform_points
+from geometry.transforms import invert_T, transform_points
 
 SMALL = dict(width=160, height=120)
 

@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from recordings.synth import SynthConfig, generate
 from recordings.synth.meshes import MAX_FACES_OFF_ATLAS, MeshError, faces_off_atlas, load_mesh_set
-from recordings.transforms import invert_T, transform_points
+from geometry.transforms import invert_T, transform_points
 
 from helpers import YCBV
 

@@ -8,7 +8,7 @@ import pytest
 
 from tracking import FilterConfig, ObjectSymmetry, PoseFilter, smooth_track
 from tracking.errors import DetectionError, StampError
-from tracking.lie import se3_exp, se3_inv, se3_log, so3_exp
+from geometry.lie import se3_exp, se3_inv, se3_log, so3_exp
 from tracking.motion import process_noise
 from tracking.noise import measurement_noise
 from tracking.stability import add_errors, jitter

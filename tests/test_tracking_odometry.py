@@ -4,8 +4,9 @@ import pytest
 
 from tracking import EgoMotionSource, OdometryConfig
 from tracking.errors import OdometryError
-from tracking.lie import rotation_angle, se3_exp
-from tracking.odometry import CameraOdometry, EgoMotion, backproject
+from geometry.lie import rotation_angle, se3_exp
+from geometry.camera import backproject
+from tracking.odometry import CameraOdometry, EgoMotion
 
 
 H, W = 240, 320
@@ -46,7 +47,7 @@ def test_backproject_inverts_the_pinhole_and_masks():
     assert len(p) == 17 and np.allclose(p[:, 2], 2.0)
     rows, cols = np.nonzero((depth > 0) & ~mask)
     assert np.allclose(p @ Kt.T / p[:, 2:3], np.c_[cols, rows, np.ones(17)])
-    with pytest.raises(OdometryError):
+    with pytest.raises(ValueError, match="mask has shape"):
         backproject(depth, Kt, np.zeros((3, 3), bool))
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tracking.errors import MetricError
-from tracking.lie import se3_exp, so3_exp
+from geometry.lie import se3_exp, so3_exp
 from tracking.stability import (acceleration_error, acceleration_magnitude, add_errors, compose,
                                 high_frequency_error, jitter, lag_frames, relative_pose_errors,
                                 stationarity_spread, summarize, tangent_errors, unwrap_symmetry)

@@ -1,11 +1,12 @@
 """Tracking: Kalman filtering of 6D poses across frames, camera ego-motion, stability metrics.
 
-Standalone numpy / scipy / filterpy / kiss-icp (no torch, zenoh, or the ``recordings`` /
+numpy / scipy / filterpy / kiss-icp on :mod:`geometry` (no torch, zenoh, or the ``recordings`` /
 ``csa6d`` / ``pipeline`` / ``fitting`` packages). kiss-icp is imported only when odometry is used.
 The depth-based pose fitting (ICP refinement, verification) is its own package, :mod:`fitting`.
 
-* :mod:`tracking.lie` — SO(3)/SE(3) exp, log, Jacobians.
-* :mod:`tracking.pose_filter` — error-state constant-velocity filter on SE(3), RTS smoother.
+* :mod:`tracking.pose_filter` — error-state constant-velocity filter on SE(3), RTS smoother; its
+  motion models (:mod:`tracking.motion`), measurement noise (:mod:`tracking.noise`), rest-mode IMM
+  (:mod:`tracking.imm`).
 * :mod:`tracking.tracker` — multi-object tracker with an explicit track life cycle.
 * :mod:`tracking.symmetry` — object symmetries as plain data.
 * :mod:`tracking.odometry` — camera ego-motion (kiss-icp depth odometry or given poses).

@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 
 from .config import FilterConfig
-from .lie import se3_inv, se3_log
+from geometry.lie import se3_inv, se3_log
 
 __all__ = ["ModeMixture", "switch_matrix"]
 

@@ -12,7 +12,7 @@ from typing import Optional
 import numpy as np
 
 from .config import FilterConfig
-from .lie import se3_adjoint, se3_exp, se3_inv, se3_right_jacobian, so3_exp, so3_right_jacobian
+from geometry.lie import se3_adjoint, se3_exp, se3_inv, se3_right_jacobian, so3_exp, so3_right_jacobian
 
 __all__ = ["motion", "transition", "process_noise", "decoupled_process_noise"]
 

@@ -19,39 +19,15 @@ from typing import Optional
 
 import numpy as np
 
+from geometry.camera import backproject
+
 from .config import EgoMotionSource, OdometryConfig
 from .errors import OdometryError
 from .pose_filter import check_pose
 
-__all__ = ["CameraOdometry", "EgoMotion", "backproject", "make_kiss_config"]
+__all__ = ["CameraOdometry", "EgoMotion", "make_kiss_config"]
 
 log = logging.getLogger(__name__)
-
-
-def backproject(depth_m: np.ndarray, K: np.ndarray, mask_exclude: Optional[np.ndarray] = None,
-                min_range: float = 0.0, max_range: float = np.inf) -> np.ndarray:
-    """Depth image (H, W) in metres -> camera-frame points (M, 3) in metres.
-
-    K: (3, 3) pinhole intrinsics (pixels). Pixels with non-finite or out-of-range depth
-    (z outside [min_range, max_range]) or with ``mask_exclude`` (H, W) True are dropped.
-    """
-    depth = np.asarray(depth_m)
-    if depth.ndim != 2:
-        raise OdometryError(f"depth image: expected (H, W), got shape {depth.shape}")
-    K = np.asarray(K, float)
-    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise OdometryError(f"intrinsics: expected a 3x3 pinhole matrix, got {K.tolist()}")
-    ok = np.isfinite(depth) & (depth >= min_range) & (depth <= max_range) & (depth > 0)
-    if mask_exclude is not None:
-        mask_exclude = np.asarray(mask_exclude, bool)
-        if mask_exclude.shape != depth.shape:
-            raise OdometryError(f"mask has shape {mask_exclude.shape}, depth {depth.shape}")
-        ok &= ~mask_exclude
-    v, u = np.nonzero(ok)
-    z = depth[v, u].astype(np.float64)
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=1)
 
 
 def make_kiss_config(config: OdometryConfig):
@@ -101,7 +77,10 @@ class CameraOdometry:
     def update(self, depth_m: np.ndarray, K: np.ndarray, mask_exclude: Optional[np.ndarray] = None) -> np.ndarray:
         """Depth (H, W) float metres, K (3, 3), optional mask (H, W) bool of pixels to drop
         (tracked objects) -> T_world_cam (4, 4)."""
-        pts = backproject(depth_m, K, mask_exclude, self.config.min_range, self.config.max_range)
+        try:
+            pts = backproject(depth_m, K, mask_exclude, self.config.min_range, self.config.max_range)
+        except ValueError as e:
+            raise OdometryError(str(e)) from None
         return self.update_points(pts)
 
 

@@ -108,7 +108,7 @@ from filterpy.kalman import KalmanFilter
 from .config import FilterConfig, MotionModel
 from .errors import DetectionError, StampError
 from .imm import ModeMixture
-from .lie import se3_exp, se3_inv, se3_log
+from geometry.lie import se3_exp, se3_inv, se3_log
 from .motion import decoupled_process_noise, motion, process_noise, transition
 from .noise import NoiseAdaptation
 from .symmetry import ObjectSymmetry, as_symmetry

@@ -20,7 +20,7 @@ from typing import Optional
 import numpy as np
 
 from .errors import SymmetryError
-from .lie import se3_inv, se3_log
+from geometry.lie import se3_inv, se3_log
 
 __all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms", "axis_flips", "flip_transforms"]
 
@@ -208,7 +208,7 @@ def symmetry_transforms(sym: ObjectSymmetry, n_continuous: int = 36) -> np.ndarr
     base = [np.eye(4)] + [S for S in sym.transforms if not np.allclose(S, np.eye(4))]
     if sym.axis is None:
         return np.stack(base)
-    from .lie import so3_exp
+    from geometry.lie import so3_exp
     a, o = np.asarray(sym.axis, float), sym.offset
     a = a / np.linalg.norm(a)
     rots = []

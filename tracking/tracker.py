@@ -42,7 +42,7 @@ from scipy.optimize import linear_sum_assignment
 
 from .config import FilterConfig, TrackerConfig
 from .errors import DetectionError, StampError
-from .lie import se3_inv
+from geometry.lie import se3_inv
 from .pose_filter import FilterRecord, Innovation, PoseFilter, SmoothedTrack, check_pose, smooth_track
 from .symmetry import ObjectSymmetry, as_symmetry
 

@@ -18,7 +18,7 @@ import numpy as np
 from recordings import ros2_msgs as M
 from recordings import topics as T
 from recordings.catalogue import Catalogue
-from recordings.transforms import matrix_to_quat_wxyz
+from geometry.transforms import matrix_to_quat_wxyz
 from recordings.writer import RecordingWriter
 
 from ..config import PipelineConfig, config_to_dict

@@ -67,7 +67,7 @@ def pose_messages(p: Packet, run_id: str) -> list[tuple[str, dict]]:
     The dict mirrors geometry_msgs/PoseWithCovarianceStamped (quaternion x, y, z, w; metres;
     camera frame = header.frame_id) plus track_id, status, confidence and the world pose.
     """
-    from recordings.transforms import matrix_to_quat_wxyz
+    from geometry.transforms import matrix_to_quat_wxyz
     out = []
     sec, nsec = divmod(int(p.stamp_ns), 1_000_000_000)
     for t in p.meta.get("tracks", []):

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..catalogue import Catalogue
 from ..frame import Frame, GroundTruth, ObjectPose
-from ..transforms import invert_T
+from geometry.transforms import invert_T
 from .camera_path import camera_path
 from .config import SynthConfig, SynthConfigError
 from .depth_noise import kinect_depth

@@ -13,7 +13,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from ..transforms import invert_T
+from geometry.transforms import invert_T
 from .objects import ObjectModel
 from .meshes import texture_lookup
 from .raster import rasterize

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from tracking.lie import (hat, project_to_so3, rotation_angle, rotation_angle_batch, se3_adjoint, se3_exp,
+from geometry.lie import (hat, project_to_so3, rotation_angle, rotation_angle_batch, se3_adjoint, se3_exp,
                           se3_inv, se3_log, se3_right_jacobian, so3_exp, so3_left_jacobian,
                           so3_left_jacobian_inv, so3_log, so3_right_jacobian, so3_right_jacobian_inv, vee)
 

@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from .transforms import make_T
+
 _EYE4 = np.eye(4)
 _EYE6 = np.eye(6)
 
@@ -119,14 +121,6 @@ def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
 def so3_right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """Inverse right Jacobian (3, 3): Log(Exp(phi) Exp(d)) ~= phi + J_r^-1 d."""
     return so3_left_jacobian_inv(-np.asarray(phi, float))
-
-
-def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Rotation (3, 3) and translation (3,) in metres -> (4, 4)."""
-    T = _EYE4.copy()
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:
