@@ -62,7 +62,8 @@ def main(argv) -> int:
     ap.add_argument("--keep", default=None, help="keep the recordings and results in this folder")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every run")
     a = ap.parse_args(argv)
-    from pipeline.evaluate import collect, report
+    from evaluation.summary import report
+    from pipeline.evaluate import collect
     from recordings.plain import write_plain
     d = a.keep or tempfile.mkdtemp(prefix="bench-plain-")
     os.makedirs(d, exist_ok=True)

@@ -36,7 +36,8 @@ def main(argv=None) -> int:
     if not os.path.isdir(SAMPLE):
         print(f"no {SAMPLE}: nothing to run")
         return 0
-    from pipeline.evaluate import collect, report
+    from evaluation.summary import report
+    from pipeline.evaluate import collect
     d = a.keep or tempfile.mkdtemp(prefix="bench-real-")
     os.makedirs(d, exist_ok=True)
     convs = []

@@ -27,7 +27,7 @@ import numpy as np
 
 from tracking import Detection, FilterConfig, MatchKind, Tracker, TrackerConfig, TrackStatus
 from geometry.lie import se3_inv, so3_exp
-from tracking.stability import add_errors, jitter, lag_frames, stationarity_spread
+from evaluation.stability import add_errors, jitter, lag_frames, stationarity_spread
 
 __all__ = ["main", "run_static", "run_moving"]
 

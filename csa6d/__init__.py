@@ -6,7 +6,6 @@ Modules (importing this package does not import torch):
 * :mod:`csa6d.backbone`, :mod:`csa6d.attention`, :mod:`csa6d.network` — the network (torch).
 * :mod:`csa6d.crops` — crop boxes, back-projection, point sampling (numpy).
 * :mod:`csa6d.loss` — point-matching loss, refiner loss, pose selection (torch).
-* :mod:`csa6d.metrics` — ADD, ADD-S, ADD(S), VOCap AUC, 2-D projection, LineMod (numpy).
 * :mod:`csa6d.checkpoint` — save / load checkpoints (weights-only).
 * :mod:`csa6d.inference` — :class:`Estimator`: masks of a frame in, poses out.
 * :mod:`csa6d.summary` — per-part parameter counts.

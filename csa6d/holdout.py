@@ -13,7 +13,7 @@ least ``min_pixels`` pixels (the pipeline's segment-stage rule), the pose is est
   counts as a missing estimate, distance inf).
 
 Distances: ADD-S and ADD(S) (ADD-S for objects whose catalogue symmetry is not "none");
-AUCs are the YCB-Video VOCap AUC up to 0.1 m (csa6d.metrics.vocap_auc), "<2cm" the share
+AUCs are the YCB-Video VOCap AUC up to 0.1 m (evaluation.metrics.vocap_auc), "<2cm" the share
 of ADD-S below 2 cm, all in percent; the "All" row pools every instance. Segmentation:
 per-class IoU over all frames and their mean over the objects.
 """
@@ -25,7 +25,7 @@ from typing import Optional
 
 import numpy as np
 
-from . import metrics as M
+from evaluation import metrics as M
 
 __all__ = ["evaluate_recording", "table_rows", "format_report"]
 

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .metrics import confusion, iou_from_confusion
+from evaluation.metrics import confusion, iou_from_confusion
 from .segmentation import Segmenter, save_segmenter
 from .segnet import SEG_FORMAT, SegNet, depth_features, normalise, pad16
 

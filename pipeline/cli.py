@@ -33,6 +33,7 @@ def _user_error_types() -> tuple[type, ...]:
     types: list[type] = []
     for modname, attr in (("recordings.errors", "RecordingError"), ("csa6d.errors", "CSA6DError"),
                           ("tracking.errors", "TrackingError"), ("fitting.errors", "FittingError"),
+                          ("evaluation.errors", "EvaluationError"),
                           ("pipeline.errors", "PipelineError")):
         try:
             types.append(getattr(importlib.import_module(modname), attr))

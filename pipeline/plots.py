@@ -13,8 +13,8 @@ def write_plots(data, report: dict, out_dir: str) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from tracking.stability import relative_pose_errors
-    from .evaluate import SOURCES, _sym_transforms
+    from evaluation.stability import relative_pose_errors
+    from evaluation.summary import SOURCES, sym_transforms
     os.makedirs(out_dir, exist_ok=True)
     files = []
     thr = np.linspace(0, 0.1, 201)
@@ -36,7 +36,7 @@ def write_plots(data, report: dict, out_dir: str) -> list[str]:
         fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
         for src in SOURCES:
             for s in [s for s in data.series.get(src, []) if s.name == name][:1]:
-                rot, tr = relative_pose_errors(s.T_est, s.T_gt, _sym_transforms(data, s))
+                rot, tr = relative_pose_errors(s.T_est, s.T_gt, sym_transforms(data, s))
                 axes[0].plot(tr * 1000, label=src)
                 axes[1].plot(rot, label=src)
         axes[0].set(ylabel="jitter t (mm)", title=f"{name}: frame-to-frame jitter (RPE, delta 1)")

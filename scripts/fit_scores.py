@@ -13,7 +13,7 @@ import json
 
 import numpy as np
 
-from csa6d.metrics import adds
+from evaluation.metrics import adds
 from pipeline.config import load_config
 from pipeline.preflight import preflight
 from pipeline.stages.estimate import EstimateStage

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import csa6d.loss as L
-from csa6d import metrics
+from evaluation import metrics
 from csa6d.rotations import quat_wxyz_to_matrix
 from geometry.transforms import make_T, quat_wxyz_to_matrix as np_quat
 

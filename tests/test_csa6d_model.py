@@ -183,7 +183,7 @@ def test_cli_summary_prints_counts(capsys):
 
 
 def test_cli_import_is_light():
-    code = "import sys, pipeline.cli as c; c.build_parser(); import csa6d, csa6d.metrics, csa6d.crops; " \
+    code = "import sys, pipeline.cli as c; c.build_parser(); import csa6d, evaluation.metrics, csa6d.crops; " \
            "assert 'torch' not in sys.modules, 'torch imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from csa6d.errors import CheckpointError
-from csa6d.metrics import confusion, iou_from_confusion
+from evaluation.metrics import confusion, iou_from_confusion
 from csa6d.segmentation import Segmenter, save_segmenter
 from csa6d.segnet import SegNet, depth_features
 from csa6d.training_config import TrainConfig, TrainConfigError

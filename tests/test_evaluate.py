@@ -3,7 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.evaluate import collect, evaluate, format_report, json_report, report
+from evaluation.format import format_report, json_report
+from evaluation.summary import report
+from pipeline.evaluate import collect, evaluate
 from recordings import ros2_msgs as M, topics
 from recordings.writer import RecordingWriter
 from tests.helpers import make_frames, tiny_catalogue

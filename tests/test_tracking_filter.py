@@ -11,7 +11,7 @@ from tracking.errors import DetectionError, StampError
 from geometry.lie import se3_exp, se3_inv, se3_log, so3_exp
 from tracking.motion import process_noise
 from tracking.noise import measurement_noise
-from tracking.stability import add_errors, jitter
+from evaluation.stability import add_errors, jitter
 
 NS = 33_333_333
 YCBV = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv-sample"

@@ -8,7 +8,7 @@ import pytest
 from tracking import (Detection, FilterConfig, MatchKind, Tracker, TrackerConfig, TrackingConfig, TrackStatus)
 from tracking.errors import ConfigError, DetectionError, StampError, TrackingError
 from geometry.lie import se3_exp, se3_inv, so3_exp
-from tracking.stability import jitter, lag_frames
+from evaluation.stability import jitter, lag_frames
 
 NS = 33_333_333
 

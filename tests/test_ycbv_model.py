@@ -20,7 +20,7 @@ def frame():
 
 
 def test_shipped_pose_model_estimates_a_real_frame(frame):
-    from csa6d import metrics as M
+    from evaluation import metrics as M
     from csa6d.inference import Estimator
     cat, f = frame
     est = Estimator.from_checkpoint(POSE)
@@ -96,7 +96,7 @@ def test_holdout_pools_real_recordings_with_icp_and_groups(tmp_path):
 def test_bf16_estimates_stay_close_to_fp32(frame):
     """estimate.csa6d.precision = "bf16": the same masks give nearly the same poses (an object whose
     most confident point changes under bf16 may jump to another hypothesis: median, not max)."""
-    from csa6d import metrics as M
+    from evaluation import metrics as M
     from csa6d.inference import Estimator
     from csa6d.segmentation import Segmenter
     cat, f = frame

@@ -1,4 +1,5 @@
-"""Tracking: Kalman filtering of 6D poses across frames, camera ego-motion, stability metrics.
+"""Tracking: Kalman filtering of 6D poses across frames, camera ego-motion. (Their stability
+metrics: :mod:`evaluation.stability`.)
 
 numpy / scipy / filterpy / kiss-icp on :mod:`geometry` (no torch, zenoh, or the ``recordings`` /
 ``csa6d`` / ``pipeline`` / ``fitting`` packages). kiss-icp is imported only when odometry is used.
@@ -10,7 +11,6 @@ The depth-based pose fitting (ICP refinement, verification) is its own package, 
 * :mod:`tracking.tracker` — multi-object tracker with an explicit track life cycle.
 * :mod:`tracking.symmetry` — object symmetries as plain data.
 * :mod:`tracking.odometry` — camera ego-motion (kiss-icp depth odometry or given poses).
-* :mod:`tracking.stability` — jitter, acceleration, high-frequency, lag, stationarity metrics.
 * :mod:`tracking.config`, :mod:`tracking.errors` — frozen configs, exception root ``TrackingError``.
 """
 import importlib

@@ -6,7 +6,7 @@ Messages carry the values involved so one line is enough to act on.
 import configuration
 
 __all__ = ["TrackingError", "ConfigError", "DetectionError", "StampError", "SymmetryError",
-           "OdometryError", "MetricError"]
+           "OdometryError"]
 
 
 class TrackingError(Exception):
@@ -33,6 +33,3 @@ class OdometryError(TrackingError):
     """Camera odometry cannot produce a pose (too few points, missing given pose, bad input)."""
 
 
-
-class MetricError(TrackingError):
-    """Stability metrics got inconsistent trajectories (shapes, lengths, stamps)."""

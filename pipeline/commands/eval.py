@@ -50,7 +50,7 @@ def _video_list(spec: str) -> list[str]:
 
 
 def _emit(args, data, rep, title: str) -> None:
-    from pipeline.evaluate import format_report, json_report
+    from evaluation.format import format_report, json_report
     print(f"## {title}\n")
     print(format_report(rep))
     if args.json:
@@ -65,7 +65,8 @@ def _emit(args, data, rep, title: str) -> None:
 
 def run(args) -> int:
     from pipeline.errors import PipelineError
-    from pipeline.evaluate import collect, report
+    from evaluation.summary import report
+    from pipeline.evaluate import collect
     if len(args.paths) < 2:
         raise PipelineError("csa6d eval: expected GT.mcap RESULT.mcap, recordings then a results folder, "
                             "or ycbv DATASET_ROOT")
@@ -86,7 +87,8 @@ def run_set(args, gts: list[str], result_dir: str) -> int:
     """Every recording against its result in ``result_dir``, one row each, the report pooled."""
     from pipeline.batch import expand_inputs
     from pipeline.errors import PipelineError
-    from pipeline.evaluate import collect, report
+    from evaluation.summary import report
+    from pipeline.evaluate import collect
     if not os.path.isdir(result_dir):
         raise PipelineError(f"{result_dir}: with several recordings the last path must be the folder of their results")
     pooled, missing = None, []
@@ -121,7 +123,9 @@ def run_ycbv(args) -> int:
     from pipeline.commands.run import overrides_from_args
     from pipeline.config import load_config
     from pipeline.errors import PipelineError
-    from pipeline.evaluate import collect, format_report, report
+    from evaluation.format import format_report
+    from evaluation.summary import report
+    from pipeline.evaluate import collect
     from recordings.convert_ycbv import YCBV_BASE_STAMP_NS, YCBV_FPS, convert_ycbv
     root = args.result
     if not os.path.isfile(os.path.join(root, "classes.txt")):

@@ -36,8 +36,9 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import MetricError
 from geometry.lie import project_to_so3, rotation_angle_batch, se3_inv, se3_inv_batch, se3_log
+
+from .errors import MetricError
 
 __all__ = ["Stats", "JitterReport", "HighFrequencyReport", "SpreadReport", "valid_mask", "summarize",
            "relative_pose_errors", "jitter", "constant_offset", "offset_free_errors", "unwrap_symmetry", "acceleration_error",

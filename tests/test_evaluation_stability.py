@@ -4,12 +4,12 @@ import math
 import numpy as np
 import pytest
 
-from tracking.errors import MetricError
+from evaluation.errors import MetricError
 from geometry.lie import se3_exp, so3_exp
-from tracking.stability import (acceleration_error, acceleration_magnitude, add_errors, compose,
+from evaluation.stability import (acceleration_error, acceleration_magnitude, add_errors, compose,
                                 high_frequency_error, jitter, lag_frames, relative_pose_errors,
                                 stationarity_spread, summarize, tangent_errors, unwrap_symmetry)
-from tracking.stability import constant_offset, offset_free_errors
+from evaluation.stability import constant_offset, offset_free_errors
 
 rng = np.random.default_rng(0)
 

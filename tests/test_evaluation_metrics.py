@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from csa6d import metrics as M
+from evaluation import metrics as M
 from geometry.transforms import make_T, quat_wxyz_to_matrix
 
 RZ180 = np.diag([-1.0, -1.0, 1.0])
