@@ -5,7 +5,8 @@ its output key. Offline mode is lossless: publishers block under congestion (bou
 the source's credits) and the input queue keeps every packet in order. Live mode keeps
 only the newest input (older ones are counted as dropped) and publishers drop instead of
 blocking. Every stage declares a liveliness token once ready and reports its state on
-``status/<stage>``; errors are reported there before the process exits non-zero.
+``status/<stage>``; errors are reported there before the process exits non-zero. The ends
+of the wire are :mod:`pipeline.links`; the source's send loop :mod:`pipeline.source_loop`.
 
 Every message put carries the run's authenticator and every message received is opened
 (:mod:`pipeline.envelope`): one that is oversized, unsigned, forged, replayed or does not
@@ -14,7 +15,6 @@ to the sink's summary.
 """
 from __future__ import annotations
 
-import collections
 import json
 import logging
 import queue
@@ -26,17 +26,16 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Optional
 
-import orjson
-
 from .config import PipelineConfig
 from .envelope import Envelope, configured_secret, run_key
 from .errors import PipelineError, WireFormatError
-from .packets import catalogue_to_packet, packet_to_catalogue
-from .replicas import replica_of
+from .links import BlockingPut, FeedbackInbox, Inbox, Output, SealedPublisher, fetch_catalogue
+from .packets import catalogue_to_packet
+from .source_loop import SourceLoop
 from .transport import STAGE_INPUT, STAGE_OUTPUT, STAGES, Keys, open_session, stage_kind, stage_names
 from .wire import decode_packet, encode_packet, json_bytes
 
-__all__ = ["StageSpec", "StageRunner", "stage_main", "fetch_catalogue"]
+__all__ = ["StageSpec", "StageRunner", "stage_main"]
 
 log = logging.getLogger(__name__)
 
@@ -59,118 +58,6 @@ class StageSpec:
     log_level: int = logging.WARNING
     secret: str = ""                 # the run's secret (hex), from the orchestrator; "" = configured_secret() or none
     extra: dict = field(default_factory=dict)
-
-
-class _BlockingPut:
-    """session.put with congestion control BLOCK: the end-of-stream marker is never dropped."""
-
-    def __init__(self, session, key: str, envelope: Envelope):
-        import zenoh
-        self.session, self.key, self.cc, self.envelope = session, key, zenoh.CongestionControl.BLOCK, envelope
-
-    def put(self, data: bytes) -> None:
-        self.envelope.put(self.session, self.key, data, congestion_control=self.cc)
-
-
-class _SealedPublisher:
-    """A declared publisher whose puts carry the run's authenticator."""
-
-    def __init__(self, publisher, key: str, envelope: Envelope):
-        self.publisher, self.key, self.envelope = publisher, key, envelope
-
-    def put(self, data: bytes, **kw) -> None:
-        self.envelope.put(self.publisher, self.key, data, **kw)
-
-    def undeclare(self) -> None:
-        self.publisher.undeclare()
-
-
-class _Inbox:
-    """Input of a stage: FIFO (offline) or newest-only (live, counting drops). Live, an
-    end-of-stream marker never displaces a frame waiting beside it (those come first) nor
-    another end marker (N estimate replicas send N to the track stage). ``keep``
-    (live): how many of the newest frames wait -- one per producer, so a fast stage fed by
-    ``keep`` estimate replicas takes each replica's newest result instead of only the last to
-    arrive while it was busy; given out oldest first."""
-
-    def __init__(self, latest_only: bool, keep: int = 1):
-        self.latest_only = latest_only
-        self.q: "queue.Queue[bytes]" = queue.Queue()
-        self.cv = threading.Condition()
-        self.slots: "collections.deque[bytes]" = collections.deque()     # the newest frames not taken yet
-        self.keep = max(1, int(keep))
-        self.eos: list[bytes] = []             # end markers (one per producer: estimate replicas), given out after the slots
-        self.dropped = 0
-
-    def put(self, data: bytes) -> None:   # zenoh callback thread: never blocks long
-        if not self.latest_only:
-            self.q.put(data)
-            return
-        with self.cv:
-            if b'"kind":"eos"' in data[:64]:
-                self.eos.append(data)
-            else:
-                if len(self.slots) >= self.keep:
-                    self.slots.popleft()
-                    self.dropped += 1
-                self.slots.append(data)
-            self.cv.notify()
-
-    def get(self, timeout: float) -> Optional[bytes]:
-        if not self.latest_only:
-            try:
-                return self.q.get(timeout=timeout)
-            except queue.Empty:
-                return None
-        with self.cv:
-            if not self.slots and not self.eos:
-                self.cv.wait(timeout)
-            if self.slots:
-                return self.slots.popleft()
-            return self.eos.pop(0) if self.eos else None
-
-
-def fetch_catalogue(session, keys: Keys, envelope: Envelope, timeout_s: float = 60.0, max_bytes: int = 1 << 28):
-    """Ask the source's queryable for the object catalogue (retrying until it answers); a reply
-    without the run's authenticator or that does not decode is dropped (counted)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for reply in session.get(keys.catalogue, timeout=2.0):
-            if reply.ok is None:
-                continue
-            payload = envelope.sample_payload(reply.ok, max_bytes)
-            if payload is None:
-                continue
-            try:
-                return packet_to_catalogue(decode_packet(payload))
-            except (WireFormatError, PipelineError, KeyError, TypeError, ValueError) as e:
-                envelope.rejections.count(keys.catalogue, "malformed", f"{type(e).__name__}: {e}")
-        time.sleep(0.2)
-    raise PipelineError(f"no source answered on {keys.catalogue} within {timeout_s:.0f} s")
-
-
-class _Output:
-    """A stage's publishers: frames to ``pubs[seq % len(pubs)]`` (one per estimate replica for
-    the segment stage, one per segment replica for the source, else one), the end marker to
-    every ``eos`` publisher (blocking)."""
-
-    def __init__(self, pubs: list, eos: list):
-        self.pubs, self.eos = pubs, eos
-
-    def put(self, q) -> None:
-        data = encode_packet(q)
-        if q.is_eos:
-            self.put_eos(data)
-        else:
-            self.send(q.seq, data)
-
-    def send(self, seq: int, data: bytes) -> None:
-        """Frame ``seq`` already in wire form (the source keeps its frames so)."""
-        self.pubs[replica_of(seq, len(self.pubs)) - 1].put(data)
-
-    def put_eos(self, data: bytes) -> None:
-        for e in self.eos:
-            e.put(data)
 
 
 class StageRunner:
@@ -240,43 +127,6 @@ class StageRunner:
             self.dup_acked = max(self.dup_acked, dup)
             self.ack_cv.notify_all()
 
-    def _on_feedback(self, sample, payload: bytes) -> None:
-        fb = orjson.loads(payload)
-        seq = int(fb["seq"])
-        with self._fb_cv:
-            self._fb[seq] = fb
-            self._fb_cv.notify_all()
-
-    def _await_feedback(self, obj, seq: int) -> None:
-        """Refine mode, before the estimate stage takes frame ``seq``: hand it the track stage's
-        predicted poses. Offline: wait for those of frame ``seq - 1`` (deterministic: the same
-        input gives the same output, also when the stream is replayed); live: the newest that
-        arrived, never waiting."""
-        with self._fb_cv:
-            if self.spec.realtime:
-                if self._fb:
-                    newest = max(self._fb)
-                    obj.feedback(self._fb.pop(newest))
-                    obj.counts["feedback_stale"] += len(self._fb)
-                    self._fb.clear()
-                return
-            want = seq - 1
-            if want < 0 or obj.last_seq < 0:      # the first frame (of this process): nothing to wait for
-                return
-            deadline = time.monotonic() + self.cfg.track.feedback_timeout_s
-            while want not in self._fb:
-                if self.stop.is_set() or self.abort.is_set():
-                    return
-                if time.monotonic() > deadline:
-                    raise PipelineError(f"estimate: no tracked poses for frame {want} from the track stage within "
-                                        f"track.feedback_timeout_s = {self.cfg.track.feedback_timeout_s:g} s "
-                                        f"(on {self.keys.feedback})")
-                self._fb_cv.wait(0.2)
-            for k in [k for k in self._fb if k < want]:     # older ones: passed, dropped and counted
-                del self._fb[k]
-                obj.counts["feedback_stale"] += 1
-            obj.feedback(self._fb.pop(want), replace=True)
-
     def _status(self, state: str, **kw) -> None:
         self.status_pub.put(json.dumps({"stage": self.name, "state": state, **kw}).encode())
 
@@ -293,7 +143,7 @@ class StageRunner:
             except Exception:       # noqa: BLE001 -- the session is closing
                 return
 
-    def _on_input(self, inbox: "_Inbox"):
+    def _on_input(self, inbox: "Inbox"):
         def take(sample, payload: bytes) -> None:
             self.got_input.set()
             inbox.put(payload)
@@ -313,7 +163,7 @@ class StageRunner:
         token = None
         subs = []
         env = self.envelope
-        self.status_pub = _SealedPublisher(s.declare_publisher(self.keys.status(self.name),
+        self.status_pub = SealedPublisher(s.declare_publisher(self.keys.status(self.name),
                                                                congestion_control=zenoh.CongestionControl.BLOCK),
                                            self.keys.status(self.name), env)
         try:
@@ -347,35 +197,34 @@ class StageRunner:
                     keys = [self.keys.frames(k, self.seg_replicas) for k in range(1, self.seg_replicas + 1)]
                 else:
                     keys = [self.keys.data(STAGE_OUTPUT[self.kind])]
-                pubs = [_SealedPublisher(s.declare_publisher(k, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE),
+                pubs = [SealedPublisher(s.declare_publisher(k, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE),
                                          k, env) for k in keys]
-                eos = pubs if not live else [_BlockingPut(s, k, env) for k in keys]
-                out_pub = eos_pub = _Output(pubs, eos)    # the source sends its frames as raw bytes (kept to send again)
+                eos = pubs if not live else [BlockingPut(s, k, env) for k in keys]
+                out_pub = eos_pub = Output(pubs, eos)    # the source sends its frames as raw bytes (kept to send again)
             inbox = None
             if self.kind in STAGE_INPUT:
-                inbox = _Inbox(latest_only=live and self.kind != "sink",
+                inbox = Inbox(latest_only=live and self.kind != "sink",
                                keep=self.replicas if self.kind == "track" else 1)   # one per estimate replica
                 key = self.keys.masks(self.replica, self.replicas) if self.kind == "estimate" \
                     else self.keys.frames(self.replica, self.seg_replicas) if self.kind == "segment" \
                     else self.keys.data(STAGE_INPUT[self.kind])
                 subs.append(s.declare_subscriber(key, env.guard(self._on_input(inbox), self.max_data_bytes)))
-            ack_pub = _SealedPublisher(s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK),
+            ack_pub = SealedPublisher(s.declare_publisher(self.keys.ack, congestion_control=zenoh.CongestionControl.BLOCK),
                                        self.keys.ack, env) if self.kind == "sink" else None
             self.feedback_pub = None
             if self.cfg.refine_tracking and self.kind == "track":
-                self.feedback_pub = _SealedPublisher(s.declare_publisher(
+                self.feedback_pub = SealedPublisher(s.declare_publisher(
                     self.keys.feedback, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE), self.keys.feedback, env)
             if self.cfg.refine_tracking and self.kind == "estimate":
-                self._fb: dict[int, dict] = {}
-                self._fb_cv = threading.Condition()
-                subs.append(s.declare_subscriber(self.keys.feedback, env.guard(self._on_feedback)))
+                self.feedback_in = FeedbackInbox(spec.realtime, self.cfg.track.feedback_timeout_s, self.keys.feedback)
+                subs.append(s.declare_subscriber(self.keys.feedback, env.guard(self.feedback_in.take)))
             if spec.extra.get("standalone"):
                 subs += self._standalone_watch()
             token = s.liveliness().declare_token(self.keys.alive(self.name))
             self._status("ready")
             threading.Thread(target=self._announce_ready, name=f"{self.name}-ready", daemon=True).start()
             if self.kind == "source":
-                self._run_source(obj, out_pub, eos_pub)
+                SourceLoop(self, obj, out_pub, eos_pub).run()
             else:
                 self._run_stage(obj, inbox, out_pub, eos_pub, ack_pub)
             return 0
@@ -453,96 +302,7 @@ class StageRunner:
                          estimator_label=estimator_label(spec.extra.get("estimator", ""), cfg, catalogue),
                          realtime=spec.realtime)
 
-    def _replay(self, pub, eos_pub, last_sent: int, unacked: dict, max_in_flight: int) -> None:
-        """Send frames 0 .. ``last_sent`` again from the file (a restarted track stage rebuilds
-        its filters from them), paced by the sink's receipts of frames it already had, then the
-        end marker if it was sent."""
-        from .stages.source import SourceStage
-        log.warning("source: sending frames 0-%d again for the restarted track stage", last_sent)
-        again = SourceStage(self.cfg, self.spec.input_path)
-        for q in again.packets():
-            if q.is_eos or q.seq > last_sent or self.abort.is_set() or self.stop.is_set():
-                break
-            with self.ack_cv:
-                while q.seq - max(self.acked, self.dup_acked) > max_in_flight and not self.abort.is_set():
-                    self.ack_cv.wait(0.2)
-            q.meta["t_source_ns"] = time.time_ns()
-            pub.send(q.seq, unacked.get(q.seq) or encode_packet(q))
-        eos = [d for s, d in unacked.items() if s > last_sent]
-        for d in eos:
-            eos_pub.put_eos(d)
-
-    def _run_source(self, src, pub, eos_pub) -> None:
-        """Offline: at most ``max_in_flight`` unacknowledged frames; they are kept and sent
-        again on a ``resend`` command (after a stage restart or a lost frame), and the whole
-        stream so far on ``replay`` (a restarted track stage). Live: paced by the stamps."""
-        spec = self.spec
-        self.started.wait()
-        if self.abort.is_set() or self.stop.is_set():
-            return
-        max_in_flight = self.cfg.source.max_in_flight * self.replicas     # credits for every replica
-        unacked: dict[int, bytes] = {}
-        t0_wall = stamp0 = None
-        last_sent = [-1]
-
-        def service_resend():
-            if self.replay.is_set():
-                self.replay.clear()
-                self.resend.clear()
-                self._replay(pub, eos_pub, last_sent[0], unacked, max_in_flight)
-                return
-            if self.resend.is_set():
-                self.resend.clear()
-                with self.ack_cv:
-                    acked = self.acked
-                for seq in sorted(unacked):
-                    if seq > acked and seq > last_sent[0]:     # the end marker: to every segment process
-                        pub.put_eos(unacked[seq])
-                    elif seq > acked:
-                        pub.send(seq, unacked[seq])
-
-        for p in src.packets():
-            if self.abort.is_set() or self.stop.is_set():
-                return
-            if p.is_eos:
-                p.meta["t_source_ns"] = time.time_ns()
-                self._report_rejections(p)
-                data = encode_packet(p)
-                unacked[p.seq] = data
-                eos_pub.put_eos(data)
-                break
-            if spec.realtime:
-                if stamp0 is None:
-                    t0_wall, stamp0 = time.monotonic(), p.stamp_ns
-                delay = t0_wall + (p.stamp_ns - stamp0) / 1e9 / spec.rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            else:
-                with self.ack_cv:
-                    while p.seq - self.acked > max_in_flight and not self.abort.is_set():
-                        self.ack_cv.wait(0.2)
-                        if self.resend.is_set() or self.replay.is_set():
-                            break
-                service_resend()
-                with self.ack_cv:
-                    for seq in [k for k in unacked if k <= self.acked]:
-                        del unacked[seq]
-            p.meta["t_source_ns"] = time.time_ns()
-            data = encode_packet(p)
-            if not spec.realtime:
-                unacked[p.seq] = data
-            pub.send(p.seq, data)
-            last_sent[0] = p.seq
-        self._status("sent", frames=src.count)
-        while not (self.stop.is_set() or self.abort.is_set()):
-            self.stop.wait(0.2)
-            if not spec.realtime:
-                with self.ack_cv:
-                    for seq in [k for k in unacked if k <= self.acked]:
-                        del unacked[seq]
-                service_resend()
-
-    def _run_stage(self, obj, inbox, out: Optional[_Output], _eos, ack_pub) -> None:
+    def _run_stage(self, obj, inbox, out: Optional[Output], _eos, ack_pub) -> None:
         is_sink = self.kind == "sink"
         finished = False
         missing_since = None                # sink: since when frame obj.next_seq has been lost
@@ -629,7 +389,7 @@ class StageRunner:
         self._put(self.keys.control, json.dumps({"cmd": "resend", "from": self.name}).encode())
         return now
 
-    def _step(self, obj, p, out: _Output) -> None:
+    def _step(self, obj, p, out: Output) -> None:
         """One input packet through the stage object; its outputs published."""
         if p.is_eos:
             for q in obj.step(p):           # frames a stage held back come out before the end marker
@@ -638,7 +398,7 @@ class StageRunner:
                     self._publish_poses(q)
             return
         if self.kind == "estimate" and self.cfg.refine_tracking:
-            self._await_feedback(obj, p.seq)
+            self.feedback_in.hand(obj, p.seq, lambda: self.stop.is_set() or self.abort.is_set())
         if self.kind == "estimate" and self.spec.realtime and self.replicas > 1 and self.cfg.track.live_reorder_s > 0:
             self._put(self.keys.taken(self.replica), str(p.seq).encode())   # the track stage may wait for it
         for q in obj.step(p):

@@ -152,9 +152,9 @@ def test_live_inbox_keeps_the_newest_frame_and_gives_the_end_marker_after_it():
     """Live, a stage takes only the newest frame (older ones counted as dropped); the end
     marker arriving beside a waiting frame does not displace it (the last frame of a live run
     was lost that way)."""
-    from pipeline.runner import _Inbox
+    from pipeline.links import Inbox
     from pipeline.wire import Packet, encode_packet
-    box = _Inbox(latest_only=True)
+    box = Inbox(latest_only=True)
     f = [encode_packet(Packet("frame", k)) for k in range(3)]
     eos = encode_packet(Packet("eos", 3))
     for d in f:
@@ -162,7 +162,7 @@ def test_live_inbox_keeps_the_newest_frame_and_gives_the_end_marker_after_it():
     box.put(eos)
     assert box.get(0.01) == f[2] and box.dropped == 2
     assert box.get(0.01) == eos and box.get(0.01) is None
-    fifo = _Inbox(latest_only=False)
+    fifo = Inbox(latest_only=False)
     for d in f + [eos]:
         fifo.put(d)
     assert [fifo.get(0.01) for _ in range(4)] == f + [eos] and fifo.dropped == 0
@@ -172,9 +172,9 @@ def test_live_inbox_of_the_track_stage_keeps_one_frame_per_estimate_replica():
     """With ``keep = N`` (the track stage behind N estimate replicas) the N newest frames wait,
     oldest given out first; an older one beyond them is dropped and counted; every end marker
     is kept."""
-    from pipeline.runner import _Inbox
+    from pipeline.links import Inbox
     from pipeline.wire import Packet, encode_packet
-    box = _Inbox(latest_only=True, keep=2)
+    box = Inbox(latest_only=True, keep=2)
     f = [encode_packet(Packet("frame", k)) for k in range(4)]
     eos = [encode_packet(Packet("eos", 4, meta={"replica": k})) for k in (1, 2)]
     for d in f[:2]:
