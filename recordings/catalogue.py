@@ -64,24 +64,12 @@ class Symmetry:
 
 
 def symmetry_transforms(sym: Symmetry, n_continuous: int = 36) -> np.ndarray:
-    """All symmetry-equivalent transforms (K, 4, 4) including the identity first.
-
-    A continuous symmetry is discretised into ``n_continuous`` rotations about its axis.
-    """
-    out = [np.eye(4)]
-    if sym.kind == "discrete":
-        out += [np.asarray(T, float).reshape(4, 4) for T in sym.transforms]
-    elif sym.kind == "continuous":
-        from geometry.transforms import axis_angle_to_matrix
-        a = np.asarray(sym.axis, float)
-        o = np.asarray(sym.offset, float)
-        for k in range(1, n_continuous):
-            R = axis_angle_to_matrix(a, 2 * np.pi * k / n_continuous)
-            T = np.eye(4)
-            T[:3, :3] = R
-            T[:3, 3] = o - R @ o
-            out.append(T)
-    return np.stack(out)
+    """All symmetry-equivalent transforms (K, 4, 4) including the identity first
+    (:func:`geometry.symmetry.symmetry_group`); a continuous symmetry is discretised into
+    ``n_continuous`` rotations about its axis."""
+    from geometry.symmetry import symmetry_group
+    return symmetry_group(sym.transforms if sym.kind == "discrete" else (),
+                          sym.axis if sym.kind == "continuous" else None, sym.offset, n_continuous)
 
 
 @dataclass

@@ -203,19 +203,11 @@ def as_symmetry(s) -> ObjectSymmetry:
 
 
 def symmetry_transforms(sym: ObjectSymmetry, n_continuous: int = 36) -> np.ndarray:
-    """All symmetry transforms (K, 4, 4) with the identity first; a continuous symmetry is
-    discretised into ``n_continuous`` rotations (times each discrete transform)."""
-    base = [np.eye(4)] + [S for S in sym.transforms if not np.allclose(S, np.eye(4))]
-    if sym.axis is None:
-        return np.stack(base)
-    from geometry.lie import so3_exp
-    a, o = np.asarray(sym.axis, float), sym.offset
-    a = a / np.linalg.norm(a)
-    rots = []
-    for k in range(n_continuous):
-        R = so3_exp(a * (2 * np.pi * k / n_continuous))
-        rots.append(np.block([[R, (o - R @ o)[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]))
-    return np.stack([B @ Rk for B in base for Rk in rots])
+    """All symmetry transforms (K, 4, 4) with the identity first
+    (:func:`geometry.symmetry.symmetry_group`); a continuous symmetry is discretised into
+    ``n_continuous`` rotations (times each discrete transform)."""
+    from geometry.symmetry import symmetry_group
+    return symmetry_group(sym.transforms, sym.axis, sym.offset, n_continuous)
 
 
 def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
