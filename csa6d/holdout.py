@@ -27,7 +27,7 @@ import numpy as np
 
 from evaluation import metrics as M
 
-__all__ = ["evaluate_recording", "table_rows", "format_report"]
+__all__ = ["evaluate_recording", "table_rows", "format_holdout"]
 
 
 def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str] = None, max_frames: int = 0,
@@ -36,7 +36,7 @@ def evaluate_recording(checkpoint: str, recording, seg_checkpoint: Optional[str]
                        groups: Optional[dict] = None, hypotheses: int = 1, verify: Optional[dict] = None,
                        regions: Optional[dict] = None, known_objects: bool = False) -> dict:
     """Run the evaluation over one recording or a list of them (pooled); returns a JSON-able
-    dict (see :func:`format_report`). ``icp``:
+    dict (see :func:`format_holdout`). ``icp``:
     fitting.config.RefineConfig keys (as ``estimate.icp_refine`` of the pipeline); when
     given, every table is also computed after ICP refinement against the masked depth.
     ``verify``: fitting.config.VerifyConfig keys (as ``estimate.verify``); when given (with
@@ -219,7 +219,7 @@ def table_rows(rows: list, names: list, groups: Optional[dict] = None) -> list:
     return out
 
 
-def format_report(res: dict) -> str:
+def format_holdout(res: dict) -> str:
     """Markdown tables in the layout of the paper's Table 1."""
     lines = [f"held-out recording {res['recording']}: {res['frames']} frames, checkpoint {res['checkpoint']}"
              f" (refine iterations {res['refine_iterations']}, hypotheses {res.get('hypotheses', 1)})", ""]

@@ -74,7 +74,7 @@ def test_shipped_segmentation_finds_objects_of_a_real_frame(frame):
 
 
 def test_holdout_pools_real_recordings_with_icp_and_groups(tmp_path):
-    from csa6d.holdout import evaluate_recording, format_report
+    from csa6d.holdout import evaluate_recording, format_holdout
     from recordings.convert_ycbv import convert_ycbv
     paths = []
     for v in ("0000", "0001"):
@@ -89,7 +89,7 @@ def test_holdout_pools_real_recordings_with_icp_and_groups(tmp_path):
         assert rows["round"]["n"] == 4 and rows["025_mug"]["n"] == 2
     assert res["gt"][-1]["missing"] == 0
     assert set(res["iou"]) >= {"background", "025_mug", "003_cracker_box"}
-    text = format_report(res)
+    text = format_holdout(res)
     assert "ground-truth masks + ICP" in text and "| **round** |" in text
 
 

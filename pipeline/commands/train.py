@@ -118,7 +118,7 @@ def _groups(specs) -> dict:
 
 
 def run_holdout(args) -> int:
-    from csa6d.holdout import evaluate_recording, format_report
+    from csa6d.holdout import evaluate_recording, format_holdout
     icp = verify = regions = None
     if args.icp or args.verify or args.regions:
         import dataclasses
@@ -132,7 +132,7 @@ def run_holdout(args) -> int:
                              refine_iterations=args.refine_iterations, icp=icp, groups=_groups(args.group),
                              hypotheses=args.hypotheses, verify=verify,
                              regions=regions, known_objects=args.known_objects)
-    print(format_report(res))
+    print(format_holdout(res))
     if args.json:
         import json
         with open(args.json, "w") as fh:
