@@ -17,7 +17,13 @@ import logging
 import multiprocessing as mp
 from typing import Optional
 
-__all__ = ["VerifyPool", "verify_workers"]
+__all__ = ["VerifyPool", "verify_workers", "usable_cores"]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it)."""
+    import os
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 log = logging.getLogger(__name__)
 
@@ -30,9 +36,7 @@ def verify_workers(configured: int, replicas: int = 1) -> int:
     1.31-1.69x with 2. Workers start as frames need them (at most one per object)."""
     if configured:
         return int(configured)
-    import os
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    share = cores // max(1, int(replicas))
+    share = usable_cores() // max(1, int(replicas))
     return 2 * share if share >= 2 else 1
 
 

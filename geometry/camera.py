@@ -13,7 +13,7 @@ def pixel_points(depth: np.ndarray, K: np.ndarray, rows: np.ndarray, cols: np.nd
     """Points (N, 3) float64, metres, camera frame, of pixels (rows, cols) of an (H, W) depth
     map in metres: x = (u - cx) z / fx, y = (v - cy) z / fy with u = column, v = row."""
     K = np.asarray(K, np.float64)
-    z = np.asarray(depth, np.float64)[rows, cols]
+    z = np.asarray(depth)[rows, cols].astype(np.float64)      # the pixels only, not the whole image
     x = (cols - K[0, 2]) * z / K[0, 0]
     y = (rows - K[1, 2]) * z / K[1, 1]
     return np.stack([x, y, z], axis=1)

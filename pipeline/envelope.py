@@ -32,7 +32,7 @@ import struct
 import threading
 from typing import Callable, Optional
 
-__all__ = ["Envelope", "Rejections", "run_key", "new_secret", "configured_secret", "SECRET_ENV", "ATTACHMENT_SIZE",
+__all__ = ["Envelope", "Rejections", "merge_rejections", "run_key", "new_secret", "configured_secret", "SECRET_ENV", "ATTACHMENT_SIZE",
            "SMALL_MESSAGE_BYTES", "REPLAY_WINDOW"]
 
 log = logging.getLogger(__name__)

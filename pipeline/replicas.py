@@ -18,19 +18,15 @@
 from __future__ import annotations
 
 import heapq
-import os
 import threading
 import time
 from typing import Optional
 
+from fitting.pool import usable_cores
+
 from .wire import Packet
 
 __all__ = ["replica_of", "usable_cores", "network_processes", "stage_threads", "ReplicaMerge"]
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its CPU affinity where the OS tells it)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def network_processes(cfg) -> int:
