@@ -26,7 +26,7 @@ from tracking.config import FilterConfig, OdometryConfig, TrackerConfig
 from .errors import ConfigError
 
 __all__ = ["SourceConfig", "SegmentConfig", "OracleConfig", "Csa6dEstimatorConfig", "EstimateConfig",
-           "TrackConfig", "SinkConfig", "ZenohTlsConfig", "ZenohAuthConfig", "ZenohConfig", "RunConfig", "PipelineConfig", "load_config", "config_to_dict"]
+           "TrackConfig", "SinkConfig", "ZenohTlsConfig", "ZenohAuthConfig", "ZenohConfig", "RunConfig", "Ros2Config", "PipelineConfig", "load_config", "config_to_dict"]
 
 # The shipped default configuration: package data of this package (pipeline/config.toml), found
 # the same way in a source tree and in an installed wheel.
@@ -180,6 +180,36 @@ class RunConfig(Section, path="run", error=ConfigError):
     max_message_mb: float = Field(256.0, gt=0, description="MiB")   # a data message (frame, masks, estimates, tracks) larger than this is dropped unread
 
 
+class Ros2Config(Section, path="ros2", error=ConfigError):
+    """ROS 2 over rmw_zenoh, without a ROS install (docs/ros2.md): the results as ROS 2 topics
+    (``csa6d run --ros2``) and live cameras as a source (``csa6d run ros2``)."""
+    publish: bool = False             # the sink also publishes estimates, tracks (vision_msgs/Detection3DArray) and /tf as they are written
+    domain_id: int = Field(-1, ge=-1, le=232)   # ROS_DOMAIN_ID; -1: the environment's ROS_DOMAIN_ID, else 0
+    node: str = "csa6d"               # the node name on the ROS 2 graph
+    namespace: str = "/"              # the node's namespace; relative topic names resolve in it
+    estimates_topic: str = "/csa6d/estimates"
+    tracks_topic: str = "/csa6d/tracks"
+    tf_topic: str = "/tf"
+    depth: int = Field(10, ge=1)      # the publishers' keep-last history depth (QoS advertised in their tokens)
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)   # the Zenoh router of the ROS 2 graph (rmw_zenohd's default endpoint)
+    listen: tuple[str, ...] = ()      # empty: a free loopback port (ROS 2 nodes on this machine connect to it directly)
+    config_file: str = ""             # a Zenoh JSON5 session config (TLS, access control) applied first, as ZENOH_SESSION_CONFIG_URI is by rmw_zenoh
+    camera_reliability: Literal["best_effort", "reliable"] = "best_effort"   # csa6d run ros2: the camera subscriptions' QoS (drivers publish sensor data best effort)
+    duration_s: float = Field(0.0, ge=0, description="seconds")   # csa6d run ros2: end the stream after this long (0 = at Ctrl-C)
+    discovery_timeout_s: float = Field(10.0, gt=0, description="seconds")   # csa6d run ros2: how long to wait for the camera publishers and their first frame
+    max_queue: int = Field(8, ge=1)   # csa6d run ros2: images of a topic waiting for their partner; older ones are dropped (counted)
+
+    def resolved_domain(self) -> int:
+        if self.domain_id >= 0:
+            return self.domain_id
+        env = os.environ.get("ROS_DOMAIN_ID", "").strip()
+        if not env:
+            return 0
+        if not env.isdigit() or int(env) > 232:
+            raise ConfigError(f"ROS_DOMAIN_ID={env!r}: expected a domain id 0-232 (or set ros2.domain_id)")
+        return int(env)
+
+
 class PipelineConfig(Section, error=ConfigError):
     source: SourceConfig
     segment: SegmentConfig
@@ -188,6 +218,7 @@ class PipelineConfig(Section, error=ConfigError):
     sink: SinkConfig
     zenoh: ZenohConfig
     run: RunConfig
+    ros2: Ros2Config
     base_dir: SkipJsonSchema[str] = Field(os.path.dirname(DEFAULT_CONFIG), exclude=True)   # the config file's folder (not a key of it)
 
     def __post_init__(self):   # replicas each see every N-th frame: no state from one frame to the next

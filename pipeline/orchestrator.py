@@ -157,6 +157,7 @@ class Supervisor:
         self.procs: dict[str, mp.Process] = {}
         self.t_launch = time.perf_counter()
         self.hurry = [False, False]          # [interrupted once, interrupted twice]
+        self.feed_ended = False              # a live feed's stream was ended by Ctrl-C (_end_live_feed)
         self.restarts: dict[str, int] = {}
         self.resend_due: dict[str, tuple[float, str]] = {}
         self.bar = None
@@ -229,7 +230,7 @@ class Supervisor:
         killed = False
         kill_after = self.faults.kill_after
         while True:
-            if self.interrupted():
+            if self.interrupted() and not self._end_live_feed():
                 raise KeyboardInterrupt
             st = _check(self.procs, self.status_q, summary_sink=summary)
             if summary.get("_done"):
@@ -266,7 +267,24 @@ class Supervisor:
                 killed = True
             if time.monotonic() - last_progress > cfg.run.stall_timeout_s:
                 return RunResult(1, error=f"no frame reached the sink for {cfg.run.stall_timeout_s:.0f} s")
-            time.sleep(0.02)
+            try:
+                time.sleep(0.02)
+            except KeyboardInterrupt:
+                if not self._end_live_feed():
+                    raise
+
+    def _end_live_feed(self) -> bool:
+        """A live feed (``csa6d run ros2``) ends its stream at the first Ctrl-C: the source sends
+        the end marker and the run finishes what it has (True). Anything else: False (abort)."""
+        from . import interrupt
+        from .ros2.camera import ROS2_INPUT
+        if self.input_path != ROS2_INPUT or self.feed_ended:
+            return False
+        self.feed_ended = True
+        interrupt.clear()
+        log.warning("Ctrl-C: the live stream ends here; the run finishes the frames it has (Ctrl-C again: stop at once)")
+        self.send("end")
+        return True
 
     def shut_down(self) -> None:
         """Stop every stage: after the stream, ``stop``; otherwise ``abort`` and a wait for the sink

@@ -29,7 +29,7 @@ from recordings.streams import Streams
 from .config import PipelineConfig
 from .errors import PipelineError
 
-__all__ = ["Preflight", "PreflightError", "preflight"]
+__all__ = ["Preflight", "PreflightError", "preflight", "preflight_ros2"]
 
 log = logging.getLogger(__name__)
 
@@ -53,9 +53,9 @@ class Preflight:
     def describe(self) -> list[str]:
         st = self.streams
         seg = self.cfg.segment
-        return [f"  input            colour {st.color.topic} ({st.color.schema_name}, {self.color_size[0]}x"
-                f"{self.color_size[1]}), depth {st.depth.topic} ({st.depth.schema_name}), camera_info "
-                f"{st.camera_info.topic}",
+        size = f", {self.color_size[0]}x{self.color_size[1]}" if self.color_size[0] else ""
+        return [f"  input            colour {st.color.topic} ({st.color.schema_name}{size}), depth {st.depth.topic} "
+                f"({st.depth.schema_name}), camera_info {st.camera_info.topic}",
                 f"  topics chosen    {st.why}",
                 f"  segmenter chosen {seg.segmenter}: {self.segmenter_why}"]
 
@@ -125,6 +125,18 @@ def preflight(path: str, cfg: PipelineConfig) -> Preflight:
                              + (f"other depth topics: {', '.join(others)} (--depth TOPIC)" if others else
                                 "the file has no other depth topic (record the driver's aligned/registered depth)"))
     catalogue, objects_from = _objects(cfg, rec.catalogue, st, path)
+    seg, why = _networks(cfg, catalogue, st, path)
+    s = cfg.source
+    out = dataclasses.replace(
+        cfg, source=dataclasses.replace(s, color_topic=st.color.topic, depth_topic=st.depth.topic,
+                                        camera_info_topic=st.camera_info.topic),
+        segment=dataclasses.replace(cfg.segment, segmenter=seg))
+    return Preflight(out, st, catalogue, objects_from, why, (w, h), (dw, dh))
+
+
+def _networks(cfg: PipelineConfig, catalogue: Catalogue, st: Streams, path: str) -> tuple[str, str]:
+    """The segmenter ``segment.segmenter`` resolves to and why; the pose and segmentation
+    networks that know the objects are found (else refused here)."""
     from .model_choice import AUTO, choose_model_set, default_search_path, find_model_sets, resolve_checkpoint
     if cfg.estimate.estimator == "csa6d" and cfg.estimate.csa6d.checkpoint == AUTO:
         choose_model_set(find_model_sets(default_search_path(cfg.base_dir)), catalogue.names, "pose")
@@ -140,9 +152,29 @@ def preflight(path: str, cfg: PipelineConfig) -> Preflight:
                              "(/ground_truth/label): use --segmenter network or auto")
     if seg == "network":
         resolve_checkpoint(cfg.segment.checkpoint, "segmentation", cfg.base_dir, catalogue.names)   # refused here
+    return seg, why
+
+
+def preflight_ros2(cfg: PipelineConfig) -> Preflight:
+    """``csa6d run ros2``: the camera publishers found on the ROS 2 graph (waiting up to
+    ``ros2.discovery_timeout_s``) and their topics pinned, the objects (``--objects``) and networks
+    checked; the run is live, and the camera topics are copied into the output (a recording of
+    inputs and results). Images are decoded only once the run has started."""
+    from .ros2.camera import discover_camera
+    from .ros2.node import Node
+    node = Node(cfg.ros2, base_dir=cfg.base_dir)
+    try:
+        topics = discover_camera(node, cfg.source.stream_config(), cfg.ros2.discovery_timeout_s)
+    except RecordingError as e:
+        raise PreflightError(str(e)) from None
+    finally:
+        node.close()
+    st, where = topics.streams, topics.where
+    catalogue, objects_from = _objects(cfg, None, st, where)
+    seg, why = _networks(cfg, catalogue, st, where)
     s = cfg.source
     out = dataclasses.replace(
         cfg, source=dataclasses.replace(s, color_topic=st.color.topic, depth_topic=st.depth.topic,
-                                        camera_info_topic=st.camera_info.topic),
-        segment=dataclasses.replace(cfg.segment, segmenter=seg))
-    return Preflight(out, st, catalogue, objects_from, why, (w, h), (dw, dh))
+                                        camera_info_topic=st.camera_info.topic, realtime=True),
+        segment=dataclasses.replace(cfg.segment, segmenter=seg), sink=dataclasses.replace(cfg.sink, copy_input=True))
+    return Preflight(out, st, catalogue, objects_from, why, (0, 0), (0, 0))

@@ -41,6 +41,14 @@ def format_summary(s: dict, output: str = "") -> str:
     rej = s.get("rejected")
     if rej is not None:
         lines.append(f"  foreign/malformed messages dropped: {rej.get('dropped', 0)} on {rej.get('keys', 0)} keys")
+    r2 = s.get("ros2")
+    if r2:
+        lines.append(f"  ROS 2            node {r2.get('node')} on domain {r2.get('domain')}: {r2.get('messages', 0)} messages "
+                     f"on {', '.join(r2.get('topics', []))}" + (f", {r2['errors']} failed" if r2.get("errors") else ""))
+    cam = s.get("ros2_camera")
+    if cam:
+        lines.append(f"  ROS 2 camera     {cam.get('frames', 0)} frames from {cam.get('color')} + {cam.get('depth')}"
+                     + (", skipped: " + ", ".join(f"{k} {v}" for k, v in cam["skipped"].items()) if cam.get("skipped") else ""))
     lost = {k: v for k, v in (s.get("input_dropped") or {}).items() if v}
     if lost:
         lines.append("  input frames lost " + ", ".join(f"{k} {v}" for k, v in lost.items()))

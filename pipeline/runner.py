@@ -86,6 +86,7 @@ class StageRunner:
         self.stop = threading.Event()
         self.resend = threading.Event()
         self.replay = threading.Event()     # source: send the stream again from its first frame
+        self.end_stream = threading.Event()  # source of a live feed: end the stream (EOS) and let the run finish
         self.dup_acked = -1                 # source: frames the sink received again (replay credits)
         self.feedback_pub = None
         self.resend_requests = 0            # lost frames asked for again (sink, track)
@@ -112,6 +113,8 @@ class StageRunner:
         elif cmd == "stop":
             self.stop.set()
             self.started.set()
+        elif cmd == "end":             # a live feed's stream ends here (csa6d run ros2: Ctrl-C)
+            self.end_stream.set()
         elif cmd == "resend":
             self.resend.set()
         elif cmd == "replay":
@@ -172,7 +175,7 @@ class StageRunner:
             cc = zenoh.CongestionControl.DROP if live else zenoh.CongestionControl.BLOCK
             if self.kind == "source":
                 from .stages.source import SourceStage
-                obj = SourceStage(self.cfg, spec.input_path)
+                obj = SourceStage(self.cfg, spec.input_path, end=self.end_stream)
                 cat_payload = encode_packet(catalogue_to_packet(obj.catalogue))
                 subs.append(s.declare_queryable(self.keys.catalogue, lambda q: q.reply(
                     self.keys.catalogue, cat_payload, attachment=env.seal(self.keys.catalogue, cat_payload))))

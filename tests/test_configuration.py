@@ -36,7 +36,7 @@ def test_messages_name_the_file_the_key_and_the_closest_key(tmp_path):
         load_config(str(p))
     assert str(e.value).splitlines() == [
         f"{p}: estimate.oracle.rotation_sigma_deg: expected a number >= 0, got 'x'",
-        f"{p}: nosuch: unknown key (known: source, segment, estimate, track, sink, zenoh, run)"]
+        f"{p}: nosuch: unknown key (known: source, segment, estimate, track, sink, zenoh, run, ros2)"]
 
 
 def test_set_values_are_checked_like_the_file():

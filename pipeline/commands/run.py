@@ -8,7 +8,8 @@ from pipeline.commands import config_arguments
 
 def register(sub) -> None:
     p = sub.add_parser("run", help="run the pipeline (source, segment, estimate, track, sink) over a recording")
-    p.add_argument("input", nargs="*", help="input RGB-D .mcap (several, or folders of them: a batch)")
+    p.add_argument("input", nargs="*", help="input RGB-D .mcap (several, or folders of them: a batch); "
+                                            "'ros2': live camera topics over rmw_zenoh (docs/ros2.md)")
     p.add_argument("-o", "--output", help="output .mcap (a folder for a batch); required unless --print-config")
     p.add_argument("--jobs", type=int, default=1, help="batch: recordings run at the same time")
     config_arguments(p, print_config=True)
@@ -29,6 +30,10 @@ def register(sub) -> None:
     p.add_argument("--copy-input", action="store_true", help="copy the input camera topics into the output")
     p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default=None, metavar="HOST:PORT",
                    help="serve a live Foxglove view while it runs (default 127.0.0.1:8765; docs/viewing.md)")
+    p.add_argument("--ros2", action="store_true",
+                   help="also publish estimates, tracks and /tf as ROS 2 topics over rmw_zenoh (ros2.publish; docs/ros2.md)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="csa6d run ros2: end the live stream after S seconds (ros2.duration_s; default: at Ctrl-C)")
     p.add_argument("--in-process", action="store_true",
                    help="call the stages in one loop in this process (no Zenoh); for comparison and debugging")
     p.add_argument("--no-progress", action="store_true")
@@ -47,6 +52,10 @@ def overrides_from_args(args) -> list[str]:
             sets.append(f"{key}={_toml_string(getattr(args, flag))}")
     if getattr(args, "copy_input", False):
         sets.append("sink.copy_input=true")
+    if getattr(args, "ros2", False):
+        sets.append("ros2.publish=true")
+    if getattr(args, "duration", None) is not None:
+        sets.append(f"ros2.duration_s={float(args.duration)}")
     if getattr(args, "foxglove", None):
         sets.append(f'sink.live_view="{args.foxglove}"')
     return sets
@@ -93,6 +102,9 @@ def run(args) -> int:
         return 1 if any(r.status == "failed" for r in rows) else 0
     args.input = inputs[0]
     cfg = load_config(args.config, overrides_from_args(args))
+    from pipeline.ros2.camera import ROS2_INPUT
+    if args.input == ROS2_INPUT and not os.path.exists(args.input):
+        return _run_ros2(args, cfg)
     if not os.path.isfile(args.input):
         raise PipelineError(f"{args.input}: no such file")
     from pipeline.outputs import check_output_path
@@ -125,4 +137,31 @@ def run(args) -> int:
                   f"{res.summary.get('frames', 0)} frames", file=sys.stderr)
         else:
             print(f"csa6d run: {res.error or 'failed'}; no output was written", file=sys.stderr)
+    return res.exit_code
+
+
+def _run_ros2(args, cfg) -> int:
+    """``csa6d run ros2 -o OUT.mcap --objects SET``: live camera topics of a ROS 2 graph
+    (rmw_zenoh) through the pipeline in live mode, into OUT (inputs and results), until
+    ``--duration`` or Ctrl-C."""
+    from pipeline.errors import PipelineError
+    from pipeline.orchestrator import run_pipeline
+    from pipeline.preflight import preflight_ros2
+    from pipeline.report import format_summary
+    if args.in_process:
+        raise PipelineError("csa6d run ros2 runs live, in stage processes: drop --in-process")
+    from pipeline.outputs import check_output_path
+    check_output_path(args.input, args.output)
+    pre = preflight_ros2(cfg)
+    cfg = pre.cfg
+    if cfg.sink.live_view:
+        from pipeline.live_view import check_port_free, parse_endpoint
+        check_port_free(*parse_endpoint(cfg.sink.live_view))
+    print("\n".join(pre.describe()))
+    res = run_pipeline(args.input, args.output, cfg, realtime=True, rate=1.0, progress=False)
+    if res.summary:
+        print(format_summary(res.summary, args.output))
+    if res.exit_code:
+        import sys
+        print(f"csa6d run ros2: {res.error or 'failed'}", file=sys.stderr)
     return res.exit_code

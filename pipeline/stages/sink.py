@@ -92,6 +92,10 @@ class SinkStage:
             from ..live_view import LiveView
             self.live = LiveView(cfg.sink.live_view, catalogue, cfg.sink.live_image_hz, cfg.sink.live_image_width)
         self.live_ms: list[float] = []
+        self.ros2 = None
+        if cfg.ros2.publish:                 # the results as ROS 2 topics too (pipeline.ros2)
+            from ..ros2.results import ResultPublisher
+            self.ros2 = ResultPublisher(cfg.ros2, cfg.base_dir)
         self.write_ms: list[float] = []           # the sink's time per frame written (all topics)
         self.packet_ms: list[float] = []          # Zenoh layout: per packet received, decode + step + acknowledgements
         if estimator_label == "oracle":
@@ -164,8 +168,10 @@ class SinkStage:
         w, s, fid = self.writer, p.stamp_ns, p.frame_id
         ests = p.meta.get("estimates", [])
         tracks = p.meta.get("tracks", [])
-        w.write(T.ESTIMATES, M.DETECTION3D_ARRAY, M.detection3d_array_msg(s, fid, detections_of(ests)), s)
-        w.write(T.TRACKS, M.DETECTION3D_ARRAY, M.detection3d_array_msg(s, fid, detections_of(tracks)), s)
+        est_msg = M.detection3d_array_msg(s, fid, detections_of(ests))
+        track_msg = M.detection3d_array_msg(s, fid, detections_of(tracks))
+        w.write(T.ESTIMATES, M.DETECTION3D_ARRAY, est_msg, s)
+        w.write(T.TRACKS, M.DETECTION3D_ARRAY, track_msg, s)
         tfs = []
         if p.meta.get("T_world_cam") is not None:
             tfs.append(_tf(s, T.WORLD_FRAME, fid, np.asarray(p.meta["T_world_cam"]).reshape(4, 4)))
@@ -173,8 +179,11 @@ class SinkStage:
             self.track_ids.add(str(tr.get("track_id")))
             if tr.get("status", "confirmed") == "confirmed":
                 tfs.append(_tf(s, fid, f"{tr['name']}_{tr.get('track_id', '')}", np.asarray(tr["T"]).reshape(4, 4)))
-        if tfs:
-            w.write(T.TF, M.TF_MESSAGE, {"transforms": tfs}, s)
+        tf_msg = {"transforms": tfs} if tfs else None
+        if tf_msg is not None:
+            w.write(T.TF, M.TF_MESSAGE, tf_msg, s)
+        if self.ros2 is not None:
+            self.ros2.publish(est_msg, track_msg, tf_msg)
         ann = self._write_foxglove(p, tracks) if self.scene is not None else None
         if self.live is not None:
             t_live = time.perf_counter()
@@ -245,6 +254,10 @@ class SinkStage:
             out["live_view"] = {"endpoint": f"{self.live.host}:{self.live.port}", "errors": self.live_errors,
                                 "frames": self.live.frames, "images_sent": self.live.images_sent,
                                 "images_skipped": self.live.images_skipped, **stats(self.live_ms)}
+        if self.ros2 is not None:
+            out["ros2"] = self.ros2.summary()
+        if (self.eos_meta or {}).get("ros2_camera"):
+            out["ros2_camera"] = dict(self.eos_meta["ros2_camera"])
         if (self.eos_meta or {}).get("estimate_counts"):
             out["estimates_by"] = dict(self.eos_meta["estimate_counts"])   # refine mode: network / refined objects
         return out
@@ -282,6 +295,8 @@ class SinkStage:
             os.replace(self.part_path, self.output_path)
             if self.live is not None:
                 self.live.close()
+            if self.ros2 is not None:
+                self.ros2.close()
 
 
 def _tf(stamp: int, parent: str, child: str, Tm: np.ndarray) -> dict:
