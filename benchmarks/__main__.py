@@ -8,7 +8,7 @@ import sys
 import benchmarks
 
 
-LONG = {"soak", "faults", "refine", "plain", "real", "live", "hostile"}      # run only when named: minutes long
+LONG = {"soak", "faults", "refine", "plain", "real", "live", "hostile", "ros2"}      # run only when named: minutes long
 
 
 def main(argv: list[str]) -> int:

@@ -39,6 +39,7 @@ def free_endpoint() -> str:
 _SPEC_TEXTS = {     # the .msg texts (ROS 2 Jazzy), for the peers' own CDR codec
     "sensor_msgs/msg/Image": "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
                              "uint8 is_bigendian\nuint32 step\nuint8[] data\n",
+    "sensor_msgs/msg/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n",
     "sensor_msgs/msg/CameraInfo": "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\n"
                                   "float64[] d\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\nuint32 binning_x\n"
                                   "uint32 binning_y\nsensor_msgs/RegionOfInterest roi\n",
@@ -100,10 +101,14 @@ class SpecCamera:
 
     COLOR, DEPTH, INFO = "/camera/color/image_raw", "/camera/aligned_depth_to_color/image_raw", "/camera/color/camera_info"
 
-    def __init__(self, frames, hz=5.0, extra=None, lockstep=False, own_stamps=False):
+    def __init__(self, frames, hz=5.0, extra=None, lockstep=False, own_stamps=False, png_color=False):
         """``lockstep``: the next frame waits for the run's estimates of the last one on
         ``/csa6d/estimates`` (a run with ``--ros2``), so that no frame is dropped. ``own_stamps``:
-        the frames go out once, with their own stamps (else looped, with stamps from 1 s on)."""
+        the frames go out once, with their own stamps (else looped, with stamps from 1 s on).
+        ``png_color``: colour as image_transport's ``.../image_raw/compressed`` (PNG) instead of raw."""
+        self.png_color = png_color
+        if png_color:
+            self.COLOR = self.COLOR + "/compressed"
         self.frames, self.hz, self.lockstep, self.own_stamps = frames, hz, lockstep, own_stamps
         self.posed = threading.Condition()
         self.posed_stamps = set()
@@ -112,7 +117,8 @@ class SpecCamera:
         zid = str(self.session.info.zid())
         self.tokens = [self.session.liveliness().declare_token(f"@ros2_lv/0/{zid}/0/0/NN/%/%camera/camera")]
         self.pubs = {}
-        for i, (topic, typ) in enumerate(((self.COLOR, "sensor_msgs/msg/Image"), (self.DEPTH, "sensor_msgs/msg/Image"),
+        color_type = "sensor_msgs/msg/CompressedImage" if png_color else "sensor_msgs/msg/Image"
+        for i, (topic, typ) in enumerate(((self.COLOR, color_type), (self.DEPTH, "sensor_msgs/msg/Image"),
                                           (self.INFO, "sensor_msgs/msg/CameraInfo")), start=1):
             dds = typ.replace("/msg/", "::msg::dds_::") + "_"
             token = (f"@ros2_lv/0/{zid}/0/{i}/MP/%/%camera/camera/{topic.replace('/', '%')}/{dds}/{HASH[typ]}/"
@@ -170,8 +176,13 @@ class SpecCamera:
                               "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}})
         self._put(self.DEPTH, {"header": hdr, "height": h, "width": w, "encoding": "16UC1", "is_bigendian": 0,
                                "step": w * 2, "data": mm.tobytes()})
-        self._put(self.COLOR, {"header": hdr, "height": h, "width": w, "encoding": "rgb8", "is_bigendian": 0,
-                               "step": w * 3, "data": np.ascontiguousarray(f.rgb).tobytes()})
+        if self.png_color:
+            import cv2
+            ok, png = cv2.imencode(".png", np.ascontiguousarray(f.rgb[:, :, ::-1]))
+            self._put(self.COLOR, {"header": hdr, "format": "rgb8; png compressed bgr8", "data": png.tobytes()})
+        else:
+            self._put(self.COLOR, {"header": hdr, "height": h, "width": w, "encoding": "rgb8", "is_bigendian": 0,
+                                   "step": w * 3, "data": np.ascontiguousarray(f.rgb).tobytes()})
         if self.extra is not None:
             self.extra(self)
         time.sleep(1.0 / self.hz)

@@ -6,6 +6,7 @@ with plain Zenoh, struct, xxhash and mcap-ros2-support's CDR codec, using none o
 code; its type hashes come from rosbags (an independent REP 2011 implementation).
 """
 import dataclasses
+import json
 import os
 import struct
 import time
@@ -227,3 +228,66 @@ def test_ros_domain_id_comes_from_the_environment_unless_configured(monkeypatch)
         cfg.resolved_domain()
     monkeypatch.delenv("ROS_DOMAIN_ID")
     assert cfg.resolved_domain() == 0
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_a_live_camera_run_cleanly(frames, tmp_path):
+    """The first Ctrl-C ends the live stream: the run finishes what it has, OUT is complete, exit 0."""
+    import signal
+    import subprocess
+    import sys
+    from recordings.results import read_detections, read_metadata
+    cam = SpecCamera(frames, hz=5.0)
+    listener = SpecListener()
+    cam.thread.start()
+    out = tmp_path / "live.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "ros2", "-o", str(out), "--objects", "demo", "--ros2",
+                          "--no-progress", "--set", 'track.mode="estimate"',
+                          "--set", f'ros2.connect=["{cam.endpoint}", "{listener.endpoint}"]'],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and p.poll() is None:
+            with listener.lock:
+                posed = sum(1 for k, *_ in listener.samples if k.startswith("0/csa6d/estimates/"))
+            if posed >= 2:
+                break
+            time.sleep(0.2)
+        assert posed >= 2, p.stderr.read() if p.poll() is not None else "no estimates within 90 s"
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        cam.close()
+        listener.close()
+    assert p.returncode == 0, stderr[-2000:]
+    assert "the live stream ends here" in stderr
+    summary = json.loads(read_metadata(out, "csa6d.run")["summary_json"])
+    assert summary["complete"] is True and summary["frames"] >= 2
+    assert len(read_detections(out, "/csa6d/estimates")) == summary["frames"]
+    assert not os.path.exists(str(out) + ".part")
+
+
+def test_the_live_source_takes_compressed_colour_and_pairs_by_stamp(frames):
+    """image_transport's PNG colour beside raw depth: decoded to the camera's frames, in order."""
+    from pipeline.ros2.camera import Ros2Camera
+    cam = SpecCamera(frames[:4], hz=10.0, png_color=True)
+    cfg = load_config(overrides=[f'ros2.connect=["{cam.endpoint}"]', "ros2.discovery_timeout_s=5"])
+    src = Ros2Camera(cfg)
+    try:
+        assert src.streams.color.topic == "/camera/color/image_raw/compressed" and src.streams.color_compressed
+        assert src.streams.depth.topic == SpecCamera.DEPTH
+        cam.thread.start()
+        got = list(src.frames(stop=6))
+    finally:
+        cam.close()
+    assert len(got) == 6
+    assert [g.stamp_ns for g in got] == sorted({g.stamp_ns for g in got})          # each once, in order
+    by_stamp = dict(zip(cam.sent, frames[:4] * 10))
+    for g in got:
+        ref = by_stamp[g.stamp_ns]
+        np.testing.assert_array_equal(g.rgb, ref.rgb)
+        np.testing.assert_allclose(g.depth, np.round(ref.depth * 1000) / 1000, atol=1e-6)
+        np.testing.assert_allclose(g.K, ref.K)
+    assert src.summary()["frames"] == 6

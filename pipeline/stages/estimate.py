@@ -11,8 +11,9 @@ full search while objects are tracked: each frame refines the tracked objects fr
 stage's prediction, and the search of new or lost ones runs in a thread on the frame they
 appeared in; when it lands, its poses are refined onto the current frame (``searched_in``: the
 frame searched), or supersede the tracked pose where they fit it better. When nothing is tracked
-yet, the objects get quick poses at once (the network's best-fitting hypothesis, ICP-refined;
-``quick``) and the search follows behind. One search runs at a time (objects that find one
+yet, the objects of label masks get quick poses at once (the network's best-fitting hypothesis,
+ICP-refined; ``quick``) and the search follows behind; those of the segmentation network's masks,
+which may hold no object at all, get the verified search on that frame (the stream waits once). One search runs at a time (objects that find one
 running are counted as ``searches_deferred``; an object whose search gave no pose waits
 ``estimate.live_retry_frames`` before the next); live runs skip ``track.reinit_every``'s full frames.
 """
@@ -201,7 +202,9 @@ class EstimateStage:
             held = self._held_rejections(sel, p) if by_network else {}
             for name in held:
                 del sel[name]
-            if sel and self.cfg_realtime and self.cfg.estimate.live_search == "background":
+            # live: the search behind the stream while objects are tracked; with nothing tracked, label
+            # masks get quick poses at once, network masks (which may hold no object) the verified search inline
+            if sel and self.cfg_realtime and self.cfg.estimate.live_search == "background" and (refined or not by_network):
                 if not refined:                       # nothing tracked yet: quick poses now, the search behind
                     refined = self._quick(rgb, depth, K, sel, p.seq)
                 self._search_behind(rgb, depth, K, sel, p.seq, by_network, alts)
