@@ -98,7 +98,7 @@ class EstimateConfig(Section, path="estimate", error=ConfigError):
     oracle: OracleConfig
     replicas: int = Field(1, ge=1)  # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
     verify_workers: int = Field(0, ge=0, description="0 = twice the process's share of the cores (none on one core)")   # processes the verification search of a frame's objects runs on (an object each); 1 = in the estimate process
-    live_retry_frames: int = Field(30, ge=0)   # live: an object whose search behind gave no pose is searched again this many frames later at the earliest
+    live_retry_frames: int = Field(5, ge=0)   # live: an object whose search behind gave no pose is searched again this many frames later at the earliest
     live_search: Literal["background", "inline"] = "background"   # live, refine mode: new or lost objects are searched in a thread while the tracked ones are refined on each frame (inline: the frame waits for the search)
 
 
