@@ -42,11 +42,12 @@ def definition_of(ros_type: str) -> str:
 def open_ros_session(cfg: Ros2Config, base_dir: str = ""):
     """A Zenoh session configured as rmw_zenoh's peers are: peer mode, connected to the router
     (``ros2.connect``), multicast scouting off, listening on ``ros2.listen`` or a free loopback port."""
+    import os
+
     import zenoh
     from ..transport import free_tcp_endpoint
     path = cfg.config_file
-    if path and base_dir and not path.startswith("/"):
-        import os
+    if path and base_dir and not os.path.isabs(path):        # relative to the pipeline config's folder
         path = os.path.join(base_dir, path)
     for attempt in range(8):
         try:
