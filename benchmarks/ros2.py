@@ -97,7 +97,7 @@ def main(argv) -> int:
     d = a.keep or tempfile.mkdtemp(prefix="bench-ros2-")
     os.makedirs(d, exist_ok=True)
     rows, pooled = [], {"live": None, "offline": None}
-    totals = [0, 0, 0, 0, 0]        # sent, taken, listener ok, written, publishing ms (sum of medians)
+    totals = [0, 0, 0, 0]           # frames sent, frames taken, track messages valid at the listener, written
     loops = int(a.duration * a.hz / a.frames) + 3
     for v in ("0000", "0001"):
         conv = os.path.join(d, f"ycbv-{v}.mcap")

@@ -70,6 +70,15 @@ def open_ros_session(cfg: Ros2Config, base_dir: str = ""):
     raise AssertionError("unreachable")
 
 
+def _undeclare(*handles) -> None:
+    """Undeclare Zenoh entities at the end; one already gone (its session closed) is no error."""
+    for h in handles:
+        try:
+            h.undeclare()
+        except Exception:
+            pass
+
+
 class _Problems:
     """Counts of skipped samples per (topic, kind), each logged once."""
 
@@ -114,11 +123,7 @@ class Publisher:
         return data
 
     def close(self) -> None:
-        for h in (self._token, self._pub):
-            try:
-                h.undeclare()
-            except Exception:
-                pass
+        _undeclare(self._token, self._pub)
 
 
 class Subscription:
@@ -166,11 +171,7 @@ class Subscription:
             problems.add(self.topic, "unusable", f"{type(e).__name__}: {e}")
 
     def close(self) -> None:
-        for h in (self._token, self._sub):
-            try:
-                h.undeclare()
-            except Exception:
-                pass
+        _undeclare(self._token, self._sub)
 
 
 class Node:
@@ -227,9 +228,6 @@ class Node:
     def close(self) -> None:
         for e in self.endpoints_made:
             e.close()
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
+        _undeclare(self._token)
         if self._own_session:
             self.session.close()
