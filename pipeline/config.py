@@ -180,16 +180,21 @@ class RunConfig(Section, path="run", error=ConfigError):
     max_message_mb: float = Field(256.0, gt=0, description="MiB")   # a data message (frame, masks, estimates, tracks) larger than this is dropped unread
 
 
+_ROS_NAME = r"^[A-Za-z_][A-Za-z0-9_]*$"                                  # ROS 2 node names
+_ROS_NAMESPACE = r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$"
+_ROS_TOPIC = r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$"      # absolute, or relative to the namespace
+
+
 class Ros2Config(Section, path="ros2", error=ConfigError):
     """ROS 2 over rmw_zenoh, without a ROS install (docs/ros2.md): the results as ROS 2 topics
     (``csa6d run --ros2``) and live cameras as a source (``csa6d run ros2``)."""
     publish: bool = False             # the sink also publishes estimates, tracks (vision_msgs/Detection3DArray) and /tf as they are written
     domain_id: int = Field(-1, ge=-1, le=232)   # ROS_DOMAIN_ID; -1: the environment's ROS_DOMAIN_ID, else 0
-    node: str = "csa6d"               # the node name on the ROS 2 graph
-    namespace: str = "/"              # the node's namespace; relative topic names resolve in it
-    estimates_topic: str = "/csa6d/estimates"
-    tracks_topic: str = "/csa6d/tracks"
-    tf_topic: str = "/tf"
+    node: str = Field("csa6d", pattern=_ROS_NAME)       # the node name on the ROS 2 graph
+    namespace: str = Field("/", pattern=_ROS_NAMESPACE)  # the node's namespace; relative topic names resolve in it
+    estimates_topic: str = Field("/csa6d/estimates", pattern=_ROS_TOPIC)
+    tracks_topic: str = Field("/csa6d/tracks", pattern=_ROS_TOPIC)
+    tf_topic: str = Field("/tf", pattern=_ROS_TOPIC)
     depth: int = Field(10, ge=1)      # the publishers' keep-last history depth (QoS advertised in their tokens)
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)   # the Zenoh router of the ROS 2 graph (rmw_zenohd's default endpoint)
     listen: tuple[str, ...] = ()      # empty: a free loopback port (ROS 2 nodes on this machine connect to it directly)

@@ -13,9 +13,10 @@ appeared in; when it lands, its poses are refined onto the current frame (``sear
 frame searched), or supersede the tracked pose where they fit it better. When nothing is tracked
 yet, the objects of label masks get quick poses at once (the network's best-fitting hypothesis,
 ICP-refined; ``quick``) and the search follows behind; those of the segmentation network's masks,
-which may hold no object at all, get the verified search on that frame (the stream waits once). One search runs at a time (objects that find one
-running are counted as ``searches_deferred``; an object whose search gave no pose waits
-``estimate.live_retry_frames`` before the next); live runs skip ``track.reinit_every``'s full frames.
+which may hold no object at all, get the verified search on that frame (the stream waits once).
+One search runs at a time (objects that find one running are counted as ``searches_deferred``;
+an object whose search gave no pose waits ``estimate.live_retry_frames`` before the next); live
+runs skip ``track.reinit_every``'s full frames.
 """
 from __future__ import annotations
 
