@@ -160,9 +160,9 @@ def preflight_ros2(cfg: PipelineConfig) -> Preflight:
     ``ros2.discovery_timeout_s``) and their topics pinned, the objects (``--objects``) and networks
     checked; the run is live, and the camera topics are copied into the output (a recording of
     inputs and results). Images are decoded only once the run has started."""
-    from .ros2.camera import discover_camera
+    from .ros2.camera import SOURCE_NODE_SUFFIX, discover_camera
     from .ros2.node import Node
-    node = Node(cfg.ros2, base_dir=cfg.base_dir)
+    node = Node(cfg.ros2, base_dir=cfg.base_dir, suffix=SOURCE_NODE_SUFFIX)
     try:
         topics = discover_camera(node, cfg.source.stream_config(), cfg.ros2.discovery_timeout_s)
     except RecordingError as e:

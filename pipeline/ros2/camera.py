@@ -34,11 +34,12 @@ from . import rmw
 from .node import Node
 from .typehash import type_hash
 
-__all__ = ["Ros2Camera", "ROS2_INPUT", "discover_camera", "CameraTopics"]
+__all__ = ["Ros2Camera", "ROS2_INPUT", "SOURCE_NODE_SUFFIX", "discover_camera", "CameraTopics"]
 
 log = logging.getLogger(__name__)
 
 ROS2_INPUT = "ros2"            # the input name of ``csa6d run ros2``
+SOURCE_NODE_SUFFIX = "_source"  # the camera's subscriber: node csa6d_source (the results' publisher is csa6d)
 _TYPES = (M.IMAGE, M.COMPRESSED_IMAGE, M.CAMERA_INFO)
 
 
@@ -111,7 +112,7 @@ class Ros2Camera:
         self.end = end or threading.Event()
         r2, s = cfg.ros2, cfg.source
         self.config = s.stream_config()
-        self.node = Node(r2, base_dir=cfg.base_dir)
+        self.node = Node(r2, base_dir=cfg.base_dir, suffix=SOURCE_NODE_SUFFIX)
         try:
             self.topics = discover_camera(self.node, self.config, r2.discovery_timeout_s)
         except Exception:

@@ -175,12 +175,14 @@ class Subscription:
 
 
 class Node:
-    """A node named ``cfg.node`` in ``cfg.namespace`` on domain ``cfg.resolved_domain()``."""
+    """A node named ``cfg.node`` (+ ``suffix``) in ``cfg.namespace`` on domain ``cfg.resolved_domain()``."""
 
-    def __init__(self, cfg: Ros2Config, session=None, base_dir: str = ""):
+    def __init__(self, cfg: Ros2Config, session=None, base_dir: str = "", suffix: str = ""):
+        """``suffix``: appended to the node name (the camera source's node is ``csa6d_source``, so
+        that the graph does not hold two nodes of one name)."""
         self.cfg = cfg
         self.domain = cfg.resolved_domain()
-        self.name = cfg.node
+        self.name = cfg.node + suffix
         self.namespace = cfg.namespace if cfg.namespace.startswith("/") else "/" + cfg.namespace
         self._own_session = session is None
         self.session = session if session is not None else open_ros_session(cfg, base_dir)
