@@ -196,8 +196,9 @@ class Ros2Config(Section, path="ros2", error=ConfigError):
     tracks_topic: str = Field("/csa6d/tracks", pattern=_ROS_TOPIC)
     tf_topic: str = Field("/tf", pattern=_ROS_TOPIC)
     depth: int = Field(10, ge=1)      # the publishers' keep-last history depth (QoS advertised in their tokens)
+    mode: Literal["peer", "client"] = "peer"   # peer: as rmw_zenoh's nodes (direct links where they can connect); client: everything through the router (a router on another machine)
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)   # the Zenoh router of the ROS 2 graph (rmw_zenohd's default endpoint)
-    listen: tuple[str, ...] = ()      # empty: a free loopback port (ROS 2 nodes on this machine connect to it directly)
+    listen: tuple[str, ...] = ()      # peer mode; empty: a free loopback port (ROS 2 nodes on this machine connect to it directly)
     config_file: str = ""             # a Zenoh JSON5 session config (TLS, access control) applied first, as ZENOH_SESSION_CONFIG_URI is by rmw_zenoh
     camera_reliability: Literal["best_effort", "reliable"] = "best_effort"   # csa6d run ros2: the camera subscriptions' QoS (drivers publish sensor data best effort)
     duration_s: float = Field(0.0, ge=0, description="seconds")   # csa6d run ros2: end the stream after this long (0 = at Ctrl-C)

@@ -291,3 +291,37 @@ def test_the_live_source_takes_compressed_colour_and_pairs_by_stamp(frames):
         np.testing.assert_allclose(g.depth, np.round(ref.depth * 1000) / 1000, atol=1e-6)
         np.testing.assert_allclose(g.K, ref.K)
     assert src.summary()["frames"] == 6
+
+
+def test_in_client_mode_the_results_go_through_the_router():
+    """ros2.mode = "client": the node reaches the graph only through the router (a router on
+    another machine, whose nodes cannot connect to this machine's loopback)."""
+    import zenoh
+    from benchmarks.ros2_peers import free_endpoint
+    from pipeline.ros2.node import Node
+    ep = free_endpoint()
+    c = zenoh.Config()
+    c.insert_json5("mode", '"router"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", f'["{ep}"]')
+    router = zenoh.open(c)
+    got = []
+    c = zenoh.Config()                                     # a peer connected to the router, not listening
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", f'["{ep}"]')
+    viewer = zenoh.open(c)
+    sub = viewer.declare_subscriber("0/csa6d/tracks/**", lambda s: got.append(s.attachment.to_bytes()))
+    node = Node(dataclasses.replace(load_config().ros2, mode="client", connect=(ep,)))
+    try:
+        pub = node.publisher("/csa6d/tracks", M.DETECTION3D_ARRAY)
+        time.sleep(0.5)
+        pub.publish(M.detection3d_array_msg(5, "cam", []))
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        node.close()
+        sub.undeclare()
+        viewer.close()
+        router.close()
+    assert len(got) == 1 and len(got[0]) == 33

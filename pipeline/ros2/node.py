@@ -41,7 +41,8 @@ def definition_of(ros_type: str) -> str:
 
 def open_ros_session(cfg: Ros2Config, base_dir: str = ""):
     """A Zenoh session configured as rmw_zenoh's peers are: peer mode, connected to the router
-    (``ros2.connect``), multicast scouting off, listening on ``ros2.listen`` or a free loopback port."""
+    (``ros2.connect``), multicast scouting off, listening on ``ros2.listen`` or a free loopback
+    port. ``ros2.mode = "client"``: connected to the router only, which carries everything."""
     import os
 
     import zenoh
@@ -54,11 +55,12 @@ def open_ros_session(cfg: Ros2Config, base_dir: str = ""):
             conf = zenoh.Config.from_file(path) if path else zenoh.Config()
         except Exception as e:
             raise PipelineError(f"ros2.config_file {cfg.config_file}: {e}") from None
-        listen = list(cfg.listen) or [free_tcp_endpoint()]
+        listen = [] if cfg.mode == "client" else (list(cfg.listen) or [free_tcp_endpoint()])
         try:
-            conf.insert_json5("mode", json.dumps("peer"))
+            conf.insert_json5("mode", json.dumps(cfg.mode))
             conf.insert_json5("scouting/multicast/enabled", "false")
-            conf.insert_json5("listen/endpoints", json.dumps(listen))
+            if listen:
+                conf.insert_json5("listen/endpoints", json.dumps(listen))
             if cfg.connect:
                 conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
             return zenoh.open(conf)
