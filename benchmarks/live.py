@@ -6,7 +6,8 @@ synthesised as ``make demo`` does when demo/demo.mcap is missing) replayed with 
 alternative, one after the other, ``--repeats`` times each. Columns: frames the sink wrote;
 frames with a pose (a track) and frames with a measurement of this frame (an estimate, from
 the network or refined from the track's prediction); estimate-stage median and p95 ms;
-end-to-end latency (source publish to sink receive) median and p95 ms; seconds until every
+end-to-end latency (source publish to sink receive) median and p95 ms; frames written later
+than ``sink.late_ms`` after the source sent them; seconds until every
 stage was ready; tracks' ADD-S AUC over all 120 frames (a frame without a pose counts as
 missing), so that no speed is bought with accuracy unseen.
 """
@@ -83,12 +84,13 @@ def main(argv=None) -> int:
                 rows.append((name, s["frames"], s.get("expected_frames") or 0, frames_with(out, T.TRACKS),
                              frames_with(out, T.ESTIMATES), est.get("median_ms", float("nan")),
                              est.get("p95_ms", float("nan")), lat.get("median_ms", float("nan")),
-                             lat.get("p95_ms", float("nan")), s.get("start_s", float("nan")), tracks_adds(rec, out, d)))
+                             lat.get("p95_ms", float("nan")), s.get("start_s", float("nan")), tracks_adds(rec, out, d),
+                             s.get("frames_late", 0), s.get("late_ms", 0.0)))
     print(f"recording: {rec} (replayed at its 30 Hz), {os.cpu_count()} CPU cores\n")
     print("| configuration | frames written | frames posed (tracks) | frames measured (estimates) | estimate ms median / p95 "
-          "| latency ms median / p95 | ready s | tracks ADD-S |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| latency ms median / p95 | late (written over sink.late_ms) | ready s | tracks ADD-S |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} of {r[2]} | {r[3]} | {r[4]} | {r[5]:.0f} / {r[6]:.0f} | {r[7]:.0f} / {r[8]:.0f} | "
-              f"{r[9]:.1f} | {r[10]:.1f} |")
+              f"{r[11]} (over {r[12]:.0f} ms) | {r[9]:.1f} | {r[10]:.1f} |")
     return 0

@@ -132,6 +132,7 @@ class SinkConfig(Section, path="sink", error=ConfigError):
     live_image_hz: float = 10.0      # live view: colour frames sent per second at most
     live_image_width: int = 640      # live view: colour frames resized to at most this width (pixels)
     compression: Literal["lz4", "zstd", "none"] = "lz4"
+    late_ms: float = Field(100.0, gt=0, description="milliseconds")   # live: a frame written more than this after the source sent it counts as late (the summary's "late")
 
 
 class ZenohTlsConfig(Section, path="zenoh.tls", error=ConfigError):

@@ -22,7 +22,9 @@ def format_summary(s: dict, output: str = "") -> str:
                         if s.get("stream_s") and s.get("wall_s") else ""))
     lines.append(f"  tracks           {s.get('tracks', 0)}")
     if "frames_posed" in s:
-        lines.append(f"  frames posed     {s['frames_posed']} (a track), measured {s.get('frames_measured', 0)} (an estimate)")
+        lines.append(f"  frames posed     {s['frames_posed']} (a track), measured {s.get('frames_measured', 0)} (an estimate)"
+                     + (f", late {s.get('frames_late', 0)} (written over {s.get('late_ms', 0):.0f} ms after the source sent "
+                        "them)" if s.get("mode") == "live" else ""))
     by = s.get("estimates_by") or {}
     if by.get("searches_behind") or by.get("searches_deferred"):
         lines.append(f"  searches behind  {by.get('searches_behind', 0)} (live: new objects searched while the tracked "

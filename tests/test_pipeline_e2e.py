@@ -161,6 +161,11 @@ def test_live_mode_counts_drops_and_latency(recording, tmp_path):
     assert s["frames"] + sum(s["drops"].values()) + s["transport_drops"] == 16
     assert s["transport_drops"] <= 1
     assert s["latency"]["median_ms"] > 0
+    assert s["late_ms"] == 100.0 and 0 <= s["frames_late"] <= s["frames"]
+    assert f"late {s['frames_late']} (written over 100 ms after the source sent them)" in format_summary(s)
+    res = run_pipeline(recording, str(tmp_path / "m.mcap"), load_config(overrides=ORACLE + ["sink.late_ms=0.001"]),
+                       realtime=True, rate=4.0, progress=False)
+    assert res.exit_code == 0 and res.summary["frames_late"] == res.summary["frames"] > 0      # every frame takes longer
 
 
 @pytest.mark.parametrize("bad", ["no-rgbd", "truncated", "wrong-encoding"])

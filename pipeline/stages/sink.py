@@ -233,7 +233,9 @@ class SinkStage:
             return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
                     "mean_ms": float(a.mean())} if a.size else {}
         wall = time.perf_counter() - self.t_start
+        late = int(np.sum(np.asarray(self.latency_ms, float) > self.cfg.sink.late_ms)) if self.realtime else 0
         out = {"frames": self.frames, "frames_posed": self.frames_posed, "frames_measured": self.frames_measured,
+               "frames_late": late, "late_ms": self.cfg.sink.late_ms,
                "expected_frames": (self.eos_meta or {}).get("frames"),
                "duplicates": self.duplicates, "resend_requests": self.resend_requests + sum((self.eos_meta or {}).get("resend_requests", {}).values()), "tracks": len(self.track_ids - {"", "None"}),
                "drops": self.drops, "transport_drops": self._transport_drops(),
