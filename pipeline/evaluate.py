@@ -74,7 +74,6 @@ def _smoothed(result_path: str, est, tracks, cams, catalogue: Catalogue) -> list
     from recordings.results import Detection
     from tracking.config import FilterConfig, TrackerConfig
     from tracking.pose_filter import PoseFilter
-    from tracking.symmetry import as_symmetry
     from .config import TrackConfig
     from .stages.track import held_frames, track_symmetries
     md = read_metadata(result_path, "csa6d.config")
@@ -86,7 +85,7 @@ def _smoothed(result_path: str, est, tracks, cams, catalogue: Catalogue) -> list
                        bool(track_cfg.get("backfill", False)), int(track_cfg.get("smooth_lag", 0)),
                        int(src.get("max_in_flight", 16)), not src.get("realtime", False))[0]
     tol = float(track_cfg.get("near_symmetry_m", TrackConfig().near_symmetry_m))
-    syms = {k: as_symmetry(v) for k, v in track_symmetries(catalogue, tol).items()}
+    syms = track_symmetries(catalogue, tol)          # made per object as its tracks need them
     written: dict[str, set] = {}                   # track id -> stamps it was written at
     for stamp, dets in tracks:
         for d in dets:

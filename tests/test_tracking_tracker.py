@@ -274,3 +274,15 @@ def test_a_superseding_detection_far_from_every_track_starts_a_new_one():
     assert off.last_matches[0][1] == MatchKind.NEW
     with pytest.raises(ConfigError, match="reseed_distance_m"):
         TrackerConfig.from_dict({"reseed_distance_m": -1}, "track.tracker")
+
+
+def test_a_symmetry_table_makes_each_objects_symmetries_once_and_only_when_asked():
+    import pytest
+    from tracking.symmetry import SymmetryTable
+    calls = []
+    table = SymmetryTable(["can", "box"], lambda n: calls.append(n) or None)
+    assert list(table) == ["can", "box"] and len(table) == 2 and calls == []
+    assert len(table["box"].transforms) == 0 and table["box"] is table["box"] and calls == ["box"]
+    assert table.get("drill") is None and calls == ["box"]
+    with pytest.raises(KeyError):
+        table["drill"]

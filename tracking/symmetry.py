@@ -14,15 +14,16 @@ from __future__ import annotations
 import functools
 import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Callable, Iterable, Optional
 
 import numpy as np
 
 from .errors import SymmetryError
 from geometry.lie import se3_inv, se3_log
 
-__all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms", "axis_flips", "flip_transforms"]
+__all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms", "axis_flips", "flip_transforms", "SymmetryTable"]
 
 _I3, _I4 = np.eye(3), np.eye(4)
 
@@ -241,3 +242,29 @@ def flip_transforms(model_points: np.ndarray) -> list[np.ndarray]:
         F[:3, 3] = c - R @ c
         out.append(F)
     return out
+
+
+class SymmetryTable(Mapping):
+    """Object name -> :class:`ObjectSymmetry`, each made by ``make(name)`` (anything
+    :func:`as_symmetry` takes) on first use and kept: a catalogue's near-symmetric flips cost tens
+    of milliseconds per object, so only the objects that get a track pay them."""
+
+    def __init__(self, names: Iterable[str], make: Callable[[str], object]):
+        self._names = list(dict.fromkeys(names))
+        self._known = set(self._names)
+        self._make = make
+        self._made: dict[str, ObjectSymmetry] = {}
+
+    def __getitem__(self, name: str) -> ObjectSymmetry:
+        got = self._made.get(name)
+        if got is None:
+            if name not in self._known:
+                raise KeyError(name)
+            got = self._made[name] = as_symmetry(self._make(name))
+        return got
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)

@@ -44,7 +44,7 @@ from .config import FilterConfig, TrackerConfig
 from .errors import DetectionError, StampError
 from geometry.lie import se3_inv
 from .pose_filter import FilterRecord, Innovation, PoseFilter, SmoothedTrack, check_pose, smooth_track
-from .symmetry import ObjectSymmetry, as_symmetry
+from .symmetry import ObjectSymmetry, SymmetryTable
 
 __all__ = ["TrackStatus", "Detection", "TrackState", "Tracker", "MatchKind"]
 
@@ -165,14 +165,17 @@ class Tracker:
     Args:
         config: life cycle and association settings.
         filter_config: per-track filter settings.
-        symmetries: per class name: :class:`ObjectSymmetry`, (K, 4, 4) transforms or catalogue dict.
+        symmetries: per class name: :class:`ObjectSymmetry`, (K, 4, 4) transforms or catalogue dict
+            (a :class:`~tracking.symmetry.SymmetryTable` is kept as it is: made on first use).
     """
 
     def __init__(self, config: TrackerConfig = TrackerConfig(), filter_config: FilterConfig = FilterConfig(),
                  symmetries: Optional[Mapping[str, object]] = None):
         self.config = config
         self.filter_config = filter_config
-        self.symmetries: dict[str, ObjectSymmetry] = {k: as_symmetry(v) for k, v in (symmetries or {}).items()}
+        src = symmetries or {}
+        self.symmetries: Mapping[str, ObjectSymmetry] = (
+            src if isinstance(src, SymmetryTable) else SymmetryTable(src, lambda k: src[k]))
         self._tracks: list[_Track] = []
         self._ids = itertools.count(1)
         self._stamp: Optional[int] = None

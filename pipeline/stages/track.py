@@ -85,17 +85,23 @@ def pose_messages(p: Packet, run_id: str) -> list[tuple[str, dict]]:
     return out
 
 
-def track_symmetries(catalogue: Catalogue, near_symmetry_m: float) -> dict:
+def track_symmetries(catalogue: Catalogue, near_symmetry_m: float):
     """Per object name, the symmetries its track's association uses: the declared ones plus the
     principal-axis turns moving the model points less than ``near_symmetry_m`` (metres) --
     an object declared symmetric (ADD-S) gets those within the whole tolerance, others within
-    3 % of their diameter too (the foam brick's best flip moves its points 5 mm: 3 % is 3 mm)."""
-    from tracking.symmetry import with_near_symmetries
+    3 % of their diameter too (the foam brick's best flip moves its points 5 mm: 3 % is 3 mm).
+    A :class:`tracking.symmetry.SymmetryTable`: each object's are found when first asked for."""
+    from tracking.symmetry import SymmetryTable, with_near_symmetries
     tol = near_symmetry_m
-    return {o.name: (with_near_symmetries(o.symmetry.to_json(), o.points,
-                                          tol if o.symmetry.symmetric else min(tol, 0.03 * o.diameter))
-                     if tol > 0 and o.points is not None and len(o.points) >= 10 else o.symmetry.to_json())
-            for o in catalogue}
+    objects = {o.name: o for o in catalogue}
+
+    def make(name: str):
+        o = objects[name]
+        if tol > 0 and o.points is not None and len(o.points) >= 10:
+            return with_near_symmetries(o.symmetry.to_json(), o.points,
+                                        tol if o.symmetry.symmetric else min(tol, 0.03 * o.diameter))
+        return o.symmetry.to_json()
+    return SymmetryTable(objects, make)
 
 
 def _entry(s) -> dict:
