@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from dataclasses import dataclass
 import time
 from typing import Iterator, Optional
 
@@ -27,7 +28,7 @@ from recordings.errors import BadMessageError, RecordingError
 from recordings.frame import Frame
 from recordings.mcap_io import ChannelInfo, FileScan
 from recordings.reader import PairingStats, message_stamp_ns
-from recordings.streams import StreamConfig, detect_streams
+from recordings.streams import StreamConfig, Streams, detect_streams
 
 from ..config import PipelineConfig
 from . import rmw
@@ -43,23 +44,11 @@ SOURCE_NODE_SUFFIX = "_source"  # the camera's subscriber: node csa6d_source (th
 _TYPES = (M.IMAGE, M.COMPRESSED_IMAGE, M.CAMERA_INFO)
 
 
+@dataclass(frozen=True)
 class CameraTopics:
-    """The chosen topics and how they were chosen."""
-
-    def __init__(self, streams, where: str):
-        self.streams, self.where = streams, where
-
-    @property
-    def color(self) -> str:
-        return self.streams.color.topic
-
-    @property
-    def depth(self) -> str:
-        return self.streams.depth.topic
-
-    @property
-    def camera_info(self) -> str:
-        return self.streams.camera_info.topic
+    """The chosen topics (``streams``: colour, depth, camera_info and why) and where they are."""
+    streams: Streams
+    where: str
 
 
 def _where(node: Node) -> str:
@@ -237,13 +226,11 @@ class Ros2Camera:
         return Frame(index=index, stamp_ns=stamp, rgb=rgb, depth=np.asarray(depth, np.float32), K=K, frame_id=fid)
 
     def summary(self) -> dict:
-        problems = {f"{t}: {k}": v for t, per in self.node.problems.counts.items() for k, v in per.items()}
+        skipped = {**self.skipped, "unpaired_color": self.stats.unpaired_color,
+                   "out_of_order": self.stats.out_of_order, "bad_image": self.stats.bad_frames}
+        skipped.update({f"{t}: {k}": v for t, per in self.node.problems.counts.items() for k, v in per.items()})
         return {"frames": self.stats.frames, "color": self.streams.color.topic, "depth": self.streams.depth.topic,
-                "camera_info": self.streams.camera_info.topic,
-                "skipped": {**{k: v for k, v in self.skipped.items() if v}, **problems,
-                            **({"unpaired_color": self.stats.unpaired_color} if self.stats.unpaired_color else {}),
-                            **({"out_of_order": self.stats.out_of_order} if self.stats.out_of_order else {}),
-                            **({"bad_image": self.stats.bad_frames} if self.stats.bad_frames else {})}}
+                "camera_info": self.streams.camera_info.topic, "skipped": {k: v for k, v in skipped.items() if v}}
 
     def close(self) -> None:
         if getattr(self, "_closed", False):

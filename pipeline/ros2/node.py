@@ -13,7 +13,6 @@ counted by kind, logged once per topic and kind, and skipped.
 """
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -42,34 +41,21 @@ def definition_of(ros_type: str) -> str:
 def open_ros_session(cfg: Ros2Config, base_dir: str = ""):
     """A Zenoh session configured as rmw_zenoh's peers are: peer mode, connected to the router
     (``ros2.connect``), multicast scouting off, listening on ``ros2.listen`` or a free loopback
-    port. ``ros2.mode = "client"``: connected to the router only, which carries everything."""
+    port. ``ros2.mode = "client"``: connected to the router only, which carries everything.
+    Opened by :func:`pipeline.transport.open_session` (without the run's TLS and passwords:
+    the ROS 2 graph is not the run's)."""
     import os
 
-    import zenoh
-    from ..transport import free_tcp_endpoint
+    from ..config import ZenohConfig
+    from ..transport import open_session
     path = cfg.config_file
     if path and base_dir and not os.path.isabs(path):        # relative to the pipeline config's folder
         path = os.path.join(base_dir, path)
-    for attempt in range(8):
-        try:
-            conf = zenoh.Config.from_file(path) if path else zenoh.Config()
-        except Exception as e:
-            raise PipelineError(f"ros2.config_file {cfg.config_file}: {e}") from None
-        listen = [] if cfg.mode == "client" else (list(cfg.listen) or [free_tcp_endpoint()])
-        try:
-            conf.insert_json5("mode", json.dumps(cfg.mode))
-            conf.insert_json5("scouting/multicast/enabled", "false")
-            if listen:
-                conf.insert_json5("listen/endpoints", json.dumps(listen))
-            if cfg.connect:
-                conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
-            return zenoh.open(conf)
-        except Exception as e:
-            if "in use" in str(e).lower() and not cfg.listen and attempt < 7:
-                continue
-            raise PipelineError(f"cannot open the ROS 2 Zenoh session (ros2.connect {list(cfg.connect)}, "
-                                f"listen {listen}): {e}") from None
-    raise AssertionError("unreachable")
+    zcfg = ZenohConfig(mode=cfg.mode, connect=tuple(cfg.connect), listen=tuple(cfg.listen), config_file=path)
+    try:
+        return open_session(zcfg, listen_free=cfg.mode == "peer" and not cfg.listen)
+    except PipelineError as e:
+        raise PipelineError(f"the ROS 2 session: {str(e).replace('zenoh.config_file', 'ros2.config_file')}") from None
 
 
 def _undeclare(*handles) -> None:
