@@ -15,7 +15,7 @@ __all__ = ["RefineConfig", "VerifyConfig", "EstimateRefineConfig", "EstimateVeri
 
 
 class RefineConfig(Section, path="track.refine", error=ConfigError):
-    """ICP refinement of an object pose against its visible model points (:mod:`tracking.refine`).
+    """ICP refinement of an object pose against its visible model points (:mod:`fitting.refine`).
     Metres, radians."""
     enabled: bool = False
     voxel_size: float = Field(0.02, gt=0)
@@ -24,7 +24,7 @@ class RefineConfig(Section, path="track.refine", error=ConfigError):
     max_num_iterations: int = Field(100, ge=1)
     convergence_criterion: float = Field(1e-5, gt=0)
     max_num_threads: int = Field(1, ge=0)
-    visibility: Literal["hpr", "zbuffer"] = "hpr"    # visible model points: hidden-point removal or a z-buffer (tracking.visibility)
+    visibility: Literal["hpr", "zbuffer"] = "hpr"    # visible model points: hidden-point removal or a z-buffer (fitting.visibility)
     hpr_exponent: float = Field(2.5, gt=0)           # gamma of the hidden-point-removal radius R = max|p| * 10**gamma
     zbuffer_slack: float = Field(0.005, gt=0)        # metres: a point this far behind its z-buffer cell's nearest is still visible
     min_points: int = Field(30, ge=3)
@@ -40,7 +40,7 @@ class RefineConfig(Section, path="track.refine", error=ConfigError):
 
 
 class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
-    """Pose hypothesis verification and principal-axis flip search (:mod:`tracking.verify`)."""
+    """Pose hypothesis verification and principal-axis flip search (:mod:`fitting.verify`)."""
     enabled: bool = False
     axis_flips: bool = True
     recentre: bool = True

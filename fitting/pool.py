@@ -48,16 +48,20 @@ def _search(job: tuple):
 
 
 class VerifyPool:
-    """``n`` worker processes for the objects' searches of a frame (n <= 1: none)."""
+    """``n`` worker processes for the objects' searches of a frame (n <= 1: none). ``offload``:
+    every search goes to the workers, also one object's with one worker: the live search behind
+    the stream then leaves the GIL to the stage's per-frame refinement (which holds it in
+    kiss-icp) instead of taking turns with it."""
 
-    def __init__(self, n: int):
-        self.n = int(n)
+    def __init__(self, n: int, offload: bool = False):
+        self.n = max(1, int(n)) if offload else int(n)
+        self.offload = bool(offload)
         self._ex = None
         self.broken: Optional[str] = None
 
     @property
     def parallel(self) -> bool:
-        return self.n > 1 and self.broken is None
+        return (self.n > 1 or self.offload) and self.broken is None
 
     def _executor(self):
         if self._ex is None:
@@ -73,7 +77,7 @@ class VerifyPool:
         """verify_pose(*args, **kwargs) for each (args, kwargs) of ``jobs``, in their order;
         ``sizes``: the work of each (e.g. mask pixels), the largest sent first."""
         from .verify import verify_pose
-        if not self.parallel or len(jobs) < 2:
+        if not self.parallel or (len(jobs) < 2 and not self.offload) or not jobs:
             return [verify_pose(*a, **k) for a, k in jobs]
         from concurrent.futures.process import BrokenProcessPool
         order = sorted(range(len(jobs)), key=lambda i: -(sizes[i] if sizes else 0))

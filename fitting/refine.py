@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 
 from geometry.lie import rotation_angle, se3_inv
 from geometry.camera import backproject
-from tracking.pose_filter import check_pose
+from geometry.transforms import check_rigid
 
 from .config import RefineConfig
 from .errors import RefineError
@@ -95,7 +95,7 @@ def refine_pose(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: n
     from kiss_icp.mapping import VoxelHashMap
     from kiss_icp.registration import Registration
 
-    T0 = check_pose(T_cam_obj, "initial pose")
+    T0 = check_rigid(T_cam_obj, "initial pose", RefineError)
     obs = np.asarray(observed_cam, float).reshape(-1, 3)
     obs = obs[np.all(np.isfinite(obs), axis=1)]
     n_obs = len(obs)

@@ -7,7 +7,24 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["quat_wxyz_to_matrix", "matrix_to_quat_wxyz", "axis_angle_to_matrix", "rotvec_to_matrix", "make_T", "invert_T",
-           "transform_points"]
+           "transform_points", "check_rigid"]
+
+_I3 = np.eye(3)
+
+
+def check_rigid(T: np.ndarray, what: str = "pose", error: type[Exception] = ValueError) -> np.ndarray:
+    """T (4, 4) as float64 if it is a rigid transform (finite, orthonormal rotation with det +1,
+    last row [0 0 0 1]); else ``error`` naming ``what``."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise error(f"{what}: expected a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if (abs(T[3, 3] - 1) > 1e-9 or np.abs(T[3, :3]).max() > 1e-9
+            or np.abs(R.T @ R - _I3).max() > 1e-5 or det < 0):
+        raise error(f"{what}: not a rigid transform (rotation not orthonormal or bad last row)")
+    return T
 
 
 def quat_wxyz_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:

@@ -118,6 +118,8 @@ class TrackConfig(Section, path="track", error=ConfigError):
     refine_stages: int = Field(2, ge=1)   # refine mode: ICP stages per tracked object (each after the first at half the correspondence distance)
     live_refine_stages: int = Field(1, ge=1)   # ... in live runs (one: 30 against 46 ms for 3 objects; offline real scenes ADD(S) 84.1 -> 79.7)
     refine_max_observed: int = Field(0, ge=0)   # refine mode: observed points per tracked object's ICP (an even subsample; 0 = estimate.icp_refine.max_observed)
+    live_refine_max_observed: int = Field(250, ge=0)   # ... in live runs (0 = as refine_max_observed)
+    live_refine_iterations: int = Field(10, ge=0)   # live: ICP iterations per stage for tracked objects (0 = estimate.icp_refine.max_num_iterations)
     refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (fitting.verify score) is lower gets the network
     feedback_timeout_s: float = Field(120.0, gt=0, description="seconds")   # refine mode, offline: how long the estimate stage waits for the track stage's poses
     filter: FilterConfig

@@ -103,3 +103,11 @@ def test_a_pool_gives_the_search_of_the_process_and_survives_its_workers_dying(c
     finally:
         pool.close()
     assert VerifyPool(1).search(jobs[:1])[0].score == inline[0].score     # no workers: in this process
+    offload = VerifyPool(1, offload=True)               # live: one object's search in the one worker
+    try:
+        got = offload.search(jobs[:1])[0]
+        assert offload._ex is not None and len(offload._ex._processes) == 1
+        np.testing.assert_array_equal(got.T_cam_obj, inline[0].T_cam_obj)
+        assert got.score == inline[0].score
+    finally:
+        offload.close()

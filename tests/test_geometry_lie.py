@@ -114,3 +114,19 @@ def test_project_to_so3():
     M = R + 1e-3 * rng.normal(size=(3, 3))
     P = project_to_so3(M)
     assert np.allclose(P.T @ P, np.eye(3), atol=1e-12) and rotation_angle(P.T @ R) < 3e-3
+
+
+def test_check_rigid_names_what_is_wrong_and_the_fitting_needs_no_filterpy():
+    import subprocess
+    import sys
+    from geometry.transforms import check_rigid
+    T = np.eye(4)
+    assert check_rigid(T).dtype == np.float64
+    with pytest.raises(KeyError, match="initial pose: not a rigid transform"):
+        check_rigid(np.diag([1.0, 1.0, -1.0, 1.0]), "initial pose", KeyError)     # a reflection
+    with pytest.raises(ValueError, match="expected a finite 4x4"):
+        check_rigid(np.full((4, 4), np.nan))
+    # the estimate stage's ICP does not pay for filterpy / scipy.stats (~2 s) on its first frame
+    code = "import sys, fitting.refine, fitting.search; print('filterpy' in sys.modules, 'scipy.stats' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "False"]

@@ -155,3 +155,36 @@ def test_live_new_objects_are_searched_behind_the_stream_while_the_tracked_are_r
     out = inline.step(copy.deepcopy(frames[1]))[0]
     assert {e["name"] for e in out.meta["estimates"]} == set(names) and inline.counts["searches_behind"] == 0
     inline.close()
+
+
+def test_live_frames_before_the_first_prediction_refine_the_stages_own_poses(moving):
+    """Live, the frames queued behind the first one (whose objects got quick poses) are refined
+    from those poses while the track stage's first prediction is still on its way, instead of
+    each taking the quick search again; the tracked objects' ICP takes the live budget
+    (track.live_refine_max_observed / live_refine_iterations), offline keeps the full one; the
+    search behind the stream runs in one worker process."""
+    import copy
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(overrides=["track.mode=refine"])
+    src = SourceStage(cfg, moving)
+    seg = SegmentStage(cfg, src.catalogue)
+    frames = [seg.step(p)[0] for p in src.packets() if not p.is_eos][:3]
+    live = EstimateStage(cfg, src.catalogue, realtime=True)
+    try:
+        assert live.verify_pool.offload and live.verify_pool.n == 1
+        assert (live.track_refine_cfg.max_observed, live.track_refine_cfg.max_num_iterations) == (250, 10)
+        first = live.step(copy.deepcopy(frames[0]))[0].meta["estimates"]
+        assert first and all(e.get("quick") for e in first) and live.counts["quick"] == len(first)
+        later = live.step(copy.deepcopy(frames[2]))[0].meta["estimates"]        # no feedback yet
+        assert live.counts["quick"] == len(first)                                # no second quick search
+        refined = {e["name"] for e in later if "refined" in e and not e.get("quick")}
+        assert refined == {e["name"] for e in first}
+        live._background[-1].result(timeout=120)          # the search of frame 0, in the worker
+    finally:
+        live.close()
+    offline = EstimateStage(cfg, src.catalogue)
+    assert (offline.track_refine_cfg.max_observed, offline.track_refine_cfg.max_num_iterations) == (500, 30)
+    assert not offline.verify_pool.offload
+    offline.close()

@@ -109,6 +109,7 @@ from .config import FilterConfig, MotionModel
 from .errors import DetectionError, StampError
 from .imm import ModeMixture
 from geometry.lie import se3_exp, se3_inv, se3_log
+from geometry.transforms import check_rigid
 from .motion import decoupled_process_noise, motion, process_noise, transition
 from .noise import NoiseAdaptation
 from .symmetry import ObjectSymmetry, as_symmetry
@@ -117,21 +118,12 @@ __all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_
 
 _H = np.hstack([np.eye(6), np.zeros((6, 6))])
 _I12 = np.eye(12)
-_I3 = np.eye(3)
 
 
 def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
-    """Validate a rigid transform (4, 4): finite, orthonormal rotation, last row [0 0 0 1]."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise DetectionError(f"{what}: expected a finite 4x4 matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
-    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
-    if (abs(T[3, 3] - 1) > 1e-9 or np.abs(T[3, :3]).max() > 1e-9
-            or np.abs(R.T @ R - _I3).max() > 1e-5 or det < 0):
-        raise DetectionError(f"{what}: not a rigid transform (rotation not orthonormal or bad last row)")
-    return T
+    """Validate a rigid transform (4, 4): finite, orthonormal rotation, last row [0 0 0 1]
+    (:func:`geometry.transforms.check_rigid`; :class:`DetectionError` otherwise)."""
+    return check_rigid(T, what, DetectionError)
 
 
 @dataclass

@@ -8,12 +8,15 @@ the verification, weighing it against the object's pose of the previous frame, t
 
 Live, in refine mode (``estimate.live_search = "background"``), the stream never waits for the
 full search while objects are tracked: each frame refines the tracked objects from the track
-stage's prediction, and the search of new or lost ones runs in a thread on the frame they
-appeared in; when it lands, its poses are refined onto the current frame (``searched_in``: the
+stage's prediction (ICP of ``track.live_refine_max_observed`` points, at most
+``track.live_refine_iterations`` iterations), and the search of new or lost ones runs in a thread
+on the frame they appeared in, its verification in one worker process (``fitting.pool``: the
+refinement keeps the GIL); when it lands, its poses are refined onto the current frame (``searched_in``: the
 frame searched), or supersede the tracked pose where they fit it better. When nothing is tracked
 yet, the objects of label masks get quick poses at once (the network's best-fitting hypothesis,
 ICP-refined; ``quick``) and the search follows behind; those of the segmentation network's masks,
 which may hold no object at all, get the verified search on that frame (the stream waits once).
+Until the track stage's first prediction arrives, the stage refines from its own last poses.
 One search runs at a time (objects that find one running are counted as ``searches_deferred``;
 an object whose search gave no pose waits ``estimate.live_retry_frames`` before the next); live
 runs skip ``track.reinit_every``'s full frames.
@@ -38,6 +41,22 @@ from ..wire import Packet
 __all__ = ["EstimateStage", "SUPERSEDE_RAD"]
 
 
+def _warm_up_fitting() -> None:
+    """Import the depth fitting (scipy.spatial, kiss-icp: about 1 s) and run one ICP on a small
+    synthetic cloud, so that the first frame with objects does not pay for them (live: frame 0
+    took 2-3.5 s on the demo and the stream behind it was dropped)."""
+    import importlib
+    from fitting.config import RefineConfig
+    from fitting.refine import refine_pose
+    importlib.import_module("fitting.search")          # the verification search and its imports
+    g = np.linspace(-0.02, 0.02, 8)
+    pts = np.stack(np.meshgrid(g, g, [0.0]), -1).reshape(-1, 3)
+    T = np.eye(4)
+    T[2, 3] = 0.5
+    for visibility in ("zbuffer", "hpr"):
+        refine_pose(T, pts + T[:3, 3], pts, RefineConfig(visibility=visibility), stages=1)
+
+
 class EstimateStage:
     name = "estimate"
 
@@ -58,6 +77,7 @@ class EstimateStage:
             self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels,
                                                        bf16=c.precision == "bf16", hypotheses=c.hypotheses, **kw)
             self.estimator.warm_up()        # before the stage reports ready: live, the first frames are not lost to it
+            _warm_up_fitting()
             if catalogue is not None:
                 unknown = [n for n in catalogue.names if n not in self.estimator.names]
                 if len(unknown) == len(catalogue.names):
@@ -69,9 +89,11 @@ class EstimateStage:
         self.refine_cfg = cfg.estimate.icp_refine
         # tracking by refinement starts next to the pose: cheaper visibility and fewer points than the search's ICP
         self.refine_stages = cfg.track.live_refine_stages if realtime else cfg.track.refine_stages
-        self.track_refine_cfg = dataclasses.replace(
-            self.refine_cfg, visibility=cfg.track.refine_visibility,
-            max_observed=cfg.track.refine_max_observed or self.refine_cfg.max_observed)
+        t = cfg.track
+        observed = (t.live_refine_max_observed if realtime else 0) or t.refine_max_observed or self.refine_cfg.max_observed
+        iterations = (t.live_refine_iterations if realtime else 0) or self.refine_cfg.max_num_iterations
+        self.track_refine_cfg = dataclasses.replace(self.refine_cfg, visibility=t.refine_visibility,
+                                                    max_observed=observed, max_num_iterations=iterations)
         self.verify_cfg = cfg.estimate.verify
         self.catalogue = catalogue
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
@@ -95,12 +117,13 @@ class EstimateStage:
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
         share = 1 if standalone else cfg.estimate.replicas
         workers = verify_workers(cfg.estimate.verify_workers, share) if self.kind != "oracle" and self.verify_cfg.enabled else 1
+        offload = False
         if realtime and self.refine_mode and cfg.estimate.live_search == "background" and not cfg.estimate.verify_workers:
-            # live, the search runs behind the stream in a thread: worker processes would take the
-            # cores the tracked objects' refinement needs on every frame (demo, 2 cores: 37-47 ->
-            # 66-70 of 120 frames posed without them)
-            workers = 1
-        self.verify_pool = VerifyPool(workers)
+            # live, the search runs behind the stream: in one worker process, not in a thread of this
+            # one (the refinement of the tracked objects and the search would take turns at the GIL),
+            # and in one only: more would take the cores the refinement needs on every frame
+            workers, offload = 1, self.kind != "oracle" and self.verify_cfg.enabled
+        self.verify_pool = VerifyPool(workers, offload=offload)   # its worker starts with the first search
 
     def feedback(self, fb: dict, replace: bool = False) -> None:
         """Refine mode: the track stage's predicted poses after frame ``fb["seq"]`` (see
@@ -117,10 +140,17 @@ class EstimateStage:
     def _predicted(self, p: Packet) -> dict:
         """name -> predicted T_cam_obj for this frame (refine mode), {} on a full frame."""
         fb = self._feedback
-        if not self.refine_mode or fb is None:
+        if not self.refine_mode:
             return {}
-        every = self.cfg.track.reinit_every
         live_behind = self.cfg_realtime and self.cfg.estimate.live_search == "background"
+        # live: the poses this stage gave a later frame than the track stage has answered yet
+        # (the frames that queued up while the first objects were searched) are the prediction
+        # of the objects the track stage has none for, rather than a second quick search
+        own = self._kept if live_behind and self._kept_seq < p.seq and (fb is None or int(fb["seq"]) < self._kept_seq) \
+            else {}
+        if fb is None:
+            return dict(own)
+        every = self.cfg.track.reinit_every
         if every and p.seq % every == 0 and not live_behind:      # live: a full frame would stall the stream
             return {}
         if int(fb["seq"]) != p.seq - 1 and not (self.cfg_realtime and int(fb["seq"]) < p.seq):
@@ -129,6 +159,8 @@ class EstimateStage:
         out = {}
         for e in fb.get("poses", []):
             out.setdefault(e["name"], np.asarray(e["T"], float).reshape(4, 4))
+        for name, T in own.items():
+            out.setdefault(name, T)
         return out
 
     def _spacing_of(self, name: str, pts: np.ndarray) -> float:
