@@ -7,7 +7,8 @@ per-pixel labels are replaced by whole regions:
 1. :func:`support_plane`: the dominant plane of the depth (the table), by RANSAC;
 2. foreground: pixels standing ``min_height_m`` .. ``max_height_m`` above it;
 3. :func:`depth_regions`: the foreground split into connected regions at depth discontinuities
-   (a jump of more than ``jump_m`` or ``jump_rel`` x depth between neighbours);
+   (a jump of more than ``jump_m`` or ``jump_rel`` x depth between neighbours) and at concave
+   creases (:func:`concave_edges`: two objects touching at one depth);
 4. :func:`classify_regions`: each region gets the object whose mean network probability over
    the region, times a size prior (:func:`size_prior`: the region's extents against the
    model's) and a height prior (:func:`height_prior`: the region's top above the support
@@ -30,7 +31,7 @@ from configuration import Section
 
 from .errors import ConfigError
 
-__all__ = ["RegionConfig", "support_plane", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
+__all__ = ["RegionConfig", "support_plane", "concave_edges", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
            "model_extents", "resting_heights", "model_resting_heights", "region_labels",
            "restricted_argmax"]
 
@@ -50,8 +51,11 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     height_tol_m: float = Field(0.005, gt=0)         # a region's top may stand this much above a resting height of the model ...
     height_low: float = Field(0.7, gt=0, le=1)       # ... or down to this fraction of it (top hidden, depth holes)
     seed: int = 0                                    # RANSAC sampling (deterministic)
+    split_concave: bool = True                       # regions are also split at concave creases of the depth (two objects touching)
+    concave_deg: float = Field(45.0, gt=0, lt=180)   # ... where the surface normals 4 px apart turn by more than this (degrees)
+    concave_min_px: int = Field(15, ge=0)            # ... along creases at least this long (pixels; shorter ones are noise)
     join_apart: bool = True                          # regions of one object join also when apart (parts seen around an occluder)
-    alternatives: int = Field(0, ge=0)               # per region the next objects by score, for the estimate stage to try when the first does not fit (0 = none)
+    alternatives: int = Field(2, ge=0)               # per region the next objects by score, for the estimate stage to try when the first does not fit (0 = none)
 
     def __post_init__(self):
         self.check("max_height_m", self.max_height_m > self.min_height_m,
@@ -101,12 +105,59 @@ def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = Reg
     return nrm, float(-nrm @ c)
 
 
-def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionConfig = RegionConfig()
-                  ) -> tuple[np.ndarray, int]:
-    """Connected regions of the foreground (H, W bool) split at depth discontinuities:
-    ((H, W) int32 region ids, 0 = none; number of regions). Regions under ``min_fraction`` are
-    dropped; foreground pixels on the discontinuities join the nearest region (within 2.5 % of
-    the image width)."""
+def _normals(points: np.ndarray, step: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Unit surface normals (H, W, 3) of organised points (H, W, 3, camera frame), from central
+    differences ``step`` pixels apart, turned towards the camera; and where they are defined."""
+    dx = np.zeros_like(points)
+    dy = np.zeros_like(points)
+    dx[:, step:-step] = points[:, 2 * step:] - points[:, :-2 * step]
+    dy[step:-step] = points[2 * step:] - points[:-2 * step]
+    n = np.cross(dx, dy)
+    norm = np.linalg.norm(n, axis=-1)
+    n /= np.maximum(norm, 1e-12)[..., None]
+    n[np.einsum("hwc,hwc->hw", n, points) > 0] *= -1
+    return n, (norm > 0) & (points[..., 2] > 0)
+
+
+def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 30.0, gap_px: int = 4,
+                  max_gap_m: float = 0.03, step: int = 3, min_length: int = 0) -> np.ndarray:
+    """(H, W) bool: pixels on a concave crease of the depth (H, W, m) surface -- where two
+    objects touch, or an object meets what it stands against. Pixels ``gap_px`` apart (along rows
+    and columns, at most ``max_gap_m`` apart in space) are on one when their normals turn by more
+    than ``min_deg`` and towards each other: (n1 - n2) . (x1 - x2) < 0 (locally convex
+    connectivity, as LCCP; a box's own edges are convex and stay joined). The depth is
+    median-filtered (5 px) first: sensor noise makes creases of its own."""
+    import cv2
+    d = cv2.medianBlur(np.nan_to_num(np.asarray(depth_m, np.float32)), 5)
+    P = _backproject(d, K)
+    n, ok = _normals(P, step)
+    H, W = d.shape
+    g = int(gap_px)
+    out = np.zeros((H, W), bool)
+    cos_min = np.cos(np.radians(min_deg))
+    for a, b in (((slice(None), slice(0, W - g)), (slice(None), slice(g, W))),
+                 ((slice(0, H - g), slice(None)), (slice(g, H), slice(None)))):
+        v = P[a] - P[b]
+        dn = n[a] - n[b]
+        crease = (ok[a] & ok[b] & (np.einsum("hwc,hwc->hw", n[a], n[b]) < cos_min)
+                  & (np.einsum("hwc,hwc->hw", dn, v) < 0) & (np.einsum("hwc,hwc->hw", v, v) < max_gap_m ** 2))
+        out[a] |= crease
+        out[b] |= crease
+    if min_length:
+        k, lab, stats, _ = cv2.connectedComponentsWithStats(out.astype(np.uint8), connectivity=8)
+        long = np.zeros(k, bool)
+        long[1:] = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) >= min_length
+        out = long[lab]
+    return out
+
+
+def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionConfig = RegionConfig(),
+                  K: Optional[np.ndarray] = None) -> tuple[np.ndarray, int]:
+    """Connected regions of the foreground (H, W bool) split at depth discontinuities (and, with
+    the intrinsics ``K`` and ``config.split_concave``, at :func:`concave_edges`): ((H, W) int32
+    region ids, 0 = none; number of regions). Regions under ``min_fraction`` are dropped;
+    foreground pixels on the discontinuities join the nearest region (within 2.5 % of the image
+    width)."""
     import cv2
     d = np.nan_to_num(np.asarray(depth_m, np.float32))
     thr = np.maximum(config.jump_m, config.jump_rel * d)
@@ -135,7 +186,47 @@ def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionCon
             lut[idx[ys, xs]] = out[ys, xs]
             fill = miss & (dist < max(2.0, 0.025 * W))
             out[fill] = lut[idx[fill]]
+    if K is not None and config.split_concave and big:
+        return _split_concave(out, len(big), concave_edges(d, K, config.concave_deg, min_length=config.concave_min_px),
+                              min_px)
     return out, len(big)
+
+
+def _split_concave(regions: np.ndarray, n: int, crease: np.ndarray, min_px: int) -> tuple[np.ndarray, int]:
+    """Each region cut along the ``crease`` pixels (H, W bool) into its parts of at least
+    ``min_px`` pixels; the rest of the region (the crease, smaller bits) joins its nearest part.
+    A region is never joined to another: a cut that leaves bits does not hand them to a
+    neighbour."""
+    import cv2
+    from scipy.ndimage import find_objects
+    cut = cv2.dilate(crease.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    out = np.zeros_like(regions)
+    k = 0
+    for j, box in enumerate(find_objects(regions, n), start=1):
+        if box is None:
+            continue
+        m = regions[box] == j
+        c, lab, stats, _ = cv2.connectedComponentsWithStats((m & ~cut[box]).astype(np.uint8), connectivity=4)
+        parts = [i for i in range(1, c) if stats[i, cv2.CC_STAT_AREA] >= min_px]
+        sub = out[box]
+        if len(parts) < 2:
+            k += 1
+            sub[m] = k
+            continue
+        ids = np.zeros(c, out.dtype)
+        ids[parts] = np.arange(k + 1, k + 1 + len(parts))
+        k += len(parts)
+        part_of = ids[lab]
+        rest = m & (part_of == 0)
+        if rest.any():                           # the crease and the bits: the nearest part of this region
+            _, idx = cv2.distanceTransformWithLabels((part_of == 0).astype(np.uint8), cv2.DIST_L2, 5,
+                                                     labelType=cv2.DIST_LABEL_PIXEL)
+            ys, xs = np.nonzero(part_of)
+            lut = np.zeros(int(idx.max()) + 1, out.dtype)
+            lut[idx[ys, xs]] = part_of[ys, xs]
+            part_of[rest] = lut[idx[rest]]
+        sub[m] = part_of[m]
+    return out, k
 
 
 def extents(points: np.ndarray, percentile: float = 2.0) -> np.ndarray:
@@ -212,6 +303,8 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
         gate[:] = 0.0
         gate[[k - 1 for k in allowed if 1 <= k < C]] = 1.0
     from scipy.ndimage import find_objects      # not at the top: pipeline.config imports this module
+    if config.split_concave:
+        regions, n_regions = _join_parts(prob, regions, n_regions, points, model_extents, gate)
     S = np.zeros((n_regions + 1, C - 1))
     for j, box in enumerate(find_objects(regions, n_regions), start=1):
         if box is None:                          # no pixel of region j
@@ -255,6 +348,50 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
                      if c != k and c not in given and S[js[0], c] >= min_score]
             alternatives[k + 1] = [c + 1 for c in order[:config.alternatives]]
     return out
+
+
+def _join_parts(prob: np.ndarray, regions: np.ndarray, n: int, points: np.ndarray, model_extents: np.ndarray,
+                gate: np.ndarray) -> tuple[np.ndarray, int]:
+    """Touching regions that the network's mean probabilities give the same object join when
+    together they fit its size at least as well as the larger alone: the parts of one object
+    that a depth edge or a concave crease cut apart (a mug's rim and its body). Run before the
+    objects are assigned, so that a part alone, small enough to fit a smaller object better,
+    does not take that object first. Returns the regions relabelled 1..n'."""
+    from scipy.ndimage import find_objects
+    if n < 2:
+        return regions, n
+    best = np.zeros(n + 1, int)
+    for j, box in enumerate(find_objects(regions, n), start=1):
+        if box is None:
+            best[j] = -1
+            continue
+        m = regions[box] == j
+        best[j] = int(np.argmax(prob[(slice(1, None),) + box][:, m].mean(axis=1) * gate))
+    parent = list(range(n + 1))
+
+    def root(j):
+        while parent[j] != j:
+            j = parent[j]
+        return j
+    for a in range(1, n + 1):
+        for b in range(a + 1, n + 1):
+            k = best[a]
+            if k < 0 or best[b] != k or root(a) == root(b):
+                continue
+            ma, mb = np.isin(regions, [j for j in range(1, n + 1) if root(j) == root(a)]), regions == b
+            if not _touch(ma, mb):
+                continue
+            ext = model_extents[k:k + 1]
+            alone = max(size_prior(extents(points[ma]), ext)[0], size_prior(extents(points[mb]), ext)[0])
+            if size_prior(extents(points[ma | mb]), ext)[0] >= alone:
+                parent[root(b)] = root(a)
+    roots = sorted({root(j) for j in range(1, n + 1)})
+    if len(roots) == n:
+        return regions, n
+    lut = np.zeros(n + 1, regions.dtype)
+    for j in range(1, n + 1):
+        lut[j] = roots.index(root(j)) + 1
+    return lut[regions], len(roots)
 
 
 def _touch(a: np.ndarray, b: np.ndarray, px: int = 3) -> bool:
@@ -319,6 +456,6 @@ def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_ex
     pts = _backproject(d, K)
     h = pts @ plane[0] + plane[1]
     fg = (d > 0) & (h > config.min_height_m) & (h < config.max_height_m)
-    regions, n = depth_regions(d, fg, config)
+    regions, n = depth_regions(d, fg, config, K)
     return classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h, resting, config,
                             alternatives)

@@ -13,10 +13,11 @@ def _ray(u, v):
     return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
 
 
-def table_scene():
-    """A table (plane through (0, 0.1, 0.8) tilted 30 deg towards the camera) with two boxes
-    standing on it: box A 8 x 8 cm wide, 12 cm high; box B 16 x 5 cm, 4 cm high. Returns the
-    depth (m), the class per pixel (1 = A, 2 = B) and the plane (n, c)."""
+def table_scene(boxes=((0.1, 0.0, (0.04, 0.04), 0.12), (-0.1, 0.0, (0.08, 0.025), 0.04))):
+    """A table (plane through (0, 0.1, 0.8) tilted 30 deg towards the camera) with boxes
+    standing on it, by default box A 8 x 8 cm wide, 12 cm high, and box B 16 x 5 cm, 4 cm high:
+    ``boxes`` = (offset along x, offset along the table, half sizes, height), metres. Returns
+    the depth (m), the class per pixel (k = the k-th box) and the plane (n, c)."""
     a = np.deg2rad(30.0)
     n = np.array([0.0, -np.cos(a), -np.sin(a)])          # table normal, towards the camera
     p0 = np.array([0.0, 0.1, 0.8])
@@ -28,8 +29,8 @@ def table_scene():
     # boxes: axis-aligned in the table frame (e1 along x, e2 along the table, n up)
     e1 = np.array([1.0, 0, 0])
     e2 = np.cross(n, e1)
-    for k, (centre, half, height) in enumerate(((p0 + 0.1 * e1, (0.04, 0.04), 0.12),
-                                                (p0 - 0.1 * e1, (0.08, 0.025), 0.04)), start=1):
+    for k, (x, y, half, height) in enumerate(boxes, start=1):
+        centre = p0 + x * e1 + y * e2
         # ray-box intersection (slabs) in the table frame
         B = np.stack([e1, e2, n])
         o = -(B @ centre)                                   # camera origin in the box frame
@@ -241,3 +242,53 @@ def test_each_region_lists_its_next_objects_not_given_elsewhere():
     one: dict = {}
     classify_regions(prob, regions, 2, pts, ext, config=RegionConfig(alternatives=0), alternatives=one)
     assert one == {1: [], 2: []}
+
+
+def _foreground(depth):
+    from csa6d.regions import _backproject
+    plane = support_plane(depth, K)
+    h = _backproject(depth, K) @ plane[0] + plane[1]
+    return (depth > 0) & (h > 0.012) & (h < 0.5)
+
+
+def test_touching_objects_split_at_their_concave_crease_and_a_box_stays_whole():
+    """A low box standing against a tall one: no depth jump between them (the low box's top meets
+    the tall one's front), one region by depth alone; the concave crease between them splits it
+    into the two boxes, while each box's own (convex) edges keep it whole."""
+    from csa6d.regions import concave_edges
+    depth, label, _ = table_scene(((0.0, 0.0, (0.06, 0.03), 0.12), (0.0, -0.06, (0.04, 0.03), 0.05)))
+    fg = _foreground(depth)
+    merged, k = depth_regions(depth, fg, RegionConfig())             # no K: depth edges only
+    assert k == 1
+    regions, k = depth_regions(depth, fg, RegionConfig(), K)
+    assert k == 2
+    for cls in (1, 2):
+        j = int(np.argmax(np.bincount(regions[label == cls], minlength=3)[1:])) + 1
+        iou = np.sum((regions == j) & (label == cls)) / np.sum((regions == j) | (label == cls))
+        assert iou > 0.75, (cls, iou)
+    crease = concave_edges(depth, K, 45.0, min_length=15)
+    assert crease[label == 1].any() and crease[label == 2].any()
+    alone, _, _ = table_scene(((0.0, 0.0, (0.06, 0.03), 0.12),))     # one box: convex edges only
+    assert depth_regions(alone, _foreground(alone), RegionConfig(), K)[1] == 1
+    assert RegionConfig(split_concave=False) and depth_regions(depth, fg, RegionConfig(split_concave=False), K)[1] == 1
+
+
+def test_parts_the_network_gives_one_object_join_before_a_smaller_object_takes_one():
+    """The two parts of one object (class 1, 12 x 8 x 8 cm), cut apart: the smaller part alone
+    fits the smaller class 2 best (its size prior 1 against class 1's shortfall), yet both say
+    class 1 by probability and together fit it better: they join as class 1 before the
+    assignment, and class 2 is left to none."""
+    depth, label, _ = table_scene(((0.0, 0.0, (0.06, 0.03), 0.12), (0.0, -0.06, (0.04, 0.03), 0.05)))
+    from csa6d.regions import _backproject
+    regions, n = depth_regions(depth, _foreground(depth), RegionConfig(), K)
+    assert n == 2
+    models = np.array([[0.16, 0.13, 0.12], [0.09, 0.06, 0.05]])
+    prob = np.zeros((3, H, W), np.float32)
+    prob[0] = 0.2
+    prob[1] = 0.45
+    prob[2] = 0.35
+    pts = _backproject(depth, K)
+    out = classify_regions(prob, regions, n, pts, models, config=RegionConfig(alternatives=0))
+    assert set(np.unique(out[regions > 0])) == {1}
+    apart = classify_regions(prob, regions, n, pts, models, config=RegionConfig(split_concave=False, alternatives=0))
+    assert set(np.unique(apart[regions > 0])) == {1, 2}                 # the greedy choice alone: a part each

@@ -212,8 +212,10 @@ class EstimateStage:
             predicted = self._predicted(p)
             for name in [n for n in predicted if n not in sel]:
                 # a tracked object whose region the segmentation named otherwise, with it among the
-                # region's alternatives: the region is refined as the tracked object
-                primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel), None)
+                # region's alternatives, and the region's own object a poor fit in the previous frame:
+                # the region is refined as the tracked object
+                primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel
+                                and self._rejected.get(q, (None, -2))[1] == p.seq - 1), None)
                 if primary is not None:
                     sel[name] = sel.pop(primary)
                     self.counts["by_alternative"] += 1
@@ -244,7 +246,7 @@ class EstimateStage:
                 sel = {}
             self.counts["network"] += len(sel)
             ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts)
-            self._remember_rejections(poor, mask_img, {m["name"]: m["index"] for m in masks}, p.seq)
+            self._remember_rejections(poor, by_mask, p.seq)
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         if self.kind != "oracle":
@@ -411,11 +413,12 @@ class EstimateStage:
                 out[name] = f"poor fit: dropped in frame {p.seq - 1} with its mask where it is (IoU >= {c.reject_iou})"
         return out
 
-    def _remember_rejections(self, poor: dict, mask_img: np.ndarray, index: dict, seq: int) -> None:
-        """Keep this frame's poor fits (and those held, already updated) for the next frame."""
+    def _remember_rejections(self, poor: dict, masks: dict, seq: int) -> None:
+        """Keep this frame's poor fits (and those held, already updated) for the next frame;
+        ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives."""
         self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
         for name in poor:
-            self._rejected[name] = (mask_img == index[name], seq, 0)
+            self._rejected[name] = (masks[name], seq, 0)
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
