@@ -344,6 +344,39 @@ def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_
     est.close()
 
 
+def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_fitted_poorly(scene):
+    """Refine mode: the drill is tracked and the network names its region the can, with the
+    drill among the region's next objects. While the can has not been dropped as a poor fit, the
+    region is searched as the can (and found to be the drill: ``instead_of``); after the can was
+    dropped in the frame before, the region is refined as the tracked drill. A region so renamed
+    that fits nothing is remembered as dropped (by its mask) without the stage failing."""
+    import copy
+    src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
+    by_name = {m["name"]: m for m in p.meta["masks"]}
+    drill, can = by_name["drill"], src.catalogue.by_name("can").index
+    T_drill = next(o["T"] for o in p.meta["gt"]["objects"] if o["name"] == "drill")
+    p.meta["masks"] = [{**drill, "name": "can", "index": can, "alternatives": ["drill"]}]
+    p.meta["masks_by"] = "network"
+    p.arrays["mask"] = np.where(np.asarray(p.arrays["mask"]) == drill["index"], can, 0).astype(np.uint8)
+
+    def frame(seq, stage=est):
+        q = copy.deepcopy(p)
+        q.seq = seq
+        stage.feedback({"seq": seq - 1, "poses": [{"name": "drill", "T": T_drill}]})
+        return stage.step(q)[0].meta["estimates"]
+    out = frame(1)
+    assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
+    est._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)     # the can dropped in frame 1
+    out = frame(2)
+    assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
+    est.close()
+    _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
+                         "track.refine_min_score=0.999")
+    poor._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)
+    assert frame(2, poor) == [] and set(poor._rejected) == {"drill"}       # dropped, by the region's mask
+    poor.close()
+
+
 def _stages(scene, *overrides):
     """Source, segment and estimate stages of ``scene`` under the default config with
     ``overrides`` (verification in the estimate process), and its first segmented packet."""
