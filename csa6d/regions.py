@@ -51,7 +51,7 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     height_tol_m: float = Field(0.005, gt=0)         # a region's top may stand this much above a resting height of the model ...
     height_low: float = Field(0.7, gt=0, le=1)       # ... or down to this fraction of it (top hidden, depth holes)
     seed: int = 0                                    # RANSAC sampling (deterministic)
-    split_concave: bool = True                       # regions are also split at concave creases of the depth (two objects touching)
+    split_concave: bool = True                       # regions are also split at concave creases of the depth (two objects touching), and touching parts of one object join before the assignment
     concave_deg: float = Field(45.0, gt=0, lt=180)   # ... where the surface normals 4 px apart turn by more than this (degrees)
     concave_min_px: int = Field(15, ge=0)            # ... along creases at least this long (pixels; shorter ones are noise)
     join_apart: bool = True                          # regions of one object join also when apart (parts seen around an occluder)
@@ -119,14 +119,16 @@ def _normals(points: np.ndarray, step: int = 3) -> tuple[np.ndarray, np.ndarray]
     return n, (norm > 0) & (points[..., 2] > 0)
 
 
-def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 30.0, gap_px: int = 4,
-                  max_gap_m: float = 0.03, step: int = 3, min_length: int = 0) -> np.ndarray:
+def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 45.0, gap_px: int = 4,
+                  max_gap_m: float = 0.03, step: int = 3, min_length: int = 15) -> np.ndarray:
     """(H, W) bool: pixels on a concave crease of the depth (H, W, m) surface -- where two
     objects touch, or an object meets what it stands against. Pixels ``gap_px`` apart (along rows
     and columns, at most ``max_gap_m`` apart in space) are on one when their normals turn by more
     than ``min_deg`` and towards each other: (n1 - n2) . (x1 - x2) < 0 (locally convex
-    connectivity, as LCCP; a box's own edges are convex and stay joined). The depth is
-    median-filtered (5 px) first: sensor noise makes creases of its own."""
+    connectivity, as LCCP; a box's own edges are convex and stay joined). Normals come from
+    central differences ``step`` px apart of the depth, median-filtered (5 px) first; creases
+    whose bounding box spans fewer than ``min_length`` px are dropped (sensor noise makes short
+    creases of its own)."""
     import cv2
     d = cv2.medianBlur(np.nan_to_num(np.asarray(depth_m, np.float32)), 5)
     P = _backproject(d, K)
