@@ -59,6 +59,7 @@ class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     principal_below: float = Field(0.0, ge=0, le=1)  # best score below this: also search the 24 poses aligning the model's principal axes with the observed points' (0 = never)
     min_score: float = Field(0.0, ge=0, le=1)        # an object masked by the segmentation network whose best pose scores less is dropped: not reported
     max_brightness: float = Field(0.0, ge=0)         # ... and one whose textured model at its best pose is brighter or darker than the image by more than this ln-ratio (0 = off)
+    min_support: float = Field(0.0, ge=0, le=1)      # ... and one of whose model points seen at its best pose (z-buffer of the model alone) less than this share fall inside its mask (0 = off)
     reject_memory: int = Field(0, ge=0)              # such a dropped object stays dropped, unsearched, while its mask overlaps the dropped one by reject_iou, up to this many frames (0 = search every frame)
     reject_iou: float = Field(0.7, gt=0, le=1)
 
@@ -93,4 +94,5 @@ class EstimateVerifyConfig(VerifyConfig, path="estimate.verify", error=ConfigErr
     colour_weight: float = Field(0.5, ge=0)
     min_score: float = Field(0.5, ge=0, le=1)
     max_brightness: float = Field(0.8, ge=0)
+    min_support: float = Field(0.18, ge=0, le=1)
     reject_memory: int = Field(3, ge=0)

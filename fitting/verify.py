@@ -41,7 +41,7 @@ from .config import RefineConfig, VerifyConfig
 from .refine import masked_points, refine_pose
 from .visibility import _median, point_spacing, zbuffer_visible
 
-__all__ = ["PoseScore", "point_spacing", "pose_score", "colour_agreement", "brightness_ratio", "coloured_points", "axis_flips",
+__all__ = ["PoseScore", "point_spacing", "pose_score", "mask_support", "colour_agreement", "brightness_ratio", "coloured_points", "axis_flips",
            "flip_transforms", "principal_alignment", "recentred", "verify_pose", "VerifyResult"]
 
 
@@ -94,6 +94,26 @@ def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndar
     near, _ = cKDTree(p).query(observed_cam, k=1, distance_upper_bound=tau)
     cov = float(np.mean(np.isfinite(near)))
     return PoseScore(cov * max(a - b, 0.0), cov, a, b)
+
+
+def mask_support(T_cam_obj: np.ndarray, mask: np.ndarray, K: np.ndarray, model_points: np.ndarray,
+                 spacing: Optional[float] = None) -> float:
+    """The share (0-1) of the model points (P, 3, object frame) facing the camera at T_cam_obj
+    (a z-buffer of the model alone: no occluder counted) that project inside ``mask`` (H, W
+    bool). Low when the pose puts most of the object outside the region it was fitted to, as
+    where a small region of clutter is explained by an object hidden behind something else."""
+    pts = np.asarray(model_points, float)
+    spacing = point_spacing(pts) if spacing is None else spacing
+    p = _posed(pts, T_cam_obj)
+    p = p[_visible(p, K, spacing, 0.005)]
+    p = p[p[:, 2] > 0]
+    if len(p) == 0:
+        return 0.0
+    H, W = mask.shape
+    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    return float(np.count_nonzero(mask[v[inside], u[inside]])) / len(p)
 
 
 _NO_FIT = 0.05        # a pre-selection score at most this: the candidate does not fit at tau

@@ -279,6 +279,33 @@ def test_objects_the_network_masks_are_dropped_when_no_pose_explains_their_depth
     est.close()
 
 
+def test_an_object_fitted_to_a_sliver_of_its_mask_is_dropped_by_its_support(scene):
+    """estimate.verify.min_support: at the ground-truth pose most of an object's camera-facing
+    model points fall in its full mask, few in a narrow strip of it; with the network's masks an
+    object so posed on a strip is dropped (the reason names the key), with label masks kept."""
+    import copy
+    from fitting.verify import mask_support
+    src, est, p = _stages(scene, 'track.mode="estimate"', "estimate.verify.min_score=0", "estimate.verify.min_support=0.6")
+    K = np.asarray(p.meta["K"], float).reshape(3, 3)
+    drill = next(m for m in p.meta["masks"] if m["name"] == "drill")
+    full = np.asarray(p.arrays["mask"]) == drill["index"]
+    T = np.asarray(next(o["T"] for o in p.meta["gt"]["objects"] if o["name"] == "drill"), float).reshape(4, 4)
+    pts = src.catalogue.by_name("drill").points
+    cols = np.nonzero(full.any(axis=0))[0]
+    strip = full.copy()
+    strip[:, cols[0] + len(cols) // 3:] = False                          # its first third, column-wise
+    assert mask_support(T, full, K, pts) > 0.8 and mask_support(T, strip, K, pts) < 0.45
+    p.meta["masks"] = [drill]
+    p.arrays["mask"] = np.where(strip, drill["index"], 0).astype(np.uint8)
+    p.meta["masks_by"] = "network"
+    out = est.step(copy.deepcopy(p))[0]
+    assert out.meta["estimates"] == [] and est.counts["poor_fit"] == 1
+    assert "estimate.verify.min_support 0.6" in out.meta["skipped"][0]["reason"]
+    p.meta["masks_by"] = "label"
+    assert [e["name"] for e in est.step(p)[0].meta["estimates"]] == ["drill"]
+    est.close()
+
+
 def test_objects_the_network_masks_are_dropped_when_their_model_is_far_brighter_or_darker_than_the_image(scene):
     """estimate.verify.max_brightness: a pose that fits the depth but whose textured model is far
     brighter or darker than the image there is not reported for the network's masks; the

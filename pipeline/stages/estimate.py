@@ -306,6 +306,13 @@ class EstimateStage:
             elif f is not None:             # ICP alone (verification off)
                 e["icp"] = {"accepted": bool(f.accepted), "median_before_mm": float(f.median_before) * 1e3,
                             "median_after_mm": float(f.median_after) * 1e3}
+        if by_network and self.verify_cfg.min_support > 0:
+            from fitting.verify import mask_support
+            for e in ests:
+                if "verify" in e:
+                    pts = self._points(e["name"])
+                    e["verify"]["support"] = round(mask_support(np.asarray(e["T"], float).reshape(4, 4), sel[e["name"]], K,
+                                                                pts, self._spacing_of(e["name"], pts)), 3)
         # masks of the segmentation network (not the recording's labels, which name objects that are
         # there): an object no pose of which explains the depth is most likely not there
         poor = {e["name"]: why for e in ests if (why := self._poor_fit(e, by_network))}
@@ -431,6 +438,9 @@ class EstimateStage:
             return ""
         if v["score"] < c.min_score:
             return f"poor fit: verification score {v['score']:.2f} < estimate.verify.min_score {c.min_score}"
+        if v.get("support") is not None and v["support"] < c.min_support:
+            return (f"poor fit: {v['support']:.2f} of its model's points seen at the pose fall in its mask "
+                    f"< estimate.verify.min_support {c.min_support}")
         b = v.get("brightness")
         if c.max_brightness > 0 and b is not None and abs(b) > c.max_brightness:
             return (f"poor fit: brightness ln-ratio {b:+.2f} of the image to the model beyond "
