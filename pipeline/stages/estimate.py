@@ -429,9 +429,11 @@ class EstimateStage:
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
-        it is): no pose of the object explains the masked depth well enough (``min_score``), or its
-        textured model at that pose is far brighter or darker than the image (``max_brightness``: a
-        bright box fitted onto a black keyboard). Objects of the recording's label masks are there:
+        it is): no pose of the object explains the masked depth well enough (``min_score``), too
+        little of its model seen at that pose falls in its mask (``min_support``: a small region
+        of clutter explained by an object "hidden" behind another), or its textured model at that
+        pose is far brighter or darker than the image (``max_brightness``: a bright box fitted onto
+        a black keyboard). Objects of the recording's label masks are there:
         never dropped."""
         v, c = e.get("verify"), self.verify_cfg
         if not by_network or v is None:
