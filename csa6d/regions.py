@@ -181,17 +181,25 @@ def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionCon
     if big:
         miss = foreground & (out == 0)
         if miss.any():
-            dist, idx = cv2.distanceTransformWithLabels((out == 0).astype(np.uint8), cv2.DIST_L2, 5,
-                                                        labelType=cv2.DIST_LABEL_PIXEL)
-            ys, xs = np.nonzero(out)
-            lut = np.zeros(int(idx.max()) + 1, np.int32)
-            lut[idx[ys, xs]] = out[ys, xs]
+            nearest, dist = _nearest_label(out)
             fill = miss & (dist < max(2.0, 0.025 * W))
-            out[fill] = lut[idx[fill]]
+            out[fill] = nearest[fill]
     if K is not None and config.split_concave and big:
         return _split_concave(out, len(big), concave_edges(d, K, config.concave_deg, min_length=config.concave_min_px),
                               min_px)
     return out, len(big)
+
+
+def _nearest_label(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel of an (H, W) int label image (0 = none; at least one labelled pixel): the label
+    of the nearest labelled pixel and the distance to it (px, L2)."""
+    import cv2
+    dist, idx = cv2.distanceTransformWithLabels((labels == 0).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    ys, xs = np.nonzero(labels)
+    lut = np.zeros(int(idx.max()) + 1, labels.dtype)
+    lut[idx[ys, xs]] = labels[ys, xs]
+    return lut[idx], dist
 
 
 def _split_concave(regions: np.ndarray, n: int, crease: np.ndarray, min_px: int) -> tuple[np.ndarray, int]:
@@ -221,12 +229,7 @@ def _split_concave(regions: np.ndarray, n: int, crease: np.ndarray, min_px: int)
         part_of = ids[lab]
         rest = m & (part_of == 0)
         if rest.any():                           # the crease and the bits: the nearest part of this region
-            _, idx = cv2.distanceTransformWithLabels((part_of == 0).astype(np.uint8), cv2.DIST_L2, 5,
-                                                     labelType=cv2.DIST_LABEL_PIXEL)
-            ys, xs = np.nonzero(part_of)
-            lut = np.zeros(int(idx.max()) + 1, out.dtype)
-            lut[idx[ys, xs]] = part_of[ys, xs]
-            part_of[rest] = lut[idx[rest]]
+            part_of[rest] = _nearest_label(part_of)[0][rest]
         sub[m] = part_of[m]
     return out, k
 

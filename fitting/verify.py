@@ -64,6 +64,15 @@ def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -
     return zbuffer_visible(p, spacing, depth_slack, K)
 
 
+def _pixels(p: np.ndarray, K: np.ndarray, shape: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel columns, rows (rounded) of camera-frame points p (N, 3), and which fall inside an
+    image of ``shape`` (H, W)."""
+    H, W = shape[:2]
+    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
+    return u, v, (u >= 0) & (u < W) & (v >= 0) & (v < H)
+
+
 def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
                mask: np.ndarray, model_points: np.ndarray, tau: float = 0.01,
                spacing: Optional[float] = None) -> PoseScore:
@@ -76,10 +85,7 @@ def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndar
     p = p[_visible(p, K, spacing, 0.5 * tau)]
     if len(p) == 0 or len(observed_cam) == 0:
         return PoseScore(0.0, 0.0, 0.0, 0.0)
-    H, W = depth_m.shape
-    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
-    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    u, v, inside = _pixels(p, K, depth_m.shape)
     d = np.zeros(len(p))
     m = np.zeros(len(p), bool)
     d[inside] = depth_m[v[inside], u[inside]]
@@ -109,10 +115,7 @@ def mask_support(T_cam_obj: np.ndarray, mask: np.ndarray, K: np.ndarray, model_p
     p = p[p[:, 2] > 0]
     if len(p) == 0:
         return 0.0
-    H, W = mask.shape
-    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
-    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    u, v, inside = _pixels(p, K, mask.shape)
     return float(np.count_nonzero(mask[v[inside], u[inside]])) / len(p)
 
 
