@@ -39,10 +39,11 @@ from tracking.symmetry import axis_flips, flip_transforms
 
 from .config import RefineConfig, VerifyConfig
 from .refine import masked_points, refine_pose
-from .visibility import _median, point_spacing, zbuffer_visible
+from .visibility import _median, point_spacing, zbuffer_visible, zbuffer_visible_many
 
-__all__ = ["PoseScore", "point_spacing", "pose_score", "mask_support", "colour_agreement", "brightness_ratio", "coloured_points", "axis_flips",
-           "flip_transforms", "principal_alignment", "recentred", "verify_pose", "VerifyResult"]
+__all__ = ["PoseScore", "point_spacing", "pose_score", "pose_scores", "mask_support", "colour_agreement", "brightness_ratio",
+           "coloured_points", "axis_flips", "flip_transforms", "principal_alignment", "recentred", "recentred_many",
+           "verify_pose", "VerifyResult"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,11 @@ class PoseScore:
 
 def _posed(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
+
+
+def _posed_many(points: np.ndarray, Ts: np.ndarray) -> np.ndarray:
+    """(C, N, 3): the points (N, 3) at each of the poses Ts (C, 4, 4)."""
+    return np.stack([_posed(points, T) for T in Ts]) if len(Ts) else np.zeros((0, len(points), 3))
 
 
 def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -> np.ndarray:
@@ -79,27 +85,47 @@ def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndar
     """Score of one pose (see the module docstring). observed_cam (M, 3): the masked depth
     back-projected (camera frame, m); depth_m (H, W) metres (0 = none); mask (H, W) bool;
     ``spacing``: :func:`point_spacing` of the model points (computed when None)."""
+    return pose_scores(np.asarray(T_cam_obj, float)[None], observed_cam, depth_m, K, mask, model_points, tau, spacing)[0]
+
+
+def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
+                mask: np.ndarray, model_points: np.ndarray, tau: float = 0.01,
+                spacing: Optional[float] = None) -> list[PoseScore]:
+    """:func:`pose_score` of each of C poses Ts_cam_obj (C, 4, 4), their visibility and pixels
+    in one pass of numpy (the same values as C calls); the coverage's nearest visible model
+    point is a KD-tree per pose."""
     pts = np.asarray(model_points, float)
     spacing = point_spacing(pts) if spacing is None else spacing
-    p = _posed(pts, T_cam_obj)
-    p = p[_visible(p, K, spacing, 0.5 * tau)]
-    if len(p) == 0 or len(observed_cam) == 0:
-        return PoseScore(0.0, 0.0, 0.0, 0.0)
-    u, v, inside = _pixels(p, K, depth_m.shape)
-    d = np.zeros(len(p))
-    m = np.zeros(len(p), bool)
-    d[inside] = depth_m[v[inside], u[inside]]
-    m[inside] = mask[v[inside], u[inside]]
+    P = _posed_many(pts, np.asarray(Ts_cam_obj, float).reshape(-1, 4, 4))
+    if len(P) == 0:
+        return []
+    vis = zbuffer_visible_many(P, spacing, 0.5 * tau, K)
+    none = PoseScore(0.0, 0.0, 0.0, 0.0)
+    if len(observed_cam) == 0:
+        return [none] * len(P)
+    H, W = depth_m.shape[:2]
+    z = np.where(vis, P[..., 2], 1.0)
+    u = np.rint(K[0, 0] * P[..., 0] / z + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * P[..., 1] / z + K[1, 2]).astype(np.int64)
+    inside = vis & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    ui, vi = np.where(inside, u, 0), np.where(inside, v, 0)
+    d = np.where(inside, np.asarray(depth_m)[vi, ui].astype(np.float64), 0.0)
+    m = inside & np.asarray(mask, bool)[vi, ui]
     valid = inside & (d > 0) & np.isfinite(d)
-    dz = p[:, 2] - d
-    agree = valid & m & (np.abs(dz) < tau)
-    violate = valid & (dz < -tau)                 # model in front of what the camera sees
-    seen = valid & (dz < tau)                     # not behind an occluder
-    n_seen = max(int(seen.sum()), 1)
-    a, b = float(agree.sum()) / n_seen, float(violate.sum()) / n_seen
-    near, _ = cKDTree(p).query(observed_cam, k=1, distance_upper_bound=tau)
-    cov = float(np.mean(np.isfinite(near)))
-    return PoseScore(cov * max(a - b, 0.0), cov, a, b)
+    dz = P[..., 2] - d
+    agree = (valid & m & (np.abs(dz) < tau)).sum(axis=1)
+    violate = (valid & (dz < -tau)).sum(axis=1)          # model in front of what the camera sees
+    n_seen = np.maximum((valid & (dz < tau)).sum(axis=1), 1)   # not behind an occluder
+    out = []
+    for c in range(len(P)):
+        if not vis[c].any():
+            out.append(none)
+            continue
+        a, b = float(agree[c]) / n_seen[c], float(violate[c]) / n_seen[c]
+        near, _ = cKDTree(P[c][vis[c]]).query(observed_cam, k=1, distance_upper_bound=tau)
+        cov = float(np.mean(np.isfinite(near)))
+        out.append(PoseScore(cov * max(a - b, 0.0), cov, a, b))
+    return out
 
 
 def mask_support(T_cam_obj: np.ndarray, mask: np.ndarray, K: np.ndarray, model_points: np.ndarray,
@@ -156,17 +182,37 @@ def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.
     nearest visible model point (unbiased by the different densities of pixels and model
     points, which a centroid match is not: it moves a right pose by centimetres); each step at
     most ``max_step`` (m)."""
+    return recentred_many(np.asarray(T_cam_obj, float)[None], observed_cam, model_points, K, spacing,
+                          iterations, max_step)[0]
+
+
+def recentred_many(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.ndarray, K: np.ndarray,
+                   spacing: float, iterations: int = 3, max_step: float = 0.05) -> np.ndarray:
+    """(C, 4, 4): :func:`recentred` of each of C poses (C, 4, 4), the visibility and the steps of
+    all in one pass of numpy per iteration (the same values as C calls)."""
     pts = np.asarray(model_points, float)
-    T = np.array(T_cam_obj, float)
+    T = np.array(Ts_cam_obj, float).reshape(-1, 4, 4)
+    live = list(range(len(T)))
     for _ in range(iterations):
-        p = _posed(pts, T)
-        vis = p[_visible(p, K, spacing, 0.005)]
-        if len(vis) == 0:
+        if not live:
             break
-        _, j = cKDTree(vis).query(observed_cam, k=1)
-        step = _median(observed_cam - vis[j], axis=0)
-        n = float(np.linalg.norm(step))
-        T[:3, 3] += step * min(1.0, max_step / n) if n > 0 else 0.0
+        P = _posed_many(pts, T[live])
+        vis = zbuffer_visible_many(P, spacing, 0.005, K)
+        moving, offsets = [], []
+        for k, c in enumerate(live):
+            p = P[k][vis[k]]
+            if len(p) == 0:                 # nothing visible: this pose stays where it is
+                continue
+            _, j = cKDTree(p).query(observed_cam, k=1)
+            moving.append(c)
+            offsets.append(observed_cam - p[j])
+        if not moving:
+            break
+        steps = _median(np.stack(offsets), axis=1)
+        for c, step in zip(moving, steps):
+            n = float(np.linalg.norm(step))
+            T[c, :3, 3] += step * min(1.0, max_step / n) if n > 0 else 0.0
+        live = moving
     return T
 
 
@@ -253,9 +299,9 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
     ranked = []
     pre_tau = max(config.coarse_tau, config.tau)       # a twin a few degrees off scores low at tau until ICP
     pre = s.score if pre_tau == config.tau else pose_score(T, obs, depth, K, mask, pts_s, pre_tau, spacing).score
-    for Tk in _flipped(T, pts_s):
-        Tk = recentred(Tk, obs, pts_s, K, spacing)
-        if pose_score(Tk, obs, depth, K, mask, pts_s, pre_tau, spacing).score < pre - 3 * config.colour_margin:
+    twins = recentred_many(np.stack(_flipped(T, pts_s)), obs, pts_s, K, spacing)
+    for Tk, sk in zip(twins, pose_scores(twins, obs, depth, K, mask, pts_s, pre_tau, spacing)):
+        if sk.score < pre - 3 * config.colour_margin:
             continue
         ncc = colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
         if np.isfinite(ncc) and ncc >= base + config.colour_min_gain:
@@ -326,17 +372,18 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     def search(cands: list) -> None:
         """Score the candidates (re-centred), ICP-refine the best ``refine_top`` into ``final``."""
         nonlocal n_scored
-        scored = []
-        for i, T in cands:
-            if config.recentre:
-                T = recentred(T, obs, pts_s, K, spacing)
-            scored.append((pose_score(T, obs, depth, K, mask, pts_s, config.tau, spacing), i, T))
+        Ts = np.stack([T for _, T in cands])
+        if config.recentre:
+            Ts = recentred_many(Ts, obs, pts_s, K, spacing)
+        scored = [(s, i, T) for s, (i, _), T in zip(pose_scores(Ts, obs, depth, K, mask, pts_s, config.tau, spacing),
+                                                     cands, Ts)]
         n_scored += len(scored)
         key = [sc[0].score for sc in scored]
         if coarse > config.tau and sum(v > _NO_FIT for v in key) < config.refine_top:
             # too few fit at tau (all a few tens of degrees off): the coarse score ranks the rest
-            key = [v if v > _NO_FIT else _NO_FIT * pose_score(T, obs, depth, K, mask, pts_s, coarse, spacing).score
-                   for v, (_, _, T) in zip(key, scored)]
+            low = [j for j, v in enumerate(key) if v <= _NO_FIT]
+            for j, s in zip(low, pose_scores(Ts[low], obs, depth, K, mask, pts_s, coarse, spacing)):
+                key[j] = _NO_FIT * s.score
         order = sorted(range(len(scored)), key=lambda j: -key[j])
         for s, i, T in [scored[j] for j in order[:max(1, config.refine_top)]]:
             accepted = False

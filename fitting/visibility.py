@@ -15,7 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["point_spacing", "zbuffer_visible", "hidden_point_removal"]
+__all__ = ["point_spacing", "zbuffer_visible", "zbuffer_visible_many", "hidden_point_removal"]
 
 
 def _median(x: np.ndarray, axis: Optional[int] = None):
@@ -53,38 +53,52 @@ def zbuffer_visible(p_cam: np.ndarray, spacing: float, depth_slack: float, K: Op
     that of the nearest in its cell's 3 x 3 neighbourhood (what registration wants; scoring
     counts such points as unseen anyway). Points at z <= 1 mm are not visible."""
     p = np.asarray(p_cam, float)
-    z = p[:, 2]
+    return zbuffer_visible_many(p.reshape(1, -1, 3), spacing, depth_slack, K, cell_spacings, neighbour_slack)[0]
+
+
+def zbuffer_visible_many(p_cam: np.ndarray, spacing: float, depth_slack: float, K: Optional[np.ndarray] = None,
+                         cell_spacings: float = 2.0, neighbour_slack: Optional[float] = None) -> np.ndarray:
+    """Bool (C, N): :func:`zbuffer_visible` of each of C posed copies (C, N, 3) of a point set
+    (camera frame, m), each binned on its own cells (at its own median depth), in one pass: the
+    same values as C calls (the verification scores all candidate poses of an object at once)."""
+    p = np.asarray(p_cam, float)
+    C = p.shape[0]
+    z = p[..., 2]
     ok = z > 1e-3
-    every = bool(ok.all())                  # the usual case: no indexing by ok
+    every = bool(ok.all())                  # the usual case: no masking by ok
     if not every and not ok.any():
         return ok
-    x, y, z = (p[:, 0], p[:, 1], z) if every else (p[ok, 0], p[ok, 1], z[ok])
-    if K is not None:
-        cell = max(1.0, cell_spacings * K[0, 0] * spacing / float(_median(z)))
-        u = np.floor((K[0, 0] * x / z + K[0, 2]) / cell).astype(np.int64)
-        v = np.floor((K[1, 1] * y / z + K[1, 2]) / cell).astype(np.int64)
+    if every:
+        zmed = _median(z, axis=1)
     else:
-        cell = cell_spacings * spacing / float(_median(z))
-        u = np.floor(x / z / cell).astype(np.int64)
-        v = np.floor(y / z / cell).astype(np.int64)
-    u -= u.min()
-    v -= v.min()
-    width = int(u.max()) + 1
-    key = v * width + u
-    zmin = np.full(int(key.max()) + 1, np.inf)
-    np.minimum.at(zmin, key, z)
+        zmed = np.array([_median(z[c][ok[c]]) if ok[c].any() else 1.0 for c in range(C)])
+    zs = z if every else np.where(ok, z, 1.0)
+    if K is not None:
+        cell = np.maximum(1.0, cell_spacings * K[0, 0] * spacing / zmed)[:, None]
+        u = np.floor((K[0, 0] * p[..., 0] / zs + K[0, 2]) / cell).astype(np.int64)
+        v = np.floor((K[1, 1] * p[..., 1] / zs + K[1, 2]) / cell).astype(np.int64)
+    else:
+        cell = (cell_spacings * spacing / zmed)[:, None]
+        u = np.floor(p[..., 0] / zs / cell).astype(np.int64)
+        v = np.floor(p[..., 1] / zs / cell).astype(np.int64)
+    if every:
+        u -= u.min(axis=1, keepdims=True)
+        v -= v.min(axis=1, keepdims=True)
+    else:
+        big = np.iinfo(np.int64).max
+        u = np.where(ok, u - np.where(ok, u, big).min(axis=1, keepdims=True), 0)
+        v = np.where(ok, v - np.where(ok, v, big).min(axis=1, keepdims=True), 0)
+    width = int(u.max()) + 1                # cells of one copy: (v, u) on a grid of the widest
+    height = int(v.max()) + 1
+    key = (np.arange(C)[:, None] * height + v) * width + u
+    zmin = np.full(C * height * width, np.inf)
+    np.minimum.at(zmin, key[ok] if not every else key.ravel(), z[ok] if not every else z.ravel())
     seen = z <= zmin[key] + depth_slack
     if neighbour_slack is not None:
         from scipy.ndimage import minimum_filter
-        grid = np.full((int(v.max()) + 1) * width, np.inf)
-        grid[:len(zmin)] = zmin
-        near = minimum_filter(grid.reshape(-1, width), size=3, mode="constant", cval=np.inf).ravel()
+        near = minimum_filter(zmin.reshape(C, height, width), size=(1, 3, 3), mode="constant", cval=np.inf).ravel()
         seen &= z <= near[key] + neighbour_slack
-    if every:
-        return seen
-    out = np.zeros(len(p), bool)
-    out[np.flatnonzero(ok)] = seen
-    return out
+    return seen if every else seen & ok
 
 
 def hidden_point_removal(p_cam: np.ndarray, exponent: float = 2.5) -> np.ndarray:

@@ -276,3 +276,63 @@ def test_brightness_ratio_tells_a_dark_surface_from_the_object(scene):
                     colour_points=cpts, colours=cols)
     assert abs(v.brightness - expected) < 0.1
     assert np.isnan(verify_pose([T_gt], depth, K, mask, pts, VerifyConfig(enabled=True)).brightness)
+
+
+def _zbuffer_reference(p, spacing, slack, K, neighbour_slack=None):
+    """zbuffer_visible written out cell by cell (a dict of cells), for one posed point set."""
+    z = p[:, 2]
+    ok = z > 1e-3
+    cell = max(1.0, 2.0 * K[0, 0] * spacing / float(np.median(z[ok])))
+    u = np.floor((K[0, 0] * p[:, 0] / np.where(ok, z, 1) + K[0, 2]) / cell).astype(int)
+    v = np.floor((K[1, 1] * p[:, 1] / np.where(ok, z, 1) + K[1, 2]) / cell).astype(int)
+    nearest: dict = {}
+    for k in np.flatnonzero(ok):
+        nearest[(u[k], v[k])] = min(nearest.get((u[k], v[k]), np.inf), z[k])
+    out = np.zeros(len(p), bool)
+    for k in np.flatnonzero(ok):
+        out[k] = z[k] <= nearest[(u[k], v[k])] + slack
+        if neighbour_slack is not None:
+            near = min(nearest.get((u[k] + a, v[k] + b), np.inf) for a in (-1, 0, 1) for b in (-1, 0, 1))
+            out[k] &= z[k] <= near + neighbour_slack
+    return out
+
+
+def test_the_zbuffer_of_many_poses_gives_each_pose_its_own_cells():
+    from fitting.visibility import zbuffer_visible, zbuffer_visible_many
+    pts = box_surface(600, seed=3)
+    rng = np.random.default_rng(4)
+    Ts = [se3_exp(np.r_[rng.normal(size=3), 0, 0, 0]) for _ in range(5)]
+    for T, z in zip(Ts, (0.4, 0.6, 0.9, 1.3, 0.5)):
+        T[:3, 3] = [rng.normal() * 0.05, rng.normal() * 0.05, z]
+    P = np.stack([pts @ T[:3, :3].T + T[:3, 3] for T in Ts])
+    P[4, :40, 2] = -0.2                                  # some points of one pose behind the camera
+    for ns in (None, 0.005 + 4 * 0.004):
+        many = zbuffer_visible_many(P, 0.004, 0.005, K, neighbour_slack=ns)
+        for c in range(len(P)):
+            ref = _zbuffer_reference(P[c], 0.004, 0.005, K, ns)
+            assert np.array_equal(many[c], ref)
+            assert np.array_equal(zbuffer_visible(P[c], 0.004, 0.005, K, neighbour_slack=ns), ref)
+        assert not many[4, :40].any() and 0.2 < many.mean() < 0.8
+
+
+def test_many_poses_scored_and_recentred_at_once_as_one_at_a_time(scene):
+    from fitting.refine import masked_points
+    from fitting.verify import point_spacing, pose_scores, recentred, recentred_many
+    T_gt, depth, mask, pts = scene
+    obs = masked_points(depth, K, mask, 500)
+    spacing = point_spacing(pts)
+    Ts = [T_gt, flip(T_gt, (1, 0, 0), 90), flip(T_gt, (0, 0, 1), 180), flip(T_gt, (0, 1, 0), 30)]
+    Ts.append(T_gt.copy())
+    Ts[-1][:3, 3] += [0.03, -0.02, 0.04]
+    far = T_gt.copy()
+    far[:3, 3] = [0.0, 0.0, -1.0]                        # behind the camera: nothing visible
+    Ts.append(far)
+    Ts = np.stack(Ts)
+    many = pose_scores(Ts, obs, depth, K, mask, pts, 0.01, spacing)
+    assert many == [pose_score(T, obs, depth, K, mask, pts, 0.01, spacing) for T in Ts]
+    assert many[0].score > 0.9 and many[-1].score == 0.0 and many[0].score > many[1].score + 0.3
+    moved = recentred_many(Ts, obs, pts, K, spacing)
+    for T, R in zip(Ts, moved):
+        assert np.array_equal(R, recentred(T, obs, pts, K, spacing))
+    assert np.array_equal(moved[-1], far)                # nothing to move it by
+    assert np.linalg.norm(moved[4][:3, 3] - T_gt[:3, 3]) < 0.5 * np.linalg.norm(Ts[4][:3, 3] - T_gt[:3, 3])
