@@ -355,6 +355,27 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     est.close()
 
 
+def test_a_dropped_region_named_another_object_in_the_next_frame_is_still_held(scene):
+    """The network names static clutter another object from frame to frame: a region dropped as a
+    poor fit is held by where its mask is, whatever it is named in the next frame."""
+    import copy
+    _, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2", 'track.mode="estimate"')
+    p.meta["masks_by"] = "network"
+    n = len(p.meta["masks"])
+    assert n >= 2
+    est.step(copy.deepcopy(p))
+    assert est.counts["network"] == n and est.counts["poor_fit"] == n
+    q = copy.deepcopy(p)
+    q.seq = 1
+    names = [m["name"] for m in q.meta["masks"]]
+    for m, other in zip(q.meta["masks"], names[1:] + names[:1]):     # the same regions, each named as the next
+        m["name"] = other
+    r = est.step(q)[0]
+    assert est.counts["network"] == n and est.counts["poor_fit_held"] == n and r.meta["estimates"] == []
+    assert all(" as " in s["reason"] for s in r.meta["skipped"])
+    est.close()
+
+
 def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
     """The segmentation network's region named as an object whose shape fits no pose there is
     searched as its alternatives; the one that fits is reported in its place (instead_of)."""

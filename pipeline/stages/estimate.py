@@ -400,24 +400,29 @@ class EstimateStage:
         return out
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
-        """name -> reason for the objects of ``sel`` (name -> mask) dropped as a poor fit in the
-        previous frame whose mask has hardly moved since (IoU >= ``reject_iou``), for at most
-        ``reject_memory`` frames in a row: not searched again (static clutter the network names
-        an object would cost a search every frame)."""
+        """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
+        poor fit in the previous frame, under this name or another, and has hardly moved since
+        (IoU >= ``reject_iou``), for at most ``reject_memory`` frames in a row: not searched again
+        (static clutter that the network names an object, often another one each frame, would
+        cost a search every frame)."""
         c = self.verify_cfg
-        out = {}
+        out: dict = {}
         if c.reject_memory <= 0:
             return out
+        before = [(n, v) for n, v in self._rejected.items() if v[1] == p.seq - 1 and v[2] < c.reject_memory]
+        held = {}
         for name, mask in sel.items():
-            prev = self._rejected.get(name)
-            if prev is None or prev[1] != p.seq - 1 or prev[2] >= c.reject_memory:
-                continue
-            inter = np.count_nonzero(mask & prev[0])
-            union = np.count_nonzero(mask | prev[0])
-            if union and inter / union >= c.reject_iou:
-                self._rejected[name] = (mask, p.seq, prev[2] + 1)
-                self.counts["poor_fit_held"] += 1
-                out[name] = f"poor fit: dropped in frame {p.seq - 1} with its mask where it is (IoU >= {c.reject_iou})"
+            for old, (prev, _, count) in before:
+                inter = np.count_nonzero(mask & prev)
+                union = np.count_nonzero(mask | prev)
+                if union and inter / union >= c.reject_iou:
+                    held[name] = (mask, p.seq, count + 1)
+                    self.counts["poor_fit_held"] += 1
+                    was = "" if old == name else f" as {old}"
+                    out[name] = (f"poor fit: dropped in frame {p.seq - 1}{was} with its mask where it is "
+                                 f"(IoU >= {c.reject_iou})")
+                    break
+        self._rejected.update(held)
         return out
 
     def _remember_rejections(self, poor: dict, masks: dict, seq: int) -> None:
