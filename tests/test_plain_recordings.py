@@ -355,24 +355,31 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     est.close()
 
 
-def test_a_dropped_region_named_another_object_in_the_next_frame_is_still_held(scene):
+def test_a_dropped_region_named_another_object_it_was_searched_as_is_still_held(scene):
     """The network names static clutter another object from frame to frame: a region dropped as a
-    poor fit is held by where its mask is, whatever it is named in the next frame."""
+    poor fit is held by where its mask is, also when the next frame names it one of the objects
+    it was searched as (its alternatives); named an object not tried on it, it is searched."""
     import copy
     _, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2", 'track.mode="estimate"')
     p.meta["masks_by"] = "network"
-    n = len(p.meta["masks"])
-    assert n >= 2
+    names = [m["name"] for m in p.meta["masks"]]
+    n = len(names)
+    assert n >= 3
+    nxt = dict(zip(names, names[1:] + names[:1]))
+    for m in p.meta["masks"][:-1]:
+        m["alternatives"] = [nxt[m["name"]]]               # the last region has none
     est.step(copy.deepcopy(p))
-    assert est.counts["network"] == n and est.counts["poor_fit"] == n
+    searched = est.counts["network"]
+    assert est.counts["poor_fit"] == n
     q = copy.deepcopy(p)
     q.seq = 1
-    names = [m["name"] for m in q.meta["masks"]]
-    for m, other in zip(q.meta["masks"], names[1:] + names[:1]):     # the same regions, each named as the next
-        m["name"] = other
+    for m in q.meta["masks"]:                           # the same regions, each named as the next
+        m["name"] = nxt[m["name"]]
+        m.pop("alternatives", None)
     r = est.step(q)[0]
-    assert est.counts["network"] == n and est.counts["poor_fit_held"] == n and r.meta["estimates"] == []
-    assert all(" as " in s["reason"] for s in r.meta["skipped"])
+    held = [s for s in r.meta["skipped"] if "dropped in frame 0 as" in s["reason"]]
+    assert len(held) == n - 1 and est.counts["poor_fit_held"] == n - 1 and r.meta["estimates"] == []
+    assert est.counts["network"] == searched + 1          # the last region, named an object not tried on it
     est.close()
 
 
@@ -414,13 +421,13 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
         return stage.step(q)[0].meta["estimates"]
     out = frame(1)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
-    est._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)     # the can dropped in frame 1
+    est._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0, {"can"})     # the can dropped in frame 1
     out = frame(2)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
     est.close()
     _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
                          "track.refine_min_score=0.999")
-    poor._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)
+    poor._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0, {"can"})
     assert frame(2, poor) == [] and set(poor._rejected) == {"drill"}       # dropped, by the region's mask
     poor.close()
 

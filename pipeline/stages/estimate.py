@@ -111,7 +111,7 @@ class EstimateStage:
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
-        self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
+        self._rejected: dict = {}   # name -> (mask, seq, frames held, names tried): a poor fit of the network's masks
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -246,7 +246,7 @@ class EstimateStage:
                 sel = {}
             self.counts["network"] += len(sel)
             ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts)
-            self._remember_rejections(poor, by_mask, p.seq)
+            self._remember_rejections(poor, by_mask, p.seq, alts)
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         if self.kind != "oracle":
@@ -401,10 +401,11 @@ class EstimateStage:
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
         """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
-        poor fit in the previous frame, under this name or another, and has hardly moved since
-        (IoU >= ``reject_iou``), for at most ``reject_memory`` frames in a row: not searched again
-        (static clutter that the network names an object, often another one each frame, would
-        cost a search every frame)."""
+        poor fit in the previous frame, named then this object or with it among its
+        alternatives, and has hardly moved since (IoU >= ``reject_iou``), for at most
+        ``reject_memory`` frames in a row: not searched again (static clutter that the network
+        names an object, often another one each frame, would cost a search every frame; a
+        region named an object it was not taken for yet is searched)."""
         c = self.verify_cfg
         out: dict = {}
         if c.reject_memory <= 0:
@@ -412,11 +413,13 @@ class EstimateStage:
         before = [(n, v) for n, v in self._rejected.items() if v[1] == p.seq - 1 and v[2] < c.reject_memory]
         held = {}
         for name, mask in sel.items():
-            for old, (prev, _, count) in before:
+            for old, (prev, _, count, tried) in before:
+                if name not in tried:
+                    continue
                 inter = np.count_nonzero(mask & prev)
                 union = np.count_nonzero(mask | prev)
                 if union and inter / union >= c.reject_iou:
-                    held[name] = (mask, p.seq, count + 1)
+                    held[name] = (mask, p.seq, count + 1, tried)
                     self.counts["poor_fit_held"] += 1
                     was = "" if old == name else f" as {old}"
                     out[name] = (f"poor fit: dropped in frame {p.seq - 1}{was} with its mask where it is "
@@ -425,12 +428,13 @@ class EstimateStage:
         self._rejected.update(held)
         return out
 
-    def _remember_rejections(self, poor: dict, masks: dict, seq: int) -> None:
+    def _remember_rejections(self, poor: dict, masks: dict, seq: int, alts: Optional[dict] = None) -> None:
         """Keep this frame's poor fits (and those held, already updated) for the next frame;
-        ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives."""
+        ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives;
+        ``alts``: name -> the objects its region was searched as besides."""
         self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
         for name in poor:
-            self._rejected[name] = (masks[name], seq, 0)
+            self._rejected[name] = (masks[name], seq, 0, {name, *(alts or {}).get(name, ())})
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
