@@ -47,11 +47,43 @@ def track_colour(track_id: int, alpha: float = 1.0) -> tuple:
 
 
 def glb_of(vertices: np.ndarray, faces: np.ndarray, colours: Optional[np.ndarray] = None) -> bytes:
-    """A binary glTF (GLB) of a mesh (metres, model frame), vertex colours if given."""
-    import trimesh
-    m = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False,
-                        vertex_colors=None if colours is None else np.asarray(colours, np.uint8))
-    return m.export(file_type="glb")
+    """A binary glTF 2.0 (GLB) of a triangle mesh: vertices (N, 3) metres in the model frame,
+    faces (F, 3) vertex indices, per-vertex colours (N, 3 or 4) uint8 if given (COLOR_0, RGBA,
+    normalised). One mesh, one node, no material. Written here rather than by trimesh, whose
+    import (about 2 s) the sink would pay at every start."""
+    import json
+    V = np.ascontiguousarray(vertices, np.float32).reshape(-1, 3)
+    F = np.ascontiguousarray(faces, np.uint32).reshape(-1, 3)
+    if len(F) and int(F.max()) >= len(V):
+        raise ValueError(f"glb_of: face index {int(F.max())} beyond the {len(V)} vertices")
+    parts = [V.tobytes()]
+    attributes = {"POSITION": 0}
+    accessors = [{"bufferView": 0, "componentType": 5126, "count": len(V), "type": "VEC3",
+                  "min": V.min(axis=0).tolist() if len(V) else [0, 0, 0],
+                  "max": V.max(axis=0).tolist() if len(V) else [0, 0, 0]}]
+    if colours is not None:
+        C = np.asarray(colours, np.uint8).reshape(len(V), -1)
+        if C.shape[1] == 3:
+            C = np.hstack([C, np.full((len(C), 1), 255, np.uint8)])
+        parts.append(np.ascontiguousarray(C[:, :4]).tobytes())
+        attributes["COLOR_0"] = 1
+        accessors.append({"bufferView": 1, "componentType": 5121, "normalized": True, "count": len(V), "type": "VEC4"})
+    parts.append(F.tobytes())
+    accessors.append({"bufferView": len(parts) - 1, "componentType": 5125, "count": F.size, "type": "SCALAR"})
+    views, offset = [], 0
+    for k, b in enumerate(parts):            # every part's length is a multiple of 4: no padding between them
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b),
+                      "target": 34963 if k == len(parts) - 1 else 34962})
+        offset += len(b)
+    doc = {"asset": {"version": "2.0", "generator": "csa6d"}, "scene": 0, "scenes": [{"nodes": [0]}],
+           "nodes": [{"mesh": 0}], "meshes": [{"primitives": [{"attributes": attributes, "indices": len(parts) - 1,
+                                                              "mode": 4}]}],
+           "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": offset}]}
+    js = json.dumps(doc, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    body = b"".join(parts)
+    out = struct.pack("<III", 0x46546C67, 2, 12 + 8 + len(js) + 8 + len(body))
+    return out + struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(body), 0x004E4942) + body
 
 
 class _Pb:
@@ -123,7 +155,6 @@ class SceneBuilder:
 
     def __init__(self, catalogue, max_outline_points: int = 120, label_every: int = 10,
                  outline_directions: int = 64):
-        import trimesh  # noqa: F401  (the GLBs of tracks that appear: imported now, not on a frame)
         self.catalogue = catalogue
         self.live: dict[int, str] = {}          # track id -> entity frame id
         self._glb: dict[str, Optional[bytes]] = {}

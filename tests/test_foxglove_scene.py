@@ -207,3 +207,25 @@ def test_annotation_outline_goes_once_around_the_hull_of_the_projected_points_an
             got = np.array([[q.x, q.y] for q in box.points])
             edges = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
             assert got == pytest.approx(x[np.array(edges).ravel()], abs=1e-3)
+
+
+def test_the_scene_s_glb_models_load_back_with_their_vertices_faces_and_colours(result):
+    """The models embedded in the scene are GLB files that a glTF reader (trimesh's) loads back
+    to the catalogue's mesh: its vertices, faces and vertex colours."""
+    import io
+    import trimesh
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from pipeline.foxglove_scene import glb_of
+    rec, out, _ = result
+    cat = open_recording(rec).catalogue
+    entities = [e for _, data, _, _ in messages(out, "/csa6d/scene") for e in SceneUpdate.FromString(data).entities
+                if e.id.startswith("track/")]
+    assert entities
+    for e in entities:
+        obj = cat.by_name(e.frame_id.rsplit("_", 1)[0])
+        m = trimesh.load(io.BytesIO(e.models[0].data), file_type="glb", force="mesh", process=False)
+        assert np.allclose(m.vertices, obj.mesh_vertices, atol=1e-6) and np.array_equal(m.faces, obj.mesh_faces)
+        if getattr(obj, "mesh_colors", None) is not None:
+            assert np.array_equal(m.visual.vertex_colors[:, :3], np.asarray(obj.mesh_colors, np.uint8)[:, :3])
+    with pytest.raises(ValueError, match="face index 3 beyond the 3 vertices"):
+        glb_of(np.zeros((3, 3)), [[0, 1, 3]])
