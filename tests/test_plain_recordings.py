@@ -357,29 +357,31 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
 
 def test_a_dropped_region_named_another_object_it_was_searched_as_is_still_held(scene):
     """The network names static clutter another object from frame to frame: a region dropped as a
-    poor fit is held by where its mask is, also when the next frame names it one of the objects
-    it was searched as (its alternatives); named an object not tried on it, it is searched."""
+    poor fit is held by where its mask is, also when the next frame names it an object that was
+    searched on it (an alternative); named an object not searched on it, it is searched."""
     import copy
-    _, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2", 'track.mode="estimate"')
-    p.meta["masks_by"] = "network"
-    names = [m["name"] for m in p.meta["masks"]]
-    n = len(names)
-    assert n >= 3
-    nxt = dict(zip(names, names[1:] + names[:1]))
-    for m in p.meta["masks"][:-1]:
-        m["alternatives"] = [nxt[m["name"]]]               # the last region has none
-    est.step(copy.deepcopy(p))
-    searched = est.counts["network"]
-    assert est.counts["poor_fit"] == n
-    q = copy.deepcopy(p)
-    q.seq = 1
-    for m in q.meta["masks"]:                           # the same regions, each named as the next
-        m["name"] = nxt[m["name"]]
-        m.pop("alternatives", None)
-    r = est.step(q)[0]
-    held = [s for s in r.meta["skipped"] if "dropped in frame 0 as" in s["reason"]]
-    assert len(held) == n - 1 and est.counts["poor_fit_held"] == n - 1 and r.meta["estimates"] == []
-    assert est.counts["network"] == searched + 1          # the last region, named an object not tried on it
+    src, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=3", 'track.mode="estimate"')
+    names = src.catalogue.names
+    assert len(names) >= 3
+    region = p.meta["masks"][0]
+    a, b, c = region["name"], *[n for n in names if n != region["name"]][:2]
+    only = np.asarray(p.arrays["mask"]) == region["index"]
+
+    def frame(seq, name, alternatives=()):
+        q = copy.deepcopy(p)
+        q.seq = seq
+        index = src.catalogue.by_name(name).index
+        q.meta["masks"] = [{**region, "name": name, "index": index, "alternatives": list(alternatives)}]
+        q.meta["masks_by"] = "network"
+        q.arrays["mask"] = np.where(only, index, 0).astype(np.uint8)
+        return est.step(q)[0]
+    frame(0, a, [b])                                     # searched as a, then as b: neither fits
+    assert est.counts["network"] == 1 and est.counts["poor_fit"] == 2
+    r = frame(1, b)                                      # named b: held
+    assert r.meta["estimates"] == [] and f"dropped in frame 0 as {a}" in r.meta["skipped"][0]["reason"]
+    assert est.counts["network"] == 1 and est.counts["poor_fit_held"] == 1
+    frame(2, c)                                          # named c, never searched on it: searched
+    assert est.counts["network"] == 2 and est.counts["poor_fit_held"] == 1
     est.close()
 
 

@@ -245,8 +245,9 @@ class EstimateStage:
                 self._search_behind(rgb, depth, K, sel, p.seq, by_network, alts)
                 sel = {}
             self.counts["network"] += len(sel)
-            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts)
-            self._remember_rejections(poor, by_mask, p.seq, alts)
+            tried: dict = {}
+            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts, tried=tried)
+            self._remember_rejections(poor, by_mask, p.seq, tried)
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         if self.kind != "oracle":
@@ -264,19 +265,23 @@ class EstimateStage:
         return [p]
 
     def _full_search(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, sel: dict, seq: int, by_network: bool,
-                     hold: bool = True, alts: Optional[dict] = None) -> tuple[list, list, dict]:
+                     hold: bool = True, alts: Optional[dict] = None,
+                     tried: Optional[dict] = None) -> tuple[list, list, dict]:
         """The network and the verification search for the objects of ``sel`` (name -> mask) in
         frame ``seq``: (estimates, skipped, poor fits name -> reason). ``hold``: the
         verification's hysteresis about the previous frame's poses (not for a search behind).
         ``alts``: name -> the objects its region may be instead (the segmentation network's
         regions); a region whose object fits no pose is searched as those, and the best of them
-        that fits is reported in its place (``instead_of``)."""
+        that fits is reported in its place (``instead_of``). ``tried``: filled with name -> the
+        objects each poor fit's region was searched as."""
         if not sel:
             return [], [], {}
         ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
         taken = set(sel) | {e["name"] for e in ests}
         for name in [n for n in poor if (alts or {}).get(n)]:
             tries = {a: sel[name] for a in alts[name] if a not in taken}
+            if tried is not None:
+                tried[name] = set(tries)
             if not tries:
                 continue
             found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False)
@@ -401,11 +406,11 @@ class EstimateStage:
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
         """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
-        poor fit in the previous frame, named then this object or with it among its
-        alternatives, and has hardly moved since (IoU >= ``reject_iou``), for at most
+        poor fit in the previous frame, searched then as this object (its name, or an alternative
+        searched on it), and has hardly moved since (IoU >= ``reject_iou``), for at most
         ``reject_memory`` frames in a row: not searched again (static clutter that the network
         names an object, often another one each frame, would cost a search every frame; a
-        region named an object it was not taken for yet is searched)."""
+        region named an object not searched on it yet is searched)."""
         c = self.verify_cfg
         out: dict = {}
         if c.reject_memory <= 0:
@@ -428,13 +433,13 @@ class EstimateStage:
         self._rejected.update(held)
         return out
 
-    def _remember_rejections(self, poor: dict, masks: dict, seq: int, alts: Optional[dict] = None) -> None:
+    def _remember_rejections(self, poor: dict, masks: dict, seq: int, tried: Optional[dict] = None) -> None:
         """Keep this frame's poor fits (and those held, already updated) for the next frame;
         ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives;
-        ``alts``: name -> the objects its region was searched as besides."""
+        ``tried``: name -> the other objects its region was searched as (its alternatives)."""
         self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
         for name in poor:
-            self._rejected[name] = (masks[name], seq, 0, {name, *(alts or {}).get(name, ())})
+            self._rejected[name] = (masks[name], seq, 0, {name, *(tried or {}).get(name, ())})
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
