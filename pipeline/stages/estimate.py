@@ -111,7 +111,7 @@ class EstimateStage:
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
-        self._rejected: dict = {}   # name -> (mask, seq, frames held, names tried): a poor fit of the network's masks
+        self._rejected: dict = {}   # name -> (mask, seq, frames held, {object searched: score}): a poor fit of the network's masks
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -272,19 +272,23 @@ class EstimateStage:
         verification's hysteresis about the previous frame's poses (not for a search behind).
         ``alts``: name -> the objects its region may be instead (the segmentation network's
         regions); a region whose object fits no pose is searched as those, and the best of them
-        that fits is reported in its place (``instead_of``). ``tried``: filled with name -> the
-        objects each poor fit's region was searched as."""
+        that fits is reported in its place (``instead_of``). ``tried``: filled with name -> {object
+        searched on the region of the poor fit ``name`` -> the verification score of its best pose}."""
         if not sel:
             return [], [], {}
-        ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
+        scores: dict = {}
+        ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold, scores)
+        if tried is not None:
+            tried.update({n: {n: scores.get(n, 0.0)} for n in poor})
         taken = set(sel) | {e["name"] for e in ests}
         for name in [n for n in poor if (alts or {}).get(n)]:
             tries = {a: sel[name] for a in alts[name] if a not in taken}
-            if tried is not None:
-                tried[name] = set(tries)
             if not tries:
                 continue
-            found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False)
+            alt_scores: dict = {}
+            found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False, alt_scores)
+            if tried is not None:
+                tried[name].update({a: alt_scores.get(a, 0.0) for a in tries})
             if found:
                 best = max(found, key=lambda e: (e.get("verify") or {}).get("score", e["confidence"]))
                 best["instead_of"] = name
@@ -295,8 +299,10 @@ class EstimateStage:
                 skipped = [k for k in skipped if k["name"] != name]
         return ests, skipped, poor
 
-    def _search_once(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, hold: bool) -> tuple[list, list, dict]:
-        """:meth:`_full_search` without the alternatives."""
+    def _search_once(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, hold: bool,
+                     scores: Optional[dict] = None) -> tuple[list, list, dict]:
+        """:meth:`_full_search` without the alternatives; ``scores``: filled with name -> the
+        verification score of each poor fit."""
         from fitting.search import settle, verify_record
         results = self.estimator.estimate(rgb, depth, K, sel, frame=seq)
         previous = self._kept if hold and self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0 else {}
@@ -321,6 +327,8 @@ class EstimateStage:
         # masks of the segmentation network (not the recording's labels, which name objects that are
         # there): an object no pose of which explains the depth is most likely not there
         poor = {e["name"]: why for e in ests if (why := self._poor_fit(e, by_network))}
+        if scores is not None:
+            scores.update({e["name"]: float((e.get("verify") or {}).get("score", 0.0)) for e in ests if e["name"] in poor})
         if poor:
             self.counts["poor_fit"] += len(poor)
             ests = [e for e in ests if e["name"] not in poor]
@@ -406,11 +414,12 @@ class EstimateStage:
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
         """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
-        poor fit in the previous frame, searched then as this object (its name, or an alternative
-        searched on it), and has hardly moved since (IoU >= ``reject_iou``), for at most
-        ``reject_memory`` frames in a row: not searched again (static clutter that the network
-        names an object, often another one each frame, would cost a search every frame; a
-        region named an object not searched on it yet is searched)."""
+        poor fit in the previous frame and has hardly moved since (IoU >= ``reject_iou``), for at
+        most ``reject_memory`` frames in a row: not searched again. Held under the name it was
+        dropped as, or under another object searched on it then when none of the objects searched
+        on it came even half-way to ``min_score`` (static clutter that the network names another
+        object from frame to frame would cost a search every frame; a region a searched object
+        almost fitted, or named an object not searched on it, is searched)."""
         c = self.verify_cfg
         out: dict = {}
         if c.reject_memory <= 0:
@@ -419,7 +428,7 @@ class EstimateStage:
         held = {}
         for name, mask in sel.items():
             for old, (prev, _, count, tried) in before:
-                if name not in tried:
+                if name != old and not (name in tried and max(tried.values()) < 0.5 * c.min_score):
                     continue
                 inter = np.count_nonzero(mask & prev)
                 union = np.count_nonzero(mask | prev)
@@ -436,10 +445,10 @@ class EstimateStage:
     def _remember_rejections(self, poor: dict, masks: dict, seq: int, tried: Optional[dict] = None) -> None:
         """Keep this frame's poor fits (and those held, already updated) for the next frame;
         ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives;
-        ``tried``: name -> the other objects its region was searched as (its alternatives)."""
+        ``tried``: name -> {object searched on its region -> verification score} (:meth:`_full_search`)."""
         self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
         for name in poor:
-            self._rejected[name] = (masks[name], seq, 0, {name, *(tried or {}).get(name, ())})
+            self._rejected[name] = (masks[name], seq, 0, (tried or {}).get(name) or {name: 0.0})
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
