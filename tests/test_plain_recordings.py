@@ -357,10 +357,10 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
 
 def test_a_dropped_region_that_nothing_fitted_half_way_is_held_under_the_other_names_searched_on_it(scene):
     """The network names static clutter another object from frame to frame: a region dropped as a
-    poor fit, none of the objects searched on it scoring even half of ``min_score``, is held by
-    where its mask is also when the next frame names it another of those objects; named an object
-    not searched on it, it is searched. A region that an object almost fitted is searched again
-    under any other name."""
+    poor fit two frames in a row, none of the objects searched on it scoring even half of
+    ``min_score``, is held by where its mask is also when the next frame names it another of
+    those objects. It is searched when named an object not searched on it, when an object almost
+    fitted it, and in the frame after its first drop."""
     import copy
     src, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=3", 'track.mode="estimate"')
     names = src.catalogue.names
@@ -384,16 +384,21 @@ def test_a_dropped_region_that_nothing_fitted_half_way_is_held_under_the_other_n
         return est.step(q)[0]
     frame(0, a, clutter, [b])                            # searched as a, then as b: neither fits half-way
     assert est.counts["network"] == 1 and est.counts["poor_fit"] == 2
-    assert max(est._rejected[a][3].values()) < 0.5 and set(est._rejected[a][3]) == {a, b}
-    r = frame(1, b, clutter)                             # named b: held
-    assert r.meta["estimates"] == [] and f"dropped in frame 0 as {a}" in r.meta["skipped"][0]["reason"]
-    assert est.counts["network"] == 1 and est.counts["poor_fit_held"] == 1
-    frame(2, c, clutter)                                 # named c, never searched on it: searched
-    assert est.counts["network"] == 2 and est.counts["poor_fit_held"] == 1
-    frame(4, a, own, [b])                                # its own region: a fits it well, if not to 0.999
-    assert max(est._rejected[a][3].values()) > 0.5
-    frame(5, b, own)                                     # named b: searched
+    assert max(est._rejected[a].tried.values()) < 0.5 and set(est._rejected[a].tried) == {a, b}
+    frame(1, b, clutter)                                 # dropped once only: searched as b
+    assert est.counts["network"] == 2 and est._rejected[b].streak == 2
+    frame(2, a, clutter, [b])                            # searched as a and b, a third poor fit
+    r = frame(3, b, clutter)                             # named b, after two drops: held
+    assert r.meta["estimates"] == [] and f"dropped in frame 2 as {a}" in r.meta["skipped"][0]["reason"]
+    assert est.counts["network"] == 3 and est.counts["poor_fit_held"] == 1
+    frame(4, c, clutter)                                 # named c, never searched on it: searched
     assert est.counts["network"] == 4 and est.counts["poor_fit_held"] == 1
+    frame(6, a, own, [b])                                # its own region: a fits it well, if not to 0.999
+    assert max(est._rejected[a].tried.values()) > 0.5
+    frame(7, a, own, [b])                                # the same name: held
+    assert est.counts["network"] == 5 and est.counts["poor_fit_held"] == 2
+    frame(8, b, own)                                     # named b: searched
+    assert est.counts["network"] == 6 and est.counts["poor_fit_held"] == 2
     est.close()
 
 

@@ -41,6 +41,21 @@ from ..wire import Packet
 __all__ = ["EstimateStage", "SUPERSEDE_RAD"]
 
 
+@dataclasses.dataclass
+class _Dropped:
+    """A region of the network's masks dropped as a poor fit (or held so) in frame ``seq``."""
+    mask: np.ndarray        # (H, W) bool
+    seq: int
+    held: int               # frames in a row held without a search
+    tried: dict             # object searched on it -> the verification score of its best pose
+    streak: int = 1         # frames in a row the region (by mask) was a poor fit, searched or held
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return np.count_nonzero(a & b) / union if union else 0.0
+
+
 def _warm_up_fitting() -> None:
     """Import the depth fitting (scipy.spatial, kiss-icp: about 1 s) and run one ICP on a small
     synthetic cloud, so that the first frame with objects does not pay for them (live: frame 0
@@ -111,7 +126,7 @@ class EstimateStage:
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
-        self._rejected: dict = {}   # name -> (mask, seq, frames held, {object searched: score}): a poor fit of the network's masks
+        self._rejected: dict[str, _Dropped] = {}   # name -> a poor fit of the network's masks
         self._poor_seq: dict = {}   # name -> the last frame in which the region named so was a poor fit of its own object
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
@@ -421,24 +436,23 @@ class EstimateStage:
         """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
         poor fit in the previous frame and has hardly moved since (IoU >= ``reject_iou``), for at
         most ``reject_memory`` frames in a row: not searched again. Held under the name it was
-        dropped as, or under another object searched on it then when none of the objects searched
-        on it came even half-way to ``min_score`` (static clutter that the network names another
-        object from frame to frame would cost a search every frame; a region a searched object
-        almost fitted, or named an object not searched on it, is searched)."""
+        dropped as; under another object searched on it, only when it has been a poor fit for two
+        frames in a row and none of the objects searched on it came even half-way to
+        ``min_score`` (static clutter that the network names another object from frame to frame
+        would cost a search every frame; a region named an object not searched on it, or that a
+        searched object almost fitted, or new, is searched)."""
         c = self.verify_cfg
         out: dict = {}
         if c.reject_memory <= 0:
             return out
-        before = [(n, v) for n, v in self._rejected.items() if v[1] == p.seq - 1 and v[2] < c.reject_memory]
+        before = [(n, d) for n, d in self._rejected.items() if d.seq == p.seq - 1 and d.held < c.reject_memory]
         held = {}
         for name, mask in sel.items():
-            for old, (prev, _, count, tried) in before:
-                if name != old and not (name in tried and max(tried.values()) < 0.5 * c.min_score):
+            for old, d in before:
+                if name != old and not (d.streak >= 2 and name in d.tried and max(d.tried.values()) < 0.5 * c.min_score):
                     continue
-                inter = np.count_nonzero(mask & prev)
-                union = np.count_nonzero(mask | prev)
-                if union and inter / union >= c.reject_iou:
-                    held[name] = (mask, p.seq, count + 1, tried)
+                if _iou(mask, d.mask) >= c.reject_iou:
+                    held[name] = _Dropped(mask, p.seq, d.held + 1, d.tried, d.streak + 1)
                     self.counts["poor_fit_held"] += 1
                     was = "" if old == name else f" as {old}"
                     out[name] = (f"poor fit: dropped in frame {p.seq - 1}{was} with its mask where it is "
@@ -451,9 +465,12 @@ class EstimateStage:
         """Keep this frame's poor fits (and those held, already updated) for the next frame;
         ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives;
         ``tried``: name -> {object searched on its region -> verification score} (:meth:`_full_search`)."""
-        self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
+        before = [d for d in self._rejected.values() if d.seq == seq - 1]
+        self._rejected = {n: d for n, d in self._rejected.items() if d.seq == seq}
         for name in poor:
-            self._rejected[name] = (masks[name], seq, 0, (tried or {}).get(name) or {name: 0.0})
+            mask = masks[name]
+            streak = 1 + max((d.streak for d in before if _iou(mask, d.mask) >= self.verify_cfg.reject_iou), default=0)
+            self._rejected[name] = _Dropped(mask, seq, 0, (tried or {}).get(name) or {name: 0.0}, streak)
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
