@@ -420,11 +420,12 @@ def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_
 
 def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_fitted_poorly(scene):
     """Refine mode: the drill is tracked and the network names its region the can, with the
-    drill among the region's next objects. In the first frame the region is searched as the can
-    (and found to be the drill: ``instead_of``); the can having been a poor fit there, the region
-    is refined as the tracked drill in the frames after, as long as it is taken so. A region so
-    renamed that fits nothing is remembered as dropped (by its mask) without the stage failing."""
+    drill among the region's next objects. While the can has not been dropped as a poor fit, the
+    region is searched as the can (and found to be the drill: ``instead_of``); after the can was
+    dropped in the frame before, the region is refined as the tracked drill. A region so renamed
+    that fits nothing is remembered as dropped (by its mask) without the stage failing."""
     import copy
+    from pipeline.stages.estimate import _Dropped
     src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
     by_name = {m["name"]: m for m in p.meta["masks"]}
     drill, can = by_name["drill"], src.catalogue.by_name("can").index
@@ -440,17 +441,15 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
         return stage.step(q)[0].meta["estimates"]
     out = frame(1)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
-    for seq in (2, 3):
-        out = frame(seq)
-        assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
-    assert est.counts["network"] == 1
-    out = frame(5)                                       # not the next frame: searched as the can again
-    assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
+    est._rejected["can"] = _Dropped(np.asarray(p.arrays["mask"]) == can, 1, 0, {"can": 0.0})     # the can dropped in frame 1
+    out = frame(2)
+    assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
     est.close()
     _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
                          "track.refine_min_score=0.999")
-    poor._poor_seq["can"] = 1                            # the can a poor fit in frame 1
+    poor._rejected["can"] = _Dropped(np.asarray(p.arrays["mask"]) == can, 1, 0, {"can": 0.0})
     assert frame(2, poor) == [] and set(poor._rejected) == {"drill"}       # dropped, by the region's mask
+    poor.close()
 
 
 def _stages(scene, *overrides):

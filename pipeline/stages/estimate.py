@@ -127,7 +127,6 @@ class EstimateStage:
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
         self._rejected: dict[str, _Dropped] = {}   # name -> a poor fit of the network's masks
-        self._poor_seq: dict = {}   # name -> the last frame in which the region named so was a poor fit of its own object
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -228,15 +227,13 @@ class EstimateStage:
             predicted = self._predicted(p)
             for name in [n for n in predicted if n not in sel]:
                 # a tracked object whose region the segmentation named otherwise, with it among the
-                # region's alternatives, and the region's own object a poor fit in the previous frame
-                # (dropped, explained by an alternative, or taken so): the region is refined as the
-                # tracked object
+                # region's alternatives, and the region's own object a poor fit in the previous frame:
+                # the region is refined as the tracked object
                 primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel
-                                and self._poor_seq.get(q, -2) == p.seq - 1), None)
+                                and q in self._rejected and self._rejected[q].seq == p.seq - 1), None)
                 if primary is not None:
                     sel[name] = sel.pop(primary)
                     self.counts["by_alternative"] += 1
-                    self._poor_seq[primary] = p.seq
             by_mask = dict(sel)                      # every object's mask, also once it leaves sel
             refined = []
             for name, T_pred in predicted.items():
@@ -266,8 +263,6 @@ class EstimateStage:
             tried: dict = {}
             ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts, tried=tried)
             self._remember_rejections(poor, by_mask, p.seq, tried)
-            for name in [*poor, *held, *(e["instead_of"] for e in ests if "instead_of" in e)]:
-                self._poor_seq[name] = p.seq         # the region named so: its own object fits poorly
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         if self.kind != "oracle":
