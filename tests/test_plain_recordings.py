@@ -355,53 +355,6 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     est.close()
 
 
-def test_a_dropped_region_that_nothing_fitted_half_way_is_held_under_the_other_names_searched_on_it(scene):
-    """The network names static clutter another object from frame to frame: a region dropped as a
-    poor fit two frames in a row, none of the objects searched on it scoring even half of
-    ``min_score``, is held by where its mask is also when the next frame names it another of
-    those objects. It is searched when named an object not searched on it, when an object almost
-    fitted it, and in the frame after its first drop."""
-    import copy
-    src, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=3", 'track.mode="estimate"')
-    names = src.catalogue.names
-    assert len(names) >= 3
-    region = p.meta["masks"][0]
-    a, b, c = region["name"], *[n for n in names if n != region["name"]][:2]
-    own = np.asarray(p.arrays["mask"]) == region["index"]
-    label = np.asarray(p.arrays["mask"])
-    clutter = np.roll(own, (label.shape[0] // 2, label.shape[1] // 2), axis=(0, 1)) & (label == 0)
-    depth = np.asarray(p.arrays["depth"], np.float32).copy()
-    depth[clutter] = np.random.default_rng(0).uniform(0.4, 1.6, int(clutter.sum()))   # scattered: no surface
-
-    def frame(seq, name, pixels, alternatives=()):
-        q = copy.deepcopy(p)
-        q.seq = seq
-        q.arrays["depth"] = depth
-        index = src.catalogue.by_name(name).index
-        q.meta["masks"] = [{**region, "name": name, "index": index, "alternatives": list(alternatives)}]
-        q.meta["masks_by"] = "network"
-        q.arrays["mask"] = np.where(pixels, index, 0).astype(np.uint8)
-        return est.step(q)[0]
-    frame(0, a, clutter, [b])                            # searched as a, then as b: neither fits half-way
-    assert est.counts["network"] == 1 and est.counts["poor_fit"] == 2
-    assert max(est._rejected[a].tried.values()) < 0.5 and set(est._rejected[a].tried) == {a, b}
-    frame(1, b, clutter)                                 # dropped once only: searched as b
-    assert est.counts["network"] == 2 and est._rejected[b].streak == 2
-    frame(2, a, clutter, [b])                            # searched as a and b, a third poor fit
-    r = frame(3, b, clutter)                             # named b, after two drops: held
-    assert r.meta["estimates"] == [] and f"dropped in frame 2 as {a}" in r.meta["skipped"][0]["reason"]
-    assert est.counts["network"] == 3 and est.counts["poor_fit_held"] == 1
-    frame(4, c, clutter)                                 # named c, never searched on it: searched
-    assert est.counts["network"] == 4 and est.counts["poor_fit_held"] == 1
-    frame(6, a, own, [b])                                # its own region: a fits it well, if not to 0.999
-    assert max(est._rejected[a].tried.values()) > 0.5
-    frame(7, a, own, [b])                                # the same name: held
-    assert est.counts["network"] == 5 and est.counts["poor_fit_held"] == 2
-    frame(8, b, own)                                     # named b: searched
-    assert est.counts["network"] == 6 and est.counts["poor_fit_held"] == 2
-    est.close()
-
-
 def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
     """The segmentation network's region named as an object whose shape fits no pose there is
     searched as its alternatives; the one that fits is reported in its place (instead_of)."""
@@ -425,7 +378,6 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
     dropped in the frame before, the region is refined as the tracked drill. A region so renamed
     that fits nothing is remembered as dropped (by its mask) without the stage failing."""
     import copy
-    from pipeline.stages.estimate import _Dropped
     src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
     by_name = {m["name"]: m for m in p.meta["masks"]}
     drill, can = by_name["drill"], src.catalogue.by_name("can").index
@@ -441,13 +393,13 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
         return stage.step(q)[0].meta["estimates"]
     out = frame(1)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
-    est._rejected["can"] = _Dropped(np.asarray(p.arrays["mask"]) == can, 1, 0, {"can": 0.0})     # the can dropped in frame 1
+    est._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)     # the can dropped in frame 1
     out = frame(2)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
     est.close()
     _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
                          "track.refine_min_score=0.999")
-    poor._rejected["can"] = _Dropped(np.asarray(p.arrays["mask"]) == can, 1, 0, {"can": 0.0})
+    poor._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)
     assert frame(2, poor) == [] and set(poor._rejected) == {"drill"}       # dropped, by the region's mask
     poor.close()
 

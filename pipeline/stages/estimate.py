@@ -41,21 +41,6 @@ from ..wire import Packet
 __all__ = ["EstimateStage", "SUPERSEDE_RAD"]
 
 
-@dataclasses.dataclass
-class _Dropped:
-    """A region of the network's masks dropped as a poor fit (or held so) in frame ``seq``."""
-    mask: np.ndarray        # (H, W) bool
-    seq: int
-    held: int               # frames in a row held without a search
-    tried: dict             # object searched on it -> the verification score of its best pose
-    streak: int = 1         # frames in a row the region (by mask) was a poor fit, searched or held
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 0.0
-
-
 def _warm_up_fitting() -> None:
     """Import the depth fitting (scipy.spatial, kiss-icp: about 1 s) and run one ICP on a small
     synthetic cloud, so that the first frame with objects does not pay for them (live: frame 0
@@ -126,7 +111,7 @@ class EstimateStage:
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
-        self._rejected: dict[str, _Dropped] = {}   # name -> a poor fit of the network's masks
+        self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -230,7 +215,7 @@ class EstimateStage:
                 # region's alternatives, and the region's own object a poor fit in the previous frame:
                 # the region is refined as the tracked object
                 primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel
-                                and q in self._rejected and self._rejected[q].seq == p.seq - 1), None)
+                                and self._rejected.get(q, (None, -2))[1] == p.seq - 1), None)
                 if primary is not None:
                     sel[name] = sel.pop(primary)
                     self.counts["by_alternative"] += 1
@@ -260,9 +245,8 @@ class EstimateStage:
                 self._search_behind(rgb, depth, K, sel, p.seq, by_network, alts)
                 sel = {}
             self.counts["network"] += len(sel)
-            tried: dict = {}
-            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts, tried=tried)
-            self._remember_rejections(poor, by_mask, p.seq, tried)
+            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts)
+            self._remember_rejections(poor, by_mask, p.seq)
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         if self.kind != "oracle":
@@ -280,30 +264,22 @@ class EstimateStage:
         return [p]
 
     def _full_search(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, sel: dict, seq: int, by_network: bool,
-                     hold: bool = True, alts: Optional[dict] = None,
-                     tried: Optional[dict] = None) -> tuple[list, list, dict]:
+                     hold: bool = True, alts: Optional[dict] = None) -> tuple[list, list, dict]:
         """The network and the verification search for the objects of ``sel`` (name -> mask) in
         frame ``seq``: (estimates, skipped, poor fits name -> reason). ``hold``: the
         verification's hysteresis about the previous frame's poses (not for a search behind).
         ``alts``: name -> the objects its region may be instead (the segmentation network's
         regions); a region whose object fits no pose is searched as those, and the best of them
-        that fits is reported in its place (``instead_of``). ``tried``: filled with name -> {object
-        searched on the region of the poor fit ``name`` -> the verification score of its best pose}."""
+        that fits is reported in its place (``instead_of``)."""
         if not sel:
             return [], [], {}
-        scores: dict = {}
-        ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold, scores)
-        if tried is not None:
-            tried.update({n: {n: scores.get(n, 0.0)} for n in poor})
+        ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
         taken = set(sel) | {e["name"] for e in ests}
         for name in [n for n in poor if (alts or {}).get(n)]:
             tries = {a: sel[name] for a in alts[name] if a not in taken}
             if not tries:
                 continue
-            alt_scores: dict = {}
-            found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False, alt_scores)
-            if tried is not None:
-                tried[name].update({a: alt_scores.get(a, 0.0) for a in tries})
+            found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False)
             if found:
                 best = max(found, key=lambda e: (e.get("verify") or {}).get("score", e["confidence"]))
                 best["instead_of"] = name
@@ -314,10 +290,8 @@ class EstimateStage:
                 skipped = [k for k in skipped if k["name"] != name]
         return ests, skipped, poor
 
-    def _search_once(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, hold: bool,
-                     scores: Optional[dict] = None) -> tuple[list, list, dict]:
-        """:meth:`_full_search` without the alternatives; ``scores``: filled with name -> the
-        verification score of each poor fit."""
+    def _search_once(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, hold: bool) -> tuple[list, list, dict]:
+        """:meth:`_full_search` without the alternatives."""
         from fitting.search import settle, verify_record
         results = self.estimator.estimate(rgb, depth, K, sel, frame=seq)
         previous = self._kept if hold and self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0 else {}
@@ -342,8 +316,6 @@ class EstimateStage:
         # masks of the segmentation network (not the recording's labels, which name objects that are
         # there): an object no pose of which explains the depth is most likely not there
         poor = {e["name"]: why for e in ests if (why := self._poor_fit(e, by_network))}
-        if scores is not None:
-            scores.update({e["name"]: float((e.get("verify") or {}).get("score", 0.0)) for e in ests if e["name"] in poor})
         if poor:
             self.counts["poor_fit"] += len(poor)
             ests = [e for e in ests if e["name"] not in poor]
@@ -428,44 +400,32 @@ class EstimateStage:
         return out
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
-        """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
-        poor fit in the previous frame and has hardly moved since (IoU >= ``reject_iou``), for at
-        most ``reject_memory`` frames in a row: not searched again. Held under the name it was
-        dropped as; under another object searched on it, only when it has been a poor fit for two
-        frames in a row and none of the objects searched on it came even half-way to
-        ``min_score`` (static clutter that the network names another object from frame to frame
-        would cost a search every frame; a region named an object not searched on it, or that a
-        searched object almost fitted, or new, is searched)."""
+        """name -> reason for the objects of ``sel`` (name -> mask) dropped as a poor fit in the
+        previous frame whose mask has hardly moved since (IoU >= ``reject_iou``), for at most
+        ``reject_memory`` frames in a row: not searched again (static clutter the network names
+        an object would cost a search every frame)."""
         c = self.verify_cfg
-        out: dict = {}
+        out = {}
         if c.reject_memory <= 0:
             return out
-        before = [(n, d) for n, d in self._rejected.items() if d.seq == p.seq - 1 and d.held < c.reject_memory]
-        held = {}
         for name, mask in sel.items():
-            for old, d in before:
-                if name != old and not (d.streak >= 2 and name in d.tried and max(d.tried.values()) < 0.5 * c.min_score):
-                    continue
-                if _iou(mask, d.mask) >= c.reject_iou:
-                    held[name] = _Dropped(mask, p.seq, d.held + 1, d.tried, d.streak + 1)
-                    self.counts["poor_fit_held"] += 1
-                    was = "" if old == name else f" as {old}"
-                    out[name] = (f"poor fit: dropped in frame {p.seq - 1}{was} with its mask where it is "
-                                 f"(IoU >= {c.reject_iou})")
-                    break
-        self._rejected.update(held)
+            prev = self._rejected.get(name)
+            if prev is None or prev[1] != p.seq - 1 or prev[2] >= c.reject_memory:
+                continue
+            inter = np.count_nonzero(mask & prev[0])
+            union = np.count_nonzero(mask | prev[0])
+            if union and inter / union >= c.reject_iou:
+                self._rejected[name] = (mask, p.seq, prev[2] + 1)
+                self.counts["poor_fit_held"] += 1
+                out[name] = f"poor fit: dropped in frame {p.seq - 1} with its mask where it is (IoU >= {c.reject_iou})"
         return out
 
-    def _remember_rejections(self, poor: dict, masks: dict, seq: int, tried: Optional[dict] = None) -> None:
+    def _remember_rejections(self, poor: dict, masks: dict, seq: int) -> None:
         """Keep this frame's poor fits (and those held, already updated) for the next frame;
-        ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives;
-        ``tried``: name -> {object searched on its region -> verification score} (:meth:`_full_search`)."""
-        before = [d for d in self._rejected.values() if d.seq == seq - 1]
-        self._rejected = {n: d for n, d in self._rejected.items() if d.seq == seq}
+        ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives."""
+        self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
         for name in poor:
-            mask = masks[name]
-            streak = 1 + max((d.streak for d in before if _iou(mask, d.mask) >= self.verify_cfg.reject_iou), default=0)
-            self._rejected[name] = _Dropped(mask, seq, 0, (tried or {}).get(name) or {name: 0.0}, streak)
+            self._rejected[name] = (masks[name], seq, 0)
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
