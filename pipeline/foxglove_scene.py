@@ -155,6 +155,7 @@ class SceneBuilder:
 
     def __init__(self, catalogue, max_outline_points: int = 120, label_every: int = 10,
                  outline_directions: int = 64):
+        from scipy.spatial import ConvexHull  # noqa: F401  (the outlines of tracks that appear: imported now, not on a frame)
         self.catalogue = catalogue
         self.live: dict[int, str] = {}          # track id -> entity frame id
         self._glb: dict[str, Optional[bytes]] = {}
