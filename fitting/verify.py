@@ -28,6 +28,7 @@ Score (:func:`pose_score`) of a pose, all in the camera frame, metres:
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -169,10 +170,21 @@ def principal_alignment(observed_cam: np.ndarray, model_points: np.ndarray) -> n
     return T
 
 
+@functools.lru_cache(maxsize=64)
+def _flips_of(points: bytes, shape: tuple) -> tuple:
+    """:func:`flip_transforms` of the model points given as bytes (float64, ``shape``), read-only:
+    one principal-axis analysis per object and process, not five per search."""
+    out = tuple(flip_transforms(np.frombuffer(points).reshape(shape)))
+    for F in out:
+        F.setflags(write=False)
+    return out
+
+
 def _flipped(T_cam_obj: np.ndarray, model_points: np.ndarray) -> list[np.ndarray]:
     """T_cam_obj turned by each of the :func:`flip_transforms`."""
     T = np.asarray(T_cam_obj, float)
-    return [T @ F for F in flip_transforms(model_points)]
+    pts = np.ascontiguousarray(model_points, np.float64)
+    return [T @ F for F in _flips_of(pts.tobytes(), pts.shape)]
 
 
 def recentred(T_cam_obj: np.ndarray, observed_cam: np.ndarray, model_points: np.ndarray, K: np.ndarray,

@@ -17,6 +17,8 @@ import numpy as np
 
 __all__ = ["point_spacing", "zbuffer_visible", "zbuffer_visible_many", "hidden_point_removal"]
 
+_MAX_CELLS = 4_000_000      # zbuffer_visible_many: cells of the common grid of all copies at most (32 MB)
+
 
 def _median(x: np.ndarray, axis: Optional[int] = None):
     """np.median of finite ``x`` (flattened, or along ``axis``), the same values: the middle
@@ -84,12 +86,17 @@ def zbuffer_visible_many(p_cam: np.ndarray, spacing: float, depth_slack: float, 
     if every:
         u -= u.min(axis=1, keepdims=True)
         v -= v.min(axis=1, keepdims=True)
-    else:
+    else:                                   # each copy's cells from its own first (those of copies with none: 0)
         big = np.iinfo(np.int64).max
-        u = np.where(ok, u - np.where(ok, u, big).min(axis=1, keepdims=True), 0)
-        v = np.where(ok, v - np.where(ok, v, big).min(axis=1, keepdims=True), 0)
+        umin, vmin = np.where(ok, u, big).min(axis=1, keepdims=True), np.where(ok, v, big).min(axis=1, keepdims=True)
+        umin[umin == big] = 0
+        vmin[vmin == big] = 0
+        u, v = np.where(ok, u - umin, 0), np.where(ok, v - vmin, 0)
     width = int(u.max()) + 1                # cells of one copy: (v, u) on a grid of the widest
     height = int(v.max()) + 1
+    if C > 1 and C * height * width > _MAX_CELLS:   # copies far apart in extent: one at a time
+        return np.stack([zbuffer_visible_many(p[c:c + 1], spacing, depth_slack, K, cell_spacings, neighbour_slack)[0]
+                         for c in range(C)])
     key = (np.arange(C)[:, None] * height + v) * width + u
     zmin = np.full(C * height * width, np.inf)
     np.minimum.at(zmin, key[ok] if not every else key.ravel(), z[ok] if not every else z.ravel())

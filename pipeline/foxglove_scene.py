@@ -62,10 +62,12 @@ def glb_of(vertices: np.ndarray, faces: np.ndarray, colours: Optional[np.ndarray
                   "min": V.min(axis=0).tolist() if len(V) else [0, 0, 0],
                   "max": V.max(axis=0).tolist() if len(V) else [0, 0, 0]}]
     if colours is not None:
-        C = np.asarray(colours, np.uint8).reshape(len(V), -1)
+        C = np.asarray(colours, np.uint8)
+        if C.ndim != 2 or len(C) != len(V) or C.shape[1] not in (3, 4):
+            raise ValueError(f"glb_of: colours {C.shape} for {len(V)} vertices: expected ({len(V)}, 3 or 4)")
         if C.shape[1] == 3:
             C = np.hstack([C, np.full((len(C), 1), 255, np.uint8)])
-        parts.append(np.ascontiguousarray(C[:, :4]).tobytes())
+        parts.append(np.ascontiguousarray(C).tobytes())
         attributes["COLOR_0"] = 1
         accessors.append({"bufferView": 1, "componentType": 5121, "normalized": True, "count": len(V), "type": "VEC4"})
     parts.append(F.tobytes())

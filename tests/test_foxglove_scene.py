@@ -229,3 +229,5 @@ def test_the_scene_s_glb_models_load_back_with_their_vertices_faces_and_colours(
             assert np.array_equal(m.visual.vertex_colors[:, :3], np.asarray(obj.mesh_colors, np.uint8)[:, :3])
     with pytest.raises(ValueError, match="face index 3 beyond the 3 vertices"):
         glb_of(np.zeros((3, 3)), [[0, 1, 3]])
+    with pytest.raises(ValueError, match=r"colours \(2, 3\) for 3 vertices"):
+        glb_of(np.zeros((3, 3)), [[0, 1, 2]], np.zeros((2, 3)))
