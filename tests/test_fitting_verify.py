@@ -297,7 +297,8 @@ def _zbuffer_reference(p, spacing, slack, K, neighbour_slack=None):
     return out
 
 
-def test_the_zbuffer_of_many_poses_gives_each_pose_its_own_cells():
+def test_the_zbuffer_of_many_poses_gives_each_pose_its_own_cells(monkeypatch):
+    import fitting.visibility
     from fitting.visibility import zbuffer_visible, zbuffer_visible_many
     pts = box_surface(600, seed=3)
     rng = np.random.default_rng(4)
@@ -313,6 +314,9 @@ def test_the_zbuffer_of_many_poses_gives_each_pose_its_own_cells():
             assert np.array_equal(many[c], ref)
             assert np.array_equal(zbuffer_visible(P[c], 0.004, 0.005, K, neighbour_slack=ns), ref)
         assert not many[4, :40].any() and 0.2 < many.mean() < 0.8
+        with monkeypatch.context() as m:                 # a common grid too large: one pose at a time, the same
+            m.setattr(fitting.visibility, "_MAX_CELLS", 10)
+            assert np.array_equal(zbuffer_visible_many(P, 0.004, 0.005, K, neighbour_slack=ns), many)
 
 
 def test_many_poses_scored_and_recentred_at_once_as_one_at_a_time(scene):
