@@ -3,14 +3,17 @@
 A KeyboardInterrupt raised while a library runs Python code it guards (a finaliser, a native
 extension checking signals and discarding the error) is swallowed there; the flag is not, and
 the orchestrator's loops check it. ``install()`` is called first thing by the CLI and by
-``run_pipeline``; it only acts in the main thread.
+``run_pipeline``; it only acts in the main thread. Inside ``deferred()`` SIGINT only sets the
+flag: a loop that checks ``interrupted()`` on every turn then reacts between two turns, never in
+the middle of one (a live feed's first Ctrl-C ends its stream cleanly, wherever it lands).
 """
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 
-__all__ = ["install", "restore", "interrupted", "clear"]
+__all__ = ["install", "restore", "interrupted", "clear", "deferred"]
 
 _flag = threading.Event()
 
@@ -42,3 +45,20 @@ def interrupted() -> bool:
 
 def clear() -> None:
     _flag.clear()
+
+
+def _flag_only(signum, frame):
+    _flag.set()
+
+
+@contextlib.contextmanager
+def deferred():
+    """While inside (main thread only): SIGINT sets the flag and raises nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGINT, _flag_only)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)

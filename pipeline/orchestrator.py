@@ -229,49 +229,54 @@ class Supervisor:
         last_progress, last_count = time.monotonic(), 0
         killed = False
         kill_after = self.faults.kill_after
-        while True:
-            if self.interrupted() and not self._end_live_feed():
-                raise KeyboardInterrupt
-            st = _check(self.procs, self.status_q, summary_sink=summary)
-            if summary.get("_done"):
-                self.finalised = True
-                summary["stream_s"] = time.perf_counter() - t_stream
-                return RunResult(0)
-            if st:
-                name, why = st
-                if cfg.run.on_stage_failure == "restart" and stage_kind(name) not in ("source", "sink") \
-                        and self.restarts.get(name, 0) < cfg.run.max_restarts:
-                    self.restarts[name] = self.restarts.get(name, 0) + 1
-                    log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, self.restarts[name],
-                                cfg.run.max_restarts)
-                    # a restarted track stage rebuilds its filters from the stream replayed from
-                    # frame 0 (offline), so its output is the same; other stages get the
-                    # unacknowledged frames again
-                    replay = stage_kind(name) == "track" and not self.realtime
-                    self._start(name, True, replay)
-                    self.resend_due[name] = (time.monotonic(), "replay" if replay else "resend")
-                    continue
-                return RunResult(1, failed_stage=name, error=why)
-            for name, (t, cmd) in list(self.resend_due.items()):
-                # once the restarted stage is alive again, the source re-sends unacknowledged frames
-                if (name in self.alive and self.alive_since.get(name, 0) > t) or time.monotonic() - t > 60:
-                    self.send(cmd)
-                    del self.resend_due[name]
-                    last_progress = time.monotonic()
-            if self.bar is not None and acked[0] != self.bar.n:
-                self.bar.update(acked[0] - self.bar.n)
-            if acked[0] != last_count:
-                last_count, last_progress = acked[0], time.monotonic()
-            if kill_after and not killed and acked[0] >= kill_after[1]:
-                self.procs[kill_after[0]].kill()
-                killed = True
-            if time.monotonic() - last_progress > cfg.run.stall_timeout_s:
-                return RunResult(1, error=f"no frame reached the sink for {cfg.run.stall_timeout_s:.0f} s")
-            try:
-                time.sleep(0.02)
-            except KeyboardInterrupt:
-                if not self._end_live_feed():
-                    raise
+        from . import interrupt
+        from .ros2.camera import ROS2_INPUT
+        # a live feed's Ctrl-C is taken between two turns of the loop (a KeyboardInterrupt in the
+        # middle of one, outside its sleep, would abort the run instead of ending the stream)
+        with interrupt.deferred() if self.input_path == ROS2_INPUT else contextlib.nullcontext():
+            while True:
+                if self.interrupted() and not self._end_live_feed():
+                    raise KeyboardInterrupt
+                st = _check(self.procs, self.status_q, summary_sink=summary)
+                if summary.get("_done"):
+                    self.finalised = True
+                    summary["stream_s"] = time.perf_counter() - t_stream
+                    return RunResult(0)
+                if st:
+                    name, why = st
+                    if cfg.run.on_stage_failure == "restart" and stage_kind(name) not in ("source", "sink") \
+                            and self.restarts.get(name, 0) < cfg.run.max_restarts:
+                        self.restarts[name] = self.restarts.get(name, 0) + 1
+                        log.warning("stage %s failed (%s); restarting it (%d/%d)", name, why, self.restarts[name],
+                                    cfg.run.max_restarts)
+                        # a restarted track stage rebuilds its filters from the stream replayed from
+                        # frame 0 (offline), so its output is the same; other stages get the
+                        # unacknowledged frames again
+                        replay = stage_kind(name) == "track" and not self.realtime
+                        self._start(name, True, replay)
+                        self.resend_due[name] = (time.monotonic(), "replay" if replay else "resend")
+                        continue
+                    return RunResult(1, failed_stage=name, error=why)
+                for name, (t, cmd) in list(self.resend_due.items()):
+                    # once the restarted stage is alive again, the source re-sends unacknowledged frames
+                    if (name in self.alive and self.alive_since.get(name, 0) > t) or time.monotonic() - t > 60:
+                        self.send(cmd)
+                        del self.resend_due[name]
+                        last_progress = time.monotonic()
+                if self.bar is not None and acked[0] != self.bar.n:
+                    self.bar.update(acked[0] - self.bar.n)
+                if acked[0] != last_count:
+                    last_count, last_progress = acked[0], time.monotonic()
+                if kill_after and not killed and acked[0] >= kill_after[1]:
+                    self.procs[kill_after[0]].kill()
+                    killed = True
+                if time.monotonic() - last_progress > cfg.run.stall_timeout_s:
+                    return RunResult(1, error=f"no frame reached the sink for {cfg.run.stall_timeout_s:.0f} s")
+                try:
+                    time.sleep(0.02)
+                except KeyboardInterrupt:
+                    if not self._end_live_feed():
+                        raise
 
     def _end_live_feed(self) -> bool:
         """A live feed (``csa6d run ros2``) ends its stream at the first Ctrl-C: the source sends
