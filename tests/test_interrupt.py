@@ -17,7 +17,8 @@ def _sigint():
 def test_inside_deferred_ctrl_c_only_sets_the_flag_and_outside_it_raises_again():
     """A live feed's supervisor loop takes Ctrl-C between two turns: inside ``deferred()``
     SIGINT sets the flag and raises nothing; after it, the installed handler raises again."""
-    before = interrupt.install()
+    original = signal.signal(signal.SIGINT, signal.default_int_handler)   # whatever an earlier test left
+    interrupt.install()
     try:
         interrupt.clear()
         with interrupt.deferred():
@@ -29,4 +30,4 @@ def test_inside_deferred_ctrl_c_only_sets_the_flag_and_outside_it_raises_again()
         assert interrupt.interrupted()
     finally:
         interrupt.clear()
-        interrupt.restore(before)
+        signal.signal(signal.SIGINT, original)
