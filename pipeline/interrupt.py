@@ -53,8 +53,10 @@ def _flag_only(signum, frame):
 
 @contextlib.contextmanager
 def deferred():
-    """While inside (main thread only): SIGINT sets the flag and raises nothing."""
-    if threading.current_thread() is not threading.main_thread():
+    """While inside (main thread only, with :func:`install`'s handler in place): SIGINT sets the
+    flag and raises nothing. A SIGINT that the process ignores (started in the background by a
+    shell) stays ignored."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not _handler:
         yield
         return
     before = signal.signal(signal.SIGINT, _flag_only)

@@ -31,3 +31,18 @@ def test_inside_deferred_ctrl_c_only_sets_the_flag_and_outside_it_raises_again()
     finally:
         interrupt.clear()
         signal.signal(signal.SIGINT, original)
+
+
+def test_an_ignored_sigint_stays_ignored_inside_deferred():
+    """A process started in the background by a shell ignores SIGINT: the live loop keeps it so."""
+    original = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert interrupt.install() is None               # ignored: left as it is
+        interrupt.clear()
+        with interrupt.deferred():
+            assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+            _sigint()
+        assert not interrupt.interrupted()
+    finally:
+        interrupt.clear()
+        signal.signal(signal.SIGINT, original)

@@ -19,7 +19,7 @@ from pipeline.ros2 import rmw
 from pipeline.ros2.typehash import type_hash
 from benchmarks.ros2_peers import HASH, SpecCamera, SpecListener
 from recordings import ros2_msgs as M
-from tests.helpers import write_synth_recording
+from tests.helpers import default_sigint, write_synth_recording
 
 DESIGN_TALKER = ("@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/"
                  "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,7:,:,:,,")
@@ -244,7 +244,7 @@ def test_ctrl_c_ends_a_live_camera_run_cleanly(frames, tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "pipeline", "run", "ros2", "-o", str(out), "--objects", "demo", "--ros2",
                           "--no-progress", "--set", 'track.mode="estimate"',
                           "--set", f'ros2.connect=["{cam.endpoint}", "{listener.endpoint}"]'],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and p.poll() is None:
