@@ -71,12 +71,14 @@ def _visible(p: np.ndarray, K: np.ndarray, spacing: float, depth_slack: float) -
     return zbuffer_visible(p, spacing, depth_slack, K)
 
 
-def _pixels(p: np.ndarray, K: np.ndarray, shape: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel columns, rows (rounded) of camera-frame points p (N, 3), and which fall inside an
-    image of ``shape`` (H, W)."""
+def _pixels(p: np.ndarray, K: np.ndarray, shape: tuple,
+            z: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel columns, rows (rounded) of camera-frame points p (..., 3), and which fall inside an
+    image of ``shape`` (H, W); ``z``: the depths to divide by instead of p's own (...)."""
     H, W = shape[:2]
-    u = np.rint(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.int64)
+    z = p[..., 2] if z is None else z
+    u = np.rint(K[0, 0] * p[..., 0] / z + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * p[..., 1] / z + K[1, 2]).astype(np.int64)
     return u, v, (u >= 0) & (u < W) & (v >= 0) & (v < H)
 
 
@@ -104,11 +106,8 @@ def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.nd
     none = PoseScore(0.0, 0.0, 0.0, 0.0)
     if len(observed_cam) == 0:
         return [none] * len(P)
-    H, W = depth_m.shape[:2]
-    z = np.where(vis, P[..., 2], 1.0)
-    u = np.rint(K[0, 0] * P[..., 0] / z + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * P[..., 1] / z + K[1, 2]).astype(np.int64)
-    inside = vis & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    u, v, inside = _pixels(P, K, depth_m.shape, np.where(vis, P[..., 2], 1.0))   # hidden points: any depth
+    inside &= vis
     ui, vi = np.where(inside, u, 0), np.where(inside, v, 0)
     d = np.where(inside, np.asarray(depth_m)[vi, ui].astype(np.float64), 0.0)
     m = inside & np.asarray(mask, bool)[vi, ui]

@@ -272,11 +272,7 @@ class Supervisor:
                     killed = True
                 if time.monotonic() - last_progress > cfg.run.stall_timeout_s:
                     return RunResult(1, error=f"no frame reached the sink for {cfg.run.stall_timeout_s:.0f} s")
-                try:
-                    time.sleep(0.02)
-                except KeyboardInterrupt:
-                    if not self._end_live_feed():
-                        raise
+                time.sleep(0.02)
 
     def _end_live_feed(self) -> bool:
         """A live feed (``csa6d run ros2``) ends its stream at the first Ctrl-C: the source sends
