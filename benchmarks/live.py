@@ -28,6 +28,7 @@ ALTERNATIVES = {
     "two ICP stages per tracked object (as offline)": ["track.live_refine_stages=2"],
     "full ICP per tracked object (500 points, 30 iterations, as offline)": [
         "track.live_refine_max_observed=0", "track.live_refine_iterations=0"],
+    "default on 2 estimate replicas (sharing the objects)": ["estimate.replicas=2"],
     "network alone, 2 replicas (docs/zenoh.md)": [
         'track.mode="estimate"', "estimate.csa6d.hypotheses=1", "estimate.verify.enabled=false",
         "estimate.icp_refine.enabled=false", "estimate.replicas=2"],

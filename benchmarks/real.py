@@ -23,6 +23,7 @@ ALTERNATIVES = {
     "refine mode's ICP by hidden-point removal": ["track.refine_visibility=hpr"],
     "one ICP stage per tracked object": ["track.refine_stages=1"],
     "every frame searched (track.mode = estimate)": ['track.mode="estimate"'],
+    "2 estimate replicas (sharing the objects)": ["estimate.replicas=2"],
 }
 
 

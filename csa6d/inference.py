@@ -61,13 +61,16 @@ class Estimator:
     the network under CPU/GPU bfloat16 autocast. Point sampling is seeded (``seed``) and
     reproducible per call sequence. ``freeze`` (float32 on CPU): the appearance branch runs as
     frozen TorchScript (:meth:`csa6d.backbone.PSPNet.freeze_for_inference`; the same poses,
-    11 % less time per frame for the demo network).
+    11 % less time per frame for the demo network). ``batch_objects``: a frame's crops go through
+    one batched forward (faster, on a GPU above all); False: one forward per object, so that an
+    object's pose does not depend on which other objects the frame holds, to the bit (a batch's
+    float32 sums differ in the last bits with its size: 2e-7 m in the 3-object real scenes).
     """
 
     def __init__(self, model, catalogue_names: Sequence[str], *, n_points: Optional[int] = None,
                  sampling: str = "uniform", refine_iterations: Optional[int] = None, min_pixels: int = 50,
                  seed: int = 0, device: str = "cpu", bf16: bool = False, catalogue=None, hypotheses: int = 1,
-                 freeze: bool = True):
+                 freeze: bool = True, batch_objects: bool = True):
         cfg = model.config
         if len(catalogue_names) != cfg.n_objects:
             raise InputError(f"{len(catalogue_names)} catalogue names for a model with {cfg.n_objects} objects")
@@ -90,8 +93,10 @@ class Estimator:
         if int(hypotheses) < 1:
             raise InputError(f"hypotheses must be >= 1, got {hypotheses}")
         self.hypotheses = int(hypotheses)
+        self.batch_objects = bool(batch_objects)
         self.seed = seed
         self.rng = np.random.default_rng(seed)
+        self._frame: Optional[int] = None       # the frame being estimated (seeds each object's sampling)
         if freeze and not bf16:
             import torch
             if torch.device(device).type == "cpu":      # the appearance branch as frozen TorchScript
@@ -116,11 +121,13 @@ class Estimator:
                             (np.arange(n) * 7919) % (s * s), n) for s in sides]
         self._run(crops)
 
-    def prepare(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, name: str, mask: np.ndarray) -> ObjectCrop:
-        """Network inputs of one object; raises TooFewPointsError to skip it."""
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, name: str, mask: np.ndarray,
+                rng: Optional[np.random.Generator] = None) -> ObjectCrop:
+        """Network inputs of one object; raises TooFewPointsError to skip it. ``rng``: the point
+        sampling's random state (default: the estimator's, drawn on from object to object)."""
         return prepare_crop(rgb, depth, K, mask, n_points=self.n_points, sampling=self.sampling,
                             colour_range=self.config.colour_range, min_pixels=self.min_pixels,
-                            rng=self.rng, name=name)
+                            rng=self.rng if rng is None else rng, name=name)
 
     def estimate(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
                  masks: Mapping[str, np.ndarray], frame: Optional[int] = None) -> list[Estimate]:
@@ -128,11 +135,11 @@ class Estimator:
 
         rgb: (H, W, 3) uint8; depth: (H, W) float metres (0 / NaN = invalid); K: 3x3;
         masks: name -> (H, W) bool. Returns one :class:`Estimate` per mask, in order.
-        ``frame``: the frame's number; the point sampling is then seeded by (seed, frame), so
-        the result does not depend on which frames this estimator saw before (estimate replicas).
+        ``frame``: the frame's number; each object's point sampling is then seeded by (seed,
+        frame, the object's slot), so its result depends neither on which frames this estimator saw
+        before nor on which other objects the frame holds (estimate replicas share frames or objects).
         """
-        if frame is not None:
-            self.rng = np.random.default_rng((self.seed, int(frame)))
+        self._frame = None if frame is None else int(frame)
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise InputError(f"rgb must be (H, W, 3), got {rgb.shape}")
@@ -163,8 +170,9 @@ class Estimator:
         results: list[Optional[Estimate]] = []
         crops: list[tuple[int, ObjectCrop]] = []
         for name, mask in masks.items():
+            rng = None if self._frame is None else np.random.default_rng((self.seed, self._frame, self.slots[name]))
             try:
-                crop = self.prepare(rgb, depth, K, name, mask)
+                crop = self.prepare(rgb, depth, K, name, mask, rng=rng)
             except TooFewPointsError as e:
                 log.debug("skipping %s: %s", name, e)
                 n_valid = int(np.count_nonzero(np.asarray(mask, bool) & valid_depth(depth)))
@@ -172,9 +180,10 @@ class Estimator:
                 continue
             crops.append((len(results), crop))
             results.append(None)
-        if crops:
-            poses, confs, alts = self._run([c for _, c in crops])
-            for (k, crop), T, c, a in zip(crops, poses, confs, alts):
+        groups = [crops] if self.batch_objects else [[c] for c in crops]
+        for group in (g for g in groups if g):
+            poses, confs, alts = self._run([c for _, c in group])
+            for (k, crop), T, c, a in zip(group, poses, confs, alts):
                 results[k] = Estimate(crop.name, T, float(c), crop.n_valid, None, crop.box, a)
         return results  # type: ignore[return-value]
 

@@ -40,6 +40,27 @@ def verify_workers(configured: int, replicas: int = 1) -> int:
     return 2 * share if share >= 2 else 1
 
 
+def _exit_with(pid: int, every_s: float = 1.0) -> None:
+    """Worker initialiser: end this worker when process ``pid`` (the one that started the pool)
+    is gone. A worker waits on a queue whose write end the other workers hold too, so it would
+    outlive an estimate process that was killed (SIGKILL: no shutdown) for good."""
+    import os
+    import threading
+    import time
+
+    def watch():
+        while True:
+            time.sleep(every_s)
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                os._exit(0)
+            except PermissionError:     # pid taken by another user's process: ours is gone
+                os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def _search(job: tuple):
     """One object's search in a worker: (args, kwargs) of verify_pose."""
     from .verify import verify_pose
@@ -70,7 +91,8 @@ class VerifyPool:
             ctx = mp.get_context(method)
             if method == "forkserver":
                 ctx.set_forkserver_preload(["fitting.verify"])
-            self._ex = ProcessPoolExecutor(self.n, mp_context=ctx)
+            import os
+            self._ex = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_exit_with, initargs=(os.getpid(),))
         return self._ex
 
     def search(self, jobs: list[tuple], sizes: Optional[list[int]] = None) -> list:

@@ -83,6 +83,7 @@ class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
     precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
     hypotheses: int = Field(8, ge=1)   # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
     threads: int = Field(0, ge=0, description="0 = the process's share of the cores")   # torch threads per estimate process; 0: cores / replicas
+    batch_objects: bool = False     # one batched forward per frame (faster on a GPU); false: one per object, so that an object's pose does not depend on the frame's other objects to the bit (estimate replicas sharing the objects give one process's output)
 
 
 class StageTrackerConfig(TrackerConfig, path="track.tracker", error=ConfigError):
@@ -96,7 +97,8 @@ class EstimateConfig(Section, path="estimate", error=ConfigError):
     verify: EstimateVerifyConfig
     csa6d: Csa6dEstimatorConfig
     oracle: OracleConfig
-    replicas: int = Field(1, ge=1)  # estimate processes sharing the frames (docs/zenoh.md); frame-independent only
+    replicas: int = Field(1, ge=1)  # estimate processes side by side (docs/zenoh.md), sharing the frames or the objects (estimate.share)
+    share: Literal["auto", "frames", "objects"] = "auto"   # estimate.replicas > 1: frames (replica k takes every N-th frame; frame-independent estimation only) or objects (every replica takes every frame and estimates its objects: refine mode, hysteresis); auto: objects where the estimate carries state from frame to frame, else frames
     verify_workers: int = Field(0, ge=0, description="0 = twice the process's share of the cores (none on one core)")   # processes the verification search of a frame's objects runs on (an object each); 1 = in the estimate process
     live_retry_frames: int = Field(5, ge=0)   # live: an object whose search behind gave no pose is searched again this many frames later at the earliest
     live_search: Literal["background", "inline"] = "background"   # live, refine mode: new or lost objects are searched in a thread while the tracked ones are refined on each frame (inline: the frame waits for the search)
@@ -230,15 +232,36 @@ class PipelineConfig(Section, error=ConfigError):
     ros2: Ros2Config
     base_dir: SkipJsonSchema[str] = Field(os.path.dirname(DEFAULT_CONFIG), exclude=True)   # the config file's folder (not a key of it)
 
-    def __post_init__(self):   # replicas each see every N-th frame: no state from one frame to the next
-        n, verify = self.estimate.replicas, self.estimate.verify
-        self.check("estimate.replicas", n == 1 or not self.refine_tracking, text=f'{n} needs track.mode = "estimate": '
-                   "tracking by refinement estimates each frame from the previous one, which another replica has")
-        self.check("estimate.replicas", n == 1 or self.estimate.estimator != "csa6d" or not verify.enabled
-                   or verify.hold_margin == 0, text=f"{n} needs estimate.verify.hold_margin = 0: the verification's "
-                   "hysteresis holds each object to the previous frame's pose, which another replica has")
+    def __post_init__(self):   # replicas sharing frames each see every N-th frame: no state from one frame to the next
+        n = self.estimate.replicas
+        if n > 1 and self.estimate.share == "frames":
+            self.check("estimate.replicas", not self.refine_tracking, text=f'{n} with estimate.share = "frames" needs '
+                       'track.mode = "estimate": tracking by refinement estimates each frame from the previous one, '
+                       'which another replica has (or share the objects: estimate.share = "objects")')
+            self.check("estimate.replicas", not self._hysteresis, text=f'{n} with estimate.share = "frames" needs '
+                       "estimate.verify.hold_margin = 0: the verification's hysteresis holds each object to the "
+                       'previous frame\'s pose, which another replica has (or estimate.share = "objects")')
+        if self.replica_share == "objects":
+            self.check("segment.replicas", self.segment.replicas == 1, text=f"{self.segment.replicas} must be 1 with "
+                       f"estimate replicas sharing the objects (every estimate replica takes every frame)")
         self.check("segment.replicas", self.segment.replicas in (1, n), text=f"{self.segment.replicas} must be 1 or "
                    f"estimate.replicas ({n}): segment process k takes the frames of estimate replica k")
+
+    @property
+    def _hysteresis(self) -> bool:
+        v = self.estimate.verify
+        return self.estimate.estimator == "csa6d" and v.enabled and v.hold_margin > 0
+
+    @property
+    def replica_share(self) -> str:
+        """What estimate replicas share: "frames" (replica k takes frames with seq % N == k - 1),
+        "objects" (every replica takes every frame and estimates the objects it owns:
+        :func:`pipeline.replicas.owner`), or "" with one estimate process."""
+        if self.estimate.replicas == 1:
+            return ""
+        if self.estimate.share != "auto":
+            return self.estimate.share
+        return "objects" if self.refine_tracking or self._hysteresis else "frames"
 
     @property
     def refine_tracking(self) -> bool:

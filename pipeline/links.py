@@ -111,11 +111,12 @@ def fetch_catalogue(session, keys: Keys, envelope: Envelope, timeout_s: float = 
 
 class Output:
     """A stage's publishers: frames to ``pubs[seq % len(pubs)]`` (one per estimate replica for
-    the segment stage, one per segment replica for the source, else one), the end marker to
-    every ``eos`` publisher (blocking)."""
+    the segment stage, one per segment replica for the source, else one) or, ``every``, to each
+    of them (estimate replicas sharing the objects), the end marker to every ``eos`` publisher
+    (blocking)."""
 
-    def __init__(self, pubs: list, eos: list):
-        self.pubs, self.eos = pubs, eos
+    def __init__(self, pubs: list, eos: list, every: bool = False):
+        self.pubs, self.eos, self.every = pubs, eos, every
 
     def put(self, q) -> None:
         data = encode_packet(q)
@@ -126,7 +127,8 @@ class Output:
 
     def send(self, seq: int, data: bytes) -> None:
         """Frame ``seq`` already in wire form (the source keeps its frames so)."""
-        self.pubs[replica_of(seq, len(self.pubs)) - 1].put(data)
+        for pub in (self.pubs if self.every else [self.pubs[replica_of(seq, len(self.pubs)) - 1]]):
+            pub.put(data)
 
     def put_eos(self, data: bytes) -> None:
         for e in self.eos:

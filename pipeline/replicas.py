@@ -1,4 +1,7 @@
-"""Estimate replicas: how frames are shared among N estimate processes and put back in order.
+"""Estimate replicas: how frames (or a frame's objects) are shared among N estimate processes
+and put back in order.
+
+Sharing frames (``estimate.share``, frame-independent estimation):
 
 * Routing (segment stage): frame ``seq`` goes to replica ``seq % N + 1`` on its own key
   (``csa6d/<run>/masks/<k>``); the end-of-stream marker goes to every replica.
@@ -14,6 +17,17 @@
   starts on (``taken/<k>``); a result that overtook a frame a replica started on (still being
   estimated, or its result on the way) waits for it at most ``track.live_reorder_s``, so that
   both go on, in order.
+
+Sharing objects (refine mode, the verification's hysteresis: state from frame to frame):
+
+* Routing: every frame goes to every replica; replica k estimates the objects it owns
+  (:func:`owner`: the object's index in the recording's catalogue, modulo N), so each object's
+  state (the track's refinement, the hysteresis, poor fits held) stays in one process.
+* Merging (track stage): :class:`PartMerge` joins the N parts of a frame into one (estimates
+  and skipped objects in catalogue order, per-stage times the slowest part's) and lets frames on
+  in ``seq`` order. Live, a frame whose parts are not all in goes on with those that are once a
+  later frame is complete or its first part has waited ``track.live_reorder_s`` (counted as
+  ``partial``: a replica skipped it for a newer one).
 """
 from __future__ import annotations
 
@@ -26,7 +40,7 @@ from fitting.pool import usable_cores
 
 from .wire import Packet
 
-__all__ = ["replica_of", "usable_cores", "network_processes", "stage_threads", "ReplicaMerge"]
+__all__ = ["replica_of", "owner", "in_order", "usable_cores", "network_processes", "stage_threads", "ReplicaMerge", "PartMerge"]
 
 
 def network_processes(cfg) -> int:
@@ -56,6 +70,32 @@ def stage_threads(kind: str, cfg, standalone: bool = False) -> Optional[int]:
 def replica_of(seq: int, n: int) -> int:
     """The replica (1-based) that estimates frame ``seq`` of ``n`` replicas."""
     return int(seq) % int(n) + 1
+
+
+def owner(name: str, names, n: int) -> int:
+    """The replica (1-based) of ``n`` that estimates object ``name`` when replicas share the
+    objects: its index in ``names`` (the catalogue's order) modulo ``n``; an object not in it by
+    its name's CRC-32 (the same in every process)."""
+    import zlib
+    names = list(names)
+    i = names.index(name) if name in names else zlib.crc32(name.encode())
+    return i % int(n) + 1
+
+
+def in_order(entries, rank: dict) -> list:
+    """Estimate (or skipped-object) entries sorted by their object's ``rank`` (name -> index in
+    the catalogue; others after, by name): the estimate stage's output order, so that a frame
+    joined from replicas' parts reads as one replica's."""
+    return sorted(entries, key=lambda e: (rank.get(e.get("name"), len(rank)), str(e.get("name"))))
+
+
+def _drops_of(eos: dict) -> dict:
+    """Upstream stages' drop counts over end markers (the same in every copy: the largest)."""
+    drops: dict = {}
+    for k in sorted(eos):
+        for name, v in eos[k].meta.get("drops", {}).items():
+            drops[name] = max(drops.get(name, 0), int(v))
+    return drops
 
 
 class ReplicaMerge:
@@ -173,13 +213,114 @@ class ReplicaMerge:
         return out
 
     def _merged_eos(self) -> Packet:
-        first: Optional[Packet] = None
-        drops: dict = {}
-        for k in sorted(self.eos):
-            p = self.eos[k]
-            first = first or p
-            for name, v in p.meta.get("drops", {}).items():     # upstream stages: the same in every copy
-                drops[name] = max(drops.get(name, 0), int(v))
-        first.meta["drops"] = drops
+        first = self.eos[min(self.eos)]
+        first.meta["drops"] = _drops_of(self.eos)
+        first.meta.pop("replica", None)
+        return first
+
+
+class PartMerge:
+    """The parts of ``n`` estimate replicas that share the objects -> one packet per frame, in
+    ``seq`` order (see the module doc). Packets name their replica in ``meta["replica"]``;
+    ``order``: the catalogue's object names (the merged lists follow it)."""
+
+    def __init__(self, n: int, order=(), live: bool = False, resume: bool = False, hold_s: float = 0.0, clock=None):
+        self.n = int(n)
+        self.rank = {name: i for i, name in enumerate(order)}
+        self.live, self.resume = live, resume
+        self.hold_s = float(hold_s)
+        self.clock = clock or time.monotonic
+        self.parts: dict[int, dict[int, Packet]] = {}    # seq -> replica -> its part
+        self.first_at: dict[int, float] = {}            # seq -> when its first part came (live)
+        self.eos: dict[int, Packet] = {}
+        self.last = -1
+        self.dropped = 0        # parts sent again or (live) later than their frame
+        self.partial = 0        # live: frames that went on without every replica's part
+
+    @property
+    def held(self) -> bool:
+        """Live: parts wait for the others of their frame (call :meth:`due` while nothing arrives)."""
+        return self.live and bool(self.parts)
+
+    @property
+    def waiting(self) -> bool:
+        """Offline: parts (or end markers) wait for a part or frame that has not come (lost on the way)."""
+        return not self.live and (bool(self.parts) or 0 < len(self.eos) < self.n
+                                  or (len(self.eos) == self.n and not self._eos_due()))
+
+    def push(self, p: Packet) -> list[Packet]:
+        """Add one replica's part; returns the frames now due, in order."""
+        k = int(p.meta.get("replica", 1))
+        if p.is_eos:
+            self.eos[k] = p
+            return self.due(flush=self.live and len(self.eos) == self.n)
+        parts = self.parts.setdefault(p.seq, {}) if p.seq > self.last else None
+        if parts is None or k in parts:
+            self.dropped += 1
+            return []
+        parts[k] = p
+        self.first_at.setdefault(p.seq, self.clock())
+        return self.due()
+
+    def due(self, flush: bool = False) -> list[Packet]:
+        out = []
+        while self.parts:
+            seq = min(self.parts)
+            complete = len(self.parts[seq]) == self.n
+            if not complete and not flush:
+                if not self.live:
+                    break
+                newer_done = any(len(v) == self.n for s, v in self.parts.items() if s > seq)
+                if not newer_done and self.clock() - self.first_at[seq] < self.hold_s:
+                    break
+            start = self.resume and self.last < 0
+            if not self.live and seq != self.last + 1 and not start:
+                break               # offline: a frame lost on the way comes again
+            parts = self.parts.pop(seq)
+            self.first_at.pop(seq, None)
+            self.partial += not complete
+            self.last = seq
+            out.append(self._joined(parts))
+        if self._eos_due():
+            out.append(self._merged_eos())
+            self.eos = {}
+        return out
+
+    def _eos_due(self) -> bool:
+        if len(self.eos) < self.n or self.parts:
+            return False
+        return self.live or self.last + 1 >= min(p.seq for p in self.eos.values())
+
+    def _joined(self, parts: dict) -> Packet:
+        """One frame from its parts: the first part's packet with every part's estimates and
+        skipped objects (catalogue order), poor fits, and the slowest part's stage times."""
+        ks = sorted(parts)
+        p = parts[ks[0]]
+        for key in ("estimates", "skipped"):
+            p.meta[key] = in_order([e for k in ks for e in parts[k].meta.get(key, [])], self.rank)
+        poor = sorted({n for k in ks for n in parts[k].meta.get("poor_fit", [])})
+        if poor or "poor_fit" in p.meta:
+            p.meta["poor_fit"] = poor
+        for k in ks[1:]:
+            for name, ms in parts[k].meta.get("stage_ms", {}).items():
+                p.meta.setdefault("stage_ms", {})[name] = max(float(ms), float(p.meta["stage_ms"].get(name, 0.0)))
+            for name, a in parts[k].arrays.items():     # odometry's depth and masks, the sink's colour
+                p.arrays.setdefault(name, a)
+        if len(ks) < self.n:
+            p.meta["parts_missing"] = [k for k in range(1, self.n + 1) if k not in parts]
+        p.meta.pop("replica", None)
+        return p
+
+    def _merged_eos(self) -> Packet:
+        first = self.eos[min(self.eos)]
+        first.meta["drops"] = _drops_of(self.eos)
+        counts: dict = {}
+        for q in self.eos.values():
+            for name, v in (q.meta.get("estimate_counts") or {}).items():
+                counts[name] = counts.get(name, 0) + int(v)
+        if counts:
+            first.meta["estimate_counts"] = counts
+        if self.partial:
+            first.meta["partial_frames"] = self.partial
         first.meta.pop("replica", None)
         return first

@@ -15,6 +15,7 @@ to the sink's summary.
 """
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import queue
@@ -38,6 +39,8 @@ from .wire import decode_packet, encode_packet, json_bytes
 __all__ = ["StageSpec", "StageRunner", "stage_main"]
 
 log = logging.getLogger(__name__)
+
+FEEDBACK_KEPT = 64      # refine mode: the track stage's latest feedback messages, put again for a restarted estimate process
 
 
 @dataclass
@@ -77,6 +80,8 @@ class StageRunner:
                                 f"{', '.join(n for n in names if stage_kind(n) == self.kind)} (use the same estimate.replicas "
                                 f"and segment.replicas on every stage)")
         self.replica = int(spec.name.split("-")[1]) if "-" in spec.name else 1
+        self.share = self.cfg.replica_share      # what estimate replicas share: "frames", "objects" or ""
+        self.catalogue = None
         self.keys = Keys(spec.run_id)
         self.control: "queue.Queue[dict]" = queue.Queue()
         self.acked = -1
@@ -89,6 +94,7 @@ class StageRunner:
         self.end_stream = threading.Event()  # source of a live feed: end the stream (EOS) and let the run finish
         self.dup_acked = -1                 # source: frames the sink received again (replay credits)
         self.feedback_pub = None
+        self.feedback_sent: "collections.deque[bytes]" = collections.deque(maxlen=FEEDBACK_KEPT)
         self.resend_requests = 0            # lost frames asked for again (sink, track)
         try:
             secret = bytes.fromhex(spec.secret) if spec.secret else configured_secret(self.cfg.run.secret_file)
@@ -181,7 +187,8 @@ class StageRunner:
                     self.keys.catalogue, cat_payload, attachment=env.seal(self.keys.catalogue, cat_payload))))
                 subs.append(s.declare_subscriber(self.keys.ack, env.guard(self._on_ack)))
             else:
-                catalogue = fetch_catalogue(s, self.keys, env, self.cfg.run.start_timeout_s, self.max_data_bytes)
+                catalogue = self.catalogue = fetch_catalogue(s, self.keys, env, self.cfg.run.start_timeout_s,
+                                                             self.max_data_bytes)
                 from .replicas import stage_threads
                 threads = stage_threads(self.kind, self.cfg, bool(spec.extra.get("standalone")))
                 if threads:
@@ -203,7 +210,8 @@ class StageRunner:
                 pubs = [SealedPublisher(s.declare_publisher(k, congestion_control=cc, reliability=zenoh.Reliability.RELIABLE),
                                          k, env) for k in keys]
                 eos = pubs if not live else [BlockingPut(s, k, env) for k in keys]
-                out_pub = eos_pub = Output(pubs, eos)    # the source sends its frames as raw bytes (kept to send again)
+                # the source sends its frames as raw bytes (kept to send again); replicas sharing the objects take every frame
+                out_pub = eos_pub = Output(pubs, eos, every=self.kind == "segment" and self.share == "objects")
             inbox = None
             if self.kind in STAGE_INPUT:
                 inbox = Inbox(latest_only=live and self.kind != "sink",
@@ -294,7 +302,8 @@ class StageRunner:
         if self.kind == "estimate":
             from .stages.estimate import EstimateStage
             return EstimateStage(cfg, catalogue, realtime=self.spec.realtime,
-                                 standalone=bool(self.spec.extra.get("standalone")))
+                                 standalone=bool(self.spec.extra.get("standalone")),
+                                 part=(self.replica, self.replicas) if self.share == "objects" else None)
         if self.kind == "track":
             from .stages.track import TrackStage
             return TrackStage(cfg, catalogue, realtime=self.spec.realtime,
@@ -311,7 +320,12 @@ class StageRunner:
         missing_since = None                # sink: since when frame obj.next_seq has been lost
         drop_once = self.spec.extra.get("drop_once")     # fault tests: lose this frame once here
         merge = None
-        if self.kind == "track":          # the estimates in frame order, from any number of replicas
+        if self.kind == "track" and self.share == "objects":     # every frame's parts from the replicas, joined
+            from .replicas import PartMerge
+            merge = PartMerge(self.replicas, self.catalogue.names if self.catalogue is not None else (),
+                              live=self.spec.realtime, resume=bool(self.spec.extra.get("restarted")),
+                              hold_s=self.cfg.track.live_reorder_s)
+        elif self.kind == "track":          # the estimates in frame order, from any number of replicas
             from .replicas import ReplicaMerge
             merge = ReplicaMerge(self.replicas, live=self.spec.realtime, resume=bool(self.spec.extra.get("restarted")),
                                  hold_s=self.cfg.track.live_reorder_s)
@@ -320,6 +334,12 @@ class StageRunner:
                     merge.taking(int(str(smp.key_expr).rsplit("/", 1)[1]), int(payload))
                 self._taken_sub = self.session.declare_subscriber(self.keys.taken(), self.envelope.guard(on_taken))
         while not (self.stop.is_set() or self.abort.is_set()):
+            if self.feedback_pub is not None and self.resend.is_set():
+                # frames are sent again for a restarted estimate process: it needs the poses this
+                # stage predicted for the frames it has passed already
+                self.resend.clear()
+                for fb in list(self.feedback_sent):
+                    self.feedback_pub.put(fb)
             data = inbox.get(timeout=0.01 if merge is not None and merge.held else 0.2)
             if merge is not None and merge.held:          # live: held frames whose wait is over
                 for r in merge.due():
@@ -355,6 +375,8 @@ class StageRunner:
                     if self.spec.extra.get("standalone"):
                         self.stop.set()
                 continue
+            if self.kind == "estimate" and self.share == "objects" and not p.is_eos and p.seq <= obj.last_seq:
+                continue        # sent again for a restarted replica: this one's part of it has gone on
             if self.kind == "estimate" and self.replicas > 1:
                 p.meta["replica"] = self.replica
             for r in (merge.push(p) if merge is not None else [p]):
@@ -402,14 +424,16 @@ class StageRunner:
             return
         if self.kind == "estimate" and self.cfg.refine_tracking:
             self.feedback_in.hand(obj, p.seq, lambda: self.stop.is_set() or self.abort.is_set())
-        if self.kind == "estimate" and self.spec.realtime and self.replicas > 1 and self.cfg.track.live_reorder_s > 0:
+        if self.kind == "estimate" and self.spec.realtime and self.share == "frames" and self.cfg.track.live_reorder_s > 0:
             self._put(self.keys.taken(self.replica), str(p.seq).encode())   # the track stage may wait for it
         for q in obj.step(p):
             out.put(q)
             if self.kind == "track" and self.cfg.track.publish_poses:
                 self._publish_poses(q)
         if self.feedback_pub is not None and obj.feedback is not None:
-            self.feedback_pub.put(json_bytes(obj.feedback))
+            fb = json_bytes(obj.feedback)
+            self.feedback_pub.put(fb)
+            self.feedback_sent.append(fb)
             obj.feedback = None
 
     def _publish_poses(self, p) -> None:

@@ -54,7 +54,8 @@ class SourceLoop:
         r.started.wait()
         if r.abort.is_set() or r.stop.is_set():
             return
-        max_in_flight = r.cfg.source.max_in_flight * r.replicas     # credits for every replica
+        # credits for every replica that takes its own frames
+        max_in_flight = r.cfg.source.max_in_flight * (r.replicas if r.share == "frames" else 1)
         unacked: dict[int, bytes] = {}
         t0_wall = stamp0 = None
         last_sent = [-1]

@@ -111,3 +111,41 @@ def test_a_pool_gives_the_search_of_the_process_and_survives_its_workers_dying(c
         assert got.score == inline[0].score
     finally:
         offload.close()
+
+
+def _pool_owner(conn):
+    """A process that starts a pool with two workers, runs a search on them and sends their pids."""
+    pool = VerifyPool(2)
+    pool.search(_jobs(2)[0])
+    conn.send(sorted(pool._ex._processes))
+    time.sleep(60)
+
+
+def test_the_workers_end_when_the_process_that_started_them_is_killed():
+    """An estimate process killed with SIGKILL (no shutdown) does not leave its workers behind:
+    each watches the process that started the pool and ends within seconds of it."""
+    import multiprocessing as mp
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    owner = ctx.Process(target=_pool_owner, args=(child,))
+    owner.start()
+    try:
+        assert parent.poll(60), "the pool's owner sent nothing"
+        pids = parent.recv()
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+    finally:
+        owner.kill()
+        owner.join()
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(p) for p in pids)
+
+
+def _alive(pid: int) -> bool:
+    """A live process (not a zombie waiting for its parent to reap it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -1,17 +1,18 @@
-"""Estimate replicas (estimate.replicas, csa6d stage estimate --replica K/N): frames shared
-among N estimate processes, results merged back in order, output identical to one replica."""
+"""Estimate replicas (estimate.replicas, csa6d stage estimate --replica K/N): frames or a
+frame's objects shared among N estimate processes, results merged back in order, output
+identical to one replica."""
 import os
 
 import pytest
 
 from pipeline.config import load_config
 from pipeline.errors import ConfigError, PipelineError
-from pipeline.replicas import ReplicaMerge, replica_of
+from pipeline.replicas import PartMerge, ReplicaMerge, owner, replica_of
 from pipeline.wire import Packet
 from tests.helpers import write_synth_recording
 
-# frame-independent estimation, as replicas need it (and the same torch threads: float sums
-# depend on how the network's reductions are split)
+# frame-independent estimation, as replicas sharing the frames need it (and the same torch
+# threads: float sums depend on how the network's reductions are split)
 INDEPENDENT = ["track.mode=estimate", "estimate.verify.hold_margin=0", "estimate.csa6d.threads=1"]
 
 
@@ -92,13 +93,61 @@ def test_live_merge_waits_for_a_result_in_flight_while_its_replica_is_on_the_nex
     assert m.dropped == 0 and not m.started
 
 
+def _part(seq, k, ests=(), eos=False, **meta):
+    return Packet("eos" if eos else "frame", seq, meta={"replica": k, "estimates": [{"name": n} for n in ests],
+                                                        "skipped": [], **meta})
+
+
+def test_objects_are_owned_by_catalogue_index_and_parts_join_in_catalogue_order():
+    names = ["a", "b", "c", "d", "e"]
+    assert [owner(n, names, 2) for n in names] == [1, 2, 1, 2, 1]
+    assert owner("x", names, 3) == owner("x", [], 3) in (1, 2, 3)       # not in the catalogue: by name, alike everywhere
+    m = PartMerge(2, names)
+    assert m.push(_part(0, 2, ["d", "b"], stage_ms={"estimate": 30.0}, poor_fit=["b"])) == [] and m.waiting
+    (f,) = m.push(_part(0, 1, ["e", "a"], stage_ms={"estimate": 50.0}, poor_fit=[]))
+    assert [e["name"] for e in f.meta["estimates"]] == ["a", "b", "d", "e"]
+    assert f.meta["stage_ms"] == {"estimate": 50.0} and f.meta["poor_fit"] == ["b"] and "replica" not in f.meta
+    # offline: strictly in order, parts sent again dropped; a frame lost on the way is waited for
+    assert m.push(_part(2, 1)) == [] and m.push(_part(2, 2)) == [] and m.waiting
+    assert m.push(_part(0, 1)) == [] and m.dropped == 1
+    assert [p.seq for p in m.push(_part(1, 2)) + m.push(_part(1, 1))] == [1, 2]
+    assert m.push(_part(3, 1, eos=True, drops={"segment": 1}, estimate_counts={"network": 2, "refined": 5})) == []
+    (e,) = m.push(_part(3, 2, eos=True, drops={"segment": 1, "estimate-2": 1},
+                        estimate_counts={"network": 1, "refined": 4}))
+    assert e.is_eos and e.meta["estimate_counts"] == {"network": 3, "refined": 9} and not m.waiting
+    assert e.meta["drops"] == {"segment": 1, "estimate-2": 1}
+    # live: a frame a replica skipped (it took a newer one) goes on with the parts it has, once a
+    # later frame is complete or after hold_s, counted as partial; a part later than its frame is dropped
+    now = [0.0]
+    live = PartMerge(2, names, live=True, hold_s=0.1, clock=lambda: now[0])
+    assert live.push(_part(0, 1, ["a"])) == [] and live.held
+    out = live.push(_part(1, 1, ["a"])) + live.push(_part(1, 2, ["b"]))
+    assert [(p.seq, p.meta.get("parts_missing")) for p in out] == [(0, [2]), (1, None)]
+    assert live.push(_part(0, 2, ["b"])) == [] and live.dropped == 1
+    assert live.push(_part(2, 2, ["b"])) == []
+    now[0] = 0.05
+    assert live.due() == []
+    now[0] = 0.11
+    assert [p.seq for p in live.due()] == [2] and live.partial == 2
+    assert live.push(_part(4, 1, ["a"])) == []
+    out = live.push(_part(5, 1, eos=True)) + live.push(_part(5, 2, eos=True))
+    assert [p.seq for p in out[:-1]] == [4] and out[-1].is_eos and out[-1].meta["partial_frames"] == 3
+
+
 def test_replica_config_errors():
     with pytest.raises(ConfigError, match="estimate.replicas"):
         load_config(overrides=["estimate.replicas=0"])
-    with pytest.raises(ConfigError, match='track.mode = "estimate"'):
-        load_config(overrides=["estimate.replicas=2", "track.mode=refine"])
+    # state from frame to frame (refine mode, the hysteresis): the replicas share the objects
+    assert load_config(overrides=["estimate.replicas=2"]).replica_share == "objects"
+    assert load_config(overrides=["estimate.replicas=2", "track.mode=estimate"]).replica_share == "objects"
+    assert load_config(overrides=["estimate.replicas=2", *INDEPENDENT]).replica_share == "frames"
+    assert load_config().replica_share == ""
+    with pytest.raises(ConfigError, match='estimate.share = "frames" needs track.mode = "estimate"'):
+        load_config(overrides=["estimate.replicas=2", "estimate.share=frames"])
     with pytest.raises(ConfigError, match="hold_margin = 0"):
-        load_config(overrides=["estimate.replicas=2", "track.mode=estimate"])
+        load_config(overrides=["estimate.replicas=2", "track.mode=estimate", "estimate.share=frames"])
+    with pytest.raises(ConfigError, match="segment.replicas: 2 must be 1 with estimate replicas sharing the objects"):
+        load_config(overrides=["estimate.replicas=2", "segment.replicas=2"])
     assert load_config(overrides=["estimate.replicas=2", *INDEPENDENT]).estimate.replicas == 2
     from pipeline.orchestrator import check_replicas
     with pytest.raises(PipelineError, match="estimate.replicas = 999"):
@@ -140,6 +189,43 @@ def test_two_replicas_give_the_output_of_one_and_survive_a_killed_replica(tmp_pa
     res = run_pipeline(rec, str(tmp_path / "f.mcap"), cfg, progress=False, faults=Faults(kill_after=("estimate-1", 2)))
     assert res.exit_code == 1 and "estimate-1" in res.error
     assert 2 <= len(read_detections(tmp_path / "f.mcap", "/csa6d/estimates")) < 8     # finalised, readable
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="two replicas need two cores")
+def test_two_replicas_sharing_the_objects_give_the_output_of_one_in_refine_mode(tmp_path):
+    """The default configuration (refine mode, the verification's hysteresis) with two estimate
+    replicas: each takes every frame and its own objects; the track stage joins the parts. The
+    output is that of one estimate process, bit for bit (the same torch threads)."""
+    from pipeline.orchestrator import run_pipeline
+    from recordings.results import read_detections
+    from tests.test_pipeline_e2e import same_results
+    rec = write_synth_recording(tmp_path / "s.mcap", 8, 5, 160, 120)
+    base = ["source.max_in_flight=3", "estimate.csa6d.threads=1"]
+    one = run_pipeline(rec, str(tmp_path / "one.mcap"), load_config(overrides=base), progress=False)
+    assert one.exit_code == 0, one.error
+    cfg = load_config(overrides=base + ["estimate.replicas=2"])
+    assert cfg.replica_share == "objects" and cfg.refine_tracking
+    two = run_pipeline(rec, str(tmp_path / "two.mcap"), cfg, progress=False)
+    assert two.exit_code == 0, two.error
+    assert two.summary["frames"] == 8 and set(two.summary["drops"]) >= {"estimate-1", "estimate-2"}
+    same_results(str(tmp_path / "one.mcap"), str(tmp_path / "two.mcap"))
+    est = read_detections(tmp_path / "two.mcap", "/csa6d/estimates")
+    from recordings.reader import open_recording
+    order = open_recording(rec).catalogue.names
+    names = {d.name for _, ds in est for d in ds}
+    assert len(names) >= 3 and {owner(n, order, 2) for n in names} == {1, 2}   # both replicas had objects
+    # refinement from the tracks happened in the replicas, and their counts add up to one process's
+    assert two.summary["estimates_by"] == one.summary["estimates_by"] and two.summary["estimates_by"]["refined"] > 0
+    # a replica killed mid-run, restart policy: it takes the frames sent again with the track
+    # stage's predictions put again for them; the run is lossless (the restarted replica searches
+    # its objects afresh on its first frame, so the poses may differ from the run above)
+    from pipeline.orchestrator import Faults
+    cfg = load_config(overrides=base + ["estimate.replicas=2", "run.on_stage_failure=restart",
+                                        "track.feedback_timeout_s=30"])
+    res = run_pipeline(rec, str(tmp_path / "k.mcap"), cfg, progress=False, faults=Faults(kill_after=("estimate-2", 3)))
+    assert res.exit_code == 0, res.error
+    assert res.summary["frames"] == 8 and len(read_detections(tmp_path / "k.mcap", "/csa6d/tracks")) == 8
 
 
 @pytest.mark.slow

@@ -20,6 +20,13 @@ Until the track stage's first prediction arrives, the stage refines from its own
 One search runs at a time (objects that find one running are counted as ``searches_deferred``;
 an object whose search gave no pose waits ``estimate.live_retry_frames`` before the next); live
 runs skip ``track.reinit_every``'s full frames.
+
+Estimate replicas that share the objects (``part`` = (k, N), :mod:`pipeline.replicas`): every
+replica takes every frame and estimates the objects it owns; a region the segmentation network
+named otherwise is refined as a tracked object by the replica that owns the tracked object
+(every replica decides it alike, from the poor fits of the previous frame that the track stage's
+feedback carries), and an object another replica owns in this frame is not searched for as an
+alternative. The output packet carries ``poor_fit``: the objects dropped as poor fits.
 """
 from __future__ import annotations
 
@@ -36,6 +43,7 @@ from ..config import PipelineConfig
 from ..errors import PipelineError
 from ..model_choice import resolve_checkpoint
 from ..oracle import OracleEstimator
+from ..replicas import in_order, owner
 from ..wire import Packet
 
 __all__ = ["EstimateStage", "SUPERSEDE_RAD"]
@@ -61,8 +69,9 @@ class EstimateStage:
     name = "estimate"
 
     def __init__(self, cfg: PipelineConfig, catalogue: Catalogue | None, realtime: bool = False,
-                 standalone: bool = False):
+                 standalone: bool = False, part: Optional[tuple[int, int]] = None):
         self.cfg = cfg
+        self.part = part            # (k, N): replica k of N sharing the objects (pipeline.replicas.owner)
         self.cfg_realtime = realtime
         self.kind = cfg.estimate.estimator
         self.frames = 0
@@ -75,7 +84,8 @@ class EstimateStage:
             path = resolve_checkpoint(c.checkpoint, "pose", cfg.base_dir, catalogue.names if catalogue else None)
             kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
             self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels,
-                                                       bf16=c.precision == "bf16", hypotheses=c.hypotheses, **kw)
+                                                       bf16=c.precision == "bf16", hypotheses=c.hypotheses,
+                                                       batch_objects=c.batch_objects, **kw)
             self.estimator.warm_up()        # before the stage reports ready: live, the first frames are not lost to it
             _warm_up_fitting()
             if catalogue is not None:
@@ -86,6 +96,8 @@ class EstimateStage:
             self.known = set(self.estimator.names)
             from ..model_choice import shown_path
             self.checkpoint = shown_path(path, cfg.base_dir)
+        self._order = list(catalogue.names) if catalogue is not None else list(getattr(self.estimator, "names", ()))
+        self._rank = {n: i for i, n in enumerate(self._order)}       # the output's object order
         self.refine_cfg = cfg.estimate.icp_refine
         # tracking by refinement starts next to the pose: cheaper visibility and fewer points than the search's ICP
         self.refine_stages = cfg.track.live_refine_stages if realtime else cfg.track.refine_stages
@@ -200,7 +212,7 @@ class EstimateStage:
             gt = p.meta.get("gt", {}).get("objects")
             if gt is None and self.frames == 0:
                 raise PipelineError("estimate: the oracle needs ground truth (/ground_truth/objects) in the recording")
-            ests = self.oracle.estimate(p.seq, gt or [], {m["name"]: m["pixels"] for m in masks})
+            ests = self.oracle.estimate(p.seq, gt or [], {m["name"]: m["pixels"] for m in masks if self._owns(m["name"])})
             skipped = []
         else:
             mask_img = np.asarray(p.arrays["mask"])
@@ -210,15 +222,20 @@ class EstimateStage:
             alts = {m["name"]: [a for a in m.get("alternatives", []) if a in self.known] for m in masks
                     if m["name"] in sel}
             predicted = self._predicted(p)
+            poor_before = self._poor_before(p.seq) if predicted else set()
             for name in [n for n in predicted if n not in sel]:
                 # a tracked object whose region the segmentation named otherwise, with it among the
                 # region's alternatives, and the region's own object a poor fit in the previous frame:
                 # the region is refined as the tracked object
                 primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel
-                                and self._rejected.get(q, (None, -2))[1] == p.seq - 1), None)
+                                and q in poor_before), None)
                 if primary is not None:
                     sel[name] = sel.pop(primary)
-                    self.counts["by_alternative"] += 1
+                    self.counts["by_alternative"] += self._owns(name)
+            elsewhere = {n for n in sel if not self._owns(n)}      # objects another replica estimates
+            if elsewhere:
+                sel = {n: m for n, m in sel.items() if n not in elsewhere}
+                predicted = {n: T for n, T in predicted.items() if self._owns(n)}
             by_mask = dict(sel)                      # every object's mask, also once it leaves sel
             refined = []
             for name, T_pred in predicted.items():
@@ -242,13 +259,16 @@ class EstimateStage:
             if sel and self.cfg_realtime and self.cfg.estimate.live_search == "background" and (refined or not by_network):
                 if not refined:                       # nothing tracked yet: quick poses now, the search behind
                     refined = self._quick(rgb, depth, K, sel, p.seq)
-                self._search_behind(rgb, depth, K, sel, p.seq, by_network, alts)
+                self._search_behind(rgb, depth, K, sel, p.seq, by_network, alts, elsewhere)
                 sel = {}
             self.counts["network"] += len(sel)
-            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts)
+            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts, elsewhere=elsewhere)
             self._remember_rejections(poor, by_mask, p.seq)
+            if self.part is not None:                # the track stage hands them to every replica
+                p.meta["poor_fit"] = sorted(n for n, v in self._rejected.items() if v[1] == p.seq)
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
+        ests, skipped = in_order(ests, self._rank), in_order(skipped, self._rank)   # as replicas' parts are joined
         if self.kind != "oracle":
             self._keep(ests, p.seq)
         self.frames += 1
@@ -264,17 +284,18 @@ class EstimateStage:
         return [p]
 
     def _full_search(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, sel: dict, seq: int, by_network: bool,
-                     hold: bool = True, alts: Optional[dict] = None) -> tuple[list, list, dict]:
+                     hold: bool = True, alts: Optional[dict] = None, elsewhere=frozenset()) -> tuple[list, list, dict]:
         """The network and the verification search for the objects of ``sel`` (name -> mask) in
         frame ``seq``: (estimates, skipped, poor fits name -> reason). ``hold``: the
         verification's hysteresis about the previous frame's poses (not for a search behind).
         ``alts``: name -> the objects its region may be instead (the segmentation network's
         regions); a region whose object fits no pose is searched as those, and the best of them
-        that fits is reported in its place (``instead_of``)."""
+        that fits is reported in its place (``instead_of``); not as an object of ``elsewhere`` (in
+        this frame, another replica's)."""
         if not sel:
             return [], [], {}
         ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
-        taken = set(sel) | {e["name"] for e in ests}
+        taken = set(sel) | {e["name"] for e in ests} | set(elsewhere)
         for name in [n for n in poor if (alts or {}).get(n)]:
             tries = {a: sel[name] for a in alts[name] if a not in taken}
             if not tries:
@@ -323,7 +344,8 @@ class EstimateStage:
         skipped += [{"name": n, "reason": why} for n, why in poor.items()]
         return ests, skipped, poor
 
-    def _search_behind(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, alts: Optional[dict] = None) -> None:
+    def _search_behind(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, alts: Optional[dict] = None,
+                       elsewhere=frozenset()) -> None:
         """Live, while other objects are tracked: the full search of the objects of ``sel`` (new or
         lost) runs in a thread on this frame while the next frames are refined; it lands in a later
         frame (:meth:`_landed`). One search at a time: objects that find one running wait."""
@@ -339,7 +361,7 @@ class EstimateStage:
         self.counts["searches_behind"] += 1
         self.counts["network"] += len(sel)
         self._background = (seq, set(sel), self._executor.submit(self._full_search, rgb, depth, K, dict(sel), seq,
-                                                                 by_network, False, alts))
+                                                                 by_network, False, alts, set(elsewhere)))
 
     def _quick(self, rgb, depth, K, sel: dict, seq: int) -> list:
         """Live, nothing tracked yet: per object the network hypothesis that fits the masked depth
@@ -398,6 +420,18 @@ class EstimateStage:
                 out[current[name]] = r
                 self.counts["superseded"] += 1
         return out
+
+    def _owns(self, name: str) -> bool:
+        """Whether this process estimates ``name`` (always, unless replicas share the objects)."""
+        return self.part is None or owner(name, self._order, self.part[1]) == self.part[0]
+
+    def _poor_before(self, seq: int) -> set:
+        """The objects dropped as poor fits in frame ``seq - 1``: this stage's own; with replicas
+        sharing the objects, every replica's, as the track stage's feedback for that frame carries them."""
+        if self.part is None:
+            return {n for n, v in self._rejected.items() if v[1] == seq - 1}
+        fb = self._feedback
+        return set(fb.get("poor_fit", ())) if fb is not None and int(fb["seq"]) == seq - 1 else set()
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
         """name -> reason for the objects of ``sel`` (name -> mask) dropped as a poor fit in the

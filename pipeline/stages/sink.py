@@ -262,6 +262,8 @@ class SinkStage:
             out["ros2_camera"] = dict(self.eos_meta["ros2_camera"])
         if (self.eos_meta or {}).get("estimate_counts"):
             out["estimates_by"] = dict(self.eos_meta["estimate_counts"])   # refine mode: network / refined objects
+        if (self.eos_meta or {}).get("partial_frames"):     # live, replicas sharing the objects: a part missing
+            out["partial_frames"] = int(self.eos_meta["partial_frames"])
         return out
 
     def _stream_fps(self) -> Optional[float]:

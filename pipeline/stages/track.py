@@ -290,11 +290,15 @@ class TrackStage:
     def _feedback(self, p: Packet, T_world_cam) -> dict:
         """Refine mode: each confirmed track's pose predicted one frame interval ahead (the last
         interval; 1/30 s at the start), camera frame of this frame. JSON-able: {"seq": this
-        frame's seq, "poses": [{"track_id", "name", "T": 16 floats T_cam_obj}]}."""
+        frame's seq, "poses": [{"track_id", "name", "T": 16 floats T_cam_obj}]}, and with estimate
+        replicas sharing the objects "poor_fit": the objects they dropped as poor fits in it."""
         dt = (p.stamp_ns - self._last_stamp) * 1e-9 if self._last_stamp is not None else 1.0 / 30.0
         self._last_stamp = p.stamp_ns
-        return {"seq": int(p.seq), "poses": [{"track_id": int(i), "name": n, "T": [float(v) for v in T.ravel()]}
-                                             for i, n, T in self.tracker.predictions(dt, T_world_cam)]}
+        fb = {"seq": int(p.seq), "poses": [{"track_id": int(i), "name": n, "T": [float(v) for v in T.ravel()]}
+                                           for i, n, T in self.tracker.predictions(dt, T_world_cam)]}
+        if "poor_fit" in p.meta:
+            fb["poor_fit"] = list(p.meta["poor_fit"])
+        return fb
 
     def _release(self, p: Packet, tentative: dict, live_ids: set, reseeded: set = frozenset()) -> list[Packet]:
         """Backfill held frames with the tentative states of tracks confirmed now; a track
