@@ -58,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"csa6d {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        if interrupt.terminated():
+            print(f"csa6d {args.command}: terminated (SIGTERM)", file=sys.stderr)
+            return 143
         print(f"csa6d {args.command}: interrupted", file=sys.stderr)
         return 130
 

@@ -13,7 +13,8 @@ import contextlib
 import signal
 import threading
 
-__all__ = ["install", "restore", "interrupted", "clear", "deferred"]
+__all__ = ["install", "restore", "interrupted", "clear", "deferred", "install_terminate", "restore_terminate",
+           "terminated"]
 
 _flag = threading.Event()
 
@@ -32,6 +33,39 @@ def install():
         return None
     signal.signal(signal.SIGINT, _handler)
     return before
+
+
+_terminated = threading.Event()
+
+
+def _terminate(signum, frame):
+    _terminated.set()
+    _flag.set()
+    raise KeyboardInterrupt
+
+
+def terminated() -> bool:
+    """The interruption was SIGTERM (exit status 143), not Ctrl-C (130)."""
+    return _terminated.is_set()
+
+
+def install_terminate():
+    """SIGTERM (a service manager, ``kill``) stops a run as Ctrl-C does -- every stage stopped,
+    the output finalised, the summary printed -- and the run exits 143 (:func:`terminated`); without it the run's stage processes outlived it and
+    its output was never finalised. Main thread only, and only over the default disposition;
+    returns the previous one (None if nothing changed)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    before = signal.getsignal(signal.SIGTERM)
+    if before != signal.SIG_DFL:
+        return None
+    signal.signal(signal.SIGTERM, _terminate)
+    return before
+
+
+def restore_terminate(before) -> None:
+    if before is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, before)
 
 
 def restore(before) -> None:

@@ -7,7 +7,8 @@ authenticator). The source starts only when every stage has said, in an authenti
 message, that it is ready. If a stage dies,
 the run reports which and why, tells the sink to finalise what it has, stops the others
 and returns non-zero (or restarts the stage when ``run.on_stage_failure = "restart"`` and
-the stage is not the source or the sink). Ctrl-C does the same and returns 130.
+the stage is not the source or the sink). Ctrl-C does the same and returns 130; SIGTERM to the
+run's process as well, and returns 143.
 """
 from __future__ import annotations
 
@@ -71,11 +72,13 @@ def run_pipeline(input_path: str, output_path: str, cfg: PipelineConfig, *, real
     # inside a library still stops the run, the loops below check the flag
     from . import interrupt
     before = interrupt.install()
+    term_before = interrupt.install_terminate()
     try:
         return Supervisor(input_path, output_path, cfg, realtime, rate, progress, faults or Faults(),
                           interrupt.interrupted).run()
     finally:
         interrupt.restore(before)
+        interrupt.restore_terminate(term_before)
 
 
 @contextlib.contextmanager
@@ -357,7 +360,8 @@ class Supervisor:
             result = RunResult(1, error=str(e))
             result.failed_stage = str(e).split(" ", 2)[1] if str(e).startswith("stage ") else ""
         except KeyboardInterrupt:
-            result = RunResult(130, error="interrupted")
+            from .interrupt import terminated
+            result = RunResult(143, error="terminated (SIGTERM)") if terminated() else RunResult(130, error="interrupted")
             self.hurry[0] = True
         finally:
             self.shut_down()

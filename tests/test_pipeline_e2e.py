@@ -116,8 +116,11 @@ def test_killed_stage_stops_the_run_and_output_stays_readable(recording, tmp_pat
     assert [s for s, _ in est] == stamps[: len(est)]   # a prefix, in order, each once
 
 
-def test_ctrl_c_finalises_output(recording, tmp_path):
-    """SIGINT to the whole process group once poses flow (seen live over Zenoh)."""
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_ctrl_c_finalises_output(recording, tmp_path, how):
+    """SIGINT to the whole process group once poses flow (seen live over Zenoh), or SIGTERM to
+    the run's process alone (a service manager, ``kill``): the stages stop, the output is
+    finalised, and no process of the run is left."""
     import queue
     from pipeline.transport import free_tcp_endpoint, open_session
     out = tmp_path / "c.mcap"
@@ -138,18 +141,34 @@ def test_ctrl_c_finalises_output(recording, tmp_path):
         sub = session.declare_subscriber("csa6d/default/poses/**", lambda s: poses.put(s.payload.to_bytes()))
         poses.get(timeout=90)          # tracks are flowing
         time.sleep(0.3)
-        os.killpg(p.pid, signal.SIGINT)   # like Ctrl-C in a terminal: the whole process group
+        if how == "ctrl-c":
+            os.killpg(p.pid, signal.SIGINT)   # like Ctrl-C in a terminal: the whole process group
+        else:
+            p.terminate()
         stdout, stderr = p.communicate(timeout=60)
         sub.undeclare()
+        deadline = time.monotonic() + 10
+        while _group_alive(p.pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = _group_alive(p.pid)
     finally:
-        if p.poll() is None:
+        if p.poll() is None or _group_alive(p.pid):
             os.killpg(p.pid, signal.SIGKILL)
         if session is not None:
             session.close()
-    assert p.returncode == 130, stderr
-    assert "interrupted" in stderr
+    assert p.returncode == (130 if how == "ctrl-c" else 143), stderr
+    assert ("interrupted" if how == "ctrl-c" else "terminated (SIGTERM)") in stderr and "finalised" in stderr
+    assert not left, "processes of the run outlived it"
     est = read_detections(out, "/csa6d/estimates")   # finalised: the indexed reader can read it
     assert 0 < len(est) < 16
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+        return True
+    except ProcessLookupError:
+        return False
 
 
 def test_live_mode_counts_drops_and_latency(recording, tmp_path):
