@@ -97,6 +97,7 @@ class Estimator:
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self._frame: Optional[int] = None       # the frame being estimated (seeds each object's sampling)
+        self._draw = 0
         if freeze and not bf16:
             import torch
             if torch.device(device).type == "cpu":      # the appearance branch as frozen TorchScript
@@ -130,7 +131,7 @@ class Estimator:
                             rng=self.rng if rng is None else rng, name=name)
 
     def estimate(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
-                 masks: Mapping[str, np.ndarray], frame: Optional[int] = None) -> list[Estimate]:
+                 masks: Mapping[str, np.ndarray], frame: Optional[int] = None, draw: int = 0) -> list[Estimate]:
         """Poses of the masked objects of one frame.
 
         rgb: (H, W, 3) uint8; depth: (H, W) float metres (0 / NaN = invalid); K: 3x3;
@@ -138,8 +139,10 @@ class Estimator:
         ``frame``: the frame's number; each object's point sampling is then seeded by (seed,
         frame, the object's slot), so its result depends neither on which frames this estimator saw
         before nor on which other objects the frame holds (estimate replicas share frames or objects).
+        ``draw`` > 0 (with ``frame``): another draw of the same frame's points, (seed, frame, object, draw).
         """
         self._frame = None if frame is None else int(frame)
+        self._draw = int(draw)
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise InputError(f"rgb must be (H, W, 3), got {rgb.shape}")
@@ -170,7 +173,8 @@ class Estimator:
         results: list[Optional[Estimate]] = []
         crops: list[tuple[int, ObjectCrop]] = []
         for name, mask in masks.items():
-            rng = None if self._frame is None else np.random.default_rng((self.seed, self._frame, self.slots[name]))
+            key = (self.seed, self._frame, self.slots[name]) + ((self._draw,) if self._draw else ())
+            rng = None if self._frame is None else np.random.default_rng(key)
             try:
                 crop = self.prepare(rgb, depth, K, name, mask, rng=rng)
             except TooFewPointsError as e:

@@ -83,6 +83,9 @@ class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
     precision: Literal["fp32", "bf16"] = "fp32"   # bf16: bfloat16 autocast (CPU AMX / AVX-512 BF16, CUDA)
     hypotheses: int = Field(8, ge=1)   # > 1: that many rotation-distinct hypotheses, the one fitting the depth best is kept
     threads: int = Field(0, ge=0, description="0 = the process's share of the cores")   # torch threads per estimate process; 0: cores / replicas
+    redraws: int = Field(5, ge=0)   # label masks: an object whose best pose scores below redraw_below is estimated again on another draw of its points, up to this many times (the best fit kept)
+    redraw_below: float = Field(0.3, ge=0, le=1)
+    seed: int = Field(0, ge=0)      # the point sampling's seed (each object's draw: seed, frame, object); results vary with it (python -m benchmarks real --seeds)
     batch_objects: bool = False     # one batched forward per frame (faster on a GPU); false: one per object, so that an object's pose does not depend on the frame's other objects to the bit (estimate replicas sharing the objects give one process's output)
 
 

@@ -185,3 +185,48 @@ def test_live_inbox_of_the_track_stage_keeps_one_frame_per_estimate_replica():
     # both replicas' end markers come through, after the frames (one was lost while the
     # stage was busy, and the run never ended)
     assert [box.get(0.01) for _ in range(5)] == [f[2], f[3], eos[0], eos[1], None] and box.dropped == 1
+
+
+def test_an_object_that_fits_no_pose_is_estimated_again_on_another_draw_of_its_points(recording):
+    """Label masks: the network's hypotheses hinge on the sampled points; an object whose best
+    pose explains its depth poorly (score < estimate.csa6d.redraw_below) is estimated again on
+    other draws (``draw`` > 0: other points, the same frame), the best fit kept. Here the first
+    draw's poses are thrown 0.5 m off, so only a redraw can fit."""
+    import copy
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config(overrides=["estimate.verify_workers=1"])
+    src = SourceStage(cfg, recording)
+    p = SegmentStage(cfg, src.catalogue).step(next(iter(src.packets())))[0]
+    out = {}
+    for redraws in (0, 2):
+        est = EstimateStage(load_config(overrides=["estimate.verify_workers=1", f"estimate.csa6d.redraws={redraws}"]),
+                            src.catalogue)
+        real, draws = est.estimator.estimate, []
+
+        def first_draw_off(*a, draw=0, **k):
+            draws.append(draw)
+            res = real(*a, draw=draw, **k)
+            for r in res if draw == 0 else []:
+                if r.ok:
+                    far = np.eye(4)
+                    far[2, 3] = 0.5
+                    r.T_cam_obj = far @ r.T_cam_obj
+                    r.alternatives = [(far @ T, c) for T, c in (r.alternatives or [])]
+            return res
+        est.estimator.estimate = first_draw_off
+        q = est.step(copy.deepcopy(p))[0]
+        out[redraws] = {e["name"]: e["verify"]["score"] for e in q.meta["estimates"]}
+        poor = [n for n, v in out[0].items() if v < 0.3]
+        assert (max(draws) == 0) == (redraws == 0) and est.counts["redrawn"] == (len(poor) if redraws else 0)
+        est.close()
+    assert set(out[0]) == set(out[2]) and len(poor) >= 2          # the search itself recovers some
+    assert all(out[2][n] > 0.5 for n in poor)
+    # draw 0 is the frame's own sampling; another draw samples other points
+    e = EstimateStage(cfg, src.catalogue).estimator
+    rgb, depth = np.asarray(p.arrays["rgb"]), np.asarray(p.arrays["depth"], np.float32)
+    K = np.asarray(p.meta["K"], float).reshape(3, 3)
+    mask = {m["name"]: np.asarray(p.arrays["mask"]) == m["index"] for m in p.meta["masks"][:1]}
+    a, b, c = (e.estimate(rgb, depth, K, mask, frame=p.seq, draw=d)[0] for d in (0, 0, 1))
+    assert np.array_equal(a.T_cam_obj, b.T_cam_obj) and not np.array_equal(a.T_cam_obj, c.T_cam_obj)

@@ -85,7 +85,7 @@ class EstimateStage:
             kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
             self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels,
                                                        bf16=c.precision == "bf16", hypotheses=c.hypotheses,
-                                                       batch_objects=c.batch_objects, **kw)
+                                                       batch_objects=c.batch_objects, seed=c.seed, **kw)
             self.estimator.warm_up()        # before the stage reports ready: live, the first frames are not lost to it
             _warm_up_fitting()
             if catalogue is not None:
@@ -119,7 +119,7 @@ class EstimateStage:
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
                        "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0, "quick": 0,
-                       "superseded": 0, "by_alternative": 0}
+                       "superseded": 0, "by_alternative": 0, "redrawn": 0}
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
@@ -318,6 +318,8 @@ class EstimateStage:
         previous = self._kept if hold and self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0 else {}
         fitted = settle(results, depth, K, sel, self._points, self.verify_cfg, self.refine_cfg, self.estimator.hypotheses,
                         rgb=rgb, colours_of=self._colours, previous_of=previous.get, pool=self.verify_pool)
+        if not by_network and self.verify_cfg.enabled:
+            self._redraw(results, fitted, rgb, depth, K, sel, seq, previous)
         ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
                  "n_points": int(r.n_points)} for r in results if r.ok]
         for e in ests:
@@ -343,6 +345,29 @@ class EstimateStage:
         skipped = [{"name": r.name, "reason": r.skipped_reason} for r in results if not r.ok]
         skipped += [{"name": n, "reason": why} for n, why in poor.items()]
         return ests, skipped, poor
+
+    def _redraw(self, results: list, fitted: dict, rgb, depth, K, sel: dict, seq: int, previous: dict) -> None:
+        """Label masks: an object whose best pose scores below ``estimate.csa6d.redraw_below`` is
+        estimated again on other draws of its points (``redraws``), and the best-fitting search
+        kept (``results`` and ``fitted`` updated in place). The network's hypotheses hinge on the
+        sampled points: an object none of whose hypotheses lead to a pose that explains the depth
+        is often found on another draw (the real ycbv-sample 0001's mustard bottle)."""
+        from fitting.search import settle
+        c = self.cfg.estimate.csa6d
+        for draw in range(1, c.redraws + 1):
+            low = {r.name: k for k, r in enumerate(results)
+                   if r.ok and r.name in fitted and fitted[r.name].score.score < c.redraw_below}
+            if not low:
+                return
+            again = self.estimator.estimate(rgb, depth, K, {n: sel[n] for n in low}, frame=seq, draw=draw)
+            refit = settle(again, depth, K, sel, self._points, self.verify_cfg, self.refine_cfg, self.estimator.hypotheses,
+                           rgb=rgb, colours_of=self._colours, previous_of=previous.get, pool=self.verify_pool)
+            self.counts["redrawn"] += len(low)
+            for r in again:
+                f = refit.get(r.name)
+                if f is not None and f.score.score > fitted[r.name].score.score:
+                    results[low[r.name]] = r
+                    fitted[r.name] = f
 
     def _search_behind(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, alts: Optional[dict] = None,
                        elsewhere=frozenset()) -> None:
