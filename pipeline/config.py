@@ -85,6 +85,7 @@ class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
     threads: int = Field(0, ge=0, description="0 = the process's share of the cores")   # torch threads per estimate process; 0: cores / replicas
     redraws: int = Field(5, ge=0)   # label masks: an object whose best pose scores below redraw_below is estimated again on another draw of its points, up to this many times (the best fit kept)
     redraw_below: float = Field(0.3, ge=0, le=1)
+    redraw_wait: int = Field(10, ge=0)   # frames: an object whose redraws all fitted below redraw_below gets none for this many frames (a mostly hidden object is searched on every frame)
     seed: int = Field(0, ge=0)      # the point sampling's seed (each object's draw: seed, frame, object); results vary with it (python -m benchmarks real --seeds)
     batch_objects: bool = False     # one batched forward per frame (faster on a GPU); false: one per object, so that an object's pose does not depend on the frame's other objects to the bit (estimate replicas sharing the objects give one process's output)
 

@@ -123,6 +123,7 @@ class EstimateStage:
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
+        self._redraw_failed: dict = {}      # name -> frame whose redraws all fitted it poorly
         self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
@@ -351,14 +352,19 @@ class EstimateStage:
         estimated again on other draws of its points (``redraws``), and the best-fitting search
         kept (``results`` and ``fitted`` updated in place). The network's hypotheses hinge on the
         sampled points: an object none of whose hypotheses lead to a pose that explains the depth
-        is often found on another draw (the real ycbv-sample 0001's mustard bottle)."""
+        is often found on another draw (the real ycbv-sample 0001's mustard bottle). An object
+        whose redraws all fit poorly gets none for ``redraw_wait`` frames (a mostly hidden
+        object, searched on every frame, would pay for them on every frame)."""
         from fitting.search import settle
         c = self.cfg.estimate.csa6d
+        tried = set()
         for draw in range(1, c.redraws + 1):
             low = {r.name: k for k, r in enumerate(results)
-                   if r.ok and r.name in fitted and fitted[r.name].score.score < c.redraw_below}
+                   if r.ok and r.name in fitted and fitted[r.name].score.score < c.redraw_below
+                   and seq - self._redraw_failed.get(r.name, -(1 << 30)) > c.redraw_wait}
             if not low:
-                return
+                break
+            tried |= set(low)
             again = self.estimator.estimate(rgb, depth, K, {n: sel[n] for n in low}, frame=seq, draw=draw)
             refit = settle(again, depth, K, sel, self._points, self.verify_cfg, self.refine_cfg, self.estimator.hypotheses,
                            rgb=rgb, colours_of=self._colours, previous_of=previous.get, pool=self.verify_pool)
@@ -368,6 +374,11 @@ class EstimateStage:
                 if f is not None and f.score.score > fitted[r.name].score.score:
                     results[low[r.name]] = r
                     fitted[r.name] = f
+        for name in tried:
+            if fitted[name].score.score < c.redraw_below:
+                self._redraw_failed[name] = seq
+            else:
+                self._redraw_failed.pop(name, None)
 
     def _search_behind(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, alts: Optional[dict] = None,
                        elsewhere=frozenset()) -> None:
