@@ -233,6 +233,7 @@ class PartMerge:
         self.parts: dict[int, dict[int, Packet]] = {}    # seq -> replica -> its part
         self.first_at: dict[int, float] = {}            # seq -> when its first part came (live)
         self.eos: dict[int, Packet] = {}
+        self.latest: dict[int, int] = {}               # replica -> the newest seq it sent (a part or its end)
         self.last = -1
         self.dropped = 0        # parts sent again or (live) later than their frame
         self.partial = 0        # live: frames that went on without every replica's part
@@ -244,13 +245,21 @@ class PartMerge:
 
     @property
     def waiting(self) -> bool:
-        """Offline: parts (or end markers) wait for a part or frame that has not come (lost on the way)."""
-        return not self.live and (bool(self.parts) or 0 < len(self.eos) < self.n
-                                  or (len(self.eos) == self.n and not self._eos_due()))
+        """Offline: a part or a whole frame was lost on the way -- a replica has sent a later frame
+        (or its end marker) than one it has not sent. A part that waits for a slower replica still
+        at work is not lost."""
+        if self.live:
+            return False
+        ks = range(1, self.n + 1)
+        if any(self.latest.get(k, -1) > seq for seq, parts in self.parts.items() for k in ks if k not in parts):
+            return True
+        nxt = self.last + 1
+        return nxt not in self.parts and all(self.latest.get(k, -1) > nxt for k in ks) and not self._eos_due()
 
     def push(self, p: Packet) -> list[Packet]:
         """Add one replica's part; returns the frames now due, in order."""
         k = int(p.meta.get("replica", 1))
+        self.latest[k] = max(self.latest.get(k, -1), p.seq)
         if p.is_eos:
             self.eos[k] = p
             return self.due(flush=self.live and len(self.eos) == self.n)

@@ -319,6 +319,7 @@ class StageRunner:
         finished = False
         missing_since = None                # sink: since when frame obj.next_seq has been lost
         drop_once = self.spec.extra.get("drop_once")     # fault tests: lose this frame once here
+        skip_upto = -1                      # estimate replicas sharing the objects: frames of theirs already passed
         merge = None
         if self.kind == "track" and self.share == "objects":     # every frame's parts from the replicas, joined
             from .replicas import PartMerge
@@ -375,8 +376,17 @@ class StageRunner:
                     if self.spec.extra.get("standalone"):
                         self.stop.set()
                 continue
-            if self.kind == "estimate" and self.share == "objects" and not p.is_eos and p.seq <= obj.last_seq:
-                continue        # sent again for a restarted replica: this one's part of it has gone on
+            if self.kind == "estimate" and self.share == "objects" and not p.is_eos:
+                # frames sent again for a restarted replica: this one's parts of them have gone on;
+                # the stream replayed from its start for a restarted track stage: all of it again
+                if self.replay.is_set():
+                    self.replay.clear()
+                    skip_upto = -1
+                if self.resend.is_set():
+                    self.resend.clear()
+                    skip_upto = obj.last_seq
+                if p.seq <= skip_upto:
+                    continue
             if self.kind == "estimate" and self.replicas > 1:
                 p.meta["replica"] = self.replica
             for r in (merge.push(p) if merge is not None else [p]):

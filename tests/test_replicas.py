@@ -103,12 +103,13 @@ def test_objects_are_owned_by_catalogue_index_and_parts_join_in_catalogue_order(
     assert [owner(n, names, 2) for n in names] == [1, 2, 1, 2, 1]
     assert owner("x", names, 3) == owner("x", [], 3) in (1, 2, 3)       # not in the catalogue: by name, alike everywhere
     m = PartMerge(2, names)
-    assert m.push(_part(0, 2, ["d", "b"], stage_ms={"estimate": 30.0}, poor_fit=["b"])) == [] and m.waiting
+    assert m.push(_part(0, 2, ["d", "b"], stage_ms={"estimate": 30.0}, poor_fit=["b"])) == []
+    assert not m.waiting              # replica 1 is still at work on frame 0: nothing lost
     (f,) = m.push(_part(0, 1, ["e", "a"], stage_ms={"estimate": 50.0}, poor_fit=[]))
     assert [e["name"] for e in f.meta["estimates"]] == ["a", "b", "d", "e"]
     assert f.meta["stage_ms"] == {"estimate": 50.0} and f.meta["poor_fit"] == ["b"] and "replica" not in f.meta
     # offline: strictly in order, parts sent again dropped; a frame lost on the way is waited for
-    assert m.push(_part(2, 1)) == [] and m.push(_part(2, 2)) == [] and m.waiting
+    assert m.push(_part(2, 1)) == [] and not m.waiting and m.push(_part(2, 2)) == [] and m.waiting
     assert m.push(_part(0, 1)) == [] and m.dropped == 1
     assert [p.seq for p in m.push(_part(1, 2)) + m.push(_part(1, 1))] == [1, 2]
     assert m.push(_part(3, 1, eos=True, drops={"segment": 1}, estimate_counts={"network": 2, "refined": 5})) == []
