@@ -51,9 +51,10 @@ def terminated() -> bool:
 
 def install_terminate():
     """SIGTERM (a service manager, ``kill``) stops a run as Ctrl-C does -- every stage stopped,
-    the output finalised, the summary printed -- and the run exits 143 (:func:`terminated`); without it the run's stage processes outlived it and
-    its output was never finalised. Main thread only, and only over the default disposition;
-    returns the previous one (None if nothing changed)."""
+    the output finalised, the summary printed -- and the run exits 143 (:func:`terminated`);
+    without it the run's stage processes outlived it and its output was never finalised. Main
+    thread only, and only over the default disposition; returns the previous one (None if
+    nothing changed)."""
     if threading.current_thread() is not threading.main_thread():
         return None
     before = signal.getsignal(signal.SIGTERM)
