@@ -120,8 +120,13 @@ def run(args) -> int:
     if args.in_process:
         if realtime:
             raise PipelineError("--in-process runs offline only")
+        from pipeline import interrupt
         from pipeline.inprocess import run_inprocess
-        summary = run_inprocess(args.input, args.output, cfg)
+        before = interrupt.install_terminate()      # SIGTERM as Ctrl-C: the sink finalises what it has
+        try:
+            summary = run_inprocess(args.input, args.output, cfg)
+        finally:
+            interrupt.restore_terminate(before)
         print(format_summary(summary, args.output))
         print("\n".join(pre.describe()))
         return 0
