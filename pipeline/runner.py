@@ -164,6 +164,10 @@ class StageRunner:
 
     # --- main ----------------------------------------------------------------------------------
     def run(self) -> int:
+        if self.kind == "estimate" and self.cfg.estimate.estimator == "csa6d":
+            # torch (about 1.3 s) imported while this process opens its session and waits for the
+            # source's catalogue, instead of after it; the stage's own import waits for this one
+            threading.Thread(target=_preload, args=("torch",), name="preload", daemon=True).start()
         import zenoh
         spec = self.spec
         self.session = open_session(self.cfg.zenoh, spec.listen, spec.connect, listen_free=spec.listen_free)
@@ -450,6 +454,16 @@ class StageRunner:
         from .stages.track import pose_messages
         for obj_name, msg in pose_messages(p, self.keys.run):
             self.session.put(self.keys.poses(obj_name), json_bytes(msg), encoding="application/json")
+
+
+def _preload(*modules: str) -> None:
+    """Import ``modules`` (a thread's work at a stage's start); a failure is the later import's to report."""
+    import importlib
+    for m in modules:
+        try:
+            importlib.import_module(m)
+        except Exception:       # noqa: BLE001 -- raised again where the stage imports it
+            return
 
 
 def _exit_on_sigterm(signum, frame) -> None:
