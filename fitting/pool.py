@@ -53,9 +53,7 @@ def _exit_with(pid: int, every_s: float = 1.0) -> None:
             time.sleep(every_s)
             try:
                 os.kill(pid, 0)
-            except ProcessLookupError:
-                os._exit(0)
-            except PermissionError:     # pid taken by another user's process: ours is gone
+            except (ProcessLookupError, PermissionError):    # gone (or its pid taken by another user's process)
                 os._exit(0)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()

@@ -65,13 +65,13 @@ def install_terminate():
 
 
 def restore_terminate(before) -> None:
-    if before is not None and threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, before)
+    restore(before, signal.SIGTERM)
 
 
-def restore(before) -> None:
+def restore(before, signum: int = signal.SIGINT) -> None:
+    """Put back the disposition of ``signum`` that install() (or install_terminate()) returned."""
     if before is not None and threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, before)
+        signal.signal(signum, before)
 
 
 def interrupted() -> bool:
