@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override for every run")
     a = ap.parse_args(argv)
     from pipeline.config import load_config
-    from pipeline.orchestrator import run_pipeline
+    from pipeline.orchestrator import run_pipeline, stop_stage_server
     from recordings import topics as T
     rec = demo_recording()
     rows = []
@@ -81,6 +81,7 @@ def main(argv=None) -> int:
                     continue
                 cfg = load_config(overrides=over + a.set)
                 out = os.path.join(d, "live.mcap")
+                stop_stage_server()          # "ready s": each run starts as a fresh command does
                 s = run_pipeline(rec, out, cfg, realtime=True, progress=False).summary
                 est = s["stage_time"].get("estimate", {})
                 lat = s.get("latency", {})

@@ -187,6 +187,7 @@ class RunConfig(Section, path="run", error=ConfigError):
     resend_after_s: float = Field(5.0, gt=0, description="seconds")   # offline: a frame missing this long while later ones wait is asked for again
     secret_file: str = ""            # the run's secret for stages started by hand (csa6d stage; a path from the working folder); CSA6D_RUN_SECRET overrides it; csa6d run makes a fresh one unless set (docs/zenoh.md)
     max_message_mb: float = Field(256.0, gt=0, description="MiB")   # a data message (frame, masks, estimates, tracks) larger than this is dropped unread
+    start_method: Literal["auto", "forkserver", "spawn"] = "auto"   # how csa6d run starts its stage processes: forkserver (a fresh process that imported the stages' modules once, about 0.6 s less until ready) where the OS has one (auto), else spawn (each imports them itself)
 
 
 _ROS_NAME = r"^[A-Za-z_][A-Za-z0-9_]*$"                                  # ROS 2 node names

@@ -1,7 +1,11 @@
 """``csa6d run``: start every stage as its own process over one Zenoh network and supervise.
 
-The orchestrator's session listens on a loopback endpoint; each stage (spawned, never
-forked) connects to it and listens on its own loopback port so peers link directly. Each
+The orchestrator's session listens on a loopback endpoint; each stage connects to it and listens
+on its own loopback port so peers link directly. A stage process is never a fork of the
+orchestrator (which holds a Zenoh session's threads): it comes from a ``forkserver``, a fresh
+process that imported the stages' modules once (:data:`STAGE_PRELOAD`), or is spawned
+(``run.start_method``; stages whose thread pools are limited are always spawned, with the limits
+in their environment). Each
 stage gets the run's secret with its spec (:mod:`pipeline.envelope`: every message carries its
 authenticator). The source starts only when every stage has said, in an authenticated status
 message, that it is ready. If a stage dies,
@@ -32,9 +36,60 @@ from .runner import StageSpec, stage_main
 from .stages.sink import partial_path
 from .transport import Keys, open_session, open_session_on_free_port, stage_kind, stage_names
 
-__all__ = ["RunResult", "Faults", "Supervisor", "run_pipeline"]
+__all__ = ["RunResult", "Faults", "Supervisor", "run_pipeline", "STAGE_PRELOAD", "start_stage_server",
+           "stop_stage_server"]
 
 log = logging.getLogger(__name__)
+
+# What every stage process imports before it is ready, imported once by the forkserver that the
+# stages are forked from: 0.3-0.8 s of CPU per process otherwise, five processes on two cores
+# (csa6d run demo/demo.mcap: ready 2.4 s after the launch against 3.1 s spawned). Not torch: only
+# the estimate process (and a network segmenter's) needs it, and it imports it in a thread while
+# it opens its session; in the server it would hold up every stage by its 1.3 s.
+STAGE_PRELOAD = ("pipeline.runner", "pipeline.stages.source", "pipeline.stages.segment", "pipeline.stages.estimate",
+                 "pipeline.stages.track", "pipeline.stages.sink", "pipeline.foxglove_scene", "recordings.reader",
+                 "recordings.writer", "tracking.tracker", "fitting.refine", "fitting.pool", "scipy.spatial",
+                 "scipy.optimize", "cv2")
+
+
+def _forkserver_context(cfg: PipelineConfig):
+    """The forkserver context the stages start from, or None to spawn them (``run.start_method``)."""
+    method = cfg.run.start_method
+    if method == "spawn" or "forkserver" not in mp.get_all_start_methods():
+        if method == "forkserver":
+            raise PipelineError("run.start_method = \"forkserver\": this OS has no forkserver start method "
+                                "(use \"auto\" or \"spawn\")")
+        return None
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(STAGE_PRELOAD))     # no effect once this process's forkserver runs
+    return ctx
+
+
+def start_stage_server(cfg: PipelineConfig) -> None:
+    """Start the forkserver now, so that it imports the stages' modules while the command does
+    its own checks (csa6d run: the recording's preflight); a no-op with ``run.start_method = "spawn"``.
+    The server, and every stage forked from it, starts with SIGINT ignored: a Ctrl-C during its
+    imports is the orchestrator's to handle, not a KeyboardInterrupt that ends the server."""
+    if _forkserver_context(cfg) is None:
+        return
+    from multiprocessing import forkserver
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        forkserver.ensure_running()         # started again if it died
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, before)
+
+
+def stop_stage_server() -> None:
+    """End this process's forkserver (the next run starts a fresh one): the benchmarks time each
+    run's start as a fresh command's. A server outlives runs otherwise (a later run in the same
+    process starts its stages in about 0.7 s less)."""
+    from multiprocessing import forkserver
+    stop = getattr(forkserver._forkserver, "_stop", None)     # CPython's own (its tests use it)
+    if stop is not None:
+        stop()
 
 
 @dataclass
@@ -156,6 +211,7 @@ class Supervisor:
         self.cfg_dict = config_to_dict(cfg)
         self.cfg_dict.pop("base_dir", None)
         self.ctx = mp.get_context("spawn")
+        self.fork_ctx = _forkserver_context(cfg)
         self.level = logging.getLogger().getEffectiveLevel()
         self.procs: dict[str, mp.Process] = {}
         self.t_launch = time.perf_counter()
@@ -191,15 +247,33 @@ class Supervisor:
                                 "drop_once": drop[1] if drop and drop[0] == name and not restarted else None})
 
     def _start(self, name: str, restarted: bool = False, replayed: bool = False) -> None:
-        self.procs[name] = self.ctx.Process(target=stage_main, args=(self._spec(name, restarted, replayed),),
-                                            name=f"csa6d-{name}", daemon=False)
-        with _thread_limits(name, self.cfg):
-            self.procs[name].start()
+        from .replicas import stage_threads
+        spec = self._spec(name, restarted, replayed)
+        ctx = self.ctx
+        if self.fork_ctx is not None and not stage_threads(stage_kind(name), self.cfg):
+            ctx = self.fork_ctx                 # the server's environment is its start's: this one's now goes along
+            spec.environ = dict(os.environ)
+        proc = ctx.Process(target=stage_main, args=(spec,), name=f"csa6d-{name}", daemon=False)
+        if ctx is self.fork_ctx:
+            start_stage_server(self.cfg)
+        try:
+            with _thread_limits(name, self.cfg):
+                proc.start()
+        except (OSError, EOFError) as e:    # the forkserver died (e.g. killed) or no process could be made
+            raise StageFailure(f"stage {name} could not be started: {type(e).__name__}: {e}") from None
+        self.procs[name] = proc
 
     # --- the four phases ---------------------------------------------------------------------------
     def launch(self) -> None:
-        for name in reversed(self.stages):      # sink first: it must be listening before anything flows
-            self._start(name)
+        # the estimate processes first (the longest start: torch, the checkpoint, warm-ups), then from the
+        # sink up; nothing flows before every stage is ready
+        from . import interrupt
+        first = [n for n in self.stages if stage_kind(n) == "estimate"]
+        with interrupt.deferred():          # a Ctrl-C between a process's start and its record leaves no orphan
+            for name in first + [n for n in reversed(self.stages) if n not in first]:
+                self._start(name)
+                if self.interrupted():
+                    raise KeyboardInterrupt
 
     def await_ready(self) -> None:
         """Until every stage said it is ready; StageFailure when one failed or the time ran out."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import os
 import queue
 import signal
 import sys
@@ -60,6 +61,7 @@ class StageSpec:
     ignore_sigint: bool = False
     log_level: int = logging.WARNING
     secret: str = ""                 # the run's secret (hex), from the orchestrator; "" = configured_secret() or none
+    environ: Optional[dict] = None   # the process's environment, set first (a forkserver's child has the server's)
     extra: dict = field(default_factory=dict)
 
 
@@ -471,7 +473,10 @@ def _exit_on_sigterm(signum, frame) -> None:
 
 
 def stage_main(spec: StageSpec) -> None:
-    """Entry point of a spawned stage process."""
+    """Entry point of a stage process (spawned, or forked from csa6d run's forkserver)."""
+    if spec.environ is not None:
+        os.environ.clear()
+        os.environ.update(spec.environ)
     logging.basicConfig(level=spec.log_level, format=f"%(levelname)s [{spec.name}] %(name)s: %(message)s")
     if spec.ignore_sigint:
         signal.signal(signal.SIGINT, signal.SIG_IGN)   # the orchestrator coordinates Ctrl-C

@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.inprocess import run_inprocess
-from pipeline.orchestrator import Faults, run_pipeline
+from pipeline.orchestrator import Faults, run_pipeline, start_stage_server
 from pipeline.report import format_summary
 from recordings.reader import open_recording
 from recordings.results import read_detections, read_metadata
@@ -53,6 +53,26 @@ def test_offline_run_equals_sequential_in_process_run(recording, tmp_path):
     assert read_metadata(tmp_path / "z.mcap", "csa6d.run") is not None
     assert open_recording(recording).catalogue.names == \
         __import__("recordings.info", fromlist=["x"]).inspect(tmp_path / "z.mcap").catalogue.names
+
+
+def test_spawned_stages_write_what_stages_from_the_forkserver_write(recording, tmp_path):
+    outs = {}
+    for method in ("forkserver", "spawn"):
+        cfg = load_config(overrides=ORACLE + [f'run.start_method="{method}"'])
+        res = run_pipeline(recording, str(tmp_path / f"{method}.mcap"), cfg, progress=False)
+        assert res.exit_code == 0, (method, res.error)
+        outs[method] = str(tmp_path / f"{method}.mcap")
+    same_results(outs["forkserver"], outs["spawn"])
+
+
+def test_a_stage_from_the_forkserver_has_the_environment_of_its_run(recording, tmp_path, monkeypatch):
+    """The forkserver keeps the environment it started with; each stage gets the run's: here a
+    ROS_DOMAIN_ID set after the server started, out of range, which the sink refuses."""
+    start_stage_server(load_config())
+    monkeypatch.setenv("ROS_DOMAIN_ID", "999")
+    cfg = load_config(overrides=ORACLE + ["ros2.publish=true"])
+    res = run_pipeline(recording, str(tmp_path / "e.mcap"), cfg, progress=False)
+    assert res.exit_code == 1 and res.failed_stage == "sink" and "ROS_DOMAIN_ID='999'" in res.error, res.error
 
 
 def test_a_free_port_taken_before_zenoh_binds_it_is_chosen_again(monkeypatch):
@@ -284,7 +304,14 @@ def test_ctrl_c_while_the_stages_start(recording, tmp_path, twice):
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                          preexec_fn=default_sigint)
     try:
-        time.sleep(2.5)                    # python is up, the stage processes are being spawned
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and p.poll() is None:     # the stage processes are being started
+            ps = subprocess.run(["ps", "-o", "cmd=", "-g", str(p.pid)], capture_output=True, text=True).stdout
+            if "multiprocessing" in ps:
+                break
+            time.sleep(0.02)
+        time.sleep(0.2)
+        assert p.poll() is None, "the run ended before the test could interrupt its start"
         t0 = time.monotonic()
         os.killpg(p.pid, signal.SIGINT)
         if twice:

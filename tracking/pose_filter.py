@@ -93,9 +93,10 @@ measurement. Scaling that covariance by the learned factors instead (the velocit
 moving object's velocity far less uncertain than its prior and the measurements say, and the
 track lagging.
 
-Two numerically identical paths: by default predict/update run as explicit 12x12 numpy (filterpy's
-``KalmanFilter`` still holds P, F, Q, R, H); ``use_filterpy_update = true`` calls
-``KalmanFilter.predict`` / ``update`` (about 3x slower).
+Two numerically identical paths: by default predict/update run as explicit 12x12 numpy on P, F, Q,
+R, H held in :class:`FilterMatrices`; ``use_filterpy_update = true`` holds them in filterpy's
+``KalmanFilter`` and calls its ``predict`` / ``update`` (about 3x slower; filterpy, with the
+scipy.stats it imports, is loaded only then: 0.7 s of a track process's start-up).
 """
 from __future__ import annotations
 
@@ -103,7 +104,6 @@ from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from .config import FilterConfig, MotionModel
 from .errors import DetectionError, StampError
@@ -118,6 +118,16 @@ __all__ = ["PoseFilter", "Innovation", "FilterRecord", "SmoothedTrack", "smooth_
 
 _H = np.hstack([np.eye(6), np.zeros((6, 6))])
 _I12 = np.eye(12)
+
+
+class FilterMatrices:
+    """The error state's matrices, the attributes of filterpy's ``KalmanFilter`` that the numpy path
+    uses: ``x`` (12, 1), ``P`` (12, 12), ``F`` (12, 12), ``Q`` (12, 12), ``R`` (6, 6), ``H`` (6, 12)."""
+    __slots__ = ("x", "P", "F", "Q", "R", "H")
+
+    def __init__(self):
+        self.x, self.P, self.F, self.Q = np.zeros((12, 1)), np.eye(12), np.eye(12), np.eye(12)
+        self.R, self.H = np.eye(6), np.zeros((6, 12))
 
 
 def check_pose(T: np.ndarray, what: str = "pose") -> np.ndarray:
@@ -202,7 +212,11 @@ class PoseFilter:
         self.imm.reset()
         if not self._replaying:
             self._warm = [(self._T.copy(), self._stamp, confidence)] if self.noise.warming else None
-        kf = KalmanFilter(dim_x=12, dim_z=6)
+        if config.use_filterpy_update:
+            from filterpy.kalman import KalmanFilter
+            kf = KalmanFilter(dim_x=12, dim_z=6)
+        else:
+            kf = FilterMatrices()
         kf.H = _H.copy()
         kf.x = np.zeros((12, 1))
         kf.R = self.noise.noise(confidence)
@@ -287,8 +301,9 @@ class PoseFilter:
         return self._stamp
 
     @property
-    def kf(self) -> KalmanFilter:
-        """The underlying filterpy KalmanFilter holding P, F, Q, R, H (x stays 0 between steps)."""
+    def kf(self) -> "FilterMatrices":
+        """P, F, Q, R, H of the error state (x stays 0 between steps): a :class:`FilterMatrices`, or
+        filterpy's ``KalmanFilter`` with ``use_filterpy_update``."""
         return self._kf
 
     # --- predict ----------------------------------------------------------------------------

@@ -102,6 +102,9 @@ def run(args) -> int:
         return 1 if any(r.status == "failed" for r in rows) else 0
     args.input = inputs[0]
     cfg = load_config(args.config, overrides_from_args(args))
+    if not args.in_process:
+        from pipeline.orchestrator import start_stage_server
+        start_stage_server(cfg)         # it imports the stages' modules during the checks below
     from pipeline.ros2.camera import ROS2_INPUT
     if args.input == ROS2_INPUT and not os.path.exists(args.input):
         return _run_ros2(args, cfg)
