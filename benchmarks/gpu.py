@@ -10,7 +10,9 @@ autocast:
 
 * ``image``: ``Estimator.estimate`` per image (crops + forward + refiner + poses), ms per image;
 * ``network``: the forward + refiner alone on prepared crops, ms per image;
-* ``network, B images``: B images' crops (B x objects) in one forward, ms per image.
+* ``network, B images``: B images' crops (B x objects) in one forward, ms per image;
+* ``verification scores``: one object's 120 candidate poses scored against the depth
+  (``estimate.verify.scoring_device``), numpy on the CPU and torch on the device, ms per object.
 
 The paper reports 18.3 ms per image on a GTX 1080 Ti; the target here is <= 5 ms per image on
 an H100. Without CUDA (or ``--device cuda`` unavailable) it says so and exits 0; ``--device
@@ -59,6 +61,39 @@ def _median_ms(fn: Callable[[], object], sync: Callable[[], None], warmup: int, 
     return statistics.median(times) * 1e3
 
 
+def _scoring_rows(dev, sync, args, n_poses: int = 120) -> None:
+    """The verification's depth scores of one object's candidate poses (``estimate.verify.scoring_device``):
+    numpy on the CPU against torch on ``dev`` (a 10 cm box of 2000 model points, 500 observed points,
+    ``n_poses`` poses about the true one, as one search scores them)."""
+    import numpy as np
+    from fitting.refine import masked_points
+    from fitting.verify import point_spacing, pose_scores
+    from geometry.lie import se3_exp
+    rng = np.random.default_rng(0)
+    K = np.array([[1066.778, 0.0, 312.9869], [0.0, 1067.487, 241.3109], [0.0, 0.0, 1.0]])
+    side = rng.integers(0, 3, 2000)
+    pts = rng.uniform(-0.05, 0.05, (2000, 3))
+    pts[np.arange(2000), side] = np.sign(rng.normal(size=2000)) * 0.05        # on the faces
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 0.7]
+    P = pts @ T[:3, :3].T + T[:3, 3]
+    u = np.rint(K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]).astype(int)
+    v = np.rint(K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]).astype(int)
+    depth = np.zeros((480, 640), np.float32)
+    mask = np.zeros((480, 640), bool)
+    for ui, vi, z in sorted(zip(u, v, P[:, 2]), key=lambda r: -r[2]):       # nearest last: a crude z-buffer
+        depth[vi - 2:vi + 3, ui - 2:ui + 3] = z
+        mask[vi - 2:vi + 3, ui - 2:ui + 3] = True
+    obs = masked_points(depth, K, mask, 500)
+    spacing = point_spacing(pts)
+    Ts = np.stack([T @ se3_exp(np.r_[rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.3]) for _ in range(n_poses)])
+    reps = max(3, args.repeats // 10)
+    ms = _median_ms(lambda: pose_scores(Ts, obs, depth, K, mask, pts, 0.01, spacing), lambda: None, 1, reps)
+    print(f"| fp64 | verification scores, {n_poses} poses of one object, numpy on the CPU | {ms:.2f} |", flush=True)
+    ms = _median_ms(lambda: pose_scores(Ts, obs, depth, K, mask, pts, 0.01, spacing, device=str(dev)), sync, 1, reps)
+    print(f"| fp64 | verification scores, {n_poses} poses of one object, torch on {dev} | {ms:.2f} |", flush=True)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks gpu", description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cuda", help="cuda (default), cuda:N or cpu")
@@ -100,6 +135,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             many = crops * b
             ms = _median_ms(lambda: est._run(many), sync, max(2, args.warmup // 2), max(5, args.repeats // 2)) / b
             print(f"| {prec} | network + refiner, {b} images in one forward | {ms:.2f} |", flush=True)
+    _scoring_rows(dev, sync, args)
     if dev.type == "cuda":
         print(f"\npeak GPU memory {torch.cuda.max_memory_allocated(dev) / 2**20:.0f} MiB; "
               f"paper: 18.3 ms per image on a GTX 1080 Ti; target <= 5 ms per image on an H100")

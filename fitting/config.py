@@ -62,6 +62,7 @@ class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     min_support: float = Field(0.0, ge=0, le=1)      # ... and one of whose model points seen at its best pose (z-buffer of the model alone) less than this share fall inside its mask (0 = off)
     reject_memory: int = Field(0, ge=0)              # such a dropped object stays dropped, unsearched, while its mask overlaps the dropped one by reject_iou, up to this many frames (0 = search every frame)
     reject_iou: float = Field(0.7, gt=0, le=1)
+    scoring_device: str = Field("auto", pattern=r"^(auto|numpy|cpu|cuda(:[0-9]+)?)$")   # the candidate poses' depth scores: numpy, or torch on this device (fitting.torch_scores); auto: torch on the network's device when that is a GPU, else numpy
 
     def __post_init__(self) -> None:
         for n in ("max_observed", "max_model_points"):

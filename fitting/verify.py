@@ -93,12 +93,16 @@ def pose_score(T_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndar
 
 def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
                 mask: np.ndarray, model_points: np.ndarray, tau: float = 0.01,
-                spacing: Optional[float] = None) -> list[PoseScore]:
+                spacing: Optional[float] = None, device: str = "numpy") -> list[PoseScore]:
     """:func:`pose_score` of each of C poses Ts_cam_obj (C, 4, 4), their visibility and pixels
     in one pass of numpy (the same values as C calls); the coverage's nearest visible model
-    point is a KD-tree per pose."""
+    point is a KD-tree per pose. ``device``: "numpy" (or "auto"), else a torch device ("cpu",
+    "cuda") that :func:`fitting.torch_scores.pose_scores` computes the same scores on."""
     pts = np.asarray(model_points, float)
     spacing = point_spacing(pts) if spacing is None else spacing
+    if device not in ("numpy", "auto"):
+        from .torch_scores import pose_scores as on_torch
+        return on_torch(Ts_cam_obj, observed_cam, depth_m, K, mask, pts, tau, spacing, device)
     P = _posed_many(pts, np.asarray(Ts_cam_obj, float).reshape(-1, 4, 4))
     if len(P) == 0:
         return []
@@ -311,7 +315,7 @@ def _colour_choice(T: np.ndarray, s: PoseScore, obs, depth, K, mask, pts_s, spac
     pre_tau = max(config.coarse_tau, config.tau)       # a twin a few degrees off scores low at tau until ICP
     pre = s.score if pre_tau == config.tau else pose_score(T, obs, depth, K, mask, pts_s, pre_tau, spacing).score
     twins = recentred_many(np.stack(_flipped(T, pts_s)), obs, pts_s, K, spacing)
-    for Tk, sk in zip(twins, pose_scores(twins, obs, depth, K, mask, pts_s, pre_tau, spacing)):
+    for Tk, sk in zip(twins, pose_scores(twins, obs, depth, K, mask, pts_s, pre_tau, spacing, config.scoring_device)):
         if sk.score < pre - 3 * config.colour_margin:
             continue
         ncc = colour_agreement(Tk, rgb, depth, K, mask, colour_points, colours, config.tau, cs)
@@ -377,6 +381,7 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
         cands.append((-2, np.asarray(previous, float)))   # the object moved little since: a candidate too
     spacing = point_spacing(pts_s)
     coarse = config.coarse_tau
+    device = config.scoring_device
     final: list = []
     n_scored = 0
 
@@ -386,14 +391,14 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
         Ts = np.stack([T for _, T in cands])
         if config.recentre:
             Ts = recentred_many(Ts, obs, pts_s, K, spacing)
-        scored = [(s, i, T) for s, (i, _), T in zip(pose_scores(Ts, obs, depth, K, mask, pts_s, config.tau, spacing),
-                                                     cands, Ts)]
+        scored = [(s, i, T) for s, (i, _), T in zip(pose_scores(Ts, obs, depth, K, mask, pts_s, config.tau, spacing,
+                                                                device), cands, Ts)]
         n_scored += len(scored)
         key = [sc[0].score for sc in scored]
         if coarse > config.tau and sum(v > _NO_FIT for v in key) < config.refine_top:
             # too few fit at tau (all a few tens of degrees off): the coarse score ranks the rest
             low = [j for j, v in enumerate(key) if v <= _NO_FIT]
-            for j, s in zip(low, pose_scores(Ts[low], obs, depth, K, mask, pts_s, coarse, spacing)):
+            for j, s in zip(low, pose_scores(Ts[low], obs, depth, K, mask, pts_s, coarse, spacing, device)):
                 key[j] = _NO_FIT * s.score
         order = sorted(range(len(scored)), key=lambda j: -key[j])
         for s, i, T in [scored[j] for j in order[:max(1, config.refine_top)]]:

@@ -340,3 +340,49 @@ def test_many_poses_scored_and_recentred_at_once_as_one_at_a_time(scene):
         assert np.array_equal(R, recentred(T, obs, pts, K, spacing))
     assert np.array_equal(moved[-1], far)                # nothing to move it by
     assert np.linalg.norm(moved[4][:3, 3] - T_gt[:3, 3]) < 0.5 * np.linalg.norm(Ts[4][:3, 3] - T_gt[:3, 3])
+
+
+def test_the_torch_scores_of_many_poses_are_the_numpy_scores(scene, monkeypatch):
+    """fitting.torch_scores (estimate.verify.scoring_device: a GPU where there is one; here
+    torch on the CPU): the same z-buffer, pixels and counts as numpy, the same coverage."""
+    import torch
+    import fitting.torch_scores
+    from fitting.refine import masked_points
+    from fitting.torch_scores import zbuffer_visible_many as zb_torch
+    from fitting.verify import point_spacing, pose_scores
+    from fitting.visibility import zbuffer_visible_many
+    T_gt, depth, mask, pts = scene
+    obs = masked_points(depth, K, mask, 500)
+    spacing = point_spacing(pts)
+    rng = np.random.default_rng(7)
+    Ts = [T_gt, flip(T_gt, (1, 0, 0), 90), flip(T_gt, (0, 0, 1), 180)]
+    Ts += [T_gt @ se3_exp(np.r_[rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.3]) for _ in range(14)]
+    far = T_gt.copy()
+    far[:3, 3] = [0.0, 0.0, -1.0]                        # behind the camera: nothing visible
+    half = T_gt.copy()
+    half[:3, 3] = [0.0, 0.0, 0.03]                       # straddling the camera plane: some points behind it
+    Ts = np.stack(Ts + [far, half])
+    numpy_scores = pose_scores(Ts, obs, depth, K, mask, pts, 0.01, spacing)
+    torch_scores = pose_scores(Ts, obs, depth, K, mask, pts, 0.01, spacing, device="cpu")
+    assert len(torch_scores) == len(Ts) and torch_scores[-2].score == 0.0
+    for a, b in zip(numpy_scores, torch_scores):
+        assert (a.agree, a.violate) == (b.agree, b.violate)
+        assert abs(a.coverage - b.coverage) <= 1.0 / len(obs) and abs(a.score - b.score) <= 1.0 / len(obs)
+    assert sum(a == b for a, b in zip(numpy_scores, torch_scores)) >= len(Ts) - 1
+    P = np.stack([pts @ T[:3, :3].T + T[:3, 3] for T in Ts])
+    want = zbuffer_visible_many(P, spacing, 0.005, K)
+    assert np.array_equal(zb_torch(torch.as_tensor(P), spacing, 0.005, K).numpy(), want)
+    monkeypatch.setattr(fitting.torch_scores, "_MAX_CELLS", 10)     # one pose at a time: the same
+    assert np.array_equal(zb_torch(torch.as_tensor(P), spacing, 0.005, K).numpy(), want)
+
+
+def test_the_search_with_torch_scores_keeps_the_pose_of_numpy_scores(scene):
+    T_gt, depth, mask, pts = scene
+    wrong = flip(T_gt, (0, 1, 0), 90) @ se3_exp(np.array([0.05, 0.04, -0.03, 0.01, -0.008, 0.006]))
+    runs = [verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, scoring_device=d),
+                        RefineConfig(enabled=True)) for d in ("numpy", "cpu")]
+    assert runs[0].index == runs[1].index and runs[0].n_scored == runs[1].n_scored
+    np.testing.assert_allclose(runs[1].T_cam_obj, runs[0].T_cam_obj, atol=1e-9)
+    assert adds(runs[1].T_cam_obj, T_gt, pts) < 0.006
+    with pytest.raises(ConfigError, match="scoring_device"):
+        VerifyConfig(scoring_device="gpu")

@@ -107,6 +107,10 @@ class EstimateStage:
         self.track_refine_cfg = dataclasses.replace(self.refine_cfg, visibility=t.refine_visibility,
                                                     max_observed=observed, max_num_iterations=iterations)
         self.verify_cfg = cfg.estimate.verify
+        if self.verify_cfg.scoring_device == "auto":     # torch on the network's GPU, else numpy
+            gpu = self.kind != "oracle" and cfg.estimate.csa6d.device.startswith("cuda")
+            self.verify_cfg = dataclasses.replace(self.verify_cfg,
+                                                  scoring_device=cfg.estimate.csa6d.device if gpu else "numpy")
         self.catalogue = catalogue
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
         # tracking by refinement (track.mode = "refine"): poses predicted by the track stage
