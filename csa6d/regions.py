@@ -432,10 +432,58 @@ def resting_heights(points: np.ndarray, min_probability: float = 0.02, n_hull: i
     return np.array([np.ptp(p @ Ti[2, :3]) for Ti, k in zip(T, keep) if k])
 
 
-def model_resting_heights(names, catalogue) -> list:
-    """Per named object of ``catalogue`` its :func:`resting_heights` (empty for a name it lacks)."""
-    return [resting_heights(np.asarray(catalogue.by_name(n).points, float)) if n in catalogue else np.zeros(0)
-            for n in names]
+def cache_dir() -> Optional[str]:
+    """Where computed model data is kept between runs: ``CSA6D_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/csa6d`` or ``~/.cache/csa6d``; None when ``CSA6D_CACHE_DIR`` is empty (no cache)."""
+    import os
+    env = os.environ.get("CSA6D_CACHE_DIR")
+    if env is not None:
+        return env or None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "csa6d")
+
+
+def _cached_resting_heights(points: np.ndarray, folder: Optional[str]) -> np.ndarray:
+    """:func:`resting_heights` of ``points``, kept in ``folder`` under the hash of the points
+    and the trimesh version (the segment stage's start: 1.6 s for the 21 YCB-Video objects,
+    trimesh's import included, against 5 ms read back). A folder that cannot be written or a
+    file that cannot be read means computing them again, never an error."""
+    import hashlib
+    import os
+    p = np.ascontiguousarray(points, np.float64)
+    if folder is None:
+        return resting_heights(p)
+    try:
+        from importlib.metadata import version
+        tm = version("trimesh")
+    except Exception:           # noqa: BLE001 -- not installed as a distribution: no cache key
+        return resting_heights(p)
+    key = hashlib.sha256(p.tobytes() + repr((p.shape, tm, 0.02, 300, 0)).encode()).hexdigest()[:32]
+    path = os.path.join(folder, f"resting-heights-{key}.npy")
+    try:
+        h = np.load(path, allow_pickle=False)
+        if h.ndim == 1 and h.dtype == np.float64:
+            return h
+    except (OSError, ValueError):
+        pass
+    h = resting_heights(p)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as f:
+            np.save(f, np.asarray(h, np.float64), allow_pickle=False)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return h
+
+
+def model_resting_heights(names, catalogue, folder: Optional[str] = "default") -> list:
+    """Per named object of ``catalogue`` its :func:`resting_heights` (empty for a name it lacks),
+    cached in ``folder`` (``"default"``: :func:`cache_dir`; None: not cached)."""
+    folder = cache_dir() if folder == "default" else folder
+    return [_cached_resting_heights(np.asarray(catalogue.by_name(n).points, float), folder) if n in catalogue
+            else np.zeros(0) for n in names]
 
 
 def restricted_argmax(prob: np.ndarray, allowed: Optional[Sequence[int]] = None) -> np.ndarray:

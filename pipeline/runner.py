@@ -166,7 +166,8 @@ class StageRunner:
 
     # --- main ----------------------------------------------------------------------------------
     def run(self) -> int:
-        if self.kind == "estimate" and self.cfg.estimate.estimator == "csa6d":
+        if (self.kind == "estimate" and self.cfg.estimate.estimator == "csa6d") or \
+                (self.kind == "segment" and self.cfg.segment.segmenter == "network"):
             # torch (about 1.3 s) imported while this process opens its session and waits for the
             # source's catalogue, instead of after it; the stage's own import waits for this one
             threading.Thread(target=_preload, args=("torch",), name="preload", daemon=True).start()

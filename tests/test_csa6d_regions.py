@@ -190,6 +190,35 @@ def test_resting_heights_and_the_height_prior_against_them():
     assert height_prior(0.10, ext, 0.005, [np.zeros(0), resting[1]])[0] == pytest.approx(1e-3)
 
 
+def test_the_models_resting_heights_are_read_back_from_the_cache(tmp_path, monkeypatch):
+    import csa6d.regions as regions
+    from recordings.catalogue import Catalogue, ObjectInfo
+    rng = np.random.default_rng(1)
+    half = np.array([0.05, 0.03, 0.02])
+    box = rng.uniform(-half, half, (800, 3))
+    axis = rng.integers(0, 3, 800)
+    box[np.arange(800), axis] = rng.choice([-1.0, 1.0], 800) * half[axis]
+    cat = Catalogue([ObjectInfo(name="box", index=1, points=box, diameter=0.12)])
+    fresh = regions.model_resting_heights(["box", "absent"], cat, None)
+    monkeypatch.setenv("CSA6D_CACHE_DIR", str(tmp_path / "cache"))
+    first = regions.model_resting_heights(["box", "absent"], cat)
+    assert np.array_equal(first[0], fresh[0]) and len(first[1]) == 0
+    assert len(list((tmp_path / "cache").glob("resting-heights-*.npy"))) == 1
+
+    def not_again(*a, **k):
+        raise AssertionError("computed again")
+    with monkeypatch.context() as m:
+        m.setattr(regions, "resting_heights", not_again)
+        assert np.array_equal(regions.model_resting_heights(["box"], cat)[0], fresh[0])
+    next((tmp_path / "cache").glob("*.npy")).write_bytes(b"not an array")      # damaged: computed again
+    assert np.array_equal(regions.model_resting_heights(["box"], cat)[0], fresh[0])
+    (tmp_path / "blocked").write_text("a file where the folder would be")      # not writable: computed, no error
+    monkeypatch.setenv("CSA6D_CACHE_DIR", str(tmp_path / "blocked"))
+    assert np.array_equal(regions.model_resting_heights(["box"], cat)[0], fresh[0])
+    monkeypatch.setenv("CSA6D_CACHE_DIR", "")
+    assert regions.cache_dir() is None
+
+
 def test_a_shape_without_a_likely_rest_keeps_all_its_rests():
     from csa6d.regions import resting_heights
     rng = np.random.default_rng(2)
