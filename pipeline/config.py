@@ -88,6 +88,7 @@ class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
     redraw_wait: int = Field(10, ge=0)   # frames: an object whose redraws all fitted below redraw_below gets none for this many frames (a mostly hidden object is searched on every frame)
     seed: int = Field(0, ge=0)      # the point sampling's seed (each object's draw: seed, frame, object); results vary with it (python -m benchmarks real --seeds)
     batch_objects: bool = False     # one batched forward per frame (faster on a GPU); false: one per object, so that an object's pose does not depend on the frame's other objects to the bit (estimate replicas sharing the objects give one process's output)
+    freeze: bool = True             # CPU, fp32: the appearance branch as frozen TorchScript: 10 % less network time per object (2.3 of 23 ms, the YCB-Video network; real benchmark 4 % more frames/s) for 0.25 s more start-up (its trace and first runs); the real scenes' poses the same to the bit
 
 
 class StageTrackerConfig(TrackerConfig, path="track.tracker", error=ConfigError):

@@ -230,3 +230,28 @@ def test_an_object_that_fits_no_pose_is_estimated_again_on_another_draw_of_its_p
     mask = {m["name"]: np.asarray(p.arrays["mask"]) == m["index"] for m in p.meta["masks"][:1]}
     a, b, c = (e.estimate(rgb, depth, K, mask, frame=p.seq, draw=d)[0] for d in (0, 0, 1))
     assert np.array_equal(a.T_cam_obj, b.T_cam_obj) and not np.array_equal(a.T_cam_obj, c.T_cam_obj)
+
+
+def test_the_estimate_stage_freezes_the_network_unless_told_not_to_and_scores_with_numpy_on_a_cpu(recording):
+    """estimate.csa6d.freeze = false (a shorter start) gives the poses of the frozen network;
+    estimate.verify.scoring_device = "auto" is numpy with the network on the CPU."""
+    import copy
+    from pipeline.stages.estimate import EstimateStage
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.stages.source import SourceStage
+    cfg = load_config()
+    src = SourceStage(cfg, recording)
+    seg = SegmentStage(cfg, src.catalogue)
+    packets = [seg.step(p)[0] for p in list(src.packets())[:2]]
+    poses = {}
+    for freeze in (True, False):
+        est = EstimateStage(load_config(overrides=[f"estimate.csa6d.freeze={str(freeze).lower()}"]), src.catalogue)
+        assert ("_frozen_half" in est.estimator.model.pose.appearance.__dict__) is freeze
+        assert est.verify_cfg.scoring_device == "numpy"
+        poses[freeze] = [np.asarray(e["T"]) for p in packets for q in est.step(copy.deepcopy(p))
+                         for e in q.meta.get("estimates", [])]
+    assert len(poses[True]) == len(poses[False]) >= 3
+    for a, b in zip(poses[True], poses[False]):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+    est = EstimateStage(load_config(overrides=['estimate.verify.scoring_device="cpu"']), src.catalogue)
+    assert est.verify_cfg.scoring_device == "cpu"

@@ -85,7 +85,8 @@ class EstimateStage:
             kw = {} if c.refine_iterations < 0 else {"refine_iterations": c.refine_iterations}
             self.estimator = Estimator.from_checkpoint(path, device=c.device, min_pixels=cfg.segment.min_pixels,
                                                        bf16=c.precision == "bf16", hypotheses=c.hypotheses,
-                                                       batch_objects=c.batch_objects, seed=c.seed, **kw)
+                                                       batch_objects=c.batch_objects, seed=c.seed, freeze=c.freeze,
+                                                       **kw)
             self.estimator.warm_up()        # before the stage reports ready: live, the first frames are not lost to it
             _warm_up_fitting()
             if catalogue is not None:
