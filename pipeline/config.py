@@ -94,6 +94,7 @@ class Csa6dEstimatorConfig(Section, path="estimate.csa6d", error=ConfigError):
 class StageTrackerConfig(TrackerConfig, path="track.tracker", error=ConfigError):
     """Track life cycle and association (tracking.tracker) in the track stage."""
     keep_history: Optional[bool] = None              # None: only the records the start smoothing needs (flat memory on long runs)
+    max_per_class: int = Field(1, ge=0)             # tracks of one class reported at most (YCB-Video and most BOP scenes hold each object once; a second, coasting track of a class after a gated-out estimate was a false object); 0: any number
 
 
 class EstimateConfig(Section, path="estimate", error=ConfigError):

@@ -286,3 +286,29 @@ def test_a_symmetry_table_makes_each_objects_symmetries_once_and_only_when_asked
     assert table.get("drill") is None and calls == ["box"]
     with pytest.raises(KeyError):
         table["drill"]
+
+
+def test_a_class_keeps_at_most_max_per_class_tracks_the_latest_measured():
+    """An estimate its track's gate keeps out starts a second track of the class while the first
+    coasts; with max_per_class = 1 (the track stage's default) the one not measured now is deleted
+    once the second is confirmed, with 0 both live on."""
+    runs = {}
+    for limit in (0, 1):
+        tr = Tracker(TrackerConfig(n_init=2, max_per_class=limit))
+        for k in range(5):
+            tr.step([Detection("drill", pose(0.0, 0.0, 0.7), 1.0, k * NS)], k * NS)
+        first = tr.states()[0].track_id
+        for k in range(5, 8):       # 5 cm away: out of the gate, a new track
+            tr.step([Detection("drill", pose(0.05, 0.0, 0.7), 1.0, k * NS), Detection("can", pose(0.2, 0, 0.7), 1.0, k * NS)],
+                    k * NS)
+        runs[limit] = tr
+        names = [s.name for s in tr.states()]
+        if limit:
+            drills = [s for s in tr.states() if s.name == "drill"]
+            assert names.count("drill") == 1 and drills[0].track_id != first and drills[0].updated
+            assert first not in tr.track_ids
+            assert names.count("can") == 1           # other classes untouched
+        else:
+            assert names.count("drill") == 2
+    with pytest.raises(ConfigError, match="max_per_class"):
+        TrackerConfig.from_dict({"max_per_class": -1})

@@ -240,6 +240,7 @@ class Tracker:
         self.last_matches = matches  # type: ignore[assignment]
         self._manage(new_tracks)
         self._tracks.extend(new_tracks)
+        self._limit_per_class()
         return self.states(T_world_cam)
 
     def _associate(self, group: list[_Track], det_idx: list[int], detections, Z, matches) -> list[int]:
@@ -312,14 +313,38 @@ class Tracker:
                     t.status = TrackStatus.COASTING
                 limit = self.config.tentative_max_misses if t.status == TrackStatus.TENTATIVE else self.config.max_misses
                 if t.misses >= limit:
-                    t.status = TrackStatus.DELETED
-                    self.last_deleted.append(self._state(t, None))
-                    if self.config.keep_history:
-                        self._finished[t.track_id] = t.filter.history
-                    log.debug("track %d (%s) deleted after %d misses", t.track_id, t.name, t.misses)
+                    self._delete(t, f"after {t.misses} misses")
                     continue
             keep.append(t)
         self._tracks = keep
+
+    def _limit_per_class(self) -> None:
+        """``max_per_class``: of more confirmed and coasting tracks of a class than that (a track
+        started by an estimate its track's gate kept out, beside the one coasting), the ones
+        measured least recently (most misses, then fewest hits) are deleted."""
+        n = self.config.max_per_class
+        if n <= 0:
+            return
+        by_name: dict[str, list[_Track]] = {}
+        for t in self._tracks:
+            if t.status != TrackStatus.TENTATIVE:
+                by_name.setdefault(t.name, []).append(t)
+        extra = set()
+        for ts in by_name.values():
+            if len(ts) > n:
+                ts.sort(key=lambda t: (t.misses, -t.hits, t.track_id))
+                extra.update(t.track_id for t in ts[n:])
+        for t in self._tracks:
+            if t.track_id in extra:
+                self._delete(t, f"beyond max_per_class = {n}")
+        self._tracks = [t for t in self._tracks if t.track_id not in extra]
+
+    def _delete(self, t: _Track, why: str) -> None:
+        t.status = TrackStatus.DELETED
+        self.last_deleted.append(self._state(t, None))
+        if self.config.keep_history:
+            self._finished[t.track_id] = t.filter.history
+        log.debug("track %d (%s) deleted %s", t.track_id, t.name, why)
 
     # --- outputs ----------------------------------------------------------------------------
     def _state(self, t: _Track, T_world_cam: Optional[np.ndarray]) -> TrackState:

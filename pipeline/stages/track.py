@@ -312,9 +312,12 @@ class TrackStage:
                         _move_to(e, now[e["track_id"]]["T_world"], q.meta.get("T_world_cam"))
         from tracking.pose_filter import smooth_track
         smoothed: dict[int, dict] = {}
+        limit = self.tracker.config.max_per_class
         for q, tent in self._pending:
             for tid in [t for t in tent if t in live_ids]:
                 e = tent.pop(tid)
+                if limit and sum(t["name"] == e["name"] for t in q.meta["tracks"]) >= limit:
+                    continue        # that frame has its class's tracks already (one deleted now for this one)
                 e["status"], e["backfilled"] = "confirmed", True
                 if self.smooth_start:
                     if tid not in smoothed:      # over the filter's current segment (not before a re-seed)
