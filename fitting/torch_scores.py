@@ -67,12 +67,12 @@ def zbuffer_visible_many(p, spacing: float, depth_slack: float, K: np.ndarray, c
 
 def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
                 mask: np.ndarray, model_points: np.ndarray, tau: float, spacing: float, device: str = "cpu",
-                chunk: int = 8) -> list:
+                chunk: int = 8) -> list[tuple[float, float, float, float]]:
     """:func:`fitting.verify.pose_scores` of the poses Ts_cam_obj (C, 4, 4) on torch ``device``
     (observed points (M, 3) camera frame m, depth (H, W) m, mask (H, W) bool, model points (N, 3)
-    object frame m, ``spacing`` their point spacing): a list of C :class:`fitting.verify.PoseScore`."""
+    object frame m, ``spacing`` their point spacing): C tuples (score, coverage, agree, violate),
+    the fields of :class:`fitting.verify.PoseScore`."""
     import torch
-    from .verify import PoseScore
     dev = torch.device(device)
     f64 = torch.float64
     Ts = torch.as_tensor(np.asarray(Ts_cam_obj, float).reshape(-1, 4, 4), dtype=f64, device=dev)
@@ -82,7 +82,7 @@ def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.nd
         return []
     P = pts @ Ts[:, :3, :3].transpose(1, 2) + Ts[:, None, :3, 3]            # (C, N, 3)
     vis = zbuffer_visible_many(P, spacing, 0.5 * tau, K)
-    none = PoseScore(0.0, 0.0, 0.0, 0.0)
+    none = (0.0, 0.0, 0.0, 0.0)
     if len(observed_cam) == 0:
         return [none] * C
     H, W = depth_m.shape[:2]
@@ -111,4 +111,4 @@ def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.nd
     a = (agree.to(f64) / n_seen).tolist()
     b = (violate.to(f64) / n_seen).tolist()
     cov = covered.tolist()
-    return [PoseScore(cov[c] * max(a[c] - b[c], 0.0), cov[c], a[c], b[c]) if any_vis[c] else none for c in range(C)]
+    return [(cov[c] * max(a[c] - b[c], 0.0), cov[c], a[c], b[c]) if any_vis[c] else none for c in range(C)]

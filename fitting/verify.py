@@ -102,7 +102,7 @@ def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.nd
     spacing = point_spacing(pts) if spacing is None else spacing
     if device not in ("numpy", "auto"):
         from .torch_scores import pose_scores as on_torch
-        return on_torch(Ts_cam_obj, observed_cam, depth_m, K, mask, pts, tau, spacing, device)
+        return [PoseScore(*s) for s in on_torch(Ts_cam_obj, observed_cam, depth_m, K, mask, pts, tau, spacing, device)]
     P = _posed_many(pts, np.asarray(Ts_cam_obj, float).reshape(-1, 4, 4))
     if len(P) == 0:
         return []

@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 
 # What every stage process imports before it is ready, imported once by the forkserver that the
 # stages are forked from: 0.3-0.8 s of CPU per process otherwise, five processes on two cores
-# (csa6d run demo/demo.mcap: ready 2.4 s after the launch against 3.1 s spawned). Not torch: only
+# (csa6d run demo/demo.mcap: ready 2.4-2.5 s after the launch against 3.2-3.4 s spawned). Not torch: only
 # the estimate process (and a network segmenter's) needs it, and it imports it in a thread while
 # it opens its session; in the server it would hold up every stage by its 1.3 s.
 STAGE_PRELOAD = ("pipeline.runner", "pipeline.stages.source", "pipeline.stages.segment", "pipeline.stages.estimate",
