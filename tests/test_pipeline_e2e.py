@@ -276,10 +276,11 @@ def test_stages_started_by_hand_through_a_router(recording, tmp_path, secret):
                 time.sleep(0.05)
         procs["source"] = subprocess.Popen(base + ["source", "--input", recording] + common,
                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        if secret:
-            time.sleep(1.0)
-            for _ in range(5):
+        if secret:       # and all through the stream, until the sink is done (a short stream ends in under 1 s)
+            deadline = time.monotonic() + 120
+            while procs["sink"].poll() is None and time.monotonic() < deadline:
                 forger.put(router, "csa6d/byhand/control", b'{"cmd": "abort"}')
+                time.sleep(0.05)
         for name, p in procs.items():
             p.wait(timeout=180)
             assert p.returncode == 0, (name, p.stderr.read())
