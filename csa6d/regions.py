@@ -432,6 +432,9 @@ def resting_heights(points: np.ndarray, min_probability: float = 0.02, n_hull: i
     return np.array([np.ptp(p @ Ti[2, :3]) for Ti, k in zip(T, keep) if k])
 
 
+_RESTING_DEFAULTS = resting_heights.__defaults__     # part of the cache key: new defaults, new heights
+
+
 def cache_dir() -> Optional[str]:
     """Where computed model data is kept between runs: ``CSA6D_CACHE_DIR``, else
     ``$XDG_CACHE_HOME/csa6d`` or ``~/.cache/csa6d``; None when ``CSA6D_CACHE_DIR`` is empty (no cache)."""
@@ -443,22 +446,15 @@ def cache_dir() -> Optional[str]:
     return os.path.join(base, "csa6d")
 
 
-def _cached_resting_heights(points: np.ndarray, folder: Optional[str]) -> np.ndarray:
-    """:func:`resting_heights` of ``points``, kept in ``folder`` under the hash of the points
-    and the trimesh version (the segment stage's start: 1.6 s for the 21 YCB-Video objects,
-    trimesh's import included, against 5 ms read back). A folder that cannot be written or a
-    file that cannot be read means computing them again, never an error."""
+def _cached_resting_heights(points: np.ndarray, folder: Optional[str], salt: str) -> np.ndarray:
+    """:func:`resting_heights` of ``points``, kept in ``folder`` under the hash of the points and
+    ``salt`` (the trimesh version and resting_heights' defaults). The segment stage's start: 1.6 s
+    for the 21 YCB-Video objects, trimesh's import included, against 5 ms read back. A folder that
+    cannot be written or a file that cannot be read means computing them again, never an error."""
     import hashlib
     import os
     p = np.ascontiguousarray(points, np.float64)
-    if folder is None:
-        return resting_heights(p)
-    try:
-        from importlib.metadata import version
-        tm = version("trimesh")
-    except Exception:           # noqa: BLE001 -- not installed as a distribution: no cache key
-        return resting_heights(p)
-    key = hashlib.sha256(p.tobytes() + repr((p.shape, tm, 0.02, 300, 0)).encode()).hexdigest()[:32]
+    key = hashlib.sha256(p.tobytes() + repr((p.shape, salt)).encode()).hexdigest()[:32]
     path = os.path.join(folder, f"resting-heights-{key}.npy")
     try:
         h = np.load(path, allow_pickle=False)
@@ -482,8 +478,20 @@ def model_resting_heights(names, catalogue, folder: Optional[str] = "default") -
     """Per named object of ``catalogue`` its :func:`resting_heights` (empty for a name it lacks),
     cached in ``folder`` (``"default"``: :func:`cache_dir`; None: not cached)."""
     folder = cache_dir() if folder == "default" else folder
-    return [_cached_resting_heights(np.asarray(catalogue.by_name(n).points, float), folder) if n in catalogue
-            else np.zeros(0) for n in names]
+    if folder is not None:
+        try:
+            from importlib.metadata import version
+            salt = f"trimesh {version('trimesh')} {_RESTING_DEFAULTS}"
+        except Exception:       # noqa: BLE001 -- trimesh not installed as a distribution: no cache key
+            folder = None
+    out = []
+    for n in names:
+        if n not in catalogue:
+            out.append(np.zeros(0))
+            continue
+        pts = np.asarray(catalogue.by_name(n).points, float)
+        out.append(resting_heights(pts) if folder is None else _cached_resting_heights(pts, folder, salt))
+    return out
 
 
 def restricted_argmax(prob: np.ndarray, allowed: Optional[Sequence[int]] = None) -> np.ndarray:
