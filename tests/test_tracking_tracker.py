@@ -312,3 +312,29 @@ def test_a_class_keeps_at_most_max_per_class_tracks_the_latest_measured():
             assert names.count("drill") == 2
     with pytest.raises(ConfigError, match="max_per_class"):
         TrackerConfig.from_dict({"max_per_class": -1})
+
+
+def test_a_track_whose_place_a_confirmed_track_of_another_class_takes_is_deleted():
+    """occupied_fraction: a foam brick tracked first on a mug's place coasts once the mug is
+    found there; when the mug's track is confirmed the brick's is deleted (two objects do not share
+    one place). A track beside it (farther than the fraction of the smaller diameter), a tentative
+    mug, a class without a diameter, or the rule off (0, TrackerConfig's default) leave it alone."""
+    sizes = {"brick": 0.10, "mug": 0.13, "can": 0.17}
+
+    def run(fraction, mug_at=(0.0, 0.0, 0.7), diameters=sizes, mug_frames=3):
+        tr = Tracker(TrackerConfig(n_init=2, occupied_fraction=fraction), diameters=diameters)
+        for k in range(4):
+            tr.step([Detection("brick", pose(0.0, 0.0, 0.7), 1.0, k * NS)], k * NS)
+        for k in range(4, 4 + mug_frames):
+            tr.step([Detection("mug", pose(*mug_at), 1.0, k * NS)], k * NS)
+        return [s.name for s in tr.states()], tr
+
+    names, tr = run(0.4)
+    assert names == ["mug"]
+    assert all(s.name != "brick" for s in tr.states(include_tentative=True))      # deleted, not only unreported
+    assert run(0.4, mug_frames=1)[0] == ["brick"]               # the mug's track not yet confirmed
+    assert sorted(run(0.4, mug_at=(0.06, 0.0, 0.7))[0]) == ["brick", "mug"]    # beside it: 6 cm > 0.4 x 10 cm
+    assert sorted(run(0.4, diameters={"mug": 0.13})[0]) == ["brick", "mug"]    # no diameter of the brick
+    assert sorted(run(0.0)[0]) == ["brick", "mug"]
+    with pytest.raises(ConfigError, match="occupied_fraction"):
+        TrackerConfig.from_dict({"occupied_fraction": 1.5})

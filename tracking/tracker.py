@@ -167,11 +167,13 @@ class Tracker:
         filter_config: per-track filter settings.
         symmetries: per class name: :class:`ObjectSymmetry`, (K, 4, 4) transforms or catalogue dict
             (a :class:`~tracking.symmetry.SymmetryTable` is kept as it is: made on first use).
+        diameters: per class name the object's diameter (metres), for ``occupied_fraction``.
     """
 
     def __init__(self, config: TrackerConfig = TrackerConfig(), filter_config: FilterConfig = FilterConfig(),
-                 symmetries: Optional[Mapping[str, object]] = None):
+                 symmetries: Optional[Mapping[str, object]] = None, diameters: Optional[Mapping[str, float]] = None):
         self.config = config
+        self.diameters = dict(diameters or {})
         self.filter_config = filter_config
         src = symmetries or {}
         self.symmetries: Mapping[str, ObjectSymmetry] = (
@@ -241,6 +243,7 @@ class Tracker:
         self._manage(new_tracks)
         self._tracks.extend(new_tracks)
         self._limit_per_class()
+        self._vacate_occupied()
         return self.states(T_world_cam)
 
     def _associate(self, group: list[_Track], det_idx: list[int], detections, Z, matches) -> list[int]:
@@ -338,6 +341,31 @@ class Tracker:
             if t.track_id in extra:
                 self._delete(t, f"beyond max_per_class = {n}")
         self._tracks = [t for t in self._tracks if t.track_id not in extra]
+
+    def _vacate_occupied(self) -> None:
+        """``occupied_fraction``: a confirmed or coasting track not measured in this step whose
+        predicted centre lies within that fraction of the smaller of the two diameters of a
+        confirmed track of another class measured in it is deleted: two objects do not share one place, and the
+        one measured now explains it (a false object found first on a real one's place coasts on
+        it once the real one is found). Classes without a diameter are left alone."""
+        f = self.config.occupied_fraction
+        if f <= 0 or not self.diameters:
+            return
+        measured = [t for t in self._tracks if t.updated and t.status == TrackStatus.CONFIRMED and t.name in self.diameters]
+        gone = set()
+        for t in self._tracks:
+            if t.updated or t.status == TrackStatus.TENTATIVE or t.name not in self.diameters:
+                continue
+            for m in measured:
+                if m.name == t.name:
+                    continue
+                reach = f * min(self.diameters[t.name], self.diameters[m.name])
+                if float(np.linalg.norm(t.filter.T[:3, 3] - m.filter.T[:3, 3])) < reach:
+                    self._delete(t, f"its place is taken by track {m.track_id} ({m.name})")
+                    gone.add(t.track_id)
+                    break
+        if gone:
+            self._tracks = [t for t in self._tracks if t.track_id not in gone]
 
     def _delete(self, t: _Track, why: str) -> None:
         t.status = TrackStatus.DELETED

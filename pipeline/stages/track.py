@@ -166,7 +166,8 @@ class TrackStage:
         self._forget = own_history and smooth
         if realtime and self.cfg.live_confirm_confidence > 0 and not tcfg.confirm_confidence:
             tcfg = dataclasses.replace(tcfg, confirm_confidence=self.cfg.live_confirm_confidence)
-        self.tracker = Tracker(tcfg, self.cfg.filter, symmetries=syms)
+        self.tracker = Tracker(tcfg, self.cfg.filter, symmetries=syms,
+                               diameters={o.name: float(o.diameter) for o in catalogue} if catalogue is not None else None)
         self.realtime = realtime
         # offline track start: frames held back, each with the tentative track entries of that frame
         self.hold = hold
