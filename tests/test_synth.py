@@ -259,3 +259,43 @@ def test_config_from_dict_rejects_unknown_keys():
     assert SynthConfig.from_dict({"frames": 5, "camera": "orbit"}) == SynthConfig(frames=5, camera="orbit")
     with pytest.raises(RecordingError, match="cammera"):
         SynthConfig.from_dict({"cammera": "orbit"})
+
+
+def test_flat_clutter_lies_on_the_table_as_background_and_leaves_other_scenes_unchanged():
+    """SynthConfig.flat_clutter: slabs (keyboards, books, mats) lie flat on the table, are
+    background in the label image and no ground-truth object; 0 (the default) renders every
+    seed as before."""
+    from recordings.synth.generator import _flat_clutter
+    seed = next(s for s in range(40) if len(_flat_clutter(SynthConfig(seed=s, flat_clutter=3))) >= 2)
+    base = dict(frames=1, seed=seed, depth_noise=False, camera="static", **SMALL)
+    _, [plain] = _frames(**base)
+    _, [again] = _frames(**base, flat_clutter=0)
+    assert np.array_equal(plain.rgb, again.rgb) and np.array_equal(plain.depth, again.depth)
+    cat, [cluttered] = _frames(**base, flat_clutter=3)
+    assert [o.name for o in cluttered.gt.objects] == [o.name for o in plain.gt.objects]
+    assert set(np.unique(cluttered.gt.label)) <= {0} | {o.index for o in cat}
+
+    def background_above_table(f, lo, hi):
+        """Background pixels whose surface stands lo..hi metres above the table top (world z)."""
+        v, u = np.nonzero((f.gt.label == 0) & (f.depth > 0))
+        z = f.depth[v, u].astype(float)
+        q = np.stack([(u - f.K[0, 2]) / f.K[0, 0] * z, (v - f.K[1, 2]) / f.K[1, 1] * z, z], 1)
+        w = transform_points(f.gt.T_world_cam, q)
+        return int(((w[:, 2] > lo) & (w[:, 2] < hi) & (np.abs(w[:, :2]) < 0.6).all(axis=1)).sum())
+
+    assert background_above_table(cluttered, 0.008, 0.045) > 100          # the slabs are seen, as background
+    assert background_above_table(plain, 0.008, 0.045) < 10
+
+
+def test_flat_clutter_patterns():
+    from recordings.synth.objects import flat_clutter
+    rng = np.random.default_rng(0)
+    keys = flat_clutter((0.4, 0.15, 0.03), "keys", rng)
+    assert keys.index == 0 and keys.z_min == pytest.approx(-0.015)
+    top = keys.normals[:, 2] > 0.5
+    side = np.median(keys.colors[~top].astype(float), axis=0)      # the body: one colour and a little value noise
+    assert np.abs(keys.colors[~top] - side).max() <= 0.2 * side.max() + 2
+    far = np.abs(keys.colors[top] - side).max(axis=1) > 0.5 * side.max()
+    assert 0.2 < far.mean() < 0.9                                  # keys on the body's top
+    with pytest.raises(RecordingError, match="pattern 'bogus'"):
+        flat_clutter((0.2, 0.1, 0.02), "bogus", rng)

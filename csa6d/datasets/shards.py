@@ -45,10 +45,11 @@ def _without_meshes(catalogue):
 
 def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: int, width: int = 320,
                   height: int = 240, skip_existing: bool = True, progress: bool = True,
-                  models: "str | None" = None, colours: "str | None" = None) -> list[Path]:
+                  models: "str | None" = None, colours: "str | None" = None, flat_clutter: int = 0) -> list[Path]:
     """Render one MCAP recording per seed into ``out_dir``; returns their paths. ``models``:
     a folder of real meshes (YCB-Video or BOP layout) instead of the procedural objects;
-    ``colours``: a colour prior of its untextured objects (``SynthConfig.colours``)."""
+    ``colours``: a colour prior of its untextured objects (``SynthConfig.colours``);
+    ``flat_clutter``: up to that many flat slabs of clutter per scene (``SynthConfig.flat_clutter``)."""
     from recordings.synth import SynthConfig, SynthConfigError, generate
     from recordings.writer import RecordingWriter
     out = Path(out_dir)
@@ -66,7 +67,7 @@ def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: in
             continue
         camera, motion = scene_options(seed)
         cfg = SynthConfig(frames=frames, seed=seed, camera=camera, motion=motion, width=width, height=height,
-                          models=models, colours=colours)
+                          models=models, colours=colours, flat_clutter=flat_clutter)
         try:
             catalogue, frame_iter = generate(cfg)
         except SynthConfigError as e:            # e.g. a crowded table; the seed is skipped, not the set
@@ -79,7 +80,8 @@ def render_shards(out_dir: "str | os.PathLike", seeds: Iterable[int], frames: in
             w.write_metadata("csa6d.source", {"dataset": "synthetic", "seed": str(seed), "camera": camera,
                                               "motion": motion, "frames": str(frames),
                                               **({"models": str(models)} if models else {}),
-                                              **({"colours": str(colours)} if colours else {})})
+                                              **({"colours": str(colours)} if colours else {}),
+                                              **({"flat_clutter": str(flat_clutter)} if flat_clutter else {})})
             for f in frame_iter:
                 w.write_frame(f)
         tmp.replace(path)

@@ -33,6 +33,8 @@ def register(sub) -> None:
                                                    "instead of the procedural objects")
     r.add_argument("--colours", default=None, help="TOML of the known colours of the untextured objects of "
                                                    "--models (e.g. configs/colours/ycbv.toml)")
+    r.add_argument("--flat-clutter", type=int, default=0, metavar="N",
+                   help="up to N flat slabs of clutter per scene (keyboards, books, mats; background)")
     r.set_defaults(func=run_render)
 
     h = sub.add_parser("holdout", help="per-frame accuracy tables of a checkpoint on a held-out recording")
@@ -102,7 +104,7 @@ def run_render(args) -> int:
     except ValueError as e:
         raise TrainConfigError(f"--seeds: {e}") from None
     paths = render_shards(args.out_dir, seeds, args.frames, args.width, args.height, models=args.models,
-                          colours=args.colours)
+                          colours=args.colours, flat_clutter=args.flat_clutter)
     print(f"{len(paths)} shards in {args.out_dir}")
     return 0
 

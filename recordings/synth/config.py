@@ -31,6 +31,7 @@ class SynthConfig(Section, path="SynthConfig", error=SynthConfigError):
     start_stamp_ns: int = Field(1_700_000_000_000_000_000, ge=0)   # stamp of frame 0, integer nanoseconds
     models: Optional[str] = None                     # a folder of real meshes (YCB-Video or BOP layout, recordings.synth.meshes)
     distractors: Optional[int] = Field(None, ge=0, le=20)   # uncatalogued clutter objects (None: 0 procedural, 0-3 by seed with models)
+    flat_clutter: int = Field(0, ge=0, le=10)        # up to this many flat slabs of clutter (keyboards, books, mats; label 0) per scene, the number drawn 0..N by seed
     depth_noise: bool = True                         # false: the exact rendered depth (for checks)
     colours: Optional[str] = None                    # a colour-prior TOML for untextured mesh objects (with models)
     colour_prior: float = Field(0.75, ge=0, le=1)    # share of scenes in which such an object wears its colours (jittered)

@@ -3,7 +3,7 @@
 Random streams (numpy ``SeedSequence(cfg.seed, spawn_key=...)``, never the global RNG):
 (0,) object choice, (1,) layout and motion, (2,) camera path, (3,) room and light,
 (4, i) per-frame sensor noise of frame i, (5) appearance of untextured meshes, (6)
-distractors, (7) white balance. Frame i therefore depends only on the config
+distractors, (7) white balance, (8) flat clutter. Frame i therefore depends only on the config
 and i, not on which frames were consumed before it.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ from .camera_path import camera_path
 from .config import SynthConfig, SynthConfigError
 from .depth_noise import kinect_depth
 from .meshes import load_colour_prior, load_mesh_set, random_appearance
-from .objects import OBJECT_NAMES, object_model, procedural_catalogue
+from .objects import FLAT_PATTERNS, OBJECT_NAMES, flat_clutter, object_model, procedural_catalogue
 from .render import Renderer, intrinsics, random_light
 from .room import random_room
 from .scene import Layout, random_layout
@@ -61,7 +61,7 @@ def generate(cfg: SynthConfig) -> tuple[Catalogue, Iterator[Frame]]:
             names = sorted(cfg.objects, key=OBJECT_NAMES.index)
         models = [object_model(n) for n in names]
         catalogue = procedural_catalogue(names)
-        models += _distractors(cfg, cfg.distractors or 0)
+        models += _distractors(cfg, cfg.distractors or 0) + _flat_clutter(cfg)
     layout = _layout(cfg, models)
     models = [p.model for p in layout.placements]      # the renderer takes the layout's order
     centre = layout.centre
@@ -94,6 +94,20 @@ def _distractors(cfg: SynthConfig, n: int) -> list:
                     name=f"distractor_{k}") for k in range(n)]
 
 
+def _flat_clutter(cfg: SynthConfig) -> list:
+    """0 .. ``cfg.flat_clutter`` uncatalogued flat slabs (label 0): keyboards, books, mats."""
+    if cfg.flat_clutter <= 0:
+        return []
+    rs = _rng(cfg, 8)
+    out = []
+    for k in range(int(rs.integers(0, cfg.flat_clutter + 1))):
+        sx = rs.uniform(0.12, 0.45)
+        size = (sx, rs.uniform(0.06, min(0.2, sx)), rs.uniform(0.012, 0.04))
+        pattern = str(rs.choice(FLAT_PATTERNS, p=(0.4, 0.3, 0.3)))
+        out.append(flat_clutter(size, pattern, rs, name=f"flat_{k}"))
+    return out
+
+
 def _mesh_models(cfg: SynthConfig):
     """(catalogue of the whole models folder, models of this scene incl. distractors)."""
     mesh_set = load_mesh_set(cfg.models)
@@ -121,7 +135,7 @@ def _mesh_models(cfg: SynthConfig):
             colours = None
         models.append(m if m.texture is not None else random_appearance(m, rs, colours))
     n_dis = cfg.distractors if cfg.distractors is not None else int(_rng(cfg, 6, 1).integers(0, 4))
-    return mesh_set.catalogue, models + _distractors(cfg, n_dis)
+    return mesh_set.catalogue, models + _distractors(cfg, n_dis) + _flat_clutter(cfg)
 
 
 def _camera_response(rgb: np.ndarray, gains: np.ndarray) -> np.ndarray:

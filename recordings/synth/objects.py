@@ -223,3 +223,52 @@ def procedural_catalogue(names: Optional[Sequence[str]] = None) -> Catalogue:
     fixed (box 1, can 2, mug 3, bowl 4, block 5, drill 6) whatever subset is asked for."""
     names = OBJECT_NAMES if names is None else tuple(names)
     return Catalogue([object_model(n).info() for n in names])
+
+
+# --- flat clutter ---------------------------------------------------------------------------
+
+FLAT_PATTERNS = ("keys", "print", "plain")
+
+
+def flat_clutter(size: Sequence[float], pattern: str, rng: np.random.Generator, name: str = "flat") -> ObjectModel:
+    """An uncatalogued (index 0) flat slab of ``size`` (sx, sy, sz) metres lying on the table,
+    the clutter of real desks that no object set holds: ``keys`` a keyboard (a grid of keys on a
+    dark body), ``print`` a closed book or a box of papers (lines of dark print on a light
+    cover), ``plain`` a mat in one colour with a little value noise. Model frame: centred,
+    z up; colours drawn from ``rng``."""
+    if pattern not in FLAT_PATTERNS:
+        raise SynthConfigError(f"flat_clutter: pattern {pattern!r} is none of {', '.join(FLAT_PATTERNS)}")
+    sx, sy, sz = (float(v) for v in size)
+    parts = box_parts((sx, sy, sz), cells_per_m=40.0)
+    V, N, F, M, _ = merge_parts(parts)
+    body = rng.uniform(0.03, 0.35) * rng.uniform(0.8, 1.2, 3) if pattern == "keys" else rng.uniform(0.1, 0.9, 3)
+    ink = np.clip(body * rng.uniform(2.0, 4.0) if pattern == "keys" else rng.uniform(0.0, 0.25, 3), 0, 1)
+    pitch = rng.uniform(0.016, 0.022) if pattern == "keys" else rng.uniform(0.005, 0.009)
+    amp = rng.uniform(0.0, 0.15)
+    body, ink = body.astype(np.float32), ink.astype(np.float32)
+
+    def albedo(p: np.ndarray, n: np.ndarray, mat: np.ndarray) -> np.ndarray:
+        out = np.broadcast_to(body, (len(p), 3)).copy()
+        top = n[:, 2] > 0.5
+        if pattern == "keys":
+            u, v = np.mod(p[:, 0] / pitch, 1.0), np.mod(p[:, 1] / pitch, 1.0)
+            out[top & (u < 0.8) & (v < 0.8)] = ink
+        elif pattern == "print":
+            row = np.mod(p[:, 1] / pitch, 1.0) < 0.35
+            word = np.sin(p[:, 0] * 900.0 + np.floor(p[:, 1] / pitch) * 1.7) > -0.3
+            margin = (np.abs(p[:, 0]) < 0.42 * sx) & (np.abs(p[:, 1]) < 0.42 * sy)
+            out[top & row & word & margin] = ink
+        wob = np.sin(p[:, 0] * 97.0) * np.sin(p[:, 1] * 83.0)
+        out *= (1 + amp * wob.astype(np.float32))[:, None]
+        return np.clip(out, 0, 1).astype(np.float32)
+
+    vmat = np.zeros(len(V), np.int64)
+    for k in range(3):
+        vmat[F[:, k]] = M
+    colors = np.round(255 * albedo(V, N, vmat)).astype(np.uint8)
+    points = _sample_points(parts, N_POINTS, seed=int(rng.integers(1 << 30)))
+    diameter = float(np.linalg.norm([sx, sy, sz]))
+    xy = V[:, :2]
+    footprint = xy[ConvexHull(xy).vertices]
+    return ObjectModel(0, name, V, N, F, M, albedo, Symmetry(), points, colors, diameter, footprint,
+                       float(V[:, 2].min()))
