@@ -355,6 +355,43 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     est.close()
 
 
+def test_a_dropped_flat_region_is_not_searched_again_under_another_name(scene):
+    """estimate.verify.reject_flat_m: a region of the network's whose points are flat (a patch of
+    the table here, as a keyboard or a sheet of paper on a real desk) dropped as a poor fit in
+    frame k is held in frame k + 1 also when the network names it another object; a region of
+    an object (not flat) renamed so is searched, and so is the flat one with the rule off."""
+    import copy
+    for limit, searched in ((0.015, 1), (0.0, 2)):
+        src, est, p = _stages(scene, "estimate.verify.min_score=0.999", f"estimate.verify.reject_flat_m={limit}",
+                              'track.mode="estimate"')
+        label, depth = np.asarray(p.arrays["mask"]), np.asarray(p.arrays["depth"])
+        bg = (label == 0) & (depth > 0)
+        y, x = next((y, x) for y in range(label.shape[0] - 16, 0, -4) for x in range(0, label.shape[1] - 40, 4)
+                    if bg[y:y + 14, x:x + 36].all())
+        patch = np.zeros_like(label)
+        patch[y:y + 14, x:x + 36] = 1
+        drill = next(m for m in p.meta["masks"] if m["name"] == "drill")
+        obj = label == drill["index"]
+
+        def frame(seq, patch_name, obj_name):
+            q = copy.deepcopy(p)
+            q.seq = seq
+            idx = {n: src.catalogue.by_name(n).index for n in (patch_name, obj_name)}
+            q.arrays["mask"] = np.where(patch > 0, idx[patch_name], np.where(obj, idx[obj_name], 0)).astype(np.uint8)
+            q.meta["masks"] = [{"name": n, "index": i, "pixels": int((q.arrays["mask"] == i).sum())} for n, i in idx.items()]
+            q.meta["masks_by"] = "network"
+            return est.step(q)[0]
+        frame(0, "can", "box")
+        assert est.counts["network"] == 2 and est.counts["poor_fit"] == 2
+        r = frame(1, "bowl", "can")                     # both renamed: the flat patch held, the drill's region searched
+        assert est.counts["network"] == 2 + searched
+        held = [s["reason"] for s in r.meta["skipped"] if "flat region" in s["reason"]]
+        assert len(held) == (1 if limit else 0)
+        if limit:
+            assert "dropped in frame 0 as can" in held[0]
+        est.close()
+
+
 def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
     """The segmentation network's region named as an object whose shape fits no pose there is
     searched as its alternatives; the one that fits is reported in its place (instead_of)."""
@@ -393,13 +430,13 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
         return stage.step(q)[0].meta["estimates"]
     out = frame(1)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
-    est._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)     # the can dropped in frame 1
+    est._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0, False)     # the can dropped in frame 1
     out = frame(2)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
     est.close()
     _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
                          "track.refine_min_score=0.999")
-    poor._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0)
+    poor._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0, False)
     assert frame(2, poor) == [] and set(poor._rejected) == {"drill"}       # dropped, by the region's mask
     poor.close()
 

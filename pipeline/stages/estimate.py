@@ -65,6 +65,12 @@ def _warm_up_fitting() -> None:
         refine_pose(T, pts + T[:3, 3], pts, RefineConfig(visibility=visibility), stages=1)
 
 
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two (H, W) bool masks (0 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return np.count_nonzero(a & b) / union if union else 0.0
+
+
 class EstimateStage:
     name = "estimate"
 
@@ -129,7 +135,7 @@ class EstimateStage:
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
         self._redraw_failed: dict = {}      # name -> frame whose redraws all fitted it poorly
-        self._rejected: dict = {}   # name -> (mask, seq, frames held): a poor fit of the network's masks
+        self._rejected: dict = {}   # name -> (mask, seq, frames held, flat): a poor fit of the network's masks
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -269,7 +275,7 @@ class EstimateStage:
                 sel = {}
             self.counts["network"] += len(sel)
             ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts, elsewhere=elsewhere)
-            self._remember_rejections(poor, by_mask, p.seq)
+            self._remember_rejections(poor, by_mask, p.seq, depth, K)
             if self.part is not None:                # the track stage hands them to every replica
                 p.meta["poor_fit"] = sorted(n for n, v in self._rejected.items() if v[1] == p.seq)
             ests = ests + refined
@@ -478,29 +484,49 @@ class EstimateStage:
         """name -> reason for the objects of ``sel`` (name -> mask) dropped as a poor fit in the
         previous frame whose mask has hardly moved since (IoU >= ``reject_iou``), for at most
         ``reject_memory`` frames in a row: not searched again (static clutter the network names
-        an object would cost a search every frame)."""
+        an object would cost a search every frame). A flat region (``reject_flat_m``: a keyboard,
+        a sheet of paper) dropped in the previous frame is held so under any name: the network
+        names such a patch another object from frame to frame."""
         c = self.verify_cfg
         out = {}
         if c.reject_memory <= 0:
             return out
+        flat = [(n, v) for n, v in self._rejected.items() if v[3] and v[1] == p.seq - 1 and v[2] < c.reject_flat_frames]
         for name, mask in sel.items():
             prev = self._rejected.get(name)
-            if prev is None or prev[1] != p.seq - 1 or prev[2] >= c.reject_memory:
-                continue
-            inter = np.count_nonzero(mask & prev[0])
-            union = np.count_nonzero(mask | prev[0])
-            if union and inter / union >= c.reject_iou:
-                self._rejected[name] = (mask, p.seq, prev[2] + 1)
+            ok = prev is not None and prev[1] == p.seq - 1 and prev[2] < (c.reject_flat_frames if prev[3] else c.reject_memory)
+            if ok and _iou(mask, prev[0]) >= c.reject_iou:
+                self._rejected[name] = (mask, p.seq, prev[2] + 1, prev[3])
                 self.counts["poor_fit_held"] += 1
                 out[name] = f"poor fit: dropped in frame {p.seq - 1} with its mask where it is (IoU >= {c.reject_iou})"
+                continue
+            other = next(((n, v) for n, v in flat if n != name and _iou(mask, v[0]) >= c.reject_iou), None)
+            if other is not None:
+                self._rejected[name] = (mask, p.seq, other[1][2] + 1, True)
+                self.counts["poor_fit_held"] += 1
+                out[name] = (f"poor fit: a flat region (thinner than estimate.verify.reject_flat_m "
+                             f"{c.reject_flat_m} m) dropped in frame {p.seq - 1} as {other[0]}, where it is")
         return out
 
-    def _remember_rejections(self, poor: dict, masks: dict, seq: int) -> None:
+    def _remember_rejections(self, poor: dict, masks: dict, seq: int, depth: np.ndarray, K: np.ndarray) -> None:
         """Keep this frame's poor fits (and those held, already updated) for the next frame;
-        ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives."""
+        ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives.
+        Each is kept with whether its region is flat (``reject_flat_m``: its points' smallest
+        extent, metres)."""
         self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
         for name in poor:
-            self._rejected[name] = (masks[name], seq, 0)
+            self._rejected[name] = (masks[name], seq, 0, self._flat(masks[name], depth, K))
+
+    def _flat(self, mask: np.ndarray, depth: np.ndarray, K: np.ndarray) -> bool:
+        """Whether the masked depth's points are thinner than ``estimate.verify.reject_flat_m``
+        in their smallest extent (``csa6d.regions.extents``; 0 = never)."""
+        limit = self.verify_cfg.reject_flat_m
+        if limit <= 0:
+            return False
+        from csa6d.regions import extents
+        from fitting.refine import masked_points
+        pts = masked_points(depth, K, mask, 2000)
+        return len(pts) >= 20 and float(extents(pts)[2]) < limit
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
