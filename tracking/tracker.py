@@ -345,9 +345,9 @@ class Tracker:
     def _vacate_occupied(self) -> None:
         """``occupied_fraction``: a confirmed or coasting track not measured in this step whose
         predicted centre lies within that fraction of the smaller of the two diameters of a
-        confirmed track of another class measured in it is deleted: two objects do not share one place, and the
-        one measured now explains it (a false object found first on a real one's place coasts on
-        it once the real one is found). Classes without a diameter are left alone."""
+        confirmed track of another class measured in it is deleted: two objects do not share one
+        place, and the one measured now explains it (a false object found first on a real one's
+        place coasts on it once the real one is found). Classes without a diameter are left alone."""
         f = self.config.occupied_fraction
         if f <= 0 or not self.diameters:
             return
