@@ -6,6 +6,7 @@ from fitting.config import RefineConfig, VerifyConfig
 from fitting.errors import ConfigError
 from geometry.lie import rotation_angle, se3_exp
 from fitting.verify import axis_flips, pose_score, verify_pose
+from tracking.symmetry import flip_axes
 from geometry.camera import backproject
 from tests.test_fitting_refine import box_points
 
@@ -61,6 +62,24 @@ def test_axis_flips_are_24_distinct_rotations_mapping_the_box_onto_its_axes():
         # a signed permutation of the box axes (PCA of a random sampling: within a few degrees)
         assert np.allclose(np.abs(Ri).sum(axis=1), 1.0, atol=0.08) and np.abs(Ri).max(axis=1).min() > 0.99
     assert min(rotation_angle(R[i].T @ R[j]) for i in range(24) for j in range(i)) > np.radians(80)
+
+
+def test_flips_are_about_the_model_frame_where_it_holds_the_faces_else_the_principal_axes():
+    """flip_axes: a box whose frame is aligned with its faces is flipped about the frame's axes
+    (exact, also with two near-equal extents, where the principal axes of a sampling are
+    arbitrary in their plane), about its bounding box's centre; the same box in a frame turned
+    off its faces, about its principal axes."""
+    box = box_points(4000, (0.1, 0.0604, 0.06), seed=3) + (0.01, 0.0, 0.02)    # near-equal y and z extents, off-centre
+    V, c = flip_axes(box)
+    assert np.allclose(V, np.eye(3)) and np.allclose(c, (0.01, 0.0, 0.02), atol=2e-3)
+    c0 = box - box.mean(axis=0)
+    principal = np.linalg.eigh(c0.T @ c0)[1]
+    assert np.degrees(np.arccos(np.abs(principal).max(axis=0)).max()) > 3     # the sampling's principal axes are off
+    R0 = se3_exp(np.array([0.3, 0.5, -0.4, 0.0, 0.0, 0.0]))[:3, :3]
+    plain = box_points(4000, (0.08, 0.16, 0.2), seed=3)                          # three distinct extents
+    V, _ = flip_axes(plain @ R0.T)
+    assert not np.allclose(V, np.eye(3))
+    assert np.abs(np.abs(R0.T @ V).max(axis=0) - 1).max() < 0.01   # the turned frame's principal axes: the box's faces
 
 
 def test_the_true_pose_scores_higher_than_a_box_lying_on_its_side(scene):
@@ -187,10 +206,17 @@ def test_near_symmetric_flips_turn_about_the_shape_centre_not_the_sampling_centr
 
 
 def test_a_second_round_of_flips_about_the_refined_pose_gets_closer(scene):
-    """A twin turned a further 40 degrees: the first round's flips are all 40 degrees off and
-    ICP stops short; the flips of its result, aligned by that ICP, hold a nearer start."""
+    """A model whose frame is not aligned with its faces (so it is flipped about its principal
+    axes, a few degrees off the faces of a sampled box) and a twin turned a further 40 degrees:
+    the first round's flips are all about 40 degrees off and ICP stops short; the flips of its
+    result, aligned by that ICP, hold a nearer start."""
     T_gt, depth, mask, pts = scene
     wrong = flip(flip(T_gt, (0, 0, 1), 180), (1, 0, 0), 40)
+    R0 = se3_exp(np.array([0.075, -0.079, 0.384, 0.0, 0.0, 0.0]))    # the model frame turned off the box's faces
+    pts = pts @ R0[:3, :3].T
+    T_gt, wrong = T_gt @ np.linalg.inv(R0), wrong @ np.linalg.inv(R0)
+    V, _ = flip_axes(pts)
+    assert not np.allclose(V, np.eye(3))                            # flipped about its principal axes
     icp = RefineConfig(enabled=True)
     one = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, refine_top=2), icp)
     two = verify_pose([wrong], depth, K, mask, pts, VerifyConfig(enabled=True, refine_top=2, rounds=2), icp)

@@ -23,7 +23,8 @@ import numpy as np
 from .errors import SymmetryError
 from geometry.lie import se3_inv, se3_log
 
-__all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms", "axis_flips", "flip_transforms", "SymmetryTable"]
+__all__ = ["ObjectSymmetry", "as_symmetry", "symmetry_transforms", "flip_axes", "axis_flips", "flip_transforms",
+           "SymmetryTable"]
 
 _I3, _I4 = np.eye(3), np.eye(4)
 
@@ -149,8 +150,8 @@ class ObjectSymmetry:
 
 
 def near_symmetric_flips(model_points: np.ndarray, tol_m: float) -> np.ndarray:
-    """(K, 4, 4) transforms T_obj_obj' among the 24 principal-axis flips of the model (about its
-    centroid, :func:`axis_flips`) that map the model points onto themselves
+    """(K, 4, 4) transforms T_obj_obj' among the 24 axis flips of the model (:func:`axis_flips`)
+    that map the model points onto themselves
     within ``tol_m`` (mean nearest-point distance, metres): the turns under which a box, or a
     can turned upside down, looks the same in depth. Identity excluded."""
     from scipy.spatial import cKDTree
@@ -169,13 +170,12 @@ def near_symmetric_flips(model_points: np.ndarray, tol_m: float) -> np.ndarray:
 
 
 def _box_centre(pts: np.ndarray) -> np.ndarray:
-    """(3,) the centre of the points' bounding box in their principal frame (model frame, m).
+    """(3,) the centre of the points' bounding box in their :func:`flip_axes` frame (model frame, m).
     A sampled surface's centroid is off the symmetry centre of a box or a cylinder by
     millimetres (sampling density), the box's centre is not; a track aligning a measurement to
     a flip about the centroid moved it by that much (a can's measurements jumped 2-4 mm between
     its equivalents)."""
-    c = pts - pts.mean(axis=0)
-    _, V = np.linalg.eigh(c.T @ c)
+    V, _ = flip_axes(pts)
     q = pts @ V
     return V @ ((q.min(axis=0) + q.max(axis=0)) / 2)
 
@@ -211,15 +211,31 @@ def symmetry_transforms(sym: ObjectSymmetry, n_continuous: int = 36) -> np.ndarr
     return symmetry_group(sym.transforms, sym.axis, sym.offset, n_continuous)
 
 
-def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
-    """The 24 proper rotations (3, 3, model frame) mapping the principal axes of the model
-    points onto themselves (signed permutations), identity first; about the centroid, see
-    :func:`fitting.verify.verify_pose`."""
+def flip_axes(model_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(axes (3, 3), columns; centre (3,), model frame, m) about which the model points are
+    flipped: the model frame's own axes about the centre of its bounding box where they hold the
+    points in a box no larger than their principal axes do (the frames of YCB-Video, BOP and most
+    meshes are aligned with the object's faces, and two near-equal principal extents, as a potted
+    meat can's or a pudding box's, leave the principal axes up to 45 degrees off the faces), else
+    the principal axes about the centroid."""
     pts = np.asarray(model_points, float)
-    c = pts - pts.mean(axis=0)
+    centroid = pts.mean(axis=0)
+    c = pts - centroid
     _, V = np.linalg.eigh(c.T @ c)
     if np.linalg.det(V) < 0:
         V[:, 0] = -V[:, 0]
+    own = np.prod(np.ptp(pts, axis=0))
+    principal = np.prod(np.ptp(c @ V, axis=0))
+    if own <= principal:
+        return np.eye(3), 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    return V, centroid
+
+
+def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
+    """The 24 proper rotations (3, 3, model frame) mapping the :func:`flip_axes` of the model
+    points onto themselves (signed permutations), identity first; about the flip centre, see
+    :func:`flip_transforms`."""
+    V, _ = flip_axes(model_points)
     out = [np.eye(3)]
     for perm in itertools.permutations(range(3)):
         for signs in itertools.product((1.0, -1.0), repeat=3):
@@ -232,9 +248,9 @@ def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
 
 
 def flip_transforms(model_points: np.ndarray) -> list[np.ndarray]:
-    """The 23 non-identity :func:`axis_flips` as (4, 4) transforms T_obj_obj' about the model
-    points' centroid."""
-    c = np.asarray(model_points, float).mean(axis=0)
+    """The 23 non-identity :func:`axis_flips` as (4, 4) transforms T_obj_obj' about the
+    :func:`flip_axes` centre."""
+    _, c = flip_axes(model_points)
     out = []
     for R in axis_flips(model_points)[1:]:
         F = np.eye(4)
