@@ -216,8 +216,9 @@ def flip_axes(model_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     flipped: the model frame's own axes about the centre of its bounding box where they hold the
     points in a box no larger than their principal axes do (the frames of YCB-Video, BOP and most
     meshes are aligned with the object's faces, and two near-equal principal extents, as a potted
-    meat can's or a pudding box's, leave the principal axes up to 45 degrees off the faces), else
-    the principal axes about the centroid."""
+    meat can's or a mug's, leave the principal axes of its sampled points up to 45 degrees off
+    them), else the principal axes about the centroid (a model turned in its frame, as YCB-Video's
+    pudding box)."""
     pts = np.asarray(model_points, float)
     centroid = pts.mean(axis=0)
     c = pts - centroid
