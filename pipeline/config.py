@@ -95,7 +95,7 @@ class StageTrackerConfig(TrackerConfig, path="track.tracker", error=ConfigError)
     """Track life cycle and association (tracking.tracker) in the track stage."""
     keep_history: Optional[bool] = None              # None: only the records the start smoothing needs (flat memory on long runs)
     max_per_class: int = Field(1, ge=0)             # tracks of one class reported at most (YCB-Video and most BOP scenes hold each object once; a second, coasting track of a class after a gated-out estimate was a false object); 0: any number
-    occupied_fraction: float = Field(0.4, ge=0, le=1)   # a track not measured this frame whose centre lies within this fraction of the smaller diameter of a measured track of another class is deleted (a false object on a real one's place, coasting once the real one is found); 0: off
+    occupied_fraction: float = Field(0.4, ge=0, le=1)   # a track not measured this frame whose centre lies within this fraction of the smaller diameter of a confirmed track of another class measured in it is deleted (a false object on a real one's place, coasting once the real one is found); 0: off
 
 
 class EstimateConfig(Section, path="estimate", error=ConfigError):

@@ -81,7 +81,7 @@ class TrackerConfig(Section, path="track.tracker", error=ConfigError):
     confirm_confidence: float = Field(0.0, ge=0, le=1)   # > 0: a new track whose first detection has at least this confidence is confirmed at once
     reseed_distance_m: float = Field(0.03, ge=0, description="metres")   # a superseding detection the gate rejects re-seeds the nearest track of its class within this (same id; 0: never)
     max_per_class: int = Field(0, ge=0)             # confirmed and coasting tracks of one class at most (0: any number); beyond it the ones measured least recently are deleted
-    occupied_fraction: float = Field(0.0, ge=0, le=1)   # a track not measured this frame whose centre lies within this fraction of the smaller diameter of a measured track of another class is deleted: two objects do not share one place (0: off; needs the sizes)
+    occupied_fraction: float = Field(0.0, ge=0, le=1)   # a track not measured this frame whose centre lies within this fraction of the smaller diameter of a confirmed track of another class measured in it is deleted: two objects do not share one place (0: off; needs the sizes)
     keep_history: bool = True                        # record filter steps per track (for smoothing)
     max_history: int = Field(100000, ge=2)           # records kept per track (oldest dropped)
 

@@ -236,7 +236,11 @@ def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
     """The 24 proper rotations (3, 3, model frame) mapping the :func:`flip_axes` of the model
     points onto themselves (signed permutations), identity first; about the flip centre, see
     :func:`flip_transforms`."""
-    V, _ = flip_axes(model_points)
+    return _turns_about(flip_axes(model_points)[0])
+
+
+def _turns_about(V: np.ndarray) -> list[np.ndarray]:
+    """The 24 proper rotations mapping the axes (columns of ``V``) onto themselves, identity first."""
     out = [np.eye(3)]
     for perm in itertools.permutations(range(3)):
         for signs in itertools.product((1.0, -1.0), repeat=3):
@@ -251,9 +255,9 @@ def axis_flips(model_points: np.ndarray) -> list[np.ndarray]:
 def flip_transforms(model_points: np.ndarray) -> list[np.ndarray]:
     """The 23 non-identity :func:`axis_flips` as (4, 4) transforms T_obj_obj' about the
     :func:`flip_axes` centre."""
-    _, c = flip_axes(model_points)
+    V, c = flip_axes(model_points)
     out = []
-    for R in axis_flips(model_points)[1:]:
+    for R in _turns_about(V)[1:]:
         F = np.eye(4)
         F[:3, :3] = R
         F[:3, 3] = c - R @ c
