@@ -105,18 +105,27 @@ def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = Reg
     return nrm, float(-nrm @ c)
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(H, W): the dot products of two (3, H, W) vector images."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 def _normals(points: np.ndarray, step: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """Unit surface normals (H, W, 3) of organised points (H, W, 3, camera frame), from central
-    differences ``step`` pixels apart, turned towards the camera; and where they are defined."""
+    """Unit surface normals (3, H, W) of organised points (3, H, W, camera frame, channels
+    first), from central differences ``step`` pixels apart, turned towards the camera; and where
+    they are defined (H, W)."""
     dx = np.zeros_like(points)
     dy = np.zeros_like(points)
-    dx[:, step:-step] = points[:, 2 * step:] - points[:, :-2 * step]
-    dy[step:-step] = points[2 * step:] - points[:-2 * step]
-    n = np.cross(dx, dy)
-    norm = np.linalg.norm(n, axis=-1)
-    n /= np.maximum(norm, 1e-12)[..., None]
-    n[np.einsum("hwc,hwc->hw", n, points) > 0] *= -1
-    return n, (norm > 0) & (points[..., 2] > 0)
+    dx[:, :, step:-step] = points[:, :, 2 * step:] - points[:, :, :-2 * step]
+    dy[:, step:-step] = points[:, 2 * step:] - points[:, :-2 * step]
+    n = np.empty_like(points)                      # dx x dy, as np.cross computes it
+    n[0] = dx[1] * dy[2] - dx[2] * dy[1]
+    n[1] = dx[2] * dy[0] - dx[0] * dy[2]
+    n[2] = dx[0] * dy[1] - dx[1] * dy[0]
+    norm = np.sqrt(_dot(n, n))
+    n /= np.maximum(norm, 1e-12)
+    n[:, _dot(n, points) > 0] *= -1
+    return n, (norm > 0) & (points[2] > 0)
 
 
 def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 45.0, gap_px: int = 4,
@@ -128,21 +137,24 @@ def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 45.0, gap
     connectivity, as LCCP; a box's own edges are convex and stay joined). Normals come from
     central differences ``step`` px apart of the depth, median-filtered (5 px) first; creases
     whose bounding box spans fewer than ``min_length`` px are dropped (sensor noise makes short
-    creases of its own)."""
+    creases of its own). The points are held channels first: a third less time than (H, W, 3)."""
     import cv2
     d = cv2.medianBlur(np.nan_to_num(np.asarray(depth_m, np.float32)), 5)
-    P = _backproject(d, K)
-    n, ok = _normals(P, step)
     H, W = d.shape
+    K = np.asarray(K, np.float64)
+    z = d.astype(np.float64)
+    v, u = np.mgrid[0:H, 0:W]
+    P = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])    # as geometry.camera.pixel_points
+    n, ok = _normals(P, step)
     g = int(gap_px)
     out = np.zeros((H, W), bool)
     cos_min = np.cos(np.radians(min_deg))
     for a, b in (((slice(None), slice(0, W - g)), (slice(None), slice(g, W))),
                  ((slice(0, H - g), slice(None)), (slice(g, H), slice(None)))):
-        v = P[a] - P[b]
-        dn = n[a] - n[b]
-        crease = (ok[a] & ok[b] & (np.einsum("hwc,hwc->hw", n[a], n[b]) < cos_min)
-                  & (np.einsum("hwc,hwc->hw", dn, v) < 0) & (np.einsum("hwc,hwc->hw", v, v) < max_gap_m ** 2))
+        A, B = (slice(None),) + a, (slice(None),) + b
+        v3 = P[A] - P[B]
+        dn = n[A] - n[B]
+        crease = (ok[a] & ok[b] & (_dot(n[A], n[B]) < cos_min) & (_dot(dn, v3) < 0) & (_dot(v3, v3) < max_gap_m ** 2))
         out[a] |= crease
         out[b] |= crease
     if min_length:
@@ -243,7 +255,8 @@ def extents(points: np.ndarray, percentile: float = 2.0) -> np.ndarray:
     c = p - np.median(p, axis=0)
     axes = np.linalg.svd(c[:: max(1, len(c) // 5000)], full_matrices=False)[2]
     q = c @ axes.T
-    e = np.percentile(q, 100 - percentile, axis=0) - np.percentile(q, percentile, axis=0)
+    lo, hi = np.percentile(q, [percentile, 100 - percentile], axis=0)     # one partition for both
+    e = hi - lo
     return np.sort(e)[::-1]
 
 

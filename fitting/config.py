@@ -60,10 +60,11 @@ class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     min_score: float = Field(0.0, ge=0, le=1)        # an object masked by the segmentation network whose best pose scores less is dropped: not reported
     max_brightness: float = Field(0.0, ge=0)         # ... and one whose textured model at its best pose is brighter or darker than the image by more than this ln-ratio (0 = off)
     min_support: float = Field(0.0, ge=0, le=1)      # ... and one of whose model points seen at its best pose (z-buffer of the model alone) less than this share fall inside its mask (0 = off)
-    reject_memory: int = Field(0, ge=0)              # such a dropped object stays dropped, unsearched, while its mask overlaps the dropped one by reject_iou, up to this many frames (0 = search every frame)
+    reject_memory: int = Field(0, ge=0)              # such a dropped region stays dropped, unsearched under any name, while a region overlaps it by reject_iou, for this many frames after its search (0 = search every frame)
     reject_iou: float = Field(0.7, gt=0, le=1)
-    reject_flat_m: float = Field(0.0, ge=0, description="metres; 0 = off")   # ... also under any other name while its region is this thin in its smallest extent (flat clutter: a keyboard, paper)
-    reject_flat_frames: int = Field(10, ge=0)        # ... for up to this many frames in a row (instead of reject_memory)
+    reject_memory_max: int = Field(0, ge=0)          # a region dropped again after its hold is held twice as long, up to this many frames (0 or <= reject_memory: never longer)
+    reject_flat_m: float = Field(0.0, ge=0, description="metres; 0 = off")   # ... for reject_flat_frames while its region is this thin in its smallest extent (flat clutter: a keyboard, paper)
+    reject_flat_frames: int = Field(10, ge=0)        # ... for this many frames (instead of reject_memory)
     scoring_device: str = Field("auto", pattern=r"^(auto|numpy|cpu|cuda(:[0-9]+)?)$")   # the candidate poses' depth scores: numpy, or torch on this device (fitting.torch_scores); auto: torch on the network's device when that is a GPU, else numpy
 
     def __post_init__(self) -> None:
@@ -99,4 +100,6 @@ class EstimateVerifyConfig(VerifyConfig, path="estimate.verify", error=ConfigErr
     max_brightness: float = Field(0.8, ge=0)
     min_support: float = Field(0.18, ge=0, le=1)
     reject_memory: int = Field(3, ge=0)
+    reject_iou: float = Field(0.5, gt=0, le=1)       # the network renames and reshapes a region from frame to frame (the real 0000 bag: IoU 0.52-0.69 for one patch of clutter)
+    reject_memory_max: int = Field(30, ge=0)
     reject_flat_m: float = Field(0.015, ge=0, description="metres; 0 = off")   # flat clutter (a keyboard, paper: 5-13 mm in the real desks' smallest extent, the objects 25 mm and more) held under any name

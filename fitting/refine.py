@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from geometry.lie import rotation_angle, se3_inv
-from geometry.camera import backproject
+from geometry.camera import backproject, image_box, pixel_points
 from geometry.transforms import check_rigid
 
 from .config import RefineConfig
@@ -36,7 +36,7 @@ from .errors import RefineError
 from .visibility import hidden_point_removal, point_spacing, zbuffer_visible
 
 __all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting",
-           "keep_best_fitting", "masked_points"]
+           "keep_best_fitting", "masked_points", "mask_near_pose"]
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +157,38 @@ def masked_points(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, max_obse
     if max_observed and len(obs) > max_observed:
         obs = obs[np.linspace(0, len(obs) - 1, max_observed).astype(np.int64)]
     return obs
+
+
+def mask_near_pose(T_cam_obj: np.ndarray, model_points: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
+                   distance: float, spacing: Optional[float] = None, margin: float = 0.15) -> np.ndarray:
+    """(H, W) bool: the pixels of the model's image box at T_cam_obj (grown by ``margin`` of its
+    size) whose depth (H, W, metres) back-projects within ``distance`` (m) of a model point
+    (P, 3, object frame) that faces the camera there (a z-buffer of the model; ``spacing``: its
+    :func:`point_spacing`; every second pixel each way decides its 2 x 2 block). The object's mask where no segmentation is: a posed object followed
+    from one frame to the next, an occluder in front and the support below left out."""
+    H, W = np.shape(depth_m)
+    out = np.zeros((H, W), bool)
+    pts = np.asarray(model_points, float)
+    spacing = point_spacing(pts) if spacing is None else spacing
+    p = _posed(pts, T_cam_obj)
+    p = p[zbuffer_visible(p, spacing, 0.005, K)]
+    box = image_box(p, K, (H, W), margin) if len(p) else None
+    if box is None:
+        return out
+    u0, v0, u1, v1 = box
+    crop = np.asarray(depth_m)[v0:v1, u0:u1]
+    ok = np.isfinite(crop) & (crop > 0)
+    # every second pixel each way is tested, and decides its 2 x 2 block (a quarter of the queries)
+    rows, cols = np.nonzero(ok[::2, ::2])
+    if len(rows) == 0:
+        return out
+    obs = pixel_points(depth_m, K, 2 * rows + v0, 2 * cols + u0)
+    near, _ = cKDTree(p).query(obs, k=1, distance_upper_bound=distance)
+    hit = np.zeros(ok[::2, ::2].shape, bool)
+    hit[rows, cols] = np.isfinite(near)
+    block = np.repeat(np.repeat(hit, 2, axis=0), 2, axis=1)[:ok.shape[0], :ok.shape[1]]
+    out[v0:v1, u0:u1] = block & ok
+    return out
 
 
 def best_fitting(candidates, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, model_points: np.ndarray,

@@ -6,7 +6,7 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["pixel_points", "backproject", "project"]
+__all__ = ["pixel_points", "backproject", "project", "image_box"]
 
 
 def pixel_points(depth: np.ndarray, K: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -47,3 +47,22 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Pixel coordinates (N, 2) (u = column, v = row) of camera-frame points (N, 3, metres, z > 0)."""
     z = np.maximum(points_cam[:, 2:3], 1e-6)
     return (points_cam[:, :2] / z) @ K[:2, :2].T + K[:2, 2]
+
+
+def image_box(points_cam: np.ndarray, K: np.ndarray, shape: tuple,
+              margin: float = 0.1) -> Optional[tuple[int, int, int, int]]:
+    """(u0, v0, u1, v1): the pixel box (end exclusive) of the camera-frame points (N, 3, metres)
+    in front of the camera, grown by ``margin`` of its size on each side and clipped to an image
+    of ``shape`` (H, W); None when that leaves nothing."""
+    p = np.asarray(points_cam, float)
+    p = p[p[:, 2] > 1e-6]
+    if len(p) == 0:
+        return None
+    uv = project(p, np.asarray(K, float))
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    grow = margin * (hi - lo)
+    lo, hi = np.floor(lo - grow), np.ceil(hi + grow) + 1
+    H, W = shape[:2]
+    u0, v0 = int(max(lo[0], 0)), int(max(lo[1], 0))
+    u1, v1 = int(min(hi[0], W)), int(min(hi[1], H))
+    return (u0, v0, u1, v1) if u0 < u1 and v0 < v1 else None

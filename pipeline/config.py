@@ -64,6 +64,7 @@ class SegmentConfig(Section, path="segment", error=ConfigError):
     objects: tuple[str, ...] = ()   # network: the objects known to be in the scene (empty: any of the catalogue)
     regions: RegionConfig   # network: depth regions classified by it
     replicas: int = Field(1, ge=1)  # 1 or estimate.replicas: segment process k segments the frames of estimate replica k (docs/zenoh.md)
+    every: int = Field(1, ge=1)     # network, refine mode: segments every N-th frame; on the frames between, the estimate stage follows the objects it posed (track.follow_distance_m)
 
 
 class OracleConfig(Section, path="estimate.oracle", error=ConfigError):
@@ -130,6 +131,7 @@ class TrackConfig(Section, path="track", error=ConfigError):
     live_refine_max_observed: int = Field(250, ge=0)   # ... in live runs (0 = as refine_max_observed)
     live_refine_iterations: int = Field(10, ge=0)   # live: ICP iterations per stage for tracked objects (0 = estimate.icp_refine.max_num_iterations)
     refine_min_score: float = Field(0.5, ge=0, le=1)   # refine mode: a refined pose whose fit (fitting.verify score) is lower gets the network
+    follow_distance_m: float = Field(0.01, gt=0, description="metres")   # frames the segmentation network skips (segment.every): a posed object's mask is the depth within this of its model at the predicted pose
     feedback_timeout_s: float = Field(120.0, gt=0, description="seconds")   # refine mode, offline: how long the estimate stage waits for the track stage's poses
     filter: FilterConfig
     tracker: StageTrackerConfig

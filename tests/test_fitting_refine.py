@@ -155,3 +155,25 @@ def test_the_zbuffer_sees_the_side_hidden_point_removal_sees_and_refines_alike()
     for vis in ("hpr", "zbuffer"):
         r = refine_pose(T0, obs, model, RefineConfig(enabled=True, voxel_size=0.005, visibility=vis))
         assert r.accepted and np.linalg.norm(r.T_cam_obj[:3, 3] - T[:3, 3]) < 0.002, vis
+
+
+def test_the_mask_near_a_pose_is_the_objects_depth_without_an_occluder_or_the_background():
+    """fitting.refine.mask_near_pose: the pixels whose depth lies within the distance of the
+    model at its pose: the box's front face, not an occluder 10 cm in front of a corner of it,
+    nor the background 1 m behind; nothing for a pose 5 cm off along the view."""
+    from fitting.refine import mask_near_pose
+    from geometry.camera import image_box
+    model, T_gt, K, mask, depth = _box_seen_from_the_front()
+    occluder = np.zeros_like(mask)
+    occluder[40:60, 60:80] = True
+    depth = np.where(occluder, 0.4, depth).astype(np.float32)
+    got = mask_near_pose(T_gt, model, depth, K, 0.01)
+    face = mask & ~occluder
+    assert np.count_nonzero(got & ~face) == 0
+    assert np.count_nonzero(got & face) >= 0.95 * np.count_nonzero(face)
+    T_off = T_gt.copy()
+    T_off[2, 3] += 0.05
+    assert not mask_near_pose(T_off, model, depth, K, 0.01).any()
+    # the front face (z = 0.5 m) spans u 40-120 and v -20-140 (clipped to the 160 x 120 image)
+    u0, v0, u1, v1 = image_box(model @ T_gt[:3, :3].T + T_gt[:3, 3], K, depth.shape, 0.0)
+    assert 40 <= u0 <= 42 and 119 <= u1 <= 121 and (v0, v1) == (0, 120)

@@ -355,15 +355,16 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     est.close()
 
 
-def test_a_dropped_flat_region_is_not_searched_again_under_another_name(scene):
-    """estimate.verify.reject_flat_m: a region of the network's whose points are flat (a patch of
-    the table here, as a keyboard or a sheet of paper on a real desk) dropped as a poor fit in
-    frame k is held in frame k + 1 also when the network names it another object; a region of
-    an object (not flat) renamed so is searched, and so is the flat one with the rule off."""
+def test_a_dropped_region_is_not_searched_again_under_another_name(scene):
+    """estimate.verify.reject_memory / reject_flat_m: a region of the network's dropped as a poor
+    fit in frame k is held in frame k + 1 also when the network names it another object (a patch
+    of the table here, as a keyboard on a real desk, and the drill's region). With
+    reject_memory = 0 only the flat patch is held so (reject_flat_frames); with both off, both
+    are searched again."""
     import copy
-    for limit, searched in ((0.015, 1), (0.0, 2)):
-        src, est, p = _stages(scene, "estimate.verify.min_score=0.999", f"estimate.verify.reject_flat_m={limit}",
-                              'track.mode="estimate"')
+    for memory, flat, searched in ((3, 0.015, 0), (0, 0.015, 1), (0, 0.0, 2)):
+        src, est, p = _stages(scene, "estimate.verify.min_score=0.999", f"estimate.verify.reject_flat_m={flat}",
+                              f"estimate.verify.reject_memory={memory}", 'track.mode="estimate"')
         label, depth = np.asarray(p.arrays["mask"]), np.asarray(p.arrays["depth"])
         bg = (label == 0) & (depth > 0)
         y, x = next((y, x) for y in range(label.shape[0] - 16, 0, -4) for x in range(0, label.shape[1] - 40, 4)
@@ -383,13 +384,38 @@ def test_a_dropped_flat_region_is_not_searched_again_under_another_name(scene):
             return est.step(q)[0]
         frame(0, "can", "box")
         assert est.counts["network"] == 2 and est.counts["poor_fit"] == 2
-        r = frame(1, "bowl", "can")                     # both renamed: the flat patch held, the drill's region searched
+        r = frame(1, "bowl", "can")                     # both renamed
         assert est.counts["network"] == 2 + searched
-        held = [s["reason"] for s in r.meta["skipped"] if "flat region" in s["reason"]]
-        assert len(held) == (1 if limit else 0)
-        if limit:
-            assert "dropped in frame 0 as can" in held[0]
+        held = sorted(s["reason"] for s in r.meta["skipped"] if "dropped in frame 0" in s["reason"])
+        assert len(held) == 2 - searched
+        if flat:                                        # the patch, dropped as the can
+            assert any("a flat region" in h and "as can" in h for h in held)
         est.close()
+
+
+def test_a_region_dropped_again_after_its_hold_is_held_twice_as_long(scene):
+    """estimate.verify.reject_memory_max: a region dropped, held for reject_memory frames,
+    searched and dropped again is held for twice as long, up to reject_memory_max frames."""
+    import copy
+    from pipeline.stages.estimate import Dropped
+    from pipeline.config import load_config
+    c = load_config(None, ["estimate.verify.reject_memory=2", "estimate.verify.reject_memory_max=5"]).estimate.verify
+    assert [Dropped(None, 0, 0, False, k).hold(c) for k in (1, 2, 3, 4)] == [2, 4, 5, 5]
+    src, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2",
+                          "estimate.verify.reject_memory_max=8", "estimate.verify.reject_flat_m=0", 'track.mode="estimate"')
+    drill = next(m for m in p.meta["masks"] if m["name"] == "drill")
+    searched = []
+    for seq in range(12):
+        q = copy.deepcopy(p)
+        q.seq = seq
+        q.arrays["mask"] = np.where(np.asarray(p.arrays["mask"]) == drill["index"], drill["index"], 0).astype(np.uint8)
+        q.meta["masks"], q.meta["masks_by"] = [drill], "network"
+        before = est.counts["network"]
+        est.step(q)
+        if est.counts["network"] > before:
+            searched.append(seq)
+    assert searched == [0, 3, 8]            # held 2 frames after frame 0, then 4 after frame 3
+    est.close()
 
 
 def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
@@ -412,8 +438,9 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
     """Refine mode: the drill is tracked and the network names its region the can, with the
     drill among the region's next objects. While the can has not been dropped as a poor fit, the
     region is searched as the can (and found to be the drill: ``instead_of``); after the can was
-    dropped in the frame before, the region is refined as the tracked drill. A region so renamed
-    that fits nothing is remembered as dropped (by its mask) without the stage failing."""
+    found to be the drill, or dropped, in the frame before, the region is refined as the tracked
+    drill. A region so renamed that fits nothing is remembered as dropped (by its mask) without
+    the stage failing."""
     import copy
     src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
     by_name = {m["name"]: m for m in p.meta["masks"]}
@@ -430,13 +457,13 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
         return stage.step(q)[0].meta["estimates"]
     out = frame(1)
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
-    est._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0, False)     # the can dropped in frame 1
-    out = frame(2)
+    from pipeline.stages.estimate import Dropped
+    out = frame(2)                            # the region was the drill instead of the can in frame 1
     assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
     est.close()
     _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
                          "track.refine_min_score=0.999")
-    poor._rejected["can"] = (np.asarray(p.arrays["mask"]) == can, 1, 0, False)
+    poor._rejected["can"] = Dropped(np.asarray(p.arrays["mask"]) == can, 1, 1)
     assert frame(2, poor) == [] and set(poor._rejected) == {"drill"}       # dropped, by the region's mask
     poor.close()
 
@@ -452,3 +479,41 @@ def _stages(scene, *overrides):
     src = SourceStage(cfg, scene)
     seg, est = SegmentStage(cfg, src.catalogue), EstimateStage(cfg, src.catalogue)
     return src, est, seg.step(next(iter(src.packets())))[0]
+
+
+def test_frames_the_network_leaves_out_follow_the_objects_posed_before(scene):
+    """segment.every: the segmentation network segments every N-th frame (and the full frames of
+    track.reinit_every); on a frame between (masks_by = "tracks") the estimate stage refines
+    the objects it posed in the frame before, at the depth near their models
+    (track.follow_distance_m), without a search, and gives the packet their masks; an object
+    not posed in the frame before is not followed."""
+    import copy
+    from pipeline.stages.segment import SegmentStage
+    from pipeline.config import load_config
+    cfg = load_config(None, ["segment.every=3", "track.reinit_every=4"])
+    seg = SegmentStage(cfg, open_recording(scene).catalogue)
+    assert [seq for seq in range(10) if not seg._skips(seq)] == [0, 3, 4, 6, 8, 9]
+    src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
+    first = est.step(copy.deepcopy(p))[0].meta["estimates"]
+    posed = {e["name"] for e in first}
+    assert len(posed) >= 2
+    searches = est.counts["network"]
+    frames = list(src.packets())
+    q = copy.deepcopy(frames[1])
+    q.arrays.pop("gt_label", None)
+    q.arrays["mask"] = np.zeros(np.shape(q.arrays["depth"]), np.uint8)
+    q.meta["masks"], q.meta["masks_by"] = [], "tracks"
+    out = est.step(q)[0]
+    assert est.counts["network"] == searches                   # no search
+    got = {e["name"]: np.asarray(e["T"]).reshape(4, 4) for e in out.meta["estimates"]}
+    assert set(got) == posed and all("refined" in e for e in out.meta["estimates"])
+    gt = {o["name"]: np.asarray(o["T"]).reshape(4, 4) for o in q.meta["gt"]["objects"]}
+    for name, T in got.items():
+        assert np.linalg.norm(T[:3, 3] - gt[name][:3, 3]) < 0.01, name
+    assert {m["name"] for m in out.meta["masks"]} == posed
+    est._kept = {}                                          # nothing posed in the frame before: nothing followed
+    q = copy.deepcopy(frames[2])
+    q.arrays["mask"] = np.zeros(np.shape(q.arrays["depth"]), np.uint8)
+    q.meta["masks"], q.meta["masks_by"] = [], "tracks"
+    assert est.step(q)[0].meta["estimates"] == []
+    est.close()

@@ -127,8 +127,8 @@ def test_a_foreign_peer_putting_garbage_and_an_abort_changes_nothing(tmp_path, l
     assert sent[0] > 1000
     if not live:
         assert res.summary["frames"] == 30 and res.summary["complete"]
-    else:                                         # live: the stages keep up at half the camera's rate
-        assert res.summary["frames"] >= 20
+    else:       # live, at half the camera's rate: at least half the frames written under the flood (2 cores: 19-30)
+        assert res.summary["frames"] >= 15
     rej = res.summary["rejected"]
     assert rej["dropped"] > 500 and rej["keys"] >= 8
     kinds = {kind for by in rej["by_key"].values() for kind in by}

@@ -65,6 +65,28 @@ def _warm_up_fitting() -> None:
         refine_pose(T, pts + T[:3, 3], pts, RefineConfig(visibility=visibility), stages=1)
 
 
+@dataclasses.dataclass
+class Dropped:
+    """A region of the segmentation network dropped as a poor fit, or held unsearched since."""
+    mask: np.ndarray        # (H, W) bool, in frame ``seq``
+    seq: int                # the last frame it was dropped or held in
+    searched: int           # the frame it was last searched (and dropped) in
+    flat: bool = False      # thinner than estimate.verify.reject_flat_m
+    drops: int = 1          # searches in a row that dropped it: each doubles its hold
+
+    def hold(self, c) -> int:
+        """Frames after its last search that it is held for: reject_memory (flat:
+        reject_flat_frames), doubled for each drop before, up to reject_memory_max (0: never
+        doubled)."""
+        first = c.reject_flat_frames if self.flat else c.reject_memory
+        if c.reject_memory_max <= first:
+            return first
+        return min(first << min(self.drops - 1, 20), c.reject_memory_max)
+
+
+GAP_FRAMES = 2      # a dropped region missing from this many frames in a row is still held where it reappears
+
+
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
     """Intersection over union of two (H, W) bool masks (0 when both are empty)."""
     union = np.count_nonzero(a | b)
@@ -122,6 +144,7 @@ class EstimateStage:
         self.label = "oracle" if self.kind == "oracle" else f"csa6d:{self.checkpoint}"
         # tracking by refinement (track.mode = "refine"): poses predicted by the track stage
         self.refine_mode = cfg.refine_tracking
+        self.segment_every = cfg.segment.every if self.refine_mode else 1     # frames from one segmented frame to the next
         self.last_seq = -1
         self._feedback = None
         self._colour_cache: dict = {}
@@ -135,7 +158,8 @@ class EstimateStage:
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
         self._redraw_failed: dict = {}      # name -> frame whose redraws all fitted it poorly
-        self._rejected: dict = {}   # name -> (mask, seq, frames held, flat): a poor fit of the network's masks
+        self._instead: dict[str, int] = {}      # name -> the last frame its region was reported as another object
+        self._rejected: dict[str, Dropped] = {}   # name -> the region of the network's masks dropped as it
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -161,11 +185,20 @@ class EstimateStage:
             return
         self._feedback = fb
 
-    def _predicted(self, p: Packet) -> dict:
-        """name -> predicted T_cam_obj for this frame (refine mode), {} on a full frame."""
+    def _predicted(self, p: Packet, following: bool = False) -> dict:
+        """name -> predicted T_cam_obj for this frame (refine mode), {} on a full frame.
+        ``following`` (a frame the segmentation network left out): never a full frame, and only
+        the objects this stage posed in the previous frame, at the track stage's prediction where
+        it has one (else at that pose): a track that lost its object waits for the next segmented
+        frame, where it may be found again, rather than take another object's place."""
         fb = self._feedback
         if not self.refine_mode:
             return {}
+        if following:
+            own = self._kept if self._kept_seq == p.seq - 1 else {}
+            fresh = fb is not None and (int(fb["seq"]) == p.seq - 1 or (self.cfg_realtime and int(fb["seq"]) < p.seq))
+            track = {e["name"]: np.asarray(e["T"], float).reshape(4, 4) for e in fb.get("poses", [])} if fresh else {}
+            return {name: track.get(name, T) for name, T in own.items()}
         live_behind = self.cfg_realtime and self.cfg.estimate.live_search == "background"
         # live: the poses this stage gave a later frame than the track stage has answered yet
         # (the frames that queued up while the first objects were searched) are the prediction
@@ -186,6 +219,27 @@ class EstimateStage:
         for name, T in own.items():
             out.setdefault(name, T)
         return out
+
+    def _follow(self, predicted: dict, depth: np.ndarray, K: np.ndarray, p: Packet) -> dict:
+        """A frame the segmentation network left out: name -> the mask of each predicted object
+        this stage estimates (:func:`fitting.refine.mask_near_pose`: the depth within
+        ``track.follow_distance_m`` of its model at the predicted pose), at least
+        ``segment.min_pixels``; the packet gets them as its mask image and masks."""
+        from fitting.refine import mask_near_pose
+        sel = {}
+        label = np.zeros(depth.shape, np.uint8)
+        for name, T in predicted.items():
+            pts = self._points(name)
+            if pts is None or not self._owns(name):
+                continue
+            m = mask_near_pose(T, pts, depth, K, self.cfg.track.follow_distance_m, self._spacing_of(name, pts)) & (label == 0)
+            if np.count_nonzero(m) >= self.cfg.segment.min_pixels:
+                sel[name] = m
+                label[m] = self.catalogue.by_name(name).index
+        p.arrays["mask"] = label
+        p.meta["masks"] = [{"name": n, "index": self.catalogue.by_name(n).index, "pixels": int(np.count_nonzero(m))}
+                           for n, m in sel.items()]
+        return sel
 
     def _spacing_of(self, name: str, pts: np.ndarray) -> float:
         """fitting.visibility.point_spacing of the object's model points: a KD-tree, once per object."""
@@ -233,12 +287,16 @@ class EstimateStage:
             depth = np.asarray(p.arrays["depth"], np.float32)
             alts = {m["name"]: [a for a in m.get("alternatives", []) if a in self.known] for m in masks
                     if m["name"] in sel}
-            predicted = self._predicted(p)
+            following = p.meta.get("masks_by") == "tracks"      # a frame the segmentation network left out
+            predicted = self._predicted(p, following)
+            by_network = p.meta.get("masks_by") == "network"
+            if following:
+                sel = self._follow(predicted, depth, K, p)
             poor_before = self._poor_before(p.seq) if predicted else set()
             for name in [n for n in predicted if n not in sel]:
                 # a tracked object whose region the segmentation named otherwise, with it among the
-                # region's alternatives, and the region's own object a poor fit in the previous frame:
-                # the region is refined as the tracked object
+                # region's alternatives, and the region's own object a poor fit in the previous
+                # segmented frame (or explained there as another): the region is refined as the tracked object
                 primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel
                                 and q in poor_before), None)
                 if primary is not None:
@@ -258,11 +316,12 @@ class EstimateStage:
                         del sel[name]
                     else:
                         self.counts["refine_failed"] += 1
-            by_network = p.meta.get("masks_by") == "network"
             rgb = np.asarray(p.arrays["rgb"])
             if self._background is not None:          # live: a search of earlier frames has landed
                 refined = self._landed(depth, K, sel, refined, {e["name"]: by_mask[e["name"]] for e in refined})
             self.counts["refined"] += len(refined)
+            if following:                             # no search: the next segmented frame finds what is new
+                sel = {}
             held = self._held_rejections(sel, p) if by_network else {}
             for name in held:
                 del sel[name]
@@ -274,10 +333,13 @@ class EstimateStage:
                 self._search_behind(rgb, depth, K, sel, p.seq, by_network, alts, elsewhere)
                 sel = {}
             self.counts["network"] += len(sel)
-            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts, elsewhere=elsewhere)
-            self._remember_rejections(poor, by_mask, p.seq, depth, K)
+            posed = elsewhere | {e["name"] for e in refined}      # not searched for as a region's alternative
+            ests, skipped, poor = self._full_search(rgb, depth, K, sel, p.seq, by_network, alts=alts, elsewhere=posed)
+            if not following:
+                self._remember_rejections(poor, by_mask, p.seq, depth, K)
             if self.part is not None:                # the track stage hands them to every replica
-                p.meta["poor_fit"] = sorted(n for n, v in self._rejected.items() if v[1] == p.seq)
+                p.meta["poor_fit"] = sorted({n for n, v in self._rejected.items() if v.seq == p.seq}
+                                            | {n for n, s in self._instead.items() if s == p.seq})
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         ests, skipped = in_order(ests, self._rank), in_order(skipped, self._rank)   # as replicas' parts are joined
@@ -303,7 +365,7 @@ class EstimateStage:
         ``alts``: name -> the objects its region may be instead (the segmentation network's
         regions); a region whose object fits no pose is searched as those, and the best of them
         that fits is reported in its place (``instead_of``); not as an object of ``elsewhere`` (in
-        this frame, another replica's)."""
+        this frame, another replica's, or posed already)."""
         if not sel:
             return [], [], {}
         ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
@@ -316,6 +378,7 @@ class EstimateStage:
             if found:
                 best = max(found, key=lambda e: (e.get("verify") or {}).get("score", e["confidence"]))
                 best["instead_of"] = name
+                self._instead[name] = seq
                 ests.append(best)
                 taken.add(best["name"])
                 self.counts["by_alternative"] += 1
@@ -473,49 +536,57 @@ class EstimateStage:
         return self.part is None or owner(name, self._order, self.part[1]) == self.part[0]
 
     def _poor_before(self, seq: int) -> set:
-        """The objects dropped as poor fits in frame ``seq - 1``: this stage's own; with replicas
-        sharing the objects, every replica's, as the track stage's feedback for that frame carries them."""
+        """The objects dropped as poor fits in the segmented frame before ``seq``, or whose regions
+        were reported as other objects in the ``reject_memory`` segmented frames before: this
+        stage's own; with replicas sharing the objects, every replica's, as the track stage's
+        feedback for frame ``seq - 1`` carries them."""
         if self.part is None:
-            return {n for n, v in self._rejected.items() if v[1] == seq - 1}
+            last = range(seq - self.segment_every, seq)
+            lately = range(seq - max(self.verify_cfg.reject_memory, 1) * self.segment_every, seq)
+            return {n for n, v in self._rejected.items() if v.seq in last} | {n for n, s in self._instead.items() if s in lately}
         fb = self._feedback
         return set(fb.get("poor_fit", ())) if fb is not None and int(fb["seq"]) == seq - 1 else set()
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
-        """name -> reason for the objects of ``sel`` (name -> mask) dropped as a poor fit in the
-        previous frame whose mask has hardly moved since (IoU >= ``reject_iou``), for at most
-        ``reject_memory`` frames in a row: not searched again (static clutter the network names
-        an object would cost a search every frame). A flat region (``reject_flat_m``: a keyboard,
-        a sheet of paper) dropped in the previous frame is held so under any name: the network
-        names such a patch another object from frame to frame."""
+        """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
+        poor fit in one of the previous ``GAP_FRAMES + 1`` segmented frames (a small region is not
+        found in every frame), under any name, and has hardly moved since (mask IoU >=
+        ``reject_iou``): not searched again for :meth:`Dropped.hold` frames after its last search.
+        Static clutter that the network names an object, and names another from frame to frame,
+        would cost a search every frame; a region dropped again is held twice as long."""
         c = self.verify_cfg
         out = {}
-        if c.reject_memory <= 0:
+        if c.reject_memory <= 0 and c.reject_flat_frames <= 0:
             return out
-        flat = [(n, v) for n, v in self._rejected.items() if v[3] and v[1] == p.seq - 1 and v[2] < c.reject_flat_frames]
+        before = [(n, d) for n, d in self._rejected.items() if d.seq < p.seq]
         for name, mask in sel.items():
-            prev = self._rejected.get(name)
-            ok = prev is not None and prev[1] == p.seq - 1 and prev[2] < (c.reject_flat_frames if prev[3] else c.reject_memory)
-            if ok and _iou(mask, prev[0]) >= c.reject_iou:
-                self._rejected[name] = (mask, p.seq, prev[2] + 1, prev[3])
-                self.counts["poor_fit_held"] += 1
-                out[name] = f"poor fit: dropped in frame {p.seq - 1} with its mask where it is (IoU >= {c.reject_iou})"
+            iou, was, d = max(((_iou(mask, d.mask), n, d) for n, d in before if p.seq - d.searched <= d.hold(c)),
+                              default=(0.0, "", None), key=lambda t: t[0])
+            if d is None or iou < c.reject_iou:
                 continue
-            other = next(((n, v) for n, v in flat if n != name and _iou(mask, v[0]) >= c.reject_iou), None)
-            if other is not None:
-                self._rejected[name] = (mask, p.seq, other[1][2] + 1, True)
-                self.counts["poor_fit_held"] += 1
-                out[name] = (f"poor fit: a flat region (thinner than estimate.verify.reject_flat_m "
-                             f"{c.reject_flat_m} m) dropped in frame {p.seq - 1} as {other[0]}, where it is")
+            if was != name:
+                self._rejected.pop(was, None)         # held on under its new name
+            self._rejected[name] = dataclasses.replace(d, mask=mask, seq=p.seq)
+            self.counts["poor_fit_held"] += 1
+            kind = f"a flat region (thinner than estimate.verify.reject_flat_m {c.reject_flat_m} m)" if d.flat else "its region"
+            out[name] = (f"poor fit: {kind} dropped in frame {d.searched} as {was}, where it is "
+                         f"(IoU >= {c.reject_iou}), held for {d.hold(c)} frames")
         return out
 
     def _remember_rejections(self, poor: dict, masks: dict, seq: int, depth: np.ndarray, K: np.ndarray) -> None:
         """Keep this frame's poor fits (and those held, already updated) for the next frame;
         ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives.
         Each is kept with whether its region is flat (``reject_flat_m``: its points' smallest
-        extent, metres)."""
-        self._rejected = {n: v for n, v in self._rejected.items() if v[1] == seq}
+        extent, metres), and with how many searches in a row dropped it (a region held until
+        lately, where it is). A region not seen for more than ``GAP_FRAMES`` segmented frames is forgotten."""
+        c = self.verify_cfg
+        before = [d for d in self._rejected.values() if d.seq < seq]
+        self._rejected = {n: d for n, d in self._rejected.items() if d.seq >= seq - GAP_FRAMES * self.segment_every}
         for name in poor:
-            self._rejected[name] = (masks[name], seq, 0, self._flat(masks[name], depth, K))
+            mask = masks[name]
+            again = max(((_iou(mask, d.mask), d.drops) for d in before), default=(0.0, 0))
+            drops = again[1] + 1 if again[0] >= c.reject_iou else 1
+            self._rejected[name] = Dropped(mask, seq, seq, self._flat(mask, depth, K), drops)
 
     def _flat(self, mask: np.ndarray, depth: np.ndarray, K: np.ndarray) -> bool:
         """Whether the masked depth's points are thinner than ``estimate.verify.reject_flat_m``

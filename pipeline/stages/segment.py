@@ -2,7 +2,9 @@
 
 Output: the packet with ``arrays["mask"]`` ((H, W) uint8, catalogue index per pixel, objects
 under ``min_pixels`` removed) and ``meta["masks"]`` = [{name, index, pixels}]; with the network's
-depth regions also ``alternatives``: the objects the region may be instead, best first.
+depth regions also ``alternatives``: the objects the region may be instead, best first. With
+``segment.every`` N > 1 (the network, refine mode) only every N-th frame is segmented; the
+others carry no masks and ``masks_by = "tracks"``: the estimate stage follows the objects posed.
 """
 from __future__ import annotations
 
@@ -46,6 +48,8 @@ class SegmentStage:
                                 "objects with csa6d run --objects SET|NAME,NAME (source.objects)")
         self.catalogue = catalogue
         self.cfg = cfg.segment
+        self.every = cfg.segment.every if cfg.refine_tracking else 1
+        self.reinit = cfg.track.reinit_every        # its full frames are segmented too
         self.base_dir = cfg.base_dir
         self.network = None
         self.frames = 0
@@ -83,17 +87,19 @@ class SegmentStage:
         if p.is_eos:
             return [p]
         t0 = time.perf_counter()
+        alts: dict = {}
         if self.segmenter is None:
             self.segmenter = "label" if "gt_label" in p.arrays else "network"
             log.info("segment: segmenter auto -> %s (the first frame %s a label image)", self.segmenter,
                      "has" if self.segmenter == "label" else "has no")
             if self.segmenter == "network":
                 self._load_network()
-        if self.network is not None:
+        if self.network is not None and self._skips(p.seq):
+            label = np.zeros(np.shape(p.arrays["depth"]), np.uint8)     # the estimate stage follows the posed objects
+        elif self.network is not None:
             K = np.asarray(p.meta["K"], float).reshape(3, 3) if "K" in p.meta else None
             depth = np.asarray(p.arrays["depth"], np.float32)
             net_depth = depth if self.network.uses_depth else None
-            alts: dict = {}
             if self.cfg.regions.enabled and K is not None:       # (H, W): index into network.names (1-based)
                 from csa6d.regions import region_labels
                 pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth), depth, K,
@@ -129,9 +135,15 @@ class SegmentStage:
         p.arrays["mask"] = mask
         p.arrays.pop("gt_label", None)        # replaced by the mask: less to send downstream
         p.meta["masks"] = masks
-        p.meta["masks_by"] = self.segmenter
+        p.meta["masks_by"] = "tracks" if self.network is not None and self._skips(p.seq) else self.segmenter
         p.meta.setdefault("stage_ms", {})["segment"] = (time.perf_counter() - t0) * 1e3
         return [p]
+
+    def _skips(self, seq: int) -> bool:
+        """Whether the network leaves frame ``seq`` out (``segment.every``, refine mode only: the
+        estimate stage then follows the objects it has posed, ``masks_by = "tracks"``); the full
+        frames of ``track.reinit_every`` are segmented."""
+        return self.every > 1 and seq % self.every != 0 and not (self.reinit and seq % self.reinit == 0)
 
     def close(self) -> None:
         pass
