@@ -141,10 +141,7 @@ def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 45.0, gap
     import cv2
     d = cv2.medianBlur(np.nan_to_num(np.asarray(depth_m, np.float32)), 5)
     H, W = d.shape
-    K = np.asarray(K, np.float64)
-    z = d.astype(np.float64)
-    v, u = np.mgrid[0:H, 0:W]
-    P = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])    # as geometry.camera.pixel_points
+    P = np.ascontiguousarray(np.moveaxis(_backproject(d, K), -1, 0))       # (3, H, W)
     n, ok = _normals(P, step)
     g = int(gap_px)
     out = np.zeros((H, W), bool)

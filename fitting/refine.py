@@ -164,8 +164,9 @@ def mask_near_pose(T_cam_obj: np.ndarray, model_points: np.ndarray, depth_m: np.
     """(H, W) bool: the pixels of the model's image box at T_cam_obj (grown by ``margin`` of its
     size) whose depth (H, W, metres) back-projects within ``distance`` (m) of a model point
     (P, 3, object frame) that faces the camera there (a z-buffer of the model; ``spacing``: its
-    :func:`point_spacing`; every second pixel each way decides its 2 x 2 block). The object's mask where no segmentation is: a posed object followed
-    from one frame to the next, an occluder in front and the support below left out."""
+    :func:`point_spacing`; every second pixel each way decides its 2 x 2 block). The object's
+    mask where no segmentation is: a posed object followed from one frame to the next, an
+    occluder in front and the support below left out."""
     H, W = np.shape(depth_m)
     out = np.zeros((H, W), bool)
     pts = np.asarray(model_points, float)
