@@ -32,7 +32,7 @@ from configuration import Section
 from .errors import ConfigError
 
 __all__ = ["RegionConfig", "support_plane", "concave_edges", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
-           "model_extents", "resting_heights", "model_resting_heights", "region_labels",
+           "model_extents", "resting_heights", "model_resting_heights", "region_labels", "region_grid", "full_labels",
            "restricted_argmax"]
 
 
@@ -56,6 +56,7 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     concave_min_px: int = Field(15, ge=0)            # ... along creases at least this long (pixels; shorter ones are noise)
     join_apart: bool = True                          # regions of one object join also when apart (parts seen around an occluder)
     alternatives: int = Field(2, ge=0)               # per region the next objects by score, for the estimate stage to try when the first does not fit (0 = none)
+    stride: int = Field(1, ge=1)                     # regions found on every stride-th pixel of rows and columns (pixel lengths above are full-resolution pixels), the labels then carried back to every pixel
 
     def __post_init__(self):
         self.check("max_height_m", self.max_height_m > self.min_height_m,
@@ -129,17 +130,19 @@ def _normals(points: np.ndarray, step: int = 3) -> tuple[np.ndarray, np.ndarray]
 
 
 def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 45.0, gap_px: int = 4,
-                  max_gap_m: float = 0.03, step: int = 3, min_length: int = 15) -> np.ndarray:
+                  max_gap_m: float = 0.03, step: int = 3, min_length: int = 15, median_px: int = 5) -> np.ndarray:
     """(H, W) bool: pixels on a concave crease of the depth (H, W, m) surface -- where two
     objects touch, or an object meets what it stands against. Pixels ``gap_px`` apart (along rows
     and columns, at most ``max_gap_m`` apart in space) are on one when their normals turn by more
     than ``min_deg`` and towards each other: (n1 - n2) . (x1 - x2) < 0 (locally convex
     connectivity, as LCCP; a box's own edges are convex and stay joined). Normals come from
-    central differences ``step`` px apart of the depth, median-filtered (5 px) first; creases
+    central differences ``step`` px apart of the depth, median-filtered (``median_px``) first; creases
     whose bounding box spans fewer than ``min_length`` px are dropped (sensor noise makes short
     creases of its own). The points are held channels first: a third less time than (H, W, 3)."""
     import cv2
-    d = cv2.medianBlur(np.nan_to_num(np.asarray(depth_m, np.float32)), 5)
+    d = np.nan_to_num(np.asarray(depth_m, np.float32))
+    if median_px > 1:
+        d = cv2.medianBlur(d, int(median_px) | 1)
     H, W = d.shape
     P = np.ascontiguousarray(np.moveaxis(_backproject(d, K), -1, 0))       # (3, H, W)
     n, ok = _normals(P, step)
@@ -163,12 +166,13 @@ def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 45.0, gap
 
 
 def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionConfig = RegionConfig(),
-                  K: Optional[np.ndarray] = None) -> tuple[np.ndarray, int]:
+                  K: Optional[np.ndarray] = None, px_scale: float = 1.0) -> tuple[np.ndarray, int]:
     """Connected regions of the foreground (H, W bool) split at depth discontinuities (and, with
     the intrinsics ``K`` and ``config.split_concave``, at :func:`concave_edges`): ((H, W) int32
     region ids, 0 = none; number of regions). Regions under ``min_fraction`` are dropped;
     foreground pixels on the discontinuities join the nearest region (within 2.5 % of the image
-    width)."""
+    width). ``px_scale``: the image's pixels per full-resolution pixel (0.5 for every second
+    pixel): the creases' pixel lengths and the 20-pixel floor are scaled by it."""
     import cv2
     d = np.nan_to_num(np.asarray(depth_m, np.float32))
     thr = np.maximum(config.jump_m, config.jump_rel * d)
@@ -183,7 +187,7 @@ def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionCon
     m = cv2.morphologyEx((foreground & ~edge).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=4)
     keep = np.zeros(n, np.int32)
-    min_px = max(20, int(config.min_fraction * H * W))
+    min_px = max(max(2, int(round(20 * px_scale ** 2))), int(config.min_fraction * H * W))
     big = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px]
     keep[big] = np.arange(1, len(big) + 1)
     out = keep[lab]
@@ -194,8 +198,10 @@ def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionCon
             fill = miss & (dist < max(2.0, 0.025 * W))
             out[fill] = nearest[fill]
     if K is not None and config.split_concave and big:
-        return _split_concave(out, len(big), concave_edges(d, K, config.concave_deg, min_length=config.concave_min_px),
-                              min_px)
+        px = lambda n: max(1, int(round(n * px_scale)))      # noqa: E731  (full-resolution pixels -> these)
+        crease = concave_edges(d, K, config.concave_deg, gap_px=px(4), step=px(3), min_length=px(config.concave_min_px) if config.concave_min_px else 0,
+                               median_px=5 if px_scale >= 1 else 3)
+        return _split_concave(out, len(big), crease, min_px)
     return out, len(big)
 
 
@@ -514,19 +520,71 @@ def restricted_argmax(prob: np.ndarray, allowed: Optional[Sequence[int]] = None)
 def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_extents: np.ndarray,
                   allowed: Optional[Sequence[int]] = None, config: RegionConfig = RegionConfig(),
                   resting: Optional[Sequence[np.ndarray]] = None, alternatives: Optional[dict] = None) -> np.ndarray:
-    """The whole method (module docstring): (C, H, W) class probabilities of the segmentation
+    """The whole method (module docstring): (C, h, w) class probabilities of the segmentation
     network and (H, W) depth (m, 0 = none) -> (H, W) uint8 labels (0 background, k = class k);
     ``resting``: the classes' :func:`model_resting_heights` (the height prior's better form).
-    Without a support plane: the per-pixel argmax (restricted to ``allowed``)."""
+    Regions are found on every ``config.stride``-th pixel (:func:`region_grid`): ``prob`` is
+    either at that grid's size or at the depth's (then sampled on the grid); the labels are
+    carried back to every pixel by :func:`full_labels`. Without a support plane: the per-pixel
+    argmax (restricted to ``allowed``)."""
     prob = np.asarray(prob)
-    d = np.nan_to_num(np.asarray(depth_m, np.float32))
-    K = np.asarray(K, float)
+    d_full = np.nan_to_num(np.asarray(depth_m, np.float32))
+    K_full = np.asarray(K, float)
+    s = int(config.stride)
+    d, K = region_grid(d_full, K_full, s)
+    if prob.shape[1:] not in (d.shape, d_full.shape):
+        raise ValueError(f"region_labels: probabilities of {prob.shape[1:]} for depth {d_full.shape} "
+                         f"(at it or, stride {s}, at {d.shape} expected)")
     plane = support_plane(d, K, config)
     if plane is None:
-        return restricted_argmax(prob, allowed)
+        if prob.shape[1:] == d_full.shape:
+            return restricted_argmax(prob, allowed)
+        return full_labels(restricted_argmax(prob, allowed), d_full, s, keep_all=True)
+    if prob.shape[1:] != d.shape:
+        prob = prob[:, ::s, ::s]
     pts = _backproject(d, K)
     h = pts @ plane[0] + plane[1]
     fg = (d > 0) & (h > config.min_height_m) & (h < config.max_height_m)
-    regions, n = depth_regions(d, fg, config, K)
-    return classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h, resting, config,
-                            alternatives)
+    regions, n = depth_regions(d, fg, config, K, px_scale=1.0 / s)
+    labels = classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h, resting, config,
+                              alternatives)
+    return full_labels(labels, d_full, s, K_full, plane, config)
+
+
+def region_grid(depth_m: np.ndarray, K: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The depth (H, W, m) on every ``stride``-th pixel of its rows and columns, from pixel (0, 0),
+    and the intrinsics of that grid (3x3: fx, fy, cx, cy divided by ``stride``; grid pixel (i, j)
+    is pixel (stride i, stride j))."""
+    if stride == 1:
+        return depth_m, K
+    S = np.diag([1.0 / stride, 1.0 / stride, 1.0])
+    return np.ascontiguousarray(depth_m[::stride, ::stride]), S @ K
+
+
+def full_labels(labels: np.ndarray, depth_m: np.ndarray, stride: int, K: Optional[np.ndarray] = None,
+                plane: Optional[tuple] = None, config: RegionConfig = RegionConfig(),
+                keep_all: bool = False) -> np.ndarray:
+    """(H, W) uint8 labels from those of :func:`region_grid` (every ``stride``-th pixel): each
+    pixel takes its grid pixel's label (the one up and left), kept only where its own depth is
+    there, no depth discontinuity (``jump_m``, ``jump_rel``) apart from the grid pixel's and, with
+    the support ``plane`` (and ``K``), where it stands ``min_height_m`` .. ``max_height_m`` above
+    it: the objects' outlines at full resolution. ``keep_all``: every pixel keeps its grid pixel's
+    label."""
+    if stride == 1:
+        return labels
+    import cv2
+    H, W = depth_m.shape
+    out = cv2.resize(labels, (labels.shape[1] * stride, labels.shape[0] * stride),
+                     interpolation=cv2.INTER_NEAREST)[:H, :W]
+    rows, cols = np.nonzero(out)
+    if not len(rows) or keep_all:
+        return out
+    z = depth_m[rows, cols]
+    zg = depth_m[rows - rows % stride, cols - cols % stride]
+    drop = (z <= 0) | (np.abs(z - zg) > np.maximum(config.jump_m, config.jump_rel * zg))
+    if plane is not None and K is not None:
+        from geometry.camera import pixel_points
+        h = pixel_points(depth_m, K, rows, cols) @ plane[0] + plane[1]
+        drop |= (h <= config.min_height_m) | (h >= config.max_height_m)
+    out[rows[drop], cols[drop]] = 0
+    return out

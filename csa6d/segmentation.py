@@ -87,12 +87,14 @@ class Segmenter:
         return getattr(self.model, "in_channels", 3) > 3
 
     def logits(self, rgb: np.ndarray, K: Optional[np.ndarray] = None, depth: Optional[np.ndarray] = None,
-               classes_innermost: bool = False):
+               classes_innermost: bool = False, size: Optional[tuple] = None):
         """(H, W, 3) uint8 -> (n_classes, H, W) float tensor (torch); ``K`` (3x3) lets the
         frame be resized to the training focal length; ``depth`` (H, W) metres, required by a
         network that uses depth. ``classes_innermost``: stored channels-last, a pixel's classes
         side by side (what the per-pixel argmax wants: 10x faster than over planes at 640x480 and
-        22 classes); else one contiguous plane per class (what the softmax over classes wants)."""
+        22 classes); else one contiguous plane per class (what the softmax over classes wants).
+        ``size`` (h, w): the scores resized to it instead of the frame's (H, W)."""
+        out_hw = None if size is None else (int(size[0]), int(size[1]))
         import cv2
         import torch
         import torch.nn.functional as F
@@ -129,15 +131,17 @@ class Segmenter:
         with torch.inference_mode(), amp:
             out = self.model(t)[:, :, :t.shape[2] - ph, :t.shape[3] - pw].float().contiguous(
                 memory_format=torch.channels_last if classes_innermost else torch.contiguous_format)
-            if out.shape[2:] != (h, w):
-                out = F.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
+            out_hw = out_hw or (h, w)
+            if out.shape[2:] != out_hw:
+                out = F.interpolate(out, size=out_hw, mode="bilinear", align_corners=False)
         return out[0]
 
     def probabilities(self, rgb: np.ndarray, K: Optional[np.ndarray] = None,
-                      depth: Optional[np.ndarray] = None) -> np.ndarray:
-        """(n_classes, H, W) float32 class probabilities (softmax; class 0 background)."""
+                      depth: Optional[np.ndarray] = None, size: Optional[tuple] = None) -> np.ndarray:
+        """(n_classes, H, W) float32 class probabilities (softmax; class 0 background); ``size``
+        (h, w): at that size instead."""
         import torch
-        return torch.softmax(self.logits(rgb, K, depth), dim=0).cpu().numpy()
+        return torch.softmax(self.logits(rgb, K, depth, size=size), dim=0).cpu().numpy()
 
     def predict(self, rgb: np.ndarray, K: Optional[np.ndarray] = None,
                 depth: Optional[np.ndarray] = None) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from geometry.lie import rotation_angle, se3_inv
-from geometry.camera import backproject, image_box, pixel_points
+from geometry.camera import backproject, image_box, pixel_points, project
 from geometry.transforms import check_rigid
 
 from .config import RefineConfig
@@ -190,6 +190,25 @@ def mask_near_pose(T_cam_obj: np.ndarray, model_points: np.ndarray, depth_m: np.
     block = np.repeat(np.repeat(hit, 2, axis=0), 2, axis=1)[:ok.shape[0], :ok.shape[1]]
     out[v0:v1, u0:u1] = block & ok
     return out
+
+
+def mask_coverage(model_points: np.ndarray, T_cam_obj: np.ndarray, mask: np.ndarray, K: np.ndarray,
+                  n: int = 200) -> float:
+    """The fraction of (up to ``n`` of) the model points (P, 3, object frame) at ``T_cam_obj``
+    that project into ``mask`` (H, W bool); hidden points count too, points behind the camera
+    do not: how much of the object a region covers, roughly."""
+    pts = np.asarray(model_points, float)
+    if not len(pts):
+        return 0.0
+    X = _posed(pts[:: max(1, len(pts) // n)], T_cam_obj)
+    m = len(X)
+    X = X[X[:, 2] > 1e-3]
+    if not len(X):
+        return 0.0
+    uv = np.round(project(X, K)).astype(int)
+    H, W = np.shape(mask)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    return float(np.count_nonzero(np.asarray(mask)[uv[ok, 1], uv[ok, 0]])) / m
 
 
 def best_fitting(candidates, depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, model_points: np.ndarray,

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from csa6d.regions import (RegionConfig, classify_regions, depth_regions, extents, height_prior, region_labels,
-                           size_prior, support_plane)
+from csa6d.regions import (RegionConfig, classify_regions, depth_regions, extents, full_labels, height_prior,
+                           region_grid, region_labels, size_prior, support_plane)
 
 K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
 H, W = 240, 320
@@ -145,6 +145,34 @@ def test_region_labels_classify_by_network_and_size_with_known_objects():
     ext = np.array([[0.13, 0.13, 0.1], [0.13, 0.13, 0.1], [0.13, 0.13, 0.1]])
     out = classify_regions(p2, regions, 2, pts, ext)
     assert out[20, 20] == 1 and out[120, 220] == 2
+
+
+def test_regions_on_a_coarser_grid_give_the_same_objects_with_full_resolution_outlines():
+    depth, label, _ = table_scene()
+    d2, K2 = region_grid(depth, K, 2)
+    assert d2.shape == (H // 2, W // 2) and d2[3, 5] == depth[6, 10]
+    assert np.allclose(K2, [[150.0, 0, 80], [0, 150.0, 60], [0, 0, 1]])
+    prob = np.full((4, H, W), 0.1, np.float32)
+    prob[1] = 0.6
+    full = region_labels(prob, depth, K, MODELS, None, RegionConfig())
+    for p in (prob, prob[:, ::2, ::2]):           # scores at the frame's size or at the grid's
+        half = region_labels(p, depth, K, MODELS, None, RegionConfig(stride=2))
+        assert half.shape == (H, W)
+        for cls in (1, 2):
+            assert np.count_nonzero((half == cls) & (full == cls)) / np.count_nonzero((half == cls) | (full == cls)) > 0.9
+        assert np.mean(half[label == 0] == 0) > 0.99
+    with pytest.raises(ValueError, match="stride 2"):
+        region_labels(prob[:, ::3, ::3], depth, K, MODELS, None, RegionConfig(stride=2))
+    # carried back: a grid pixel's label to its 2x2 block, but not across a depth jump or onto the table
+    grid = np.zeros((H // 2, W // 2), np.uint8)
+    grid[label[::2, ::2] == 1] = 1
+    back = full_labels(grid, depth, 2, K, support_plane(depth, K), RegionConfig())
+    inside = label == 1
+    assert np.mean(back[inside] == 1) > 0.85 and np.all(back[~inside] == 0)     # (its foot, under min_height_m, left out)
+    assert np.count_nonzero(full_labels(grid, depth, 2).astype(bool) & ~inside) < 10   # without the plane: depth jumps only
+    repeated = np.repeat(np.repeat(grid, 2, 0), 2, 1)
+    assert np.count_nonzero((repeated == 1) & ~inside) > 20      # what a plain repeat spills onto the table
+    assert np.array_equal(full_labels(grid, depth, 2, keep_all=True), np.repeat(np.repeat(grid, 2, 0), 2, 1))
 
 
 def test_without_a_plane_the_network_labels_stay():

@@ -177,3 +177,21 @@ def test_the_mask_near_a_pose_is_the_objects_depth_without_an_occluder_or_the_ba
     # the front face (z = 0.5 m) spans u 40-120 and v -20-140 (clipped to the 160 x 120 image)
     u0, v0, u1, v1 = image_box(model @ T_gt[:3, :3].T + T_gt[:3, 3], K, depth.shape, 0.0)
     assert 40 <= u0 <= 42 and 119 <= u1 <= 121 and (v0, v1) == (0, 120)
+
+
+def test_mask_coverage_is_the_share_of_the_object_inside_a_region():
+    from fitting.refine import mask_coverage
+    K = np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]])
+    pts = box_points(4000, (0.1, 0.1, 0.1))
+    T = np.eye(4)
+    T[:3, 3] = (0.0, 0.0, 1.0)                # the box some 50 x 50 px about pixel (160, 120)
+    mask = np.zeros((240, 320), bool)
+    mask[60:180, 100:220] = True               # all of it
+    assert mask_coverage(pts, T, mask, K) == 1.0
+    left = mask.copy()
+    left[:, 160:] = False                      # the left half
+    assert abs(mask_coverage(pts, T, left, K) - 0.5) < 0.05
+    T[:3, 3] = (0.32, 0.0, 1.0)                # moved to the image's right edge: half of it off the image
+    assert mask_coverage(pts, T, mask, K) == 0.0 and 0.4 < mask_coverage(pts, T, ~mask, K) < 0.6
+    T[:3, 3] = (0.0, 0.0, -1.0)                # behind the camera
+    assert mask_coverage(pts, T, np.ones((240, 320), bool), K) == 0.0

@@ -331,7 +331,8 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     without a search in frame k + 1 when its mask overlaps the dropped one (IoU >= reject_iou),
     for at most reject_memory frames in a row; a mask elsewhere is searched again."""
     import copy
-    _, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2", 'track.mode="estimate"')
+    _, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=2", 'track.mode="estimate"',
+                        "estimate.verify.confirm_new=false")       # (the masks moved away would wait a frame)
     p.meta["masks_by"] = "network"
     n = len(p.meta["masks"])
 
@@ -350,7 +351,11 @@ def test_a_dropped_object_whose_mask_stays_put_is_not_searched_again_for_reject_
     assert est.counts["network"] == 2 * n
     frame(4, shift=40)                                   # the masks moved away: searched
     assert est.counts["network"] == 3 * n
-    frame(6)                                             # not the next frame: searched
+    held = est.counts["poor_fit_held"]
+    frame(6)                                             # back where they were dropped in frame 3, two frames
+    assert est.counts["network"] == 3 * n                # between (GAP_FRAMES), within its hold (doubled: 4): held
+    assert est.counts["poor_fit_held"] == held + n
+    frame(10)                                            # 7 frames after their last search: searched
     assert est.counts["network"] == 4 * n
     est.close()
 
@@ -391,6 +396,39 @@ def test_a_dropped_region_is_not_searched_again_under_another_name(scene):
         if flat:                                        # the patch, dropped as the can
             assert any("a flat region" in h and "as can" in h for h in held)
         est.close()
+
+
+def test_a_new_region_is_searched_once_seen_again(scene):
+    """estimate.verify.confirm_new: after the first segmented frame, a region of the network's
+    that overlaps none of the last frames' regions waits a frame (reported as skipped); seen
+    again, it is searched. Label masks are never kept waiting."""
+    import copy
+    for confirm, searched in ((True, [1, 2, 3, 5]), (False, [1, 2, 4, 6])):      # objects searched, in all
+        src, est, p = _stages(scene, 'track.mode="estimate"', f"estimate.verify.confirm_new={str(confirm).lower()}")
+        label = np.asarray(p.arrays["mask"])
+        keep = [m for m in p.meta["masks"] if m["name"] in ("drill", "box")]
+        drill = next(m for m in keep if m["name"] == "drill")
+
+        def frame(seq, with_drill, by="network"):
+            q = copy.deepcopy(p)
+            q.seq = seq
+            q.meta["masks"] = [m for m in keep if with_drill or m is not drill]
+            q.arrays["mask"] = np.where(np.isin(label, [m["index"] for m in q.meta["masks"]]), label, 0).astype(np.uint8)
+            q.meta["masks_by"] = by
+            return est.step(q)[0]
+        counts = []
+        for seq, with_drill in ((0, False), (1, False), (2, True), (3, True)):
+            r = frame(seq, with_drill)
+            counts.append(est.counts["network"])         # the box each frame, the drill from frame 2 or 3
+            if seq == 2 and confirm:
+                assert [s["name"] for s in r.meta["skipped"] if "confirm_new" in s["reason"]] == ["drill"]
+        est.close()
+        assert counts == searched, confirm
+    src, est, p = _stages(scene, 'track.mode="estimate"')
+    for seq in (0, 1):
+        frame(seq, seq == 1, by="label")
+    assert est.counts["network"] == 3 and est.counts["unconfirmed"] == 0
+    est.close()
 
 
 def test_a_region_dropped_again_after_its_hold_is_held_twice_as_long(scene):
@@ -463,9 +501,42 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
     est.close()
     _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
                          "track.refine_min_score=0.999")
-    poor._rejected["can"] = Dropped(np.asarray(p.arrays["mask"]) == can, 1, 1)
-    assert frame(2, poor) == [] and set(poor._rejected) == {"drill"}       # dropped, by the region's mask
+    poor._rejected.append(Dropped(np.asarray(p.arrays["mask"]) == can, 1, 1, name="can"))
+    assert frame(2, poor) == [] and {d.name for d in poor._rejected} == {"drill"}       # dropped, by the region's mask
     poor.close()
+
+
+def test_a_tracked_object_takes_a_region_named_otherwise_where_its_pose_lies_for_longer_each_time(scene):
+    """Refine mode, the drill tracked, its region named the can: it refines there only with at
+    least SWAP_COVERAGE of it at its predicted pose inside the region (a pose elsewhere: the region
+    is searched, and found the drill again); the region stays "explained as another" for
+    reject_memory frames, doubled each time its re-search finds the drill again. On a full frame
+    (track.reinit_every) the tracked drill leads the region's alternatives, also where the
+    segmentation gave it none."""
+    import copy
+    src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=8")
+    by_name = {m["name"]: m for m in p.meta["masks"]}
+    drill, can = by_name["drill"], src.catalogue.by_name("can").index
+    T_drill = np.asarray(next(o["T"] for o in p.meta["gt"]["objects"] if o["name"] == "drill"), float).reshape(4, 4)
+    away = T_drill.copy()
+    away[0, 3] += 0.5
+    p.meta["masks"] = [{**drill, "name": "can", "index": can, "alternatives": ["drill"]}]
+    p.meta["masks_by"] = "network"
+    p.arrays["mask"] = np.where(np.asarray(p.arrays["mask"]) == drill["index"], can, 0).astype(np.uint8)
+
+    def frame(seq, T=T_drill, alternatives=("drill",)):
+        q = copy.deepcopy(p)
+        q.seq = seq
+        q.meta["masks"][0]["alternatives"] = list(alternatives)
+        est.feedback({"seq": seq - 1, "poses": [{"name": "drill", "T": T}]})
+        return [(e["name"], e.get("instead_of"), "refined" in e) for e in est.step(q)[0].meta["estimates"]]
+    assert [est._instead_window(k) for k in (1, 2, 3, 5)] == [3, 6, 12, 30]
+    assert frame(1) == [("drill", "can", False)]
+    assert frame(2, away) == [("drill", "can", False)] and est._instead["can"] == (2, 2, "drill")
+    for seq in range(3, 8):                  # explained as the drill for 6 frames now
+        assert frame(seq, alternatives=()) == [("drill", None, True)], seq
+    assert frame(8, alternatives=()) == [("drill", "can", False)]     # a full frame: the tracked drill tried
+    est.close()
 
 
 def _stages(scene, *overrides):

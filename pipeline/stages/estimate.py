@@ -73,6 +73,7 @@ class Dropped:
     searched: int           # the frame it was last searched (and dropped) in
     flat: bool = False      # thinner than estimate.verify.reject_flat_m
     drops: int = 1          # searches in a row that dropped it: each doubles its hold
+    name: str = ""          # the object it was last dropped or held as
 
     def hold(self, c) -> int:
         """Frames after its last search that it is held for: reject_memory (flat:
@@ -84,6 +85,8 @@ class Dropped:
         return min(first << min(self.drops - 1, 20), c.reject_memory_max)
 
 
+SWAP_COVERAGE = 0.3     # a tracked object refines in a region named otherwise with at least this share of it there
+CONFIRM_IOU = 0.3       # a region overlapping one of the frames before by this much is not new (confirm_new)
 GAP_FRAMES = 2      # a dropped region missing from this many frames in a row is still held where it reappears
 
 
@@ -153,13 +156,14 @@ class EstimateStage:
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
                        "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0, "quick": 0,
-                       "superseded": 0, "by_alternative": 0, "redrawn": 0}
+                       "superseded": 0, "by_alternative": 0, "redrawn": 0, "displaced": 0, "unconfirmed": 0}
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
         self._redraw_failed: dict = {}      # name -> frame whose redraws all fitted it poorly
-        self._instead: dict[str, int] = {}      # name -> the last frame its region was reported as another object
-        self._rejected: dict[str, Dropped] = {}   # name -> the region of the network's masks dropped as it
+        self._instead: dict[str, tuple] = {}    # name -> (the last frame its region was reported as another object, times in a row, that object)
+        self._rejected: list[Dropped] = []        # the regions of the network's masks dropped (or held) lately
+        self._regions_before: list = []           # (seq, [coarse masks]) of the last segmented frames (confirm_new)
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -207,8 +211,7 @@ class EstimateStage:
             else {}
         if fb is None:
             return dict(own)
-        every = self.cfg.track.reinit_every
-        if every and p.seq % every == 0 and not live_behind:      # live: a full frame would stall the stream
+        if self._full_frame(p.seq):
             return {}
         if int(fb["seq"]) != p.seq - 1 and not (self.cfg_realtime and int(fb["seq"]) < p.seq):
             self.counts["feedback_stale"] += 1
@@ -219,6 +222,30 @@ class EstimateStage:
         for name, T in own.items():
             out.setdefault(name, T)
         return out
+
+    def _full_frame(self, seq: int) -> bool:
+        """Whether ``seq`` is a full frame of ``track.reinit_every`` (refine mode; not live with the
+        search behind the stream, where a full frame would stall it): every object searched."""
+        every = self.cfg.track.reinit_every
+        live_behind = self.cfg_realtime and self.cfg.estimate.live_search == "background"
+        return bool(self.refine_mode and every and seq % every == 0 and not live_behind)
+
+    def _tracked_alternatives(self, p: Packet, sel: dict, alts: dict, K: np.ndarray) -> None:
+        """A full frame: each region's alternatives (``alts``, name -> names, changed in place)
+        led by the objects tracked into this frame (the track stage's prediction) with at least
+        ``SWAP_COVERAGE`` of them in the region, the best covered first: the region the
+        segmentation names otherwise is searched as the tracked object when its own fits no pose."""
+        fb = self._feedback
+        if fb is None or int(fb["seq"]) != p.seq - 1:
+            return
+        poses = {}
+        for e in fb.get("poses", []):
+            poses.setdefault(e["name"], np.asarray(e["T"], float).reshape(4, 4))
+        for q, mask in sel.items():
+            cover = {n: self._coverage(n, T, mask, K) for n, T in poses.items() if n != q and n in self.known}
+            lead = sorted((n for n, c in cover.items() if c >= SWAP_COVERAGE), key=lambda n: -cover[n])
+            if lead:
+                alts[q] = lead + [a for a in alts.get(q, []) if a not in lead]
 
     def _follow(self, predicted: dict, depth: np.ndarray, K: np.ndarray, p: Packet) -> dict:
         """A frame the segmentation network left out: name -> the mask of each predicted object
@@ -240,6 +267,12 @@ class EstimateStage:
         p.meta["masks"] = [{"name": n, "index": self.catalogue.by_name(n).index, "pixels": int(np.count_nonzero(m))}
                            for n, m in sel.items()]
         return sel
+
+    def _coverage(self, name: str, T_cam_obj: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
+        """fitting.refine.mask_coverage of the object at ``T_cam_obj`` by ``mask``."""
+        from fitting.refine import mask_coverage
+        pts = self._points(name)
+        return 0.0 if pts is None else mask_coverage(pts, T_cam_obj, mask, K)
 
     def _spacing_of(self, name: str, pts: np.ndarray) -> float:
         """fitting.visibility.point_spacing of the object's model points: a KD-tree, once per object."""
@@ -293,15 +326,28 @@ class EstimateStage:
             if following:
                 sel = self._follow(predicted, depth, K, p)
             poor_before = self._poor_before(p.seq) if predicted else set()
-            for name in [n for n in predicted if n not in sel]:
+            if by_network and self._full_frame(p.seq):
+                self._tracked_alternatives(p, sel, alts, K)
+            for name in predicted:
                 # a tracked object whose region the segmentation named otherwise, with it among the
-                # region's alternatives, and the region's own object a poor fit in the previous
-                # segmented frame (or explained there as another): the region is refined as the tracked object
-                primary = next((q for q, a in alts.items() if name in a and q not in predicted and q in sel
-                                and q in poor_before), None)
-                if primary is not None:
-                    sel[name] = sel.pop(primary)
-                    self.counts["by_alternative"] += self._owns(name)
+                # region's alternatives (or found there lately), the region's own object a poor fit in the previous segmented
+                # frame (or explained there as another), and at least SWAP_COVERAGE of the object at
+                # its predicted pose in the region: the region is refined as the tracked object --
+                # also where a region bears its name, when more of the object falls in the other
+                # (the name given to a patch of clutter; its own-named region is then not searched)
+                cover = {q: self._coverage(name, predicted[name], sel[q], K) for q in sel
+                         if q not in predicted and q in poor_before
+                         and (name in alts.get(q, ()) or self._instead.get(q, (0, 0, ""))[2] == name)}
+                primary = max(cover, key=cover.get, default=None)
+                if primary is None or cover[primary] < SWAP_COVERAGE:
+                    continue
+                if name in sel:
+                    if self._coverage(name, predicted[name], sel[name], K) >= cover[primary]:
+                        continue
+                    del sel[name]
+                    self.counts["displaced"] += 1
+                sel[name] = sel.pop(primary)
+                self.counts["by_alternative"] += self._owns(name)
             elsewhere = {n for n in sel if not self._owns(n)}      # objects another replica estimates
             if elsewhere:
                 sel = {n: m for n, m in sel.items() if n not in elsewhere}
@@ -325,6 +371,10 @@ class EstimateStage:
             held = self._held_rejections(sel, p) if by_network else {}
             for name in held:
                 del sel[name]
+            if by_network and not following:
+                held.update(self._unconfirmed(sel, p.seq, mask_img, masks))
+                for name in held:
+                    sel.pop(name, None)
             # live: the search behind the stream while objects are tracked; with nothing tracked, label
             # masks get quick poses at once, network masks (which may hold no object) the verified search inline
             if sel and self.cfg_realtime and self.cfg.estimate.live_search == "background" and (refined or not by_network):
@@ -338,8 +388,8 @@ class EstimateStage:
             if not following:
                 self._remember_rejections(poor, by_mask, p.seq, depth, K)
             if self.part is not None:                # the track stage hands them to every replica
-                p.meta["poor_fit"] = sorted({n for n, v in self._rejected.items() if v.seq == p.seq}
-                                            | {n for n, s in self._instead.items() if s == p.seq})
+                p.meta["poor_fit"] = sorted({d.name for d in self._rejected if d.seq == p.seq}
+                                            | {n for n, (s, _, _) in self._instead.items() if s == p.seq})
             ests = ests + refined
             skipped += [{"name": n, "reason": why} for n, why in held.items()]
         ests, skipped = in_order(ests, self._rank), in_order(skipped, self._rank)   # as replicas' parts are joined
@@ -378,7 +428,7 @@ class EstimateStage:
             if found:
                 best = max(found, key=lambda e: (e.get("verify") or {}).get("score", e["confidence"]))
                 best["instead_of"] = name
-                self._instead[name] = seq
+                self._found_instead(name, seq, best["name"])
                 ests.append(best)
                 taken.add(best["name"])
                 self.counts["by_alternative"] += 1
@@ -542,10 +592,45 @@ class EstimateStage:
         feedback for frame ``seq - 1`` carries them."""
         if self.part is None:
             last = range(seq - self.segment_every, seq)
-            lately = range(seq - max(self.verify_cfg.reject_memory, 1) * self.segment_every, seq)
-            return {n for n, v in self._rejected.items() if v.seq in last} | {n for n, s in self._instead.items() if s in lately}
+            return {d.name for d in self._rejected if d.seq in last} | \
+                {n for n, (s, times, _) in self._instead.items() if seq - self._instead_window(times) <= s < seq}
         fb = self._feedback
         return set(fb.get("poor_fit", ())) if fb is not None and int(fb["seq"]) == seq - 1 else set()
+
+    def _instead_window(self, times: int) -> int:
+        """Frames a region reported as another object stays "explained as another" (the tracked
+        object refines there): ``reject_memory`` segmented frames, doubled for each time in a row
+        that its re-search found it so again, up to ``reject_memory_max``."""
+        c = self.verify_cfg
+        first = max(c.reject_memory, 1)
+        n = first if c.reject_memory_max <= first else min(first << min(times - 1, 20), c.reject_memory_max)
+        return n * self.segment_every
+
+    def _found_instead(self, name: str, seq: int, other: str) -> None:
+        """The region named ``name`` was reported as object ``other`` in frame ``seq``: again in a
+        row when its last time was at most ``GAP_FRAMES`` segmented frames before its window ran out."""
+        last = self._instead.get(name)
+        again = last is not None and seq - last[0] <= self._instead_window(last[1]) + GAP_FRAMES * self.segment_every
+        self._instead[name] = (seq, last[1] + 1 if again else 1, other)
+
+    def _unconfirmed(self, sel: dict, seq: int, mask_img: np.ndarray, masks: list) -> dict:
+        """name -> reason for the regions of ``sel`` (name -> mask) that overlap (IoU >=
+        ``CONFIRM_IOU``, on every 4th pixel) no region of the previous ``GAP_FRAMES + 1``
+        segmented frames (``estimate.verify.confirm_new``; none on the first): searched once seen
+        again. Then this frame's regions (``masks``: the packet's, in ``mask_img``) are remembered."""
+        out = {}
+        window = (GAP_FRAMES + 1) * self.segment_every
+        self._regions_before = [(s, r) for s, r in self._regions_before if seq - window <= s < seq]
+        coarse = np.asarray(mask_img)[::4, ::4]
+        if self.verify_cfg.confirm_new and self._regions_before:
+            before = [r for _, rs in self._regions_before for r in rs]
+            for name, mask in sel.items():
+                m = mask[::4, ::4]
+                if not any(_iou(m, r) >= CONFIRM_IOU for r in before):
+                    out[name] = "a new region: searched once seen again (estimate.verify.confirm_new)"
+                    self.counts["unconfirmed"] += 1
+        self._regions_before.append((seq, [coarse == m["index"] for m in masks]))
+        return out
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
         """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
@@ -558,15 +643,18 @@ class EstimateStage:
         out = {}
         if c.reject_memory <= 0 and c.reject_flat_frames <= 0:
             return out
-        before = [(n, d) for n, d in self._rejected.items() if d.seq < p.seq]
+        before = [(k, d) for k, d in enumerate(self._rejected) if d.seq < p.seq]
         for name, mask in sel.items():
-            iou, was, d = max(((_iou(mask, d.mask), n, d) for n, d in before if p.seq - d.searched <= d.hold(c)),
-                              default=(0.0, "", None), key=lambda t: t[0])
+            iou, k, d = max(((_iou(mask, d.mask), k, d) for k, d in before if p.seq - d.searched <= d.hold(c)),
+                            default=(0.0, -1, None), key=lambda t: t[0])
             if d is None or iou < c.reject_iou:
                 continue
-            if was != name:
-                self._rejected.pop(was, None)         # held on under its new name
-            self._rejected[name] = dataclasses.replace(d, mask=mask, seq=p.seq)
+            held = dataclasses.replace(d, mask=mask, seq=p.seq, name=name)     # held on, under its new name
+            if self._rejected[k].seq == p.seq:       # already held on by another region of this frame
+                self._rejected.append(held)
+            else:
+                self._rejected[k] = held
+            was = d.name
             self.counts["poor_fit_held"] += 1
             kind = f"a flat region (thinner than estimate.verify.reject_flat_m {c.reject_flat_m} m)" if d.flat else "its region"
             out[name] = (f"poor fit: {kind} dropped in frame {d.searched} as {was}, where it is "
@@ -580,13 +668,13 @@ class EstimateStage:
         extent, metres), and with how many searches in a row dropped it (a region held until
         lately, where it is). A region not seen for more than ``GAP_FRAMES`` segmented frames is forgotten."""
         c = self.verify_cfg
-        before = [d for d in self._rejected.values() if d.seq < seq]
-        self._rejected = {n: d for n, d in self._rejected.items() if d.seq >= seq - GAP_FRAMES * self.segment_every}
+        before = [d for d in self._rejected if d.seq < seq]
+        self._rejected = [d for d in self._rejected if d.seq >= seq - GAP_FRAMES * self.segment_every]
         for name in poor:
             mask = masks[name]
             again = max(((_iou(mask, d.mask), d.drops) for d in before), default=(0.0, 0))
             drops = again[1] + 1 if again[0] >= c.reject_iou else 1
-            self._rejected[name] = Dropped(mask, seq, seq, self._flat(mask, depth, K), drops)
+            self._rejected.append(Dropped(mask, seq, seq, self._flat(mask, depth, K), drops, name))
 
     def _flat(self, mask: np.ndarray, depth: np.ndarray, K: np.ndarray) -> bool:
         """Whether the masked depth's points are thinner than ``estimate.verify.reject_flat_m``

@@ -71,6 +71,9 @@ class SegmentStage:
         for name in self.network.names:
             if name in catalogue:
                 self._index_of[name] = catalogue.by_name(name).index
+        self._catalogue_index = np.zeros(256, np.uint8)        # network class -> catalogue index (0: none)
+        for k, name in enumerate(self.network.names, start=1):
+            self._catalogue_index[k] = self._index_of.get(name, 0)
         unknown = [n for n in self.cfg.objects if n not in self._index_of]
         if unknown:
             raise PipelineError(f"segment.objects: {', '.join(unknown)} not among the objects that both the "
@@ -102,18 +105,17 @@ class SegmentStage:
             net_depth = depth if self.network.uses_depth else None
             if self.cfg.regions.enabled and K is not None:       # (H, W): index into network.names (1-based)
                 from csa6d.regions import region_labels
-                pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth), depth, K,
-                                     self._extents, self._allowed, self.cfg.regions, self._resting, alts)
+                st = self.cfg.regions.stride          # the scores at the regions' grid (region_grid)
+                grid = (-(-depth.shape[0] // st), -(-depth.shape[1] // st))
+                pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth, size=grid),
+                                     depth, K, self._extents, self._allowed, self.cfg.regions, self._resting, alts)
             elif self.cfg.objects:
                 from csa6d.regions import restricted_argmax
                 pred = restricted_argmax(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth),
                                          self._allowed)
             else:
                 pred = self.network.predict(np.asarray(p.arrays["rgb"]), K, net_depth)
-            label = np.zeros(pred.shape, np.uint8)
-            for k, name in enumerate(self.network.names, start=1):
-                if name in self._index_of:
-                    label[pred == k] = self._index_of[name]
+            label = self._catalogue_index[pred]
         elif "gt_label" not in p.arrays:
             if self.frames == 0:
                 raise PipelineError("segment: the recording has no label image (/ground_truth/label) "
