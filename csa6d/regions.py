@@ -31,7 +31,7 @@ from configuration import Section
 
 from .errors import ConfigError
 
-__all__ = ["RegionConfig", "support_plane", "concave_edges", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions",
+__all__ = ["RegionConfig", "support_plane", "concave_edges", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions", "scores_size",
            "model_extents", "resting_heights", "model_resting_heights", "region_labels", "region_grid", "full_labels",
            "restricted_argmax"]
 
@@ -56,6 +56,7 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     concave_min_px: int = Field(15, ge=0)            # ... along creases at least this long (pixels; shorter ones are noise)
     join_apart: bool = True                          # regions of one object join also when apart (parts seen around an occluder)
     alternatives: int = Field(2, ge=0)               # per region the next objects by score, for the estimate stage to try when the first does not fit (0 = none)
+    sample: int = Field(2, ge=1)                     # the regions' scores (mean probabilities, extents, tops) from every N-th pixel of their rows and columns
     stride: int = Field(1, ge=1)                     # regions found on every stride-th pixel of rows and columns (pixel lengths above are full-resolution pixels), the labels then carried back to every pixel
 
     def __post_init__(self):
@@ -138,13 +139,13 @@ def concave_edges(depth_m: np.ndarray, K: np.ndarray, min_deg: float = 45.0, gap
     connectivity, as LCCP; a box's own edges are convex and stay joined). Normals come from
     central differences ``step`` px apart of the depth, median-filtered (``median_px``) first; creases
     whose bounding box spans fewer than ``min_length`` px are dropped (sensor noise makes short
-    creases of its own). The points are held channels first: a third less time than (H, W, 3)."""
+    creases of its own). The points are held channels first (float32): less time than (H, W, 3) float64."""
     import cv2
     d = np.nan_to_num(np.asarray(depth_m, np.float32))
     if median_px > 1:
         d = cv2.medianBlur(d, int(median_px) | 1)
     H, W = d.shape
-    P = np.ascontiguousarray(np.moveaxis(_backproject(d, K), -1, 0))       # (3, H, W)
+    P = np.ascontiguousarray(np.moveaxis(_backproject(d, K), -1, 0), np.float32)     # (3, H, W)
     n, ok = _normals(P, step)
     g = int(gap_px)
     out = np.zeros((H, W), bool)
@@ -303,7 +304,8 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
                      model_extents: np.ndarray, allowed: Optional[Sequence[int]] = None,
                      min_score: float = 0.02, heights: Optional[np.ndarray] = None,
                      resting: Optional[Sequence[np.ndarray]] = None,
-                     config: RegionConfig = RegionConfig(), alternatives: Optional[dict] = None) -> np.ndarray:
+                     config: RegionConfig = RegionConfig(), alternatives: Optional[dict] = None,
+                     sample: int = 1) -> np.ndarray:
     """(H, W) uint8 class per pixel (0 background, k: object k - 1 of the network) for the
     regions. Each region scores every object: mean probability x :func:`size_prior` (x
     :func:`height_prior` of its top with ``heights`` (H, W), m above the support, against the
@@ -316,8 +318,20 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
     (None: all); the probabilities are then renormalised over them and the background. With an
     ``alternatives`` dict, it is filled with, per class given (1-based), the next classes of its
     first region by score (at most ``config.alternatives``, at least ``min_score``, none given to
-    another region): what that region may be when the first class fits no pose."""
-    out = np.zeros(regions.shape, np.uint8)
+    another region): what that region may be when the first class fits no pose. ``sample``: the
+    scores from every ``sample``-th pixel of the rows and columns of ``regions``, ``points`` and
+    ``heights`` (``prob`` at their size or already sampled), the classes given to every pixel of
+    the regions (a region's means and percentiles hardly change; a quarter of the time at 2)."""
+    full = regions
+    s = max(1, int(sample))
+    if s > 1:
+        regions, points = regions[::s, ::s], points[::s, ::s]
+        heights = None if heights is None else heights[::s, ::s]
+    if prob.shape[1:] != regions.shape:
+        if prob.shape[1:] != full.shape:
+            raise ValueError(f"classify_regions: probabilities of {prob.shape[1:]} for regions {full.shape} "
+                             f"(at it or, sample {s}, at {regions.shape} expected)")
+        prob = prob[:, ::s, ::s]
     C = prob.shape[0]
     gate = np.ones(C - 1)
     if allowed is not None:
@@ -325,7 +339,9 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
         gate[[k - 1 for k in allowed if 1 <= k < C]] = 1.0
     from scipy.ndimage import find_objects      # not at the top: pipeline.config imports this module
     if config.split_concave:
-        regions, n_regions = _join_parts(prob, regions, n_regions, points, model_extents, gate)
+        join, n_regions = _join_parts(prob, regions, n_regions, points, model_extents, gate, px=max(1, round(3 / s)))
+        if join is not None:
+            regions, full = join[regions], join[full]
     S = np.zeros((n_regions + 1, C - 1))
     for j, box in enumerate(find_objects(regions, n_regions), start=1):
         if box is None:                          # no pixel of region j
@@ -341,6 +357,7 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
                                  if resting is not None else 0.01, resting, config.height_low)
         S[j] = s
     owner: dict = {}
+    cls = np.zeros(n_regions + 1, np.uint8)      # region -> class given (0: none)
     pairs = sorted(((S[j, k], j, k) for j in range(1, n_regions + 1) for k in range(C - 1) if S[j, k] >= min_score),
                    reverse=True)
     done: set = set()
@@ -351,7 +368,7 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
             owner[k] = [j]
         elif k == int(np.argmax(S[j])):
             own = np.isin(regions, owner[k])
-            if not (config.join_apart or _touch(own, regions == j)):
+            if not (config.join_apart or _touch(own, regions == j, max(1, round(3 / s)))):
                 continue
             alone = size_prior(extents(points[own]), model_extents[k:k + 1])[0]
             joined = size_prior(extents(points[own | (regions == j)]), model_extents[k:k + 1])[0]
@@ -361,26 +378,27 @@ def classify_regions(prob: np.ndarray, regions: np.ndarray, n_regions: int, poin
         else:
             continue
         done.add(j)
-        out[regions == j] = k + 1
+        cls[j] = k + 1
     if alternatives is not None:
         given = set(owner)
         for k, js in owner.items():
             order = [int(c) for c in np.argsort(-S[js[0]], kind="stable")
                      if c != k and c not in given and S[js[0], c] >= min_score]
             alternatives[k + 1] = [c + 1 for c in order[:config.alternatives]]
-    return out
+    return cls[full]
 
 
 def _join_parts(prob: np.ndarray, regions: np.ndarray, n: int, points: np.ndarray, model_extents: np.ndarray,
-                gate: np.ndarray) -> tuple[np.ndarray, int]:
+                gate: np.ndarray, px: int = 3) -> tuple[Optional[np.ndarray], int]:
     """Touching regions that the network's mean probabilities give the same object join when
     together they fit its size at least as well as the larger alone: the parts of one object
     that a depth edge or a concave crease cut apart (a mug's rim and its body). Run before the
     objects are assigned, so that a part alone, small enough to fit a smaller object better,
-    does not take that object first. Returns the regions relabelled 1..n'."""
+    does not take that object first. Returns the relabelling of the regions to 1..n' (a lookup
+    table; None when nothing joined) and n'. ``px``: how near two regions touch (pixels)."""
     from scipy.ndimage import find_objects
     if n < 2:
-        return regions, n
+        return None, n
     best = np.zeros(n + 1, int)
     for j, box in enumerate(find_objects(regions, n), start=1):
         if box is None:
@@ -400,7 +418,7 @@ def _join_parts(prob: np.ndarray, regions: np.ndarray, n: int, points: np.ndarra
             if k < 0 or best[b] != k or root(a) == root(b):
                 continue
             ma, mb = np.isin(regions, [j for j in range(1, n + 1) if root(j) == root(a)]), regions == b
-            if not _touch(ma, mb):
+            if not _touch(ma, mb, px):
                 continue
             ext = model_extents[k:k + 1]
             alone = max(size_prior(extents(points[ma]), ext)[0], size_prior(extents(points[mb]), ext)[0])
@@ -408,11 +426,11 @@ def _join_parts(prob: np.ndarray, regions: np.ndarray, n: int, points: np.ndarra
                 parent[root(b)] = root(a)
     roots = sorted({root(j) for j in range(1, n + 1)})
     if len(roots) == n:
-        return regions, n
+        return None, n
     lut = np.zeros(n + 1, regions.dtype)
     for j in range(1, n + 1):
         lut[j] = roots.index(root(j)) + 1
-    return lut[regions], len(roots)
+    return lut, len(roots)
 
 
 def _touch(a: np.ndarray, b: np.ndarray, px: int = 3) -> bool:
@@ -523,32 +541,43 @@ def region_labels(prob: np.ndarray, depth_m: np.ndarray, K: np.ndarray, model_ex
     """The whole method (module docstring): (C, h, w) class probabilities of the segmentation
     network and (H, W) depth (m, 0 = none) -> (H, W) uint8 labels (0 background, k = class k);
     ``resting``: the classes' :func:`model_resting_heights` (the height prior's better form).
-    Regions are found on every ``config.stride``-th pixel (:func:`region_grid`): ``prob`` is
-    either at that grid's size or at the depth's (then sampled on the grid); the labels are
-    carried back to every pixel by :func:`full_labels`. Without a support plane: the per-pixel
-    argmax (restricted to ``allowed``)."""
+    Regions are found on every ``config.stride``-th pixel (:func:`region_grid`) and scored on
+    every ``config.sample``-th pixel of that grid (:func:`scores_size`): ``prob`` is at the
+    depth's size, the grid's or the scores' (the cheapest for the network's softmax); the labels
+    are carried back to every pixel by :func:`full_labels`. Without a support plane: the
+    per-pixel argmax (restricted to ``allowed``), at the resolution ``prob`` has."""
     prob = np.asarray(prob)
     d_full = np.nan_to_num(np.asarray(depth_m, np.float32))
     K_full = np.asarray(K, float)
     s = int(config.stride)
     d, K = region_grid(d_full, K_full, s)
-    if prob.shape[1:] not in (d.shape, d_full.shape):
+    coarse = scores_size(d_full.shape, config)
+    if prob.shape[1:] not in (d.shape, d_full.shape, coarse):
         raise ValueError(f"region_labels: probabilities of {prob.shape[1:]} for depth {d_full.shape} "
-                         f"(at it or, stride {s}, at {d.shape} expected)")
+                         f"(at it, at the regions' grid {d.shape} or at the scores' {coarse} expected)")
     plane = support_plane(d, K, config)
     if plane is None:
         if prob.shape[1:] == d_full.shape:
             return restricted_argmax(prob, allowed)
-        return full_labels(restricted_argmax(prob, allowed), d_full, s, keep_all=True)
-    if prob.shape[1:] != d.shape:
+        step = s if prob.shape[1:] == d.shape else s * int(config.sample)
+        return full_labels(restricted_argmax(prob, allowed), d_full, step, keep_all=True)
+    if prob.shape[1:] == d_full.shape and s > 1:
         prob = prob[:, ::s, ::s]
     pts = _backproject(d, K)
     h = pts @ plane[0] + plane[1]
     fg = (d > 0) & (h > config.min_height_m) & (h < config.max_height_m)
     regions, n = depth_regions(d, fg, config, K, px_scale=1.0 / s)
     labels = classify_regions(prob, regions, n, pts, model_extents, allowed, config.min_score, h, resting, config,
-                              alternatives)
+                              alternatives, sample=config.sample)
     return full_labels(labels, d_full, s, K_full, plane, config)
+
+
+def scores_size(shape: tuple, config: RegionConfig = RegionConfig()) -> tuple[int, int]:
+    """(h, w): the size of the grid the regions are scored on (:func:`classify_regions`'
+    ``sample``) for a depth image of ``shape`` (H, W): every ``stride * sample``-th pixel, from
+    pixel (0, 0) -- what the segmentation network's probabilities need to be computed at."""
+    step = int(config.stride) * int(config.sample)
+    return -(-int(shape[0]) // step), -(-int(shape[1]) // step)
 
 
 def region_grid(depth_m: np.ndarray, K: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:

@@ -155,13 +155,16 @@ def test_regions_on_a_coarser_grid_give_the_same_objects_with_full_resolution_ou
     prob = np.full((4, H, W), 0.1, np.float32)
     prob[1] = 0.6
     full = region_labels(prob, depth, K, MODELS, None, RegionConfig())
-    for p in (prob, prob[:, ::2, ::2]):           # scores at the frame's size or at the grid's
+    every = region_labels(prob, depth, K, MODELS, None, RegionConfig(sample=1))      # scored on every pixel
+    assert np.array_equal(full, every) and set(np.unique(full)) == {0, 1, 2}
+    assert np.array_equal(region_labels(prob[:, ::2, ::2], depth, K, MODELS, None, RegionConfig()), full)
+    for p in (prob, prob[:, ::2, ::2], prob[:, ::4, ::4]):     # at the frame's size, the grid's, the scores'
         half = region_labels(p, depth, K, MODELS, None, RegionConfig(stride=2))
         assert half.shape == (H, W)
         for cls in (1, 2):
             assert np.count_nonzero((half == cls) & (full == cls)) / np.count_nonzero((half == cls) | (full == cls)) > 0.9
         assert np.mean(half[label == 0] == 0) > 0.99
-    with pytest.raises(ValueError, match="stride 2"):
+    with pytest.raises(ValueError, match=r"regions' grid \(120, 160\) or at the scores' \(60, 80\)"):
         region_labels(prob[:, ::3, ::3], depth, K, MODELS, None, RegionConfig(stride=2))
     # carried back: a grid pixel's label to its 2x2 block, but not across a depth jump or onto the table
     grid = np.zeros((H // 2, W // 2), np.uint8)

@@ -472,6 +472,33 @@ def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_
     est.close()
 
 
+def test_a_region_found_as_another_object_is_searched_as_that_object_first(scene):
+    """A region the network names the can, found to be the drill (``instead_of``), is searched as
+    the drill first in the next frames: one search, not the can's and then the drill's. Where the
+    can's own region is so named, the drill fits no pose and the can is found, under its own name."""
+    import copy
+    src, est, p = _stages(scene, 'track.mode="estimate"', "estimate.verify.confirm_new=false")
+    by_name = {m["name"]: m for m in p.meta["masks"]}
+    drill, can = by_name["drill"], by_name["can"]
+    can_index = src.catalogue.by_name("can").index
+    label = np.asarray(p.arrays["mask"])
+
+    def frame(seq, region):
+        q = copy.deepcopy(p)
+        q.seq = seq
+        q.meta["masks"] = [{**region, "name": "can", "index": can_index, "alternatives": ["drill"]}]
+        q.meta["masks_by"] = "network"
+        q.arrays["mask"] = np.where(label == region["index"], can_index, 0).astype(np.uint8)
+        return est.step(q)[0].meta["estimates"]
+    assert [(e["name"], e.get("instead_of")) for e in frame(0, drill)] == [("drill", "can")]
+    assert est.counts["poor_fit"] == 1 and est.counts["network"] == 1        # the can's search, then the drill's
+    assert [(e["name"], e.get("instead_of")) for e in frame(1, drill)] == [("drill", "can")]
+    assert est.counts["poor_fit"] == 1 and est.counts["by_alternative"] == 2   # the drill's search alone
+    assert [(e["name"], e.get("instead_of")) for e in frame(2, can)] == [("can", None)]
+    assert est.counts["poor_fit"] == 2                                       # the drill's search, then the can's
+    est.close()
+
+
 def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_fitted_poorly(scene):
     """Refine mode: the drill is tracked and the network names its region the can, with the
     drill among the region's next objects. While the can has not been dropped as a poor fit, the

@@ -415,26 +415,55 @@ class EstimateStage:
         ``alts``: name -> the objects its region may be instead (the segmentation network's
         regions); a region whose object fits no pose is searched as those, and the best of them
         that fits is reported in its place (``instead_of``); not as an object of ``elsewhere`` (in
-        this frame, another replica's, or posed already)."""
+        this frame, another replica's, or posed already). A region found as another object within
+        its :meth:`_instead_window` is searched as that object first, its own name then the first
+        of its alternatives (the same search, one fewer where the network keeps the wrong name)."""
         if not sel:
             return [], [], {}
+        alts = dict(alts or {})
+        named = {}                              # the object searched first -> the network's name of its region
+        if by_network:
+            for name in list(sel):
+                other = self._recent_instead(name, seq)
+                if other and other not in sel and other not in named and other not in elsewhere and other in self.known:
+                    named[other] = name
+                    alts[other] = [name] + [a for a in alts.get(name, ()) if a != other]
+            sel = {next((o for o, n in named.items() if n == name), name): m for name, m in sel.items()}
         ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
-        taken = set(sel) | {e["name"] for e in ests} | set(elsewhere)
-        for name in [n for n in poor if (alts or {}).get(n)]:
-            tries = {a: sel[name] for a in alts[name] if a not in taken}
+        for e in ests:
+            if e["name"] in named:
+                e["instead_of"] = named[e["name"]]
+                self._found_instead(named[e["name"]], seq, e["name"])
+                self.counts["by_alternative"] += 1
+        taken = set(sel) | set(named.values()) | {e["name"] for e in ests} | set(elsewhere)
+        for name in [n for n in poor if alts.get(n)]:
+            tries = {a: sel[name] for a in alts[name] if a not in taken or a == named.get(name)}
             if not tries:
                 continue
             found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False)
             if found:
                 best = max(found, key=lambda e: (e.get("verify") or {}).get("score", e["confidence"]))
-                best["instead_of"] = name
-                self._found_instead(name, seq, best["name"])
+                own = named.get(name, name)     # the network's name of the region
+                if best["name"] != own:
+                    best["instead_of"] = own
+                    self._found_instead(own, seq, best["name"])
+                    self.counts["by_alternative"] += 1
                 ests.append(best)
                 taken.add(best["name"])
-                self.counts["by_alternative"] += 1
                 del poor[name]                  # the region is explained: not a poor fit to hold
                 skipped = [k for k in skipped if k["name"] != name]
+        poor = {named.get(n, n): why for n, why in poor.items()}      # under the network's names, as its masks
+        for k in skipped:
+            k["name"] = named.get(k["name"], k["name"])
         return ests, skipped, poor
+
+    def _recent_instead(self, name: str, seq: int) -> str:
+        """The object the region named ``name`` was reported as (``instead_of``) within its
+        :meth:`_instead_window` before frame ``seq``; "" if none."""
+        last = self._instead.get(name)
+        if last is None or not (seq - self._instead_window(last[1]) <= last[0] < seq):
+            return ""
+        return last[2]
 
     def _search_once(self, rgb, depth, K, sel: dict, seq: int, by_network: bool, hold: bool) -> tuple[list, list, dict]:
         """:meth:`_full_search` without the alternatives."""

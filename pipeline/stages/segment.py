@@ -104,10 +104,9 @@ class SegmentStage:
             depth = np.asarray(p.arrays["depth"], np.float32)
             net_depth = depth if self.network.uses_depth else None
             if self.cfg.regions.enabled and K is not None:       # (H, W): index into network.names (1-based)
-                from csa6d.regions import region_labels
-                st = self.cfg.regions.stride          # the scores at the regions' grid (region_grid)
-                grid = (-(-depth.shape[0] // st), -(-depth.shape[1] // st))
-                pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth, size=grid),
+                from csa6d.regions import region_labels, scores_size
+                size = scores_size(depth.shape, self.cfg.regions)     # the scores' grid (stride x sample)
+                pred = region_labels(self.network.probabilities(np.asarray(p.arrays["rgb"]), K, net_depth, size=size),
                                      depth, K, self._extents, self._allowed, self.cfg.regions, self._resting, alts)
             elif self.cfg.objects:
                 from csa6d.regions import restricted_argmax
