@@ -31,7 +31,7 @@ from configuration import Section
 
 from .errors import ConfigError
 
-__all__ = ["RegionConfig", "support_plane", "concave_edges", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions", "scores_size",
+__all__ = ["RegionConfig", "support_plane", "concave_edges", "depth_regions", "extents", "size_prior", "height_prior", "classify_regions", "scores_size", "concave_stride",
            "model_extents", "resting_heights", "model_resting_heights", "region_labels", "region_grid", "full_labels",
            "restricted_argmax"]
 
@@ -54,6 +54,7 @@ class RegionConfig(Section, path="segment.regions", error=ConfigError):
     split_concave: bool = True                       # regions are also split at concave creases of the depth (two objects touching), and touching parts of one object join before the assignment
     concave_deg: float = Field(45.0, gt=0, lt=180)   # ... where the surface normals 4 px apart turn by more than this (degrees)
     concave_min_px: int = Field(15, ge=0)            # ... along creases at least this long (pixels; shorter ones are noise)
+    concave_stride: int = Field(0, ge=0)             # ... found on every N-th pixel of the regions' grid, carried back to every pixel (0: one per 320 px of its width, 2 at 640x480)
     join_apart: bool = True                          # regions of one object join also when apart (parts seen around an occluder)
     alternatives: int = Field(2, ge=0)               # per region the next objects by score, for the estimate stage to try when the first does not fit (0 = none)
     sample: int = Field(2, ge=1)                     # the regions' scores (mean probabilities, extents, tops) from every N-th pixel of their rows and columns
@@ -72,11 +73,15 @@ def _backproject(depth_m: np.ndarray, K: np.ndarray, stride: int = 1) -> np.ndar
     return pixel_points(depth_m, K, rows.ravel(), cols.ravel()).reshape(rows.shape + (3,))
 
 
+PLANE_SCORED = 5000      # support_plane: the RANSAC hypotheses are scored on about this many points
+
+
 def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = RegionConfig(),
                   stride: int = 4) -> Optional[tuple[np.ndarray, float]]:
     """The dominant plane of the depth: (unit normal n pointing towards the camera, offset c) with
     n·x + c = height of x above the plane (m, camera frame); None when fewer than
-    ``min_plane_fraction`` of the (stride-subsampled) depth points lie on it."""
+    ``min_plane_fraction`` of the (stride-subsampled) depth points lie on it. The hypotheses are
+    counted on about ``PLANE_SCORED`` of those points, the best refitted to all its inliers."""
     pts = _backproject(np.nan_to_num(np.asarray(depth_m, np.float64)), np.asarray(K, float), stride).reshape(-1, 3)
     pts = pts[pts[:, 2] > 0.05]
     if len(pts) < 50:
@@ -89,14 +94,15 @@ def support_plane(depth_m: np.ndarray, K: np.ndarray, config: RegionConfig = Reg
     ok = s >= 1e-12                                       # not three points on a line
     N[ok] /= s[ok, None]
     counts = np.full(len(tri), -1)
-    chunk = max(1, 250_000 // len(pts))                 # hypotheses scored together (memory bounded)
+    few = pts[::max(1, len(pts) // PLANE_SCORED)]        # the hypotheses scored on an even subsample
+    chunk = max(1, 250_000 // len(few))                 # hypotheses scored together (memory bounded)
     for i in range(0, len(tri), chunk):
         j = np.flatnonzero(ok[i:i + chunk]) + i
         if len(j):      # |(x - a) . n| for every point and hypothesis, as one matrix product
-            dist = np.abs(pts @ N[j].T - np.einsum("ij,ij->i", A[j], N[j]))
+            dist = np.abs(few @ N[j].T - np.einsum("ij,ij->i", A[j], N[j]))
             counts[j] = (dist < config.plane_inlier_m).sum(axis=0)
     best = int(np.argmax(counts))                         # the first of the most inliers
-    if counts[best] <= 0 or counts[best] < config.min_plane_fraction * len(pts):
+    if counts[best] <= 0 or counts[best] < config.min_plane_fraction * len(few):
         return None
     nrm, a = N[best], A[best]
     inl = pts[np.abs((pts - a) @ nrm) < config.plane_inlier_m]
@@ -199,11 +205,26 @@ def depth_regions(depth_m: np.ndarray, foreground: np.ndarray, config: RegionCon
             fill = miss & (dist < max(2.0, 0.025 * W))
             out[fill] = nearest[fill]
     if K is not None and config.split_concave and big:
-        px = lambda n: max(1, int(round(n * px_scale)))      # noqa: E731  (full-resolution pixels -> these)
-        crease = concave_edges(d, K, config.concave_deg, gap_px=px(4), step=px(3), min_length=px(config.concave_min_px) if config.concave_min_px else 0,
-                               median_px=5 if px_scale >= 1 else 3)
+        cs = concave_stride(W, config)                # the creases on every cs-th pixel, carried back to every pixel
+        scale = px_scale / cs
+        px = lambda n: max(1, int(round(n * scale)))      # noqa: E731  (full-resolution pixels -> these)
+        dc, Kc = region_grid(d, np.asarray(K, float), cs)
+        crease = concave_edges(dc, Kc, config.concave_deg, gap_px=px(4), step=px(3),
+                               min_length=px(config.concave_min_px) if config.concave_min_px else 0,
+                               median_px=5 if scale >= 1 else 3)
+        if cs > 1:
+            crease = cv2.resize(crease.astype(np.uint8), (crease.shape[1] * cs, crease.shape[0] * cs),
+                                interpolation=cv2.INTER_NEAREST)[:H, :W] > 0
         return _split_concave(out, len(big), crease, min_px)
     return out, len(big)
+
+
+def concave_stride(width: int, config: RegionConfig = RegionConfig()) -> int:
+    """The pixel step :func:`depth_regions` finds the concave creases at, for regions ``width``
+    pixels wide: ``config.concave_stride``, or with 0 one step per 320 pixels (at least 1): the
+    creases of a 640-pixel frame at half resolution (a quarter of the time, the same splits),
+    those of a 320-pixel frame at its own (at half of that, small objects' creases are lost)."""
+    return int(config.concave_stride) or max(1, int(width) // 320)
 
 
 def _nearest_label(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

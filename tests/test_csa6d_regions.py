@@ -304,7 +304,7 @@ def test_each_region_lists_its_next_objects_not_given_elsewhere():
     assert one == {1: [], 2: []}
 
 
-def _foreground(depth):
+def _foreground(depth, K=K):
     from csa6d.regions import _backproject
     plane = support_plane(depth, K)
     h = _backproject(depth, K) @ plane[0] + plane[1]
@@ -331,6 +331,18 @@ def test_touching_objects_split_at_their_concave_crease_and_a_box_stays_whole():
     alone, _, _ = table_scene(((0.0, 0.0, (0.06, 0.03), 0.12),))     # one box: convex edges only
     assert depth_regions(alone, _foreground(alone), RegionConfig(), K)[1] == 1
     assert RegionConfig(split_concave=False) and depth_regions(depth, fg, RegionConfig(split_concave=False), K)[1] == 1
+    # the same scene at 640x480: its creases found on every second pixel (concave_stride 0: auto), the same split
+    import cv2
+    from csa6d.regions import concave_stride
+    big = cv2.resize(depth.astype(np.float32), (2 * W, 2 * H), interpolation=cv2.INTER_NEAREST)
+    big_label = cv2.resize(label, (2 * W, 2 * H), interpolation=cv2.INTER_NEAREST)
+    K2 = np.diag([2.0, 2.0, 1.0]) @ K
+    assert concave_stride(2 * W) == 2 and concave_stride(W) == 1 and concave_stride(W, RegionConfig(concave_stride=3)) == 3
+    regions2, k = depth_regions(big, _foreground(big, K2), RegionConfig(), K2)
+    assert k == 2
+    for cls in (1, 2):
+        j = int(np.argmax(np.bincount(regions2[big_label == cls], minlength=3)[1:])) + 1
+        assert np.sum((regions2 == j) & (big_label == cls)) / np.sum((regions2 == j) | (big_label == cls)) > 0.75
 
 
 def test_parts_the_network_gives_one_object_join_before_a_smaller_object_takes_one():
