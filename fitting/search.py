@@ -28,12 +28,13 @@ SUPERSEDE_RAD = np.radians(20.0)    # a verified pose turned this far from the p
 def verify_results(results, depth: np.ndarray, K: np.ndarray, masks: dict, points_of: Callable,
                    verify: VerifyConfig, refine: Optional[RefineConfig], *, rgb: Optional[np.ndarray] = None,
                    colours_of: Optional[Callable] = None, previous_of: Optional[Callable] = None,
-                   pool=None) -> dict:
+                   pool=None, colour_below: float = 0.0) -> dict:
     """The verification search of every estimate with model points; each result's pose (and,
     when a later hypothesis won, its confidence) replaced by the search's. ``points_of(name)``:
     model points (N, 3) or None; ``colours_of(name)``: (points, colours) of the coloured mesh or
     (None, None); ``previous_of(name)``: the previous frame's pose (hysteresis) or None; ``pool``:
-    a :class:`fitting.pool.VerifyPool` (None: in this process). Returns name -> :class:`VerifyResult`."""
+    a :class:`fitting.pool.VerifyPool` (None: in this process); ``colour_below``: see
+    :func:`fitting.verify.verify_pose`. Returns name -> :class:`VerifyResult`."""
     from .verify import verify_pose
     todo, jobs = [], []
     for r in results:
@@ -45,7 +46,8 @@ def verify_results(results, depth: np.ndarray, K: np.ndarray, masks: dict, point
         previous = previous_of(r.name) if previous_of is not None else None
         todo.append(r)
         jobs.append(((cands, depth, K, masks[r.name], pts, verify, refine),
-                     {"previous": previous, "rgb": rgb, "colour_points": cp, "colours": cc}))
+                     {"previous": previous, "rgb": rgb, "colour_points": cp, "colours": cc,
+                      "colour_below": colour_below}))
     if pool is not None:
         found = pool.search(jobs, [int(np.count_nonzero(masks[r.name])) for r in todo] if pool.parallel else None)
     else:

@@ -354,7 +354,7 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
                 refine: Optional[RefineConfig] = None, max_depth: float = 10.0,
                 previous: Optional[np.ndarray] = None, rgb: Optional[np.ndarray] = None,
                 colour_points: Optional[np.ndarray] = None,
-                colours: Optional[np.ndarray] = None) -> Optional[VerifyResult]:
+                colours: Optional[np.ndarray] = None, colour_below: float = 0.0) -> Optional[VerifyResult]:
     """The candidate (list of (4, 4) T_cam_obj, the most trusted first) that best explains the
     masked depth, after the flip search and ICP (``refine``; None: no ICP). None when the mask
     holds no depth. ``previous``: the pose kept for this object in the previous frame (camera
@@ -363,7 +363,9 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     do not flip between twins from frame to frame (``hold_margin`` 0: ``previous`` is ignored). ``rgb`` (H, W, 3) uint8 with ``colour_points`` (N, 3, model frame) and their
     ``colours`` (N, 3) uint8 (a textured mesh's vertices): twins the depth cannot tell apart
     (a box turned end over end) are told apart by their colours (:func:`colour_agreement`),
-    unless ``config.colour`` is off; colour decides after the hysteresis of ``previous``."""
+    unless ``config.colour`` is off; colour decides after the hysteresis of ``previous``. Neither
+    the colours nor the brightness are looked at where the kept pose scores below
+    ``colour_below`` (a fit so poor that it is dropped whatever its colours)."""
     depth = np.asarray(depth_m, np.float32)
     mask = np.asarray(mask, bool)
     obs = masked_points(depth, K, mask, config.max_observed, max_depth)
@@ -434,7 +436,7 @@ def verify_pose(candidates: Sequence[np.ndarray], depth_m: np.ndarray, K: np.nda
     s, i, T, accepted = min(near, key=lambda f: rotation_angle(ref.T @ f[2][:3, :3]))
     by_colour = False
     brightness = float("nan")
-    if (rgb is not None and colour_points is not None
+    if (rgb is not None and colour_points is not None and s.score >= colour_below
             and colours is not None and len(colour_points) >= 30 and float(np.std(colours)) > 4.0):
         colour_points = np.asarray(colour_points, float)
         cs = point_spacing(colour_points)           # once for the twins' colours and the brightness

@@ -163,7 +163,11 @@ def test_colours_tell_apart_twins_the_depth_cannot(scene):
     v = verify_pose([twin], depth, K, mask, pts, cfg, RefineConfig(enabled=True), rgb=rgb,
                     colour_points=cpts, colours=box_colours(cpts))
     assert v.by_colour and np.degrees(rotation_angle(T_gt[:3, :3].T @ v.T_cam_obj[:3, :3])) < 5.0
-    assert adds(v.T_cam_obj, T_gt, pts) < 0.006
+    assert adds(v.T_cam_obj, T_gt, pts) < 0.006 and np.isfinite(v.brightness)
+    # colour_below: a kept pose scoring less is not looked at in colour (nor its brightness)
+    vc = verify_pose([twin], depth, K, mask, pts, cfg, RefineConfig(enabled=True), rgb=rgb,
+                     colour_points=cpts, colours=box_colours(cpts), colour_below=v0.score.score + 0.01)
+    assert not vc.by_colour and np.isnan(vc.brightness) and np.allclose(vc.T_cam_obj, v0.T_cam_obj)
     # a uniform model colour says nothing: the depth's choice stays
     grey = np.full((len(cpts), 3), 128, np.uint8)
     v1 = verify_pose([twin], depth, K, mask, pts, cfg, RefineConfig(enabled=True), rgb=rgb,

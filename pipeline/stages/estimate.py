@@ -85,6 +85,7 @@ class Dropped:
         return min(first << min(self.drops - 1, 20), c.reject_memory_max)
 
 
+COLOUR_BELOW = 0.5      # network masks: a best pose scoring under this x min_score (dropped) gets no colour check
 SWAP_COVERAGE = 0.3     # a tracked object refines in a region named otherwise with at least this share of it there
 CONFIRM_IOU = 0.3       # a region overlapping one of the frames before by this much is not new (confirm_new)
 GAP_FRAMES = 2      # a dropped region missing from this many frames in a row is still held where it reappears
@@ -471,7 +472,8 @@ class EstimateStage:
         results = self.estimator.estimate(rgb, depth, K, sel, frame=seq)
         previous = self._kept if hold and self._kept_seq == seq - 1 and self.verify_cfg.hold_margin > 0 else {}
         fitted = settle(results, depth, K, sel, self._points, self.verify_cfg, self.refine_cfg, self.estimator.hypotheses,
-                        rgb=rgb, colours_of=self._colours, previous_of=previous.get, pool=self.verify_pool)
+                        rgb=rgb, colours_of=self._colours, previous_of=previous.get, pool=self.verify_pool,
+                        colour_below=COLOUR_BELOW * self.verify_cfg.min_score if by_network else 0.0)
         if not by_network and self.verify_cfg.enabled:
             self._redraw(results, fitted, rgb, depth, K, sel, seq, previous)
         ests = [{"name": r.name, "T": [float(v) for v in r.T_cam_obj.ravel()], "confidence": float(r.confidence),
