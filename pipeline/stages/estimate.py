@@ -79,10 +79,23 @@ class Dropped:
         """Frames after its last search that it is held for: reject_memory (flat:
         reject_flat_frames), doubled for each drop before, up to reject_memory_max (0: never
         doubled)."""
-        first = c.reject_flat_frames if self.flat else c.reject_memory
-        if c.reject_memory_max <= first:
-            return first
-        return min(first << min(self.drops - 1, 20), c.reject_memory_max)
+        return _doubled(c.reject_flat_frames if self.flat else c.reject_memory, self.drops, c.reject_memory_max)
+
+
+def _doubled(first: int, times: int, cap: int) -> int:
+    """``first`` doubled for each of ``times`` after the first, up to ``cap`` (``cap`` <=
+    ``first``: never doubled)."""
+    if cap <= first:
+        return first
+    return min(first << min(times - 1, 20), cap)
+
+
+def _fed_poses(fb: dict) -> dict:
+    """name -> T_cam_obj (4, 4) of the track stage's feedback poses (the first of each name)."""
+    out = {}
+    for e in fb.get("poses", []):
+        out.setdefault(e["name"], np.asarray(e["T"], float).reshape(4, 4))
+    return out
 
 
 COLOUR_BELOW = 0.5      # network masks: a best pose scoring under this x min_score (dropped) gets no colour check
@@ -217,9 +230,7 @@ class EstimateStage:
         if int(fb["seq"]) != p.seq - 1 and not (self.cfg_realtime and int(fb["seq"]) < p.seq):
             self.counts["feedback_stale"] += 1
             return {}
-        out = {}
-        for e in fb.get("poses", []):
-            out.setdefault(e["name"], np.asarray(e["T"], float).reshape(4, 4))
+        out = _fed_poses(fb)
         for name, T in own.items():
             out.setdefault(name, T)
         return out
@@ -239,9 +250,7 @@ class EstimateStage:
         fb = self._feedback
         if fb is None or int(fb["seq"]) != p.seq - 1:
             return
-        poses = {}
-        for e in fb.get("poses", []):
-            poses.setdefault(e["name"], np.asarray(e["T"], float).reshape(4, 4))
+        poses = _fed_poses(fb)
         for q, mask in sel.items():
             cover = {n: self._coverage(n, T, mask, K) for n, T in poses.items() if n != q and n in self.known}
             lead = sorted((n for n, c in cover.items() if c >= SWAP_COVERAGE), key=lambda n: -cover[n])
@@ -373,9 +382,10 @@ class EstimateStage:
             for name in held:
                 del sel[name]
             if by_network and not following:
-                held.update(self._unconfirmed(sel, p.seq, mask_img, masks))
-                for name in held:
-                    sel.pop(name, None)
+                new = self._unconfirmed(sel, p.seq, mask_img, masks)
+                for name in new:
+                    del sel[name]
+                held.update(new)
             # live: the search behind the stream while objects are tracked; with nothing tracked, label
             # masks get quick poses at once, network masks (which may hold no object) the verified search inline
             if sel and self.cfg_realtime and self.cfg.estimate.live_search == "background" and (refined or not by_network):
@@ -429,7 +439,8 @@ class EstimateStage:
                 if other and other not in sel and other not in named and other not in elsewhere and other in self.known:
                     named[other] = name
                     alts[other] = [name] + [a for a in alts.get(name, ()) if a != other]
-            sel = {next((o for o, n in named.items() if n == name), name): m for name, m in sel.items()}
+            first = {n: o for o, n in named.items()}     # the network's name -> the object searched first
+            sel = {first.get(name, name): m for name, m in sel.items()}
         ests, skipped, poor = self._search_once(rgb, depth, K, sel, seq, by_network, hold)
         for e in ests:
             if e["name"] in named:
@@ -633,9 +644,7 @@ class EstimateStage:
         object refines there): ``reject_memory`` segmented frames, doubled for each time in a row
         that its re-search found it so again, up to ``reject_memory_max``."""
         c = self.verify_cfg
-        first = max(c.reject_memory, 1)
-        n = first if c.reject_memory_max <= first else min(first << min(times - 1, 20), c.reject_memory_max)
-        return n * self.segment_every
+        return _doubled(max(c.reject_memory, 1), times, c.reject_memory_max) * self.segment_every
 
     def _found_instead(self, name: str, seq: int, other: str) -> None:
         """The region named ``name`` was reported as object ``other`` in frame ``seq``: again in a
@@ -649,11 +658,13 @@ class EstimateStage:
         ``CONFIRM_IOU``, on every 4th pixel) no region of the previous ``GAP_FRAMES + 1``
         segmented frames (``estimate.verify.confirm_new``; none on the first): searched once seen
         again. Then this frame's regions (``masks``: the packet's, in ``mask_img``) are remembered."""
+        if not self.verify_cfg.confirm_new:
+            return {}
         out = {}
         window = (GAP_FRAMES + 1) * self.segment_every
         self._regions_before = [(s, r) for s, r in self._regions_before if seq - window <= s < seq]
         coarse = np.asarray(mask_img)[::4, ::4]
-        if self.verify_cfg.confirm_new and self._regions_before:
+        if self._regions_before:
             before = [r for _, rs in self._regions_before for r in rs]
             for name, mask in sel.items():
                 m = mask[::4, ::4]
