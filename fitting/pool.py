@@ -13,7 +13,9 @@ every later one run in the stage's own process, with a warning.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import multiprocessing as mp
 from typing import Optional
 
@@ -38,6 +40,26 @@ def verify_workers(configured: int, replicas: int = 1) -> int:
         return int(configured)
     share = usable_cores() // max(1, int(replicas))
     return 2 * share if share >= 2 else 1
+
+
+_THREAD_KEYS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_each():
+    """While worker processes start: one BLAS / OpenMP thread each. The workers are the
+    parallelism; a BLAS pool per worker (numpy's OpenBLAS sizes its own to the cores) spins on the
+    cores the other workers and stages need (a frame's searches 3x slower on 2 cores)."""
+    before = {k: os.environ.get(k) for k in _THREAD_KEYS}
+    os.environ.update({k: "1" for k in _THREAD_KEYS})
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _exit_with(pid: int, every_s: float = 1.0) -> None:
@@ -91,6 +113,10 @@ class VerifyPool:
                 ctx.set_forkserver_preload(["fitting.verify"])
             import os
             self._ex = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_exit_with, initargs=(os.getpid(),))
+            if method == "forkserver":
+                with _one_thread_each():        # the workers fork from it with its libraries loaded
+                    from multiprocessing import forkserver
+                    forkserver.ensure_running()
         return self._ex
 
     def search(self, jobs: list[tuple], sizes: Optional[list[int]] = None) -> list:
@@ -103,7 +129,8 @@ class VerifyPool:
         order = sorted(range(len(jobs)), key=lambda i: -(sizes[i] if sizes else 0))
         try:
             ex = self._executor()
-            futures = {i: ex.submit(_search, jobs[i]) for i in order}
+            with _one_thread_each():            # spawn: each worker loads its libraries on its start
+                futures = {i: ex.submit(_search, jobs[i]) for i in order}
             return [futures[i].result() for i in range(len(jobs))]
         except (BrokenProcessPool, OSError) as e:       # a worker died or could not start; errors of
             self.broken = f"{type(e).__name__}: {e}"     # the search itself are raised as without workers

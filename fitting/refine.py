@@ -33,6 +33,7 @@ from geometry.transforms import check_rigid
 
 from .config import RefineConfig
 from .errors import RefineError
+from .nearest import nearest
 from .visibility import hidden_point_removal, point_spacing, zbuffer_visible
 
 __all__ = ["RefineResult", "visible_points", "refine_pose", "refine_from_depth", "median_fit", "best_fitting",
@@ -79,7 +80,7 @@ def _seen(model: np.ndarray, T: np.ndarray, config: RefineConfig, spacing: Optio
 
 def median_fit(observed_cam: np.ndarray, model_cam: np.ndarray) -> float:
     """Median distance (m) from observed points (M, 3) to the nearest of model points (V, 3)."""
-    d, _ = cKDTree(model_cam).query(observed_cam, k=1)
+    d, _ = nearest(observed_cam, model_cam)
     return float(np.median(d))
 
 
@@ -184,7 +185,7 @@ def mask_near_pose(T_cam_obj: np.ndarray, model_points: np.ndarray, depth_m: np.
     if len(rows) == 0:
         return out
     obs = pixel_points(depth_m, K, 2 * rows + v0, 2 * cols + u0)
-    near, _ = cKDTree(p).query(obs, k=1, distance_upper_bound=distance)
+    near, _ = nearest(obs, p, distance)
     hit = np.zeros(ok[::2, ::2].shape, bool)
     hit[rows, cols] = np.isfinite(near)
     block = np.repeat(np.repeat(hit, 2, axis=0), 2, axis=1)[:ok.shape[0], :ok.shape[1]]

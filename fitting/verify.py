@@ -33,12 +33,12 @@ from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from geometry.lie import rotation_angle
 from tracking.symmetry import axis_flips, flip_transforms
 
 from .config import RefineConfig, VerifyConfig
+from .nearest import nearest
 from .refine import masked_points, refine_pose
 from .visibility import _median, point_spacing, zbuffer_visible, zbuffer_visible_many
 
@@ -126,7 +126,7 @@ def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.nd
             out.append(none)
             continue
         a, b = float(agree[c]) / n_seen[c], float(violate[c]) / n_seen[c]
-        near, _ = cKDTree(P[c][vis[c]]).query(observed_cam, k=1, distance_upper_bound=tau)
+        near, _ = nearest(observed_cam, P[c][vis[c]], tau)
         cov = float(np.mean(np.isfinite(near)))
         out.append(PoseScore(cov * max(a - b, 0.0), cov, a, b))
     return out
@@ -218,7 +218,7 @@ def recentred_many(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, model_point
             p = P[k][vis[k]]
             if len(p) == 0:                 # nothing visible: this pose stays where it is
                 continue
-            _, j = cKDTree(p).query(observed_cam, k=1)
+            _, j = nearest(observed_cam, p)
             moving.append(c)
             offsets.append(observed_cam - p[j])
         if not moving:

@@ -149,3 +149,18 @@ def _alive(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_the_workers_run_one_blas_thread_each_and_the_process_keeps_its_environment():
+    """Several workers each with a BLAS pool sized to the cores spin on one another's cores: a
+    worker starts with one thread (OPENBLAS/OMP/MKL_NUM_THREADS = 1); the estimate process's own
+    environment is as it was."""
+    before = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    pool = VerifyPool(2)
+    try:
+        ex = pool._executor()
+        seen = [ex.submit(os.getenv, k).result() for k in before]
+    finally:
+        pool.close()
+    assert seen == ["1", "1", "1"]
+    assert {k: os.environ.get(k) for k in before} == before

@@ -416,3 +416,35 @@ def test_the_search_with_torch_scores_keeps_the_pose_of_numpy_scores(scene):
     assert adds(runs[1].T_cam_obj, T_gt, pts) < 0.006
     with pytest.raises(ConfigError, match="scoring_device"):
         VerifyConfig(scoring_device="gpu")
+
+
+def test_nearest_neighbours_are_the_kd_trees():
+    """fitting.nearest: the distance matrix gives the KD-tree's neighbours and distances, the
+    upper bound's misses (inf, index N) included, a metre away from the camera as at the origin."""
+    from scipy.spatial import cKDTree
+    from fitting import nearest as nn
+    rng = np.random.default_rng(3)
+    for offset in (np.zeros(3), np.array([0.1, -0.2, 1.2])):
+        q = rng.normal(size=(500, 3)) * 0.05 + offset
+        p = rng.normal(size=(300, 3)) * 0.05 + offset
+        d, j = nn.nearest(q, p, upper=0.01)
+        dk, jk = cKDTree(p).query(q, k=1, distance_upper_bound=0.01)
+        miss = ~np.isfinite(dk)
+        assert 0 < miss.sum() < len(q)
+        assert np.array_equal(~np.isfinite(d), miss) and np.all(j[miss] == len(p))
+        assert np.array_equal(j[~miss], jk[~miss])
+        assert np.allclose(d[~miss], dk[~miss], atol=2e-6)
+        d, j = nn.nearest(q, p)
+        assert np.array_equal(j, cKDTree(p).query(q, k=1)[1])
+
+
+def test_nearest_neighbours_of_large_sets_go_to_the_kd_tree(monkeypatch):
+    from fitting import nearest as nn
+    rng = np.random.default_rng(4)
+    q, p = rng.normal(size=(50, 3)), rng.normal(size=(40, 3))
+    small = nn.nearest(q, p)
+    monkeypatch.setattr(nn, "BRUTE_MAX", 10)
+    big = nn.nearest(q, p)
+    assert np.array_equal(small[1], big[1]) and np.allclose(small[0], big[0], atol=1e-6)
+    d, j = nn.nearest(np.zeros((0, 3)), p)
+    assert d.shape == (0,) and j.shape == (0,)
