@@ -456,6 +456,52 @@ def test_a_region_dropped_again_after_its_hold_is_held_twice_as_long(scene):
     est.close()
 
 
+def test_a_dropped_region_is_held_where_it_reappears_after_a_gap_and_where_it_halved(scene):
+    """A dropped region stays held for its hold, also after frames without it (more than
+    GAP_FRAMES); a region half its size with 0.8 of it inside (IoU 0.38, under reject_iou) is
+    the same region, one 0.8 inside but under half its size is not."""
+    import copy
+    from pipeline.stages import estimate as E
+    src, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=6",
+                          "estimate.verify.reject_memory_max=0", "estimate.verify.reject_flat_m=0",
+                          "estimate.verify.confirm_new=false", 'track.mode="estimate"')
+    drill = next(m for m in p.meta["masks"] if m["name"] == "drill")
+    whole = np.asarray(p.arrays["mask"]) == drill["index"]
+    rows, cols = np.nonzero(whole)
+    order = np.lexsort((cols, rows))                     # the region's pixels, top row first
+    n = len(order)
+
+    def part(share_inside, share_outside):
+        """The first share_inside of the region's pixels and share_outside of its size below it."""
+        m = np.zeros_like(whole)
+        m[rows[order[:int(share_inside * n)]], cols[order[:int(share_inside * n)]]] = True
+        below = np.zeros_like(whole)
+        below[rows.max() + 1:, :] = True
+        r, c = np.nonzero(below & ~whole)
+        m[r[:int(share_outside * n)], c[:int(share_outside * n)]] = True
+        return m
+    half = part(0.42, 0.1)           # 0.52 of the size, 0.81 of it inside: IoU 0.38
+    small = part(0.36, 0.09)         # 0.45 of the size: more than SIZE_RATIO smaller
+    assert E._same_region(half, whole, 0.5) > 0 and E._same_region(small, whole, 0.5) == 0.0
+    assert E._iou(half, whole) < 0.5
+
+    def frame(seq, mask):
+        q = copy.deepcopy(p)
+        q.seq = seq
+        q.arrays["mask"] = np.where(mask, drill["index"], 0).astype(np.uint8) if mask is not None \
+            else np.zeros_like(whole, np.uint8)
+        q.meta["masks"] = [{**drill, "pixels": int(mask.sum())}] if mask is not None else []
+        q.meta["masks_by"] = "network"
+        before = est.counts["network"]
+        est.step(q)
+        return est.counts["network"] > before
+    searched = [seq for seq, m in [(0, whole), (1, None), (2, None), (3, None), (4, whole), (5, half), (6, whole),
+                                   (7, whole)] if frame(seq, m)]
+    assert searched == [0, 7]         # held in 4-6 (a gap of 3 frames before), searched after its 6 frames
+    assert not frame(8, whole) and frame(9, small)
+    est.close()
+
+
 def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
     """The segmentation network's region named as an object whose shape fits no pose there is
     searched as its alternatives; the one that fits is reported in its place (instead_of)."""

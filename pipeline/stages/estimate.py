@@ -74,6 +74,13 @@ class Dropped:
     flat: bool = False      # thinner than estimate.verify.reject_flat_m
     drops: int = 1          # searches in a row that dropped it: each doubles its hold
     name: str = ""          # the object it was last dropped or held as
+    searched_mask: Optional[np.ndarray] = None     # (H, W) bool in frame ``searched`` (None: ``mask``)
+
+    def matches(self, mask: np.ndarray, iou_min: float) -> float:
+        """:func:`_same_region` of ``mask`` and this region, where it was last held or where it
+        was searched, whichever is higher (a patch held on over frames drifts from where it was)."""
+        now = _same_region(mask, self.mask, iou_min)
+        return now if self.searched_mask is None else max(now, _same_region(mask, self.searched_mask, iou_min))
 
     def hold(self, c) -> int:
         """Frames after its last search that it is held for: reject_memory (flat:
@@ -102,6 +109,23 @@ COLOUR_BELOW = 0.5      # network masks: a best pose scoring under this x min_sc
 SWAP_COVERAGE = 0.3     # a tracked object refines in a region named otherwise with at least this share of it there
 CONFIRM_IOU = 0.3       # a region overlapping one of the frames before by this much is not new (confirm_new)
 GAP_FRAMES = 2      # a dropped region missing from this many frames in a row is still held where it reappears
+CONTAINED = 0.8     # a region with this share of the smaller of it and a dropped one inside the other ...
+SIZE_RATIO = 2.0    # ... and at most this many times larger or smaller is that dropped region
+
+
+def _same_region(a: np.ndarray, b: np.ndarray, iou_min: float) -> float:
+    """How well region ``a`` matches a dropped region ``b`` (bool masks): their IoU where it is at
+    least ``iou_min``, or where at least ``CONTAINED`` of the smaller lies in the larger and the
+    two differ in size by at most ``SIZE_RATIO`` (a small patch of clutter shifts and halves
+    from frame to frame: IoU 0.36-0.48 with itself, 0.80-0.86 of the smaller inside); else 0."""
+    inter = np.count_nonzero(a & b)
+    if inter == 0:
+        return 0.0
+    na, nb = np.count_nonzero(a), np.count_nonzero(b)
+    iou = inter / (na + nb - inter)
+    if iou >= iou_min or (inter >= CONTAINED * min(na, nb) and max(na, nb) <= SIZE_RATIO * min(na, nb)):
+        return iou
+    return 0.0
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -676,9 +700,10 @@ class EstimateStage:
 
     def _held_rejections(self, sel: dict, p: Packet) -> dict:
         """name -> reason for the objects of ``sel`` (name -> mask) whose region was dropped as a
-        poor fit in one of the previous ``GAP_FRAMES + 1`` segmented frames (a small region is not
-        found in every frame), under any name, and has hardly moved since (mask IoU >=
-        ``reject_iou``): not searched again for :meth:`Dropped.hold` frames after its last search.
+        poor fit, under any name, and is where it was (:meth:`Dropped.matches`: mask IoU >=
+        ``reject_iou``, or a patch of clutter that shifted and shrank or grew): not searched again
+        for :meth:`Dropped.hold` frames after its last search, also where it was missing from
+        frames in between (a small region is not found in every frame).
         Static clutter that the network names an object, and names another from frame to frame,
         would cost a search every frame; a region dropped again is held twice as long."""
         c = self.verify_cfg
@@ -687,9 +712,9 @@ class EstimateStage:
             return out
         before = [(k, d) for k, d in enumerate(self._rejected) if d.seq < p.seq]
         for name, mask in sel.items():
-            iou, k, d = max(((_iou(mask, d.mask), k, d) for k, d in before if p.seq - d.searched <= d.hold(c)),
-                            default=(0.0, -1, None), key=lambda t: t[0])
-            if d is None or iou < c.reject_iou:
+            iou, k, d = max(((d.matches(mask, c.reject_iou), k, d) for k, d in before
+                             if p.seq - d.searched <= d.hold(c)), default=(0.0, -1, None), key=lambda t: t[0])
+            if d is None or iou <= 0.0:
                 continue
             held = dataclasses.replace(d, mask=mask, seq=p.seq, name=name)     # held on, under its new name
             if self._rejected[k].seq == p.seq:       # already held on by another region of this frame
@@ -700,7 +725,7 @@ class EstimateStage:
             self.counts["poor_fit_held"] += 1
             kind = f"a flat region (thinner than estimate.verify.reject_flat_m {c.reject_flat_m} m)" if d.flat else "its region"
             out[name] = (f"poor fit: {kind} dropped in frame {d.searched} as {was}, where it is "
-                         f"(IoU >= {c.reject_iou}), held for {d.hold(c)} frames")
+                         f"(IoU {iou:.2f}), held for {d.hold(c)} frames")
         return out
 
     def _remember_rejections(self, poor: dict, masks: dict, seq: int, depth: np.ndarray, K: np.ndarray) -> None:
@@ -708,15 +733,16 @@ class EstimateStage:
         ``masks``: name -> mask, also of a region refined as a tracked object of its alternatives.
         Each is kept with whether its region is flat (``reject_flat_m``: its points' smallest
         extent, metres), and with how many searches in a row dropped it (a region held until
-        lately, where it is). A region not seen for more than ``GAP_FRAMES`` segmented frames is forgotten."""
+        lately, where it is). A region is forgotten once its hold has run out and it was not seen
+        for more than ``GAP_FRAMES`` segmented frames."""
         c = self.verify_cfg
         before = [d for d in self._rejected if d.seq < seq]
-        self._rejected = [d for d in self._rejected if d.seq >= seq - GAP_FRAMES * self.segment_every]
+        gap = GAP_FRAMES * self.segment_every
+        self._rejected = [d for d in self._rejected if d.seq >= seq - gap or seq - d.searched <= d.hold(c) + gap]
         for name in poor:
             mask = masks[name]
-            again = max(((_iou(mask, d.mask), d.drops) for d in before), default=(0.0, 0))
-            drops = again[1] + 1 if again[0] >= c.reject_iou else 1
-            self._rejected.append(Dropped(mask, seq, seq, self._flat(mask, depth, K), drops, name))
+            drops = 1 + max((d.drops for d in before if d.matches(mask, c.reject_iou) > 0.0), default=0)
+            self._rejected.append(Dropped(mask, seq, seq, self._flat(mask, depth, K), drops, name, mask))
 
     def _flat(self, mask: np.ndarray, depth: np.ndarray, K: np.ndarray) -> bool:
         """Whether the masked depth's points are thinner than ``estimate.verify.reject_flat_m``
