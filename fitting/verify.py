@@ -38,7 +38,7 @@ from geometry.lie import rotation_angle
 from tracking.symmetry import axis_flips, flip_transforms
 
 from .config import RefineConfig, VerifyConfig
-from .nearest import nearest
+from .nearest import Queries
 from .refine import masked_points, refine_pose
 from .visibility import _median, point_spacing, zbuffer_visible, zbuffer_visible_many
 
@@ -96,7 +96,7 @@ def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.nd
                 spacing: Optional[float] = None, device: str = "numpy") -> list[PoseScore]:
     """:func:`pose_score` of each of C poses Ts_cam_obj (C, 4, 4), their visibility and pixels
     in one pass of numpy (the same values as C calls); the coverage's nearest visible model
-    point is a KD-tree per pose. ``device``: "numpy" (or "auto"), else a torch device ("cpu",
+    point by :class:`fitting.nearest.Queries`. ``device``: "numpy" (or "auto"), else a torch device ("cpu",
     "cuda") that :func:`fitting.torch_scores.pose_scores` computes the same scores on."""
     pts = np.asarray(model_points, float)
     spacing = point_spacing(pts) if spacing is None else spacing
@@ -121,13 +121,13 @@ def pose_scores(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, depth_m: np.nd
     violate = (valid & (dz < -tau)).sum(axis=1)          # model in front of what the camera sees
     n_seen = np.maximum((valid & (dz < tau)).sum(axis=1), 1)   # not behind an occluder
     out = []
+    queries = Queries(observed_cam)
     for c in range(len(P)):
         if not vis[c].any():
             out.append(none)
             continue
         a, b = float(agree[c]) / n_seen[c], float(violate[c]) / n_seen[c]
-        near, _ = nearest(observed_cam, P[c][vis[c]], tau)
-        cov = float(np.mean(np.isfinite(near)))
+        cov = float(np.mean(queries.within(P[c][vis[c]], tau)))
         out.append(PoseScore(cov * max(a - b, 0.0), cov, a, b))
     return out
 
@@ -208,6 +208,7 @@ def recentred_many(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, model_point
     pts = np.asarray(model_points, float)
     T = np.array(Ts_cam_obj, float).reshape(-1, 4, 4)
     live = list(range(len(T)))
+    queries = Queries(observed_cam)
     for _ in range(iterations):
         if not live:
             break
@@ -218,7 +219,7 @@ def recentred_many(Ts_cam_obj: np.ndarray, observed_cam: np.ndarray, model_point
             p = P[k][vis[k]]
             if len(p) == 0:                 # nothing visible: this pose stays where it is
                 continue
-            _, j = nearest(observed_cam, p)
+            j = queries.index(p)
             moving.append(c)
             offsets.append(observed_cam - p[j])
         if not moving:

@@ -436,6 +436,8 @@ def test_nearest_neighbours_are_the_kd_trees():
         assert np.allclose(d[~miss], dk[~miss], atol=2e-6)
         d, j = nn.nearest(q, p)
         assert np.array_equal(j, cKDTree(p).query(q, k=1)[1])
+        prepared = nn.Queries(q)            # the observed points prepared once for many poses
+        assert np.array_equal(prepared.within(p, 0.01), ~miss) and np.array_equal(prepared.index(p), j)
 
 
 def test_nearest_neighbours_of_large_sets_go_to_the_kd_tree(monkeypatch):
@@ -446,5 +448,7 @@ def test_nearest_neighbours_of_large_sets_go_to_the_kd_tree(monkeypatch):
     monkeypatch.setattr(nn, "BRUTE_MAX", 10)
     big = nn.nearest(q, p)
     assert np.array_equal(small[1], big[1]) and np.allclose(small[0], big[0], atol=1e-6)
+    assert np.array_equal(nn.Queries(q).index(p), small[1])
+    assert np.array_equal(nn.Queries(q).within(p, 0.5), np.isfinite(nn.nearest(q, p, 0.5)[0]))
     d, j = nn.nearest(np.zeros((0, 3)), p)
     assert d.shape == (0,) and j.shape == (0,)
