@@ -19,7 +19,7 @@ import os
 import multiprocessing as mp
 from typing import Optional
 
-__all__ = ["VerifyPool", "verify_workers", "usable_cores"]
+__all__ = ["VerifyPool", "verify_workers", "usable_cores", "thread_limits", "THREAD_KEYS"]
 
 
 def usable_cores() -> int:
@@ -42,16 +42,15 @@ def verify_workers(configured: int, replicas: int = 1) -> int:
     return 2 * share if share >= 2 else 1
 
 
-_THREAD_KEYS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+THREAD_KEYS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @contextlib.contextmanager
-def _one_thread_each():
-    """While worker processes start: one BLAS / OpenMP thread each. The workers are the
-    parallelism; a BLAS pool per worker (numpy's OpenBLAS sizes its own to the cores) spins on the
-    cores the other workers and stages need (a frame's searches 3x slower on 2 cores)."""
-    before = {k: os.environ.get(k) for k in _THREAD_KEYS}
-    os.environ.update({k: "1" for k in _THREAD_KEYS})
+def thread_limits(n: int):
+    """While processes are started (they read it as their libraries load): ``n`` OpenMP / BLAS
+    threads each (``THREAD_KEYS`` in the environment); the environment as it was afterwards."""
+    before = {k: os.environ.get(k) for k in THREAD_KEYS}
+    os.environ.update({k: str(int(n)) for k in THREAD_KEYS})
     try:
         yield
     finally:
@@ -60,6 +59,13 @@ def _one_thread_each():
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _one_thread_each():
+    """While worker processes start: one BLAS / OpenMP thread each. The workers are the
+    parallelism; a BLAS pool per worker (numpy's OpenBLAS sizes its own to the cores) spins on the
+    cores the other workers and stages need (a frame's searches 3x slower on 2 cores)."""
+    return thread_limits(1)
 
 
 def _exit_with(pid: int, every_s: float = 1.0) -> None:

@@ -146,18 +146,9 @@ def _thread_limits(name: str, cfg: PipelineConfig):
     if not threads:
         yield
         return
-    n = str(threads)
-    keys = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-    before = {k: os.environ.get(k) for k in keys}
-    os.environ.update({k: n for k in keys})
-    try:
+    from fitting.pool import thread_limits
+    with thread_limits(threads):
         yield
-    finally:
-        for k, v in before.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def check_replicas(n: int) -> None:
