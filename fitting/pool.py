@@ -104,6 +104,7 @@ class VerifyPool:
         self.n = max(1, int(n)) if offload else int(n)
         self.offload = bool(offload)
         self._ex = None
+        self._spawned = False       # workers started by spawn (no forkserver): each at a submit
         self.broken: Optional[str] = None
 
     @property
@@ -117,9 +118,9 @@ class VerifyPool:
             ctx = mp.get_context(method)
             if method == "forkserver":
                 ctx.set_forkserver_preload(["fitting.verify"])
-            import os
             self._ex = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_exit_with, initargs=(os.getpid(),))
-            if method == "forkserver":
+            self._spawned = method != "forkserver"
+            if not self._spawned:
                 with _one_thread_each():        # the workers fork from it with its libraries loaded
                     from multiprocessing import forkserver
                     forkserver.ensure_running()
@@ -135,7 +136,8 @@ class VerifyPool:
         order = sorted(range(len(jobs)), key=lambda i: -(sizes[i] if sizes else 0))
         try:
             ex = self._executor()
-            with _one_thread_each():            # spawn: each worker loads its libraries on its start
+            # spawn: each worker loads its libraries as it starts, at a submit
+            with _one_thread_each() if self._spawned else contextlib.nullcontext():
                 futures = {i: ex.submit(_search, jobs[i]) for i in order}
             return [futures[i].result() for i in range(len(jobs))]
         except (BrokenProcessPool, OSError) as e:       # a worker died or could not start; errors of

@@ -80,7 +80,9 @@ class Dropped:
         """:func:`_same_region` of ``mask`` and this region, where it was last held or where it
         was searched, whichever is higher (a patch held on over frames drifts from where it was)."""
         now = _same_region(mask, self.mask, iou_min)
-        return now if self.searched_mask is None else max(now, _same_region(mask, self.searched_mask, iou_min))
+        if self.searched_mask is None or self.searched_mask is self.mask:
+            return now
+        return max(now, _same_region(mask, self.searched_mask, iou_min))
 
     def hold(self, c) -> int:
         """Frames after its last search that it is held for: reject_memory (flat:
