@@ -65,6 +65,7 @@ class VerifyConfig(Section, path="estimate.verify", error=ConfigError):
     reject_memory_max: int = Field(0, ge=0)          # a region dropped again after its hold is held twice as long, up to this many frames (0 or <= reject_memory: never longer)
     reject_flat_m: float = Field(0.0, ge=0, description="metres; 0 = off")   # ... for reject_flat_frames while its region is this thin in its smallest extent (flat clutter: a keyboard, paper)
     reject_flat_frames: int = Field(10, ge=0)        # ... for this many frames (instead of reject_memory)
+    flat_alternatives: bool = True                   # a region that thin whose object fits no pose is searched as the other objects it may be too
     confirm_new: bool = False                        # a region of the network's masks overlapping none of the last few segmented frames' regions is searched only once seen again (not on the first frame)
     scoring_device: str = Field("auto", pattern=r"^(auto|numpy|cpu|cuda(:[0-9]+)?)$")   # the candidate poses' depth scores: numpy, or torch on this device (fitting.torch_scores); auto: torch on the network's device when that is a GPU, else numpy
 
@@ -105,3 +106,5 @@ class EstimateVerifyConfig(VerifyConfig, path="estimate.verify", error=ConfigErr
     reject_memory_max: int = Field(30, ge=0)
     confirm_new: bool = True                         # plain real bags: the patches of clutter seen once
     reject_flat_m: float = Field(0.015, ge=0, description="metres; 0 = off")   # flat clutter (a keyboard, paper: 5-13 mm in the real desks' smallest extent, the objects 25 mm and more) held under any name
+    reject_flat_frames: int = Field(30, ge=0)        # (plain bags: no flat region was an object that fitted)
+    flat_alternatives: bool = False

@@ -502,6 +502,43 @@ def test_a_dropped_region_is_held_where_it_reappears_after_a_gap_and_where_it_ha
     est.close()
 
 
+def test_a_held_region_is_matched_where_it_was_held_in_the_frames_before(scene):
+    """A patch of clutter drifts across the image as the camera moves and shrinks for a frame: a
+    held region is matched against where it was held in the last HELD_BEFORE frames too, not only
+    the last one and where it was searched (the region of frame 3 here matches frame 1's only)."""
+    import copy
+    from pipeline.stages import estimate as E
+    drifts = {}
+    for before in (E.HELD_BEFORE, 0):
+        src, est, p = _stages(scene, "estimate.verify.min_score=0.999", "estimate.verify.reject_memory=6",
+                              "estimate.verify.reject_memory_max=0", "estimate.verify.reject_flat_m=0",
+                              "estimate.verify.confirm_new=false", 'track.mode="estimate"')
+        drill = next(m for m in p.meta["masks"] if m["name"] == "drill")
+        m0 = np.asarray(p.arrays["mask"]) == drill["index"]
+        step = next(k for k in range(1, m0.shape[1]) if E._iou(m0, np.roll(m0, 2 * k, axis=1)) < 0.4)
+        m1, m3 = np.roll(m0, step, axis=1), np.roll(m0, 2 * step, axis=1)
+        m2 = m1 & (np.arange(m0.shape[1]) < np.median(np.nonzero(m1)[1]) + 2)[None, :]     # m1's left half
+        assert E._same_region(m1, m0, 0.5) and E._same_region(m2, m1, 0.5) and E._same_region(m3, m1, 0.5)
+        assert not E._same_region(m3, m0, 0.5) and not E._same_region(m3, m2, 0.5)
+
+        def frame(seq, mask):
+            q = copy.deepcopy(p)
+            q.seq = seq
+            q.arrays["mask"] = np.where(mask, drill["index"], 0).astype(np.uint8)
+            q.meta["masks"] = [{**drill, "pixels": int(mask.sum())}]
+            q.meta["masks_by"] = "network"
+            n = est.counts["network"]
+            est.step(q)
+            return est.counts["network"] > n
+        E.HELD_BEFORE, kept = before, E.HELD_BEFORE
+        try:
+            drifts[before] = [seq for seq, m in enumerate((m0, m1, m2, m3)) if frame(seq, m)]
+        finally:
+            E.HELD_BEFORE = kept
+        est.close()
+    assert drifts == {E.HELD_BEFORE: [0], 0: [0, 3]}
+
+
 def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_fits(scene):
     """The segmentation network's region named as an object whose shape fits no pose there is
     searched as its alternatives; the one that fits is reported in its place (instead_of)."""
@@ -516,6 +553,37 @@ def test_a_region_whose_object_fits_no_pose_is_reported_as_the_alternative_that_
     assert [(e["name"], e.get("instead_of")) for e in out] == [("drill", "can")]
     assert est.counts["by_alternative"] == 1
     est.close()
+
+
+def test_a_flat_region_whose_object_fits_no_pose_is_not_searched_as_its_alternatives(scene):
+    """estimate.verify.flat_alternatives = false (the default): a region thinner than
+    reject_flat_m (a patch of the table, named the can) whose object fits no pose is dropped
+    without a search as the objects it may be instead; with true it is searched as those too
+    (and the drill fits it well enough to be reported)."""
+    calls = {}
+    for flat_alts in (False, True):
+        src, est, p = _stages(scene, 'track.mode="estimate"', f"estimate.verify.flat_alternatives={str(flat_alts).lower()}")
+        label, depth = np.asarray(p.arrays["mask"]), np.asarray(p.arrays["depth"])
+        bg = (label == 0) & (depth > 0)
+        y, x = next((y, x) for y in range(label.shape[0] - 16, 0, -4) for x in range(0, label.shape[1] - 40, 4)
+                    if bg[y:y + 14, x:x + 36].all())
+        can = src.catalogue.by_name("can").index
+        p.arrays["mask"] = np.zeros_like(label)
+        p.arrays["mask"][y:y + 14, x:x + 36] = can
+        p.meta["masks"] = [{"name": "can", "index": can, "pixels": 14 * 36, "alternatives": ["drill", "box"]}]
+        p.meta["masks_by"] = "network"
+        searched = []
+        once = est._search_once
+        est._search_once = lambda rgb, depth, K, sel, *a: searched.append(sorted(sel)) or once(rgb, depth, K, sel, *a)
+        r = est.step(p)[0]
+        names = {e["name"] for e in r.meta["estimates"]}
+        if flat_alts:           # (the drill's model fits this patch of the table: a false object)
+            assert names <= {"drill", "box"}
+        else:
+            assert names == set() and est._rejected[0].flat
+        calls[flat_alts] = searched
+        est.close()
+    assert calls == {False: [["can"]], True: [["can"], ["box", "drill"]]}
 
 
 def test_a_region_found_as_another_object_is_searched_as_that_object_first(scene):
@@ -545,33 +613,48 @@ def test_a_region_found_as_another_object_is_searched_as_that_object_first(scene
     est.close()
 
 
-def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_fitted_poorly(scene):
+def test_a_tracked_object_takes_a_region_named_otherwise_at_once_where_it_lost_its_own(scene):
     """Refine mode: the drill is tracked and the network names its region the can, with the
-    drill among the region's next objects. While the can has not been dropped as a poor fit, the
-    region is searched as the can (and found to be the drill: ``instead_of``); after the can was
-    found to be the drill, or dropped, in the frame before, the region is refined as the tracked
-    drill. A region so renamed that fits nothing is remembered as dropped (by its mask) without
-    the stage failing."""
+    drill among the region's next objects. With no region named the drill, the region is refined
+    as the tracked drill at once; where that fit is poor, the region is searched under its own
+    name (and found to be the drill: ``instead_of``). Where the drill has a region of its own name
+    too (a patch of the table here), the can's region is taken only after the can was dropped as a
+    poor fit in the frame before (the patch is then not searched: ``displaced``). A region so
+    renamed that fits nothing is remembered as dropped (by its mask) without the stage failing."""
     import copy
     src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
     by_name = {m["name"]: m for m in p.meta["masks"]}
     drill, can = by_name["drill"], src.catalogue.by_name("can").index
     T_drill = next(o["T"] for o in p.meta["gt"]["objects"] if o["name"] == "drill")
+    label, depth = np.asarray(p.arrays["mask"]), np.asarray(p.arrays["depth"])
     p.meta["masks"] = [{**drill, "name": "can", "index": can, "alternatives": ["drill"]}]
     p.meta["masks_by"] = "network"
-    p.arrays["mask"] = np.where(np.asarray(p.arrays["mask"]) == drill["index"], can, 0).astype(np.uint8)
+    p.arrays["mask"] = np.where(label == drill["index"], can, 0).astype(np.uint8)
 
-    def frame(seq, stage=est):
-        q = copy.deepcopy(p)
+    def frame(seq, stage=est, q=p):
+        q = copy.deepcopy(q)
         q.seq = seq
         stage.feedback({"seq": seq - 1, "poses": [{"name": "drill", "T": T_drill}]})
-        return stage.step(q)[0].meta["estimates"]
-    out = frame(1)
-    assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", "can", False)]
-    from pipeline.stages.estimate import Dropped
-    out = frame(2)                            # the region was the drill instead of the can in frame 1
-    assert [(e["name"], e.get("instead_of"), "refined" in e) for e in out] == [("drill", None, True)]
+        return [(e["name"], e.get("instead_of"), "refined" in e) for e in stage.step(q)[0].meta["estimates"]]
+    assert frame(1) == [("drill", None, True)] and est.counts["by_alternative"] == 1
     est.close()
+    _, fails, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "track.refine_min_score=0.999")
+    assert frame(1, fails) == [("drill", "can", False)]         # the refinement failed: searched as the can
+    assert fails.counts["refine_failed"] == 1 and fails.counts["by_alternative"] == 1
+    fails.close()
+    bg = (label == 0) & (depth > 0)
+    y, x = next((y, x) for y in range(label.shape[0] - 16, 0, -4) for x in range(0, label.shape[1] - 40, 4)
+                if bg[y:y + 14, x:x + 36].all())
+    both = copy.deepcopy(p)
+    drill_index = src.catalogue.by_name("drill").index
+    both.arrays["mask"][y:y + 14, x:x + 36] = drill_index
+    both.meta["masks"].append({"name": "drill", "index": drill_index, "pixels": 14 * 36})
+    _, own, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
+    frame(1, own, both)                       # the can's region searched as the can, the patch as the drill
+    assert own.counts["displaced"] == 0 and {d.name for d in own._rejected} >= {"can"}
+    assert frame(2, own, both) == [("drill", None, True)] and own.counts["displaced"] == 1
+    own.close()
+    from pipeline.stages.estimate import Dropped
     _, poor, _ = _stages(scene, 'track.mode="refine"', "track.reinit_every=0", "estimate.verify.min_score=0.999",
                          "track.refine_min_score=0.999")
     poor._rejected.append(Dropped(np.asarray(p.arrays["mask"]) == can, 1, 1, name="can"))
@@ -579,13 +662,14 @@ def test_a_tracked_alternative_takes_a_region_only_when_the_regions_own_object_f
     poor.close()
 
 
-def test_a_tracked_object_takes_a_region_named_otherwise_where_its_pose_lies_for_longer_each_time(scene):
+def test_a_tracked_object_takes_a_region_named_otherwise_where_its_pose_lies(scene):
     """Refine mode, the drill tracked, its region named the can: it refines there only with at
     least SWAP_COVERAGE of it at its predicted pose inside the region (a pose elsewhere: the region
-    is searched, and found the drill again); the region stays "explained as another" for
-    reject_memory frames, doubled each time its re-search finds the drill again. On a full frame
-    (track.reinit_every) the tracked drill leads the region's alternatives, also where the
-    segmentation gave it none."""
+    is searched, and found the drill again); a region found as another object stays "explained as
+    another" for reject_memory frames, doubled each time in a row its re-search finds it so again,
+    and the tracked object refines there also when the segmentation no longer gives it as an
+    alternative. On a full frame (track.reinit_every) the tracked drill leads the region's
+    alternatives, also where the segmentation gave it none."""
     import copy
     src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=8")
     by_name = {m["name"]: m for m in p.meta["masks"]}
@@ -604,9 +688,9 @@ def test_a_tracked_object_takes_a_region_named_otherwise_where_its_pose_lies_for
         est.feedback({"seq": seq - 1, "poses": [{"name": "drill", "T": T}]})
         return [(e["name"], e.get("instead_of"), "refined" in e) for e in est.step(q)[0].meta["estimates"]]
     assert [est._instead_window(k) for k in (1, 2, 3, 5)] == [3, 6, 12, 30]
-    assert frame(1) == [("drill", "can", False)]
+    assert frame(1, away) == [("drill", "can", False)] and est._instead["can"] == (1, 1, "drill")
     assert frame(2, away) == [("drill", "can", False)] and est._instead["can"] == (2, 2, "drill")
-    for seq in range(3, 8):                  # explained as the drill for 6 frames now
+    for seq in range(3, 8):
         assert frame(seq, alternatives=()) == [("drill", None, True)], seq
     assert frame(8, alternatives=()) == [("drill", "can", False)]     # a full frame: the tracked drill tried
     est.close()

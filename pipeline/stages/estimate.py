@@ -75,14 +75,16 @@ class Dropped:
     drops: int = 1          # searches in a row that dropped it: each doubles its hold
     name: str = ""          # the object it was last dropped or held as
     searched_mask: Optional[np.ndarray] = None     # (H, W) bool in frame ``searched`` (None: ``mask``)
+    before: tuple = ()      # the masks it was held at before ``mask``, the latest first (at most HELD_BEFORE)
 
     def matches(self, mask: np.ndarray, iou_min: float) -> float:
-        """:func:`_same_region` of ``mask`` and this region, where it was last held or where it
-        was searched, whichever is higher (a patch held on over frames drifts from where it was)."""
-        now = _same_region(mask, self.mask, iou_min)
-        if self.searched_mask is None or self.searched_mask is self.mask:
-            return now
-        return max(now, _same_region(mask, self.searched_mask, iou_min))
+        """:func:`_same_region` of ``mask`` and this region, where it was last held, in the frames
+        before, or where it was searched, whichever is highest (a patch held on over frames drifts
+        from where it was, and shrinks to half in one frame and grows back in the next)."""
+        seen = [self.mask, *self.before]
+        if self.searched_mask is not None and not any(self.searched_mask is m for m in seen):
+            seen.append(self.searched_mask)
+        return max(_same_region(mask, m, iou_min) for m in seen)
 
     def hold(self, c) -> int:
         """Frames after its last search that it is held for: reject_memory (flat:
@@ -113,6 +115,7 @@ CONFIRM_IOU = 0.3       # a region overlapping one of the frames before by this 
 GAP_FRAMES = 2      # a dropped region missing from this many frames in a row is still held where it reappears
 CONTAINED = 0.8     # a region with this share of the smaller of it and a dropped one inside the other ...
 SIZE_RATIO = 2.0    # ... and at most this many times larger or smaller is that dropped region
+HELD_BEFORE = 2     # a held region is also matched where it was held in this many frames before the last
 
 
 def _same_region(a: np.ndarray, b: np.ndarray, iou_min: float) -> float:
@@ -364,15 +367,18 @@ class EstimateStage:
             poor_before = self._poor_before(p.seq) if predicted else set()
             if by_network and self._full_frame(p.seq):
                 self._tracked_alternatives(p, sel, alts, K)
+            lent = {}                                # tracked object -> the name of the region it refines in, lost its own
             for name in predicted:
                 # a tracked object whose region the segmentation named otherwise, with it among the
-                # region's alternatives (or found there lately), the region's own object a poor fit in the previous segmented
-                # frame (or explained there as another), and at least SWAP_COVERAGE of the object at
-                # its predicted pose in the region: the region is refined as the tracked object --
-                # also where a region bears its name, when more of the object falls in the other
-                # (the name given to a patch of clutter; its own-named region is then not searched)
+                # region's alternatives (or found there lately), and at least SWAP_COVERAGE of the
+                # object at its predicted pose in the region: the region is refined as the tracked
+                # object where the object has no region of its own name (a region that fits it not
+                # is then searched under its own name), or where the region's own object was a poor
+                # fit in the previous segmented frame (or explained there as another) -- also where
+                # a region bears its name, when more of the object falls in the other (the name
+                # given to a patch of clutter; its own-named region is then not searched)
                 cover = {q: self._coverage(name, predicted[name], sel[q], K) for q in sel
-                         if q not in predicted and q in poor_before
+                         if q not in predicted and (q in poor_before or name not in sel)
                          and (name in alts.get(q, ()) or self._instead.get(q, (0, 0, ""))[2] == name)}
                 primary = max(cover, key=cover.get, default=None)
                 if primary is None or cover[primary] < SWAP_COVERAGE:
@@ -382,6 +388,8 @@ class EstimateStage:
                         continue
                     del sel[name]
                     self.counts["displaced"] += 1
+                elif primary not in poor_before:
+                    lent[name] = primary
                 sel[name] = sel.pop(primary)
                 self.counts["by_alternative"] += self._owns(name)
             elsewhere = {n for n in sel if not self._owns(n)}      # objects another replica estimates
@@ -398,6 +406,10 @@ class EstimateStage:
                         del sel[name]
                     else:
                         self.counts["refine_failed"] += 1
+                        if name in lent:            # searched under its own name, the object among its alternatives
+                            sel[lent[name]] = sel.pop(name)
+                            by_mask[lent[name]] = by_mask.pop(name)
+                            self.counts["by_alternative"] -= self._owns(name)
             rgb = np.asarray(p.arrays["rgb"])
             if self._background is not None:          # live: a search of earlier frames has landed
                 refined = self._landed(depth, K, sel, refined, {e["name"]: by_mask[e["name"]] for e in refined})
@@ -450,7 +462,8 @@ class EstimateStage:
         frame ``seq``: (estimates, skipped, poor fits name -> reason). ``hold``: the
         verification's hysteresis about the previous frame's poses (not for a search behind).
         ``alts``: name -> the objects its region may be instead (the segmentation network's
-        regions); a region whose object fits no pose is searched as those, and the best of them
+        regions); a region whose object fits no pose is searched as those (a flat one not, unless
+        ``estimate.verify.flat_alternatives``), and the best of them
         that fits is reported in its place (``instead_of``); not as an object of ``elsewhere`` (in
         this frame, another replica's, or posed already). A region found as another object within
         its :meth:`_instead_window` is searched as that object first, its own name then the first
@@ -476,7 +489,7 @@ class EstimateStage:
         taken = set(sel) | set(named.values()) | {e["name"] for e in ests} | set(elsewhere)
         for name in [n for n in poor if alts.get(n)]:
             tries = {a: sel[name] for a in alts[name] if a not in taken or a == named.get(name)}
-            if not tries:
+            if not tries or (not self.verify_cfg.flat_alternatives and self._flat(sel[name], depth, K)):
                 continue
             found, _, _ = self._search_once(rgb, depth, K, tries, seq, by_network, False)
             if found:
@@ -718,7 +731,8 @@ class EstimateStage:
                              if p.seq - d.searched <= d.hold(c)), default=(0.0, -1, None), key=lambda t: t[0])
             if d is None or iou <= 0.0:
                 continue
-            held = dataclasses.replace(d, mask=mask, seq=p.seq, name=name)     # held on, under its new name
+            held = dataclasses.replace(d, mask=mask, seq=p.seq, name=name,     # held on, under its new name
+                                       before=((d.mask,) + d.before)[:HELD_BEFORE])
             if self._rejected[k].seq == p.seq:       # already held on by another region of this frame
                 self._rejected.append(held)
             else:
