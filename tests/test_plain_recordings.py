@@ -662,6 +662,48 @@ def test_a_tracked_object_takes_a_region_named_otherwise_at_once_where_it_lost_i
     poor.close()
 
 
+def test_a_tracked_object_whose_region_was_cut_in_two_refines_on_both_parts(scene):
+    """Refine mode, the drill and the box tracked: the drill's region cut in two, its left half
+    named the drill, the right half the box; the box's own region named the bowl (the bowl
+    dropped in the frame before, the box among its alternatives), so the box refines there and
+    gives up the right half. The drill, fitting poorly on its left half alone, refines on both
+    halves (``joined``) instead of a search; with no part given up (JOIN_COVERAGE out of reach) it
+    is searched."""
+    import copy
+    from pipeline.stages import estimate as E
+    out = {}
+    for join in (E.JOIN_COVERAGE, 1.1):
+        src, est, p = _stages(scene, 'track.mode="refine"', "track.reinit_every=0")
+        idx = {n: src.catalogue.by_name(n).index for n in ("drill", "box", "bowl")}
+        label, depth = np.asarray(p.arrays["mask"]), np.asarray(p.arrays["depth"], np.float32)
+        K = np.asarray(p.meta["K"], float).reshape(3, 3)
+        T = {o["name"]: o["T"] for o in p.meta["gt"]["objects"]}
+        drill, box = label == idx["drill"], label == idx["box"]
+        left = drill & (np.arange(label.shape[1]) < np.median(np.nonzero(drill)[1]))[None, :]
+        assert est._refined("drill", np.reshape(T["drill"], (4, 4)), depth, K, left) is None
+        mask = np.zeros_like(label)
+        mask[left], mask[drill & ~left], mask[box] = idx["drill"], idx["box"], idx["bowl"]
+        q = copy.deepcopy(p)
+        q.seq = 1
+        q.arrays["mask"] = mask
+        q.meta["masks"] = [{"name": "drill", "index": idx["drill"], "pixels": int(left.sum())},
+                           {"name": "box", "index": idx["box"], "pixels": int((drill & ~left).sum())},
+                           {"name": "bowl", "index": idx["bowl"], "pixels": int(box.sum()), "alternatives": ["box"]}]
+        q.meta["masks_by"] = "network"
+        est._rejected.append(E.Dropped(box, 0, 0, name="bowl"))
+        est.feedback({"seq": 0, "poses": [{"name": n, "T": T[n]} for n in ("drill", "box")]})
+        E.JOIN_COVERAGE, kept = join, E.JOIN_COVERAGE
+        try:
+            r = est.step(q)[0]
+        finally:
+            E.JOIN_COVERAGE = kept
+        out[join] = ({e["name"]: "refined" in e for e in r.meta["estimates"]},
+                     {k: est.counts[k] for k in ("displaced", "joined", "network")})
+        est.close()
+    assert out[E.JOIN_COVERAGE] == ({"box": True, "drill": True}, {"displaced": 1, "joined": 1, "network": 0})
+    assert out[1.1][1]["joined"] == 0 and out[1.1][1]["network"] == 1
+
+
 def test_a_tracked_object_takes_a_region_named_otherwise_where_its_pose_lies(scene):
     """Refine mode, the drill tracked, its region named the can: it refines there only with at
     least SWAP_COVERAGE of it at its predicted pose inside the region (a pose elsewhere: the region

@@ -111,6 +111,8 @@ def _fed_poses(fb: dict) -> dict:
 
 COLOUR_BELOW = 0.5      # network masks: a best pose scoring under this x min_score (dropped) gets no colour check
 SWAP_COVERAGE = 0.3     # a tracked object refines in a region named otherwise with at least this share of it there
+JOIN_COVERAGE = 0.15    # ... and in its own region joined with one another tracked object gave up holding this share
+                        # (the real 0000 plain bag, frame 14: the mug's region cut in two, 0.21 and 0.28 of it)
 CONFIRM_IOU = 0.3       # a region overlapping one of the frames before by this much is not new (confirm_new)
 GAP_FRAMES = 2      # a dropped region missing from this many frames in a row is still held where it reappears
 CONTAINED = 0.8     # a region with this share of the smaller of it and a dropped one inside the other ...
@@ -199,7 +201,7 @@ class EstimateStage:
         self._kept_seq = -2
         self.counts = {"network": 0, "refined": 0, "refine_failed": 0, "feedback_stale": 0, "poor_fit": 0,
                        "poor_fit_held": 0, "searches_behind": 0, "searches_deferred": 0, "quick": 0,
-                       "superseded": 0, "by_alternative": 0, "redrawn": 0, "displaced": 0, "unconfirmed": 0}
+                       "superseded": 0, "by_alternative": 0, "redrawn": 0, "displaced": 0, "unconfirmed": 0, "joined": 0}
         self._background = None     # live: (seq, names, future) of the search running behind the stream
         self._executor = None
         self._search_failed: dict = {}      # name -> frame whose search behind gave it no pose
@@ -307,6 +309,15 @@ class EstimateStage:
                            for n, m in sel.items()]
         return sel
 
+    def _joined(self, name: str, T_pred: np.ndarray, mask: np.ndarray, spare: list, K: np.ndarray):
+        """A tracked object whose refinement in its region fitted poorly: that region joined with
+        the ``spare`` regions (named as another tracked object, which took a region it fills
+        better) holding at least JOIN_COVERAGE of the object at its predicted pose -- the two
+        parts of one object's region that a crease or the network's names cut apart; None when
+        none does."""
+        parts = [m for m in spare if self._coverage(name, T_pred, m, K) >= JOIN_COVERAGE]
+        return np.logical_or.reduce([mask, *parts]) if parts else None
+
     def _coverage(self, name: str, T_cam_obj: np.ndarray, mask: np.ndarray, K: np.ndarray) -> float:
         """fitting.refine.mask_coverage of the object at ``T_cam_obj`` by ``mask``."""
         from fitting.refine import mask_coverage
@@ -368,6 +379,7 @@ class EstimateStage:
             if by_network and self._full_frame(p.seq):
                 self._tracked_alternatives(p, sel, alts, K)
             lent = {}                                # tracked object -> the name of the region it refines in, lost its own
+            spare = []                               # the own-named regions of tracked objects that took another
             for name in predicted:
                 # a tracked object whose region the segmentation named otherwise, with it among the
                 # region's alternatives (or found there lately), and at least SWAP_COVERAGE of the
@@ -386,7 +398,7 @@ class EstimateStage:
                 if name in sel:
                     if self._coverage(name, predicted[name], sel[name], K) >= cover[primary]:
                         continue
-                    del sel[name]
+                    spare.append(sel.pop(name))
                     self.counts["displaced"] += 1
                 elif primary not in poor_before:
                     lent[name] = primary
@@ -404,12 +416,21 @@ class EstimateStage:
                     if e is not None:
                         refined.append(e)
                         del sel[name]
-                    else:
-                        self.counts["refine_failed"] += 1
-                        if name in lent:            # searched under its own name, the object among its alternatives
-                            sel[lent[name]] = sel.pop(name)
-                            by_mask[lent[name]] = by_mask.pop(name)
-                            self.counts["by_alternative"] -= self._owns(name)
+                        continue
+                    joined = None if name in lent else self._joined(name, T_pred, sel[name], spare, K)
+                    e = None if joined is None else self._refined(name, T_pred, depth, K, joined)
+                    if e is not None:               # its region cut in two, the other part given up by another
+                        refined.append(e)
+                        del sel[name]
+                        by_mask[name] = joined
+                        spare = [m for m in spare if not np.any(m & joined)]
+                        self.counts["joined"] += 1
+                        continue
+                    self.counts["refine_failed"] += 1
+                    if name in lent:                # searched under its own name, the object among its alternatives
+                        sel[lent[name]] = sel.pop(name)
+                        by_mask[lent[name]] = by_mask.pop(name)
+                        self.counts["by_alternative"] -= self._owns(name)
             rgb = np.asarray(p.arrays["rgb"])
             if self._background is not None:          # live: a search of earlier frames has landed
                 refined = self._landed(depth, K, sel, refined, {e["name"]: by_mask[e["name"]] for e in refined})
