@@ -371,9 +371,7 @@ def test_a_dropped_region_is_not_searched_again_under_another_name(scene):
         src, est, p = _stages(scene, "estimate.verify.min_score=0.999", f"estimate.verify.reject_flat_m={flat}",
                               f"estimate.verify.reject_memory={memory}", 'track.mode="estimate"')
         label, depth = np.asarray(p.arrays["mask"]), np.asarray(p.arrays["depth"])
-        bg = (label == 0) & (depth > 0)
-        y, x = next((y, x) for y in range(label.shape[0] - 16, 0, -4) for x in range(0, label.shape[1] - 40, 4)
-                    if bg[y:y + 14, x:x + 36].all())
+        y, x = _table_patch(label, depth)
         patch = np.zeros_like(label)
         patch[y:y + 14, x:x + 36] = 1
         drill = next(m for m in p.meta["masks"] if m["name"] == "drill")
@@ -564,9 +562,7 @@ def test_a_flat_region_whose_object_fits_no_pose_is_not_searched_as_its_alternat
     for flat_alts in (False, True):
         src, est, p = _stages(scene, 'track.mode="estimate"', f"estimate.verify.flat_alternatives={str(flat_alts).lower()}")
         label, depth = np.asarray(p.arrays["mask"]), np.asarray(p.arrays["depth"])
-        bg = (label == 0) & (depth > 0)
-        y, x = next((y, x) for y in range(label.shape[0] - 16, 0, -4) for x in range(0, label.shape[1] - 40, 4)
-                    if bg[y:y + 14, x:x + 36].all())
+        y, x = _table_patch(label, depth)
         can = src.catalogue.by_name("can").index
         p.arrays["mask"] = np.zeros_like(label)
         p.arrays["mask"][y:y + 14, x:x + 36] = can
@@ -642,9 +638,7 @@ def test_a_tracked_object_takes_a_region_named_otherwise_at_once_where_it_lost_i
     assert frame(1, fails) == [("drill", "can", False)]         # the refinement failed: searched as the can
     assert fails.counts["refine_failed"] == 1 and fails.counts["by_alternative"] == 1
     fails.close()
-    bg = (label == 0) & (depth > 0)
-    y, x = next((y, x) for y in range(label.shape[0] - 16, 0, -4) for x in range(0, label.shape[1] - 40, 4)
-                if bg[y:y + 14, x:x + 36].all())
+    y, x = _table_patch(label, depth)
     both = copy.deepcopy(p)
     drill_index = src.catalogue.by_name("drill").index
     both.arrays["mask"][y:y + 14, x:x + 36] = drill_index
@@ -736,6 +730,14 @@ def test_a_tracked_object_takes_a_region_named_otherwise_where_its_pose_lies(sce
         assert frame(seq, alternatives=()) == [("drill", None, True)], seq
     assert frame(8, alternatives=()) == [("drill", "can", False)]     # a full frame: the tracked drill tried
     est.close()
+
+
+def _table_patch(label: np.ndarray, depth: np.ndarray, h: int = 14, w: int = 36) -> tuple[int, int]:
+    """Top-left (row, column) of an h x w patch of the table (no object, depth everywhere), the
+    lowest one first."""
+    bg = (label == 0) & (depth > 0)
+    return next((y, x) for y in range(label.shape[0] - h - 2, 0, -4) for x in range(0, label.shape[1] - w - 4, 4)
+                if bg[y:y + h, x:x + w].all())
 
 
 def _stages(scene, *overrides):

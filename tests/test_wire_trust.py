@@ -83,13 +83,12 @@ def _foreign_peer(endpoint: str, stop: threading.Event, sent: list):
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     z = zenoh.open(conf)
-    while not any(True for _ in z.info.peers_zid()) and not stop.is_set():
-        # not connected yet (the run's session not listening when this one opened; Zenoh's retries
-        # back off to seconds, by when a fast offline run has passed): open again until it is
-        time.sleep(0.1)
-        if not any(True for _ in z.info.peers_zid()):
-            z.close()
-            z = zenoh.open(conf)
+    while not stop.is_set():    # connected, or opened before the run's session listened: Zenoh's retries
+        time.sleep(0.1)         # back off to seconds, by when a fast offline run has passed -- open again
+        if any(True for _ in z.info.peers_zid()):
+            break
+        z.close()
+        z = zenoh.open(conf)
     q = z.declare_queryable("csa6d/default/catalogue", lambda query: query.reply("csa6d/default/catalogue", b"C6DP\x01"))
     keys = ["frames", "masks", "estimates", "tracks", "feedback", "ack", "status/estimate", "status/sink", "taken/1",
             "control"]

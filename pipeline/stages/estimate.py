@@ -209,6 +209,7 @@ class EstimateStage:
         self._instead: dict[str, tuple] = {}    # name -> (the last frame its region was reported as another object, times in a row, that object)
         self._rejected: list[Dropped] = []        # the regions of the network's masks dropped (or held) lately
         self._regions_before: list = []           # (seq, [coarse masks]) of the last segmented frames (confirm_new)
+        self._flat_of: dict = {}                  # id(mask) -> (mask, flat) of this frame's regions (_flat)
         from fitting.pool import VerifyPool, verify_workers
         # a replica started by hand (``standalone``: csa6d stage estimate --replica K/N) counts on
         # its machine's cores, as its threads do (pipeline.replicas.stage_threads)
@@ -357,6 +358,7 @@ class EstimateStage:
             return [p]
         t0 = time.perf_counter()
         masks = p.meta.get("masks", [])
+        self._flat_of = {}
         if self.kind == "oracle":
             gt = p.meta.get("gt", {}).get("objects")
             if gt is None and self.frames == 0:
@@ -787,10 +789,15 @@ class EstimateStage:
         limit = self.verify_cfg.reject_flat_m
         if limit <= 0:
             return False
+        seen = self._flat_of.get(id(mask))         # asked before of this frame's mask (its alternatives, its hold)
+        if seen is not None and seen[0] is mask:
+            return seen[1]
         from csa6d.regions import extents
         from fitting.refine import masked_points
         pts = masked_points(depth, K, mask, 2000)
-        return len(pts) >= 20 and float(extents(pts)[2]) < limit
+        flat = len(pts) >= 20 and float(extents(pts)[2]) < limit
+        self._flat_of[id(mask)] = (mask, flat)
+        return flat
 
     def _poor_fit(self, e: dict, by_network: bool) -> str:
         """Why an estimate of an object masked by the segmentation network is not reported ("" when
